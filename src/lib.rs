@@ -1,0 +1,13 @@
+//! bopah: offline reinforcement learning with BOPAH (Lee et al., ICML 2020).
+//!
+//! A short tour:
+//! * [`rl`] holds the algorithms, with no I/O: [`rl::tabular`] (exact model-based BOPAH and its
+//!   baselines), [`rl::envs`] (random MDPs), [`rl::metrics`].
+//! * [`data`] parses and validates problem files and trajectory data.
+//! * [`bench`] drives the paper's experiments (Figures 1 and 3) and the speed benchmarks.
+//! * [`cli`] is the command line.
+
+pub mod bench;
+pub mod cli;
+pub mod data;
+pub mod rl;

@@ -1,0 +1,399 @@
+//! Linear solves for exact policy evaluation.
+//!
+//! Every exact evaluation in the paper (the Bellman fixed points of §3, eq. 4, and the auxiliary
+//! evaluations of Theorem 5.1) is a solve with the matrix `I - gamma P_pi`. [`PolicySystem`] hides
+//! the method: a dense LU with partial pivoting for small state spaces, and a sparse matrix with
+//! BiCGSTAB (falling back to the Neumann fixed-point iteration) for large ones. Both offer the
+//! transposed solve that the adjoint hypergradient needs.
+
+/// Largest state count handled with the dense LU; larger systems use the sparse iterative path.
+pub const DENSE_MAX_STATES: usize = 400;
+
+/// Tolerance (max-norm of the residual) of the iterative solver.
+pub const ITERATIVE_TOLERANCE: f64 = 1e-13;
+
+/// Dense LU factorisation `P A = L U` of an `n x n` matrix, row-major, with partial pivoting.
+#[derive(Debug, Clone)]
+pub struct DenseLu {
+    n: usize,
+    lu: Vec<f64>,
+    pivots: Vec<usize>,
+}
+
+impl DenseLu {
+    /// Factor `a` (row-major, `n * n`) in place.
+    pub fn factor(mut a: Vec<f64>, n: usize) -> Self {
+        debug_assert_eq!(a.len(), n * n);
+        let mut pivots = vec![0usize; n];
+        for k in 0..n {
+            let mut p = k;
+            let mut best = a[k * n + k].abs();
+            for i in (k + 1)..n {
+                let v = a[i * n + k].abs();
+                if v > best {
+                    best = v;
+                    p = i;
+                }
+            }
+            pivots[k] = p;
+            if p != k {
+                for j in 0..n {
+                    a.swap(k * n + j, p * n + j);
+                }
+            }
+            let pivot = a[k * n + k];
+            if pivot == 0.0 {
+                continue;
+            }
+            let inv = 1.0 / pivot;
+            let (top, bottom) = a.split_at_mut((k + 1) * n);
+            let row_k = &top[k * n..k * n + n];
+            for i in 0..(n - k - 1) {
+                let row_i = &mut bottom[i * n..i * n + n];
+                let f = row_i[k] * inv;
+                row_i[k] = f;
+                if f != 0.0 {
+                    for j in (k + 1)..n {
+                        row_i[j] -= f * row_k[j];
+                    }
+                }
+            }
+        }
+        DenseLu { n, lu: a, pivots }
+    }
+
+    /// Solve `A x = b` in place.
+    pub fn solve_in_place(&self, b: &mut [f64]) {
+        let n = self.n;
+        for k in 0..n {
+            b.swap(k, self.pivots[k]);
+        }
+        for i in 0..n {
+            let row = &self.lu[i * n..i * n + i];
+            let mut s = b[i];
+            for (j, l) in row.iter().enumerate() {
+                s -= l * b[j];
+            }
+            b[i] = s;
+        }
+        for i in (0..n).rev() {
+            let row = &self.lu[i * n..i * n + n];
+            let mut s = b[i];
+            for j in (i + 1)..n {
+                s -= row[j] * b[j];
+            }
+            b[i] = s / row[i];
+        }
+    }
+
+    /// Solve `A^T x = b` in place.
+    pub fn solve_transpose_in_place(&self, b: &mut [f64]) {
+        let n = self.n;
+        // U^T y = b
+        for i in 0..n {
+            let mut s = b[i];
+            for j in 0..i {
+                s -= self.lu[j * n + i] * b[j];
+            }
+            b[i] = s / self.lu[i * n + i];
+        }
+        // L^T z = y
+        for i in (0..n).rev() {
+            let mut s = b[i];
+            for j in (i + 1)..n {
+                s -= self.lu[j * n + i] * b[j];
+            }
+            b[i] = s;
+        }
+        for k in (0..n).rev() {
+            b.swap(k, self.pivots[k]);
+        }
+    }
+}
+
+/// Compressed sparse rows.
+#[derive(Debug, Clone, Default)]
+pub struct CsrMatrix {
+    pub rows: usize,
+    pub cols: usize,
+    pub row_ptr: Vec<usize>,
+    pub col_idx: Vec<usize>,
+    pub values: Vec<f64>,
+}
+
+impl CsrMatrix {
+    /// `y = M x`.
+    pub fn mul_vec(&self, x: &[f64], y: &mut [f64]) {
+        for (r, out) in y.iter_mut().enumerate().take(self.rows) {
+            let mut s = 0.0;
+            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
+                s += self.values[k] * x[self.col_idx[k]];
+            }
+            *out = s;
+        }
+    }
+
+    /// The transpose, as a new CSR matrix.
+    pub fn transpose(&self) -> CsrMatrix {
+        let mut counts = vec![0usize; self.cols + 1];
+        for &c in &self.col_idx {
+            counts[c + 1] += 1;
+        }
+        for i in 0..self.cols {
+            counts[i + 1] += counts[i];
+        }
+        let mut next = counts.clone();
+        let mut col_idx = vec![0usize; self.col_idx.len()];
+        let mut values = vec![0.0; self.values.len()];
+        for r in 0..self.rows {
+            for k in self.row_ptr[r]..self.row_ptr[r + 1] {
+                let c = self.col_idx[k];
+                let dst = next[c];
+                next[c] += 1;
+                col_idx[dst] = r;
+                values[dst] = self.values[k];
+            }
+        }
+        CsrMatrix { rows: self.cols, cols: self.rows, row_ptr: counts, col_idx, values }
+    }
+}
+
+/// `I - gamma M` with `M` sparse and row-substochastic, solved iteratively.
+#[derive(Debug, Clone)]
+pub struct SparseDiscountedSystem {
+    gamma: f64,
+    m: CsrMatrix,
+    mt: CsrMatrix,
+}
+
+impl SparseDiscountedSystem {
+    pub fn new(gamma: f64, m: CsrMatrix) -> Self {
+        let mt = m.transpose();
+        SparseDiscountedSystem { gamma, m, mt }
+    }
+
+    pub fn solve(&self, b: &mut [f64]) {
+        solve_discounted(self.gamma, &self.m, b)
+    }
+
+    pub fn solve_transpose(&self, b: &mut [f64]) {
+        solve_discounted(self.gamma, &self.mt, b)
+    }
+}
+
+fn apply(gamma: f64, m: &CsrMatrix, x: &[f64], y: &mut [f64]) {
+    m.mul_vec(x, y);
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi = xi - gamma * *yi;
+    }
+}
+
+fn max_abs(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Solve `(I - gamma M) x = b` by BiCGSTAB started from `b`; if it breaks down or stalls, finish
+/// with the fixed-point iteration `x <- b + gamma M x`, which converges since `||gamma M|| < 1`.
+fn solve_discounted(gamma: f64, m: &CsrMatrix, b: &mut [f64]) {
+    let n = b.len();
+    let rhs = b.to_vec();
+    let scale = max_abs(&rhs).max(1e-300);
+    let tol = ITERATIVE_TOLERANCE * scale.max(1.0);
+    let mut x = rhs.clone();
+    let mut ax = vec![0.0; n];
+    apply(gamma, m, &x, &mut ax);
+    let mut r: Vec<f64> = rhs.iter().zip(&ax).map(|(b, a)| b - a).collect();
+    if max_abs(&r) <= tol {
+        b.copy_from_slice(&x);
+        return;
+    }
+    let r_hat = r.clone();
+    let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
+    let mut v = vec![0.0; n];
+    let mut p = vec![0.0; n];
+    let mut s = vec![0.0; n];
+    let mut t = vec![0.0; n];
+    let mut converged = false;
+    for _ in 0..2000 {
+        let rho_new = dot(&r_hat, &r);
+        if rho_new.abs() < 1e-300 {
+            break;
+        }
+        let beta = (rho_new / rho) * (alpha / omega);
+        rho = rho_new;
+        for i in 0..n {
+            p[i] = r[i] + beta * (p[i] - omega * v[i]);
+        }
+        apply(gamma, m, &p, &mut v);
+        let denom = dot(&r_hat, &v);
+        if denom.abs() < 1e-300 {
+            break;
+        }
+        alpha = rho / denom;
+        for i in 0..n {
+            s[i] = r[i] - alpha * v[i];
+        }
+        if max_abs(&s) <= tol {
+            for i in 0..n {
+                x[i] += alpha * p[i];
+            }
+            converged = true;
+            break;
+        }
+        apply(gamma, m, &s, &mut t);
+        let tt = dot(&t, &t);
+        if tt < 1e-300 {
+            break;
+        }
+        omega = dot(&t, &s) / tt;
+        for i in 0..n {
+            x[i] += alpha * p[i] + omega * s[i];
+            r[i] = s[i] - omega * t[i];
+        }
+        if max_abs(&r) <= tol {
+            converged = true;
+            break;
+        }
+        if omega.abs() < 1e-300 {
+            break;
+        }
+    }
+    if !converged {
+        let mut mx = vec![0.0; n];
+        for _ in 0..200_000 {
+            m.mul_vec(&x, &mut mx);
+            let mut change = 0.0f64;
+            for i in 0..n {
+                let nx = rhs[i] + gamma * mx[i];
+                change = change.max((nx - x[i]).abs());
+                x[i] = nx;
+            }
+            if change <= tol * (1.0 - gamma) {
+                break;
+            }
+        }
+    }
+    b.copy_from_slice(&x);
+}
+
+/// A factored `I - gamma P_pi`, ready for repeated solves with it and its transpose.
+#[derive(Debug, Clone)]
+pub enum PolicySystem {
+    Dense(DenseLu),
+    Sparse(SparseDiscountedSystem),
+}
+
+impl PolicySystem {
+    pub fn solve(&self, b: &mut [f64]) {
+        match self {
+            PolicySystem::Dense(lu) => lu.solve_in_place(b),
+            PolicySystem::Sparse(sp) => sp.solve(b),
+        }
+    }
+
+    pub fn solve_transpose(&self, b: &mut [f64]) {
+        match self {
+            PolicySystem::Dense(lu) => lu.solve_transpose_in_place(b),
+            PolicySystem::Sparse(sp) => sp.solve_transpose(b),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_stochastic(n: usize, seed: u64) -> Vec<f64> {
+        let mut state = seed;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        let mut m = vec![0.0; n * n];
+        for i in 0..n {
+            let mut sum = 0.0;
+            for j in 0..n {
+                let v = if next() < 0.3 { next() } else { 0.0 };
+                m[i * n + j] = v;
+                sum += v;
+            }
+            if sum == 0.0 {
+                m[i * n + i] = 1.0;
+                sum = 1.0;
+            }
+            for j in 0..n {
+                m[i * n + j] /= sum;
+            }
+        }
+        m
+    }
+
+    fn residual(a: &[f64], x: &[f64], b: &[f64], n: usize, transpose: bool) -> f64 {
+        let mut worst = 0.0f64;
+        for i in 0..n {
+            let mut s = 0.0;
+            for j in 0..n {
+                let aij = if transpose { a[j * n + i] } else { a[i * n + j] };
+                s += aij * x[j];
+            }
+            worst = worst.max((s - b[i]).abs());
+        }
+        worst
+    }
+
+    #[test]
+    fn dense_lu_solves_a_system_and_its_transpose() {
+        let n = 30;
+        let p = random_stochastic(n, 7);
+        let a: Vec<f64> = (0..n * n)
+            .map(|k| if k / n == k % n { 1.0 } else { 0.0 } - 0.9 * p[k])
+            .collect();
+        let lu = DenseLu::factor(a.clone(), n);
+        let b: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
+        let mut x = b.clone();
+        lu.solve_in_place(&mut x);
+        assert!(residual(&a, &x, &b, n, false) < 1e-12);
+        let mut y = b.clone();
+        lu.solve_transpose_in_place(&mut y);
+        assert!(residual(&a, &y, &b, n, true) < 1e-12);
+    }
+
+    #[test]
+    fn sparse_solver_agrees_with_dense_lu() {
+        let n = 60;
+        let p = random_stochastic(n, 11);
+        let mut csr = CsrMatrix { rows: n, cols: n, row_ptr: vec![0], ..Default::default() };
+        for i in 0..n {
+            for j in 0..n {
+                if p[i * n + j] != 0.0 {
+                    csr.col_idx.push(j);
+                    csr.values.push(p[i * n + j]);
+                }
+            }
+            csr.row_ptr.push(csr.col_idx.len());
+        }
+        let gamma = 0.95;
+        let a: Vec<f64> = (0..n * n)
+            .map(|k| if k / n == k % n { 1.0 } else { 0.0 } - gamma * p[k])
+            .collect();
+        let lu = DenseLu::factor(a, n);
+        let sys = SparseDiscountedSystem::new(gamma, csr);
+        let b: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).cos()).collect();
+        for transpose in [false, true] {
+            let (mut xd, mut xs) = (b.clone(), b.clone());
+            if transpose {
+                lu.solve_transpose_in_place(&mut xd);
+                sys.solve_transpose(&mut xs);
+            } else {
+                lu.solve_in_place(&mut xd);
+                sys.solve(&mut xs);
+            }
+            let err = xd.iter().zip(&xs).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(err < 1e-10, "transpose={transpose}: {err}");
+        }
+    }
+}

@@ -1,0 +1,118 @@
+//! KL-regularised policy evaluation and policy iteration with a state-dependent `alpha(s)`
+//! (paper §4.1, eq. 4–5, Lemmas 4.1–4.2, Theorem 4.2).
+//!
+//! The regularised MDP has reward `R(s, a) + alpha(s) log mu(a|s)` and an entropy bonus of
+//! temperature `alpha(s)`, so that its optimum is `pi ∝ mu exp(Q_tilde / alpha)`. In the
+//! representation used here `Q_reg(s, a) = R(s, a) + alpha(s) log mu(a|s) + gamma E[V_reg(s')]`
+//! and `pi = softmax(Q_reg / alpha)`. A state with `alpha(s) = 0` is unregularised: its policy is
+//! greedy in `Q_reg`, split evenly over exact ties (as the reference code's softmax does).
+
+use super::evaluation::{policy_reward, policy_system};
+use super::mdp::{max_abs_diff, uniform_policy, FiniteMdp};
+use crate::rl::linalg::PolicySystem;
+
+/// Smallest probability used inside a logarithm (keeps `log 0` finite).
+pub const LOG_FLOOR: f64 = f64::MIN_POSITIVE;
+
+/// Default stopping tolerance of policy iteration: `max |pi - pi_new| < 1e-8` (reference code).
+pub const POLICY_TOLERANCE: f64 = 1e-8;
+
+#[inline]
+pub fn safe_ln(p: f64) -> f64 {
+    p.max(LOG_FLOOR).ln()
+}
+
+/// The fixed point of KL-regularised policy iteration with everything the hypergradient reuses.
+#[derive(Debug, Clone)]
+pub struct KlRegularisedSolution {
+    pub policy: Vec<f64>,
+    /// `V_reg(s)`: regularised value of `policy`.
+    pub v_reg: Vec<f64>,
+    /// `Q_reg(s, a)` as defined in the module docs.
+    pub q_reg: Vec<f64>,
+    /// `I - gamma P_pi` of the train model, factored for `policy`.
+    pub system: PolicySystem,
+    pub iterations: usize,
+}
+
+/// `R(s, a) + alpha(s) log mu(a|s)`.
+pub fn regularised_reward(mdp: &FiniteMdp, behaviour: &[f64], alpha: &[f64]) -> Vec<f64> {
+    let na = mdp.actions;
+    (0..mdp.states * na)
+        .map(|k| {
+            let al = alpha[k / na];
+            mdp.reward[k] + if al != 0.0 { al * safe_ln(behaviour[k]) } else { 0.0 }
+        })
+        .collect()
+}
+
+/// KL-regularised policy evaluation (eq. 4): solve for `V_reg`, `Q_reg` of a fixed policy.
+pub fn kl_regularised_evaluation(
+    mdp: &FiniteMdp,
+    reg_reward: &[f64],
+    alpha: &[f64],
+    pi: &[f64],
+) -> (Vec<f64>, Vec<f64>, PolicySystem) {
+    let na = mdp.actions;
+    let system = policy_system(mdp, pi);
+    let mut v = policy_reward(na, pi, reg_reward);
+    for (s, vs) in v.iter_mut().enumerate() {
+        let al = alpha[s];
+        if al != 0.0 {
+            let entropy: f64 = pi[s * na..(s + 1) * na]
+                .iter()
+                .filter(|&&p| p > 0.0)
+                .map(|&p| -p * p.ln())
+                .sum();
+            *vs += al * entropy;
+        }
+    }
+    system.solve(&mut v);
+    let q = mdp.backup(reg_reward, &v);
+    (v, q, system)
+}
+
+/// KL-regularised policy improvement (eq. 5), written into `out`.
+pub fn kl_regularised_improvement(actions: usize, alpha: &[f64], q_reg: &[f64], out: &mut [f64]) {
+    for (s, (q, p)) in q_reg.chunks(actions).zip(out.chunks_mut(actions)).enumerate() {
+        let max = q.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let al = alpha[s];
+        if al > 0.0 {
+            let mut z = 0.0;
+            for (pa, &qa) in p.iter_mut().zip(q) {
+                *pa = ((qa - max) / al).exp();
+                z += *pa;
+            }
+            p.iter_mut().for_each(|x| *x /= z);
+        } else {
+            let ties = q.iter().filter(|&&x| x == max).count() as f64;
+            for (pa, &qa) in p.iter_mut().zip(q) {
+                *pa = if qa == max { 1.0 / ties } else { 0.0 };
+            }
+        }
+    }
+}
+
+/// KL-regularised policy iteration from `start` (uniform if `None`) until
+/// `max |pi - pi_new| < tolerance`; returns the last evaluated policy with its values.
+pub fn kl_regularised_policy_iteration(
+    mdp: &FiniteMdp,
+    behaviour: &[f64],
+    alpha: &[f64],
+    start: Option<&[f64]>,
+    tolerance: f64,
+) -> KlRegularisedSolution {
+    let reg_reward = regularised_reward(mdp, behaviour, alpha);
+    let mut pi = start.map_or_else(|| uniform_policy(mdp.states, mdp.actions), |p| p.to_vec());
+    let mut pi_new = vec![0.0; pi.len()];
+    let mut iterations = 0;
+    loop {
+        iterations += 1;
+        let (v, q, system) = kl_regularised_evaluation(mdp, &reg_reward, alpha, &pi);
+        kl_regularised_improvement(mdp.actions, alpha, &q, &mut pi_new);
+        if max_abs_diff(&pi, &pi_new) < tolerance || iterations >= 10_000 {
+            return KlRegularisedSolution { policy: pi, v_reg: v, q_reg: q, system, iterations };
+        }
+        std::mem::swap(&mut pi, &mut pi_new);
+    }
+}
