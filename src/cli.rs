@@ -1,1 +1,374 @@
-pub fn main() -> std::process::ExitCode { std::process::ExitCode::SUCCESS }
+//! The command line: `tabular solve`, `tabular hypergradient`, and `bench ...` (see README).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::{Args, Parser, Subcommand};
+use serde_json::json;
+
+use crate::bench;
+use crate::data::TabularProblemFile;
+use crate::rl::envs::random_mdp::Protocol;
+use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
+use crate::rl::tabular::kl_policy_iteration::POLICY_TOLERANCE;
+use crate::rl::tabular::{
+    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile, TabularProblem,
+};
+
+#[derive(Parser, Debug)]
+#[command(name = "bopah", version, about = "Offline RL with BOPAH (Lee et al., ICML 2020)")]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Tabular (model-based) algorithms on a problem file.
+    #[command(subcommand)]
+    Tabular(TabularCommand),
+    /// Experiments and benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum TabularCommand {
+    /// Learn a policy and print it as JSON.
+    Solve(SolveArgs),
+    /// Print fold 0's validation value and per-state hypergradient at a given alpha.
+    Hypergradient(HypergradientArgs),
+}
+
+#[derive(Args, Debug)]
+struct ProblemArgs {
+    /// Problem file (JSON: S, A, gamma, initial_state, absorbing_state, R, pi_b, optional T).
+    #[arg(long)]
+    problem: PathBuf,
+    /// Dotted key of the trajectories inside the file.
+    #[arg(long, default_value = "trajectories")]
+    trajectories_key: String,
+}
+
+#[derive(Args, Debug)]
+struct SolveArgs {
+    #[command(flatten)]
+    problem: ProblemArgs,
+    /// bopah, basic-rl, ramdp, robust-mdp, spibb or spibb-leq.
+    #[arg(long)]
+    algorithm: String,
+    /// RaMDP penalty (default 0.003).
+    #[arg(long)]
+    kappa: Option<f64>,
+    /// Robust MDP confidence (default 0.1).
+    #[arg(long)]
+    delta: Option<f64>,
+    /// SPIBB count threshold (default 5).
+    #[arg(long)]
+    n_wedge: Option<f64>,
+    /// Number of alpha parameters D (alpha(s) = psi[s mod D]): 1 (global) or S (per state; `S`
+    /// or `per-state` also accepted).
+    #[arg(long, default_value = "1")]
+    dof: String,
+    /// reference (the authors' code) or paper.
+    #[arg(long, default_value = "reference")]
+    profile: String,
+    /// Number of folds.
+    #[arg(long, default_value_t = 2)]
+    folds: usize,
+    /// Maximum hypergradient steps (default: the profile's).
+    #[arg(long)]
+    max_iterations: Option<usize>,
+    /// Seed (the tabular algorithms are deterministic; recorded for reproducibility).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Args, Debug)]
+struct HypergradientArgs {
+    #[command(flatten)]
+    problem: ProblemArgs,
+    /// alpha per state, comma-separated; one value means every state.
+    #[arg(long)]
+    alpha: String,
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// Figure 3: BOPAH and the baselines on random MDPs.
+    RandomMdp(RandomMdpArgs),
+    /// Figure 1: validation and true value against alpha.
+    AlphaSweep(AlphaSweepArgs),
+    /// Median wall time of BOPAH runs on a problem file.
+    Speed(SpeedArgs),
+    /// Write a large random problem file for the scale benchmark.
+    ScaleProblem(ScaleArgs),
+}
+
+#[derive(Args, Debug)]
+struct RandomMdpArgs {
+    /// Seed range `A..B` (B exclusive).
+    #[arg(long, default_value = "0..100")]
+    seeds: String,
+    #[arg(long, default_value = "0.9,0.5", value_delimiter = ',')]
+    zeta: Vec<f64>,
+    #[arg(long, default_value = "10,20,50,100,200,500,1000,2000", value_delimiter = ',')]
+    trajectories: Vec<usize>,
+    #[arg(long, default_value = "bopah")]
+    protocol: String,
+    #[arg(long, default_value = "bopah,basic-rl,ramdp,robust-mdp,spibb,spibb-leq", value_delimiter = ',')]
+    algorithms: Vec<String>,
+    #[arg(long)]
+    out: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Hide the progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args, Debug)]
+struct AlphaSweepArgs {
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long)]
+    out: PathBuf,
+    /// Trials averaged (the paper uses 300).
+    #[arg(long, default_value_t = 300)]
+    trials: usize,
+}
+
+#[derive(Args, Debug)]
+struct SpeedArgs {
+    #[command(flatten)]
+    problem: ProblemArgs,
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+}
+
+#[derive(Args, Debug)]
+struct ScaleArgs {
+    #[arg(long, default_value_t = 10_000)]
+    states: usize,
+    #[arg(long, default_value_t = 10)]
+    actions: usize,
+    #[arg(long, default_value_t = 1_000_000)]
+    transitions: usize,
+    #[arg(long, default_value_t = 100)]
+    horizon: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// A command-line error: what went wrong, for stderr.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error("{0}")]
+    Problem(#[from] crate::data::ProblemError),
+    #[error("{field}: {message}")]
+    Argument { field: String, message: String },
+    #[error(transparent)]
+    Other(#[from] anyhow::Error),
+}
+
+fn arg_err(field: &str, message: impl Into<String>) -> CliError {
+    CliError::Argument { field: field.into(), message: message.into() }
+}
+
+fn load(args: &ProblemArgs) -> Result<TabularProblemFile, CliError> {
+    let text = std::fs::read_to_string(&args.problem)
+        .map_err(|e| arg_err("--problem", format!("cannot read {}: {e}", args.problem.display())))?;
+    Ok(TabularProblemFile::parse(&text, &args.trajectories_key)?)
+}
+
+fn tabular_problem(f: &TabularProblemFile) -> TabularProblem<'_> {
+    TabularProblem {
+        states: f.states,
+        actions: f.actions,
+        gamma: f.gamma,
+        initial_state: f.initial_state,
+        reward: &f.reward,
+        behaviour_policy: &f.behaviour_policy,
+        trajectories: &f.trajectories,
+        unseen: f.unseen(),
+    }
+}
+
+fn positive(field: &str, v: Option<f64>, default: f64) -> Result<f64, CliError> {
+    let x = v.unwrap_or(default);
+    if !x.is_finite() || x <= 0.0 {
+        return Err(arg_err(field, format!("must be a positive finite number, got {x}")));
+    }
+    Ok(x)
+}
+
+fn parse_dof(text: &str, states: usize) -> Result<usize, CliError> {
+    match text {
+        "S" | "per-state" => Ok(states),
+        t => match t.parse::<usize>() {
+            Ok(d) if d >= 1 && d <= states => Ok(d),
+            _ => Err(arg_err("--dof", format!("expected 1..={states}, `S` or `per-state`, got '{t}'"))),
+        },
+    }
+}
+
+fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorithm, CliError> {
+    Ok(match args.algorithm.as_str() {
+        "bopah" => {
+            let profile: Profile = args.profile.parse().map_err(|e: String| arg_err("--profile", e))?;
+            let mut config = BopahConfig::new(profile);
+            if args.folds < 2 || args.folds > f.trajectories.len() {
+                return Err(arg_err(
+                    "--folds",
+                    format!("must be between 2 and the number of trajectories ({})", f.trajectories.len()),
+                ));
+            }
+            config.folds = args.folds;
+            if let Some(m) = args.max_iterations {
+                config.max_iterations = m;
+            }
+            let dof = parse_dof(&args.dof, f.states)?;
+            TabularAlgorithm::Bopah { parameterisation: AlphaParameterisation::Tied { states: f.states, dof }, config }
+        }
+        "basic-rl" => TabularAlgorithm::BasicRl,
+        "ramdp" => TabularAlgorithm::Ramdp { kappa: positive("--kappa", args.kappa, DEFAULT_KAPPA)? },
+        "robust-mdp" => TabularAlgorithm::RobustMdp { delta: positive("--delta", args.delta, DEFAULT_DELTA)? },
+        "spibb" => TabularAlgorithm::Spibb { n_wedge: positive("--n-wedge", args.n_wedge, DEFAULT_N_WEDGE)? },
+        "spibb-leq" => TabularAlgorithm::SpibbLeq { n_wedge: positive("--n-wedge", args.n_wedge, DEFAULT_N_WEDGE)? },
+        other => {
+            return Err(arg_err(
+                "--algorithm",
+                format!("unknown algorithm '{other}' (expected bopah, basic-rl, ramdp, robust-mdp, spibb or spibb-leq)"),
+            ))
+        }
+    })
+}
+
+fn solve(args: &SolveArgs) -> Result<serde_json::Value, CliError> {
+    let f = load(&args.problem)?;
+    let alg = algorithm(args, &f)?;
+    let t = Instant::now();
+    let out = solve_quietly(&tabular_problem(&f), &alg);
+    let seconds = t.elapsed().as_secs_f64();
+    let policy: Vec<&[f64]> = out.policy.chunks(f.actions).collect();
+    let value = f.true_mdp.as_ref().map(|m| rho(m, &out.policy));
+    Ok(json!({
+        "algorithm": alg.name(),
+        "policy": policy,
+        "value": value,
+        "alpha": out.alpha,
+        "initial_hypergradient": out.initial_hypergradient,
+        "iterations": out.iterations,
+        "seconds": seconds,
+        "validation_return": out.validation_return,
+        "seed": args.seed,
+    }))
+}
+
+fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliError> {
+    let f = load(&args.problem)?;
+    let values: Vec<f64> = args
+        .alpha
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| arg_err("--alpha", format!("not a list of numbers: {e}")))?;
+    if let Some(i) = values.iter().position(|x| !x.is_finite() || *x <= 0.0) {
+        return Err(arg_err("--alpha", format!("entry {i} must be a positive finite number, got {}", values[i])));
+    }
+    let alpha = match values.len() {
+        1 => vec![values[0]; f.states],
+        n if n == f.states => values,
+        n => return Err(arg_err("--alpha", format!("expected 1 or S = {} values, got {n}", f.states))),
+    };
+    if f.trajectories.len() < 2 {
+        return Err(arg_err("trajectories", "at least two trajectories are needed for a train/valid split"));
+    }
+    let problem = tabular_problem(&f);
+    let (train, valid) = problem.fold_models(2).swap_remove(0);
+    let param = AlphaParameterisation::per_state(f.states);
+    let sol = kl_regularised_policy_iteration(&train, &f.behaviour_policy, &alpha, None, POLICY_TOLERANCE);
+    let hg = hypergradient(&train, &valid, &f.behaviour_policy, &param, &alpha, &sol);
+    Ok(json!({ "valid_value": hg.valid_value, "hypergradient": hg.per_state }))
+}
+
+fn parse_range(text: &str) -> Result<std::ops::Range<u64>, CliError> {
+    let bad = || arg_err("--seeds", format!("expected A..B with A < B, got '{text}'"));
+    let (a, b) = text.split_once("..").ok_or_else(bad)?;
+    let (a, b) = (a.trim().parse::<u64>().map_err(|_| bad())?, b.trim().parse::<u64>().map_err(|_| bad())?);
+    if a >= b {
+        return Err(bad());
+    }
+    Ok(a..b)
+}
+
+fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
+    match cli.command {
+        Command::Tabular(TabularCommand::Solve(a)) => solve(&a).map(Some),
+        Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),
+        Command::Bench(BenchCommand::RandomMdp(a)) => {
+            let seeds = parse_range(&a.seeds)?;
+            let protocol: Protocol = a.protocol.parse().map_err(|e: String| arg_err("--protocol", e))?;
+            if let Some(z) = a.zeta.iter().find(|z| !(0.0..=1.0).contains(*z)) {
+                return Err(arg_err("--zeta", format!("must be in [0, 1], got {z}")));
+            }
+            if a.trajectories.contains(&0) {
+                return Err(arg_err("--trajectories", "sizes must be positive"));
+            }
+            let cfg = bench::random_mdp::RandomMdpBench {
+                seeds,
+                zetas: a.zeta,
+                trajectories: a.trajectories,
+                protocol,
+                algorithms: a.algorithms,
+                out: a.out,
+                horizon: 50,
+                progress: !a.quiet,
+            };
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().map_err(anyhow::Error::from)?;
+            let t = Instant::now();
+            let rows = pool.install(|| bench::random_mdp::run(&cfg))?;
+            Ok(Some(json!({ "new_rows": rows, "seconds": t.elapsed().as_secs_f64(), "out": cfg.out })))
+        }
+        Command::Bench(BenchCommand::AlphaSweep(a)) => {
+            if a.trials == 0 {
+                return Err(arg_err("--trials", "must be at least 1"));
+            }
+            let cfg = bench::alpha_sweep::AlphaSweep { seed: a.seed, trials: a.trials, out: a.out, grid_1d: 41, grid_2d: 21 };
+            bench::alpha_sweep::run(&cfg)?;
+            Ok(None)
+        }
+        Command::Bench(BenchCommand::Speed(a)) => {
+            let f = load(&a.problem)?;
+            let timings = bench::speed::bopah_timings(&f, a.repeats);
+            Ok(Some(json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings })))
+        }
+        Command::Bench(BenchCommand::ScaleProblem(a)) => {
+            if a.states < 2 || a.actions < 1 || a.transitions < 1 || a.horizon < 1 {
+                return Err(arg_err("--states", "need states >= 2, actions, transitions and horizon >= 1"));
+            }
+            bench::speed::write_scale_problem(&a.out, a.states, a.actions, a.transitions, a.horizon, a.seed)?;
+            Ok(None)
+        }
+    }
+}
+
+/// Parse arguments, run, print JSON to stdout or the error to stderr.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(Some(v)) => {
+            println!("{v}");
+            ExitCode::SUCCESS
+        }
+        Ok(None) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

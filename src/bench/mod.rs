@@ -1,1 +1,6 @@
+//! Experiment drivers that reproduce the paper's figures, and speed benchmarks.
 
+pub mod alpha_sweep;
+pub mod plot;
+pub mod random_mdp;
+pub mod speed;

@@ -20,94 +20,127 @@ pub struct DenseLu {
     pivots: Vec<usize>,
 }
 
+/// Run `$body` compiled with AVX2 + FMA when the CPU has them (checked once per call, cheap),
+/// else with the baseline instruction set. The arithmetic is the same; only the instructions
+/// (and the rounding of fused multiply-adds) differ.
+macro_rules! with_simd {
+    ($name:ident, ($($arg:ident : $ty:ty),*) -> $ret:ty, $body:expr) => {
+        fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn fast($($arg: $ty),*) -> $ret {
+                    $body
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU supports the features `fast` was compiled for.
+                    return unsafe { fast($($arg),*) };
+                }
+            }
+            $body
+        }
+    };
+}
+
+with_simd!(factor_kernel, (a: &mut [f64], n: usize, pivots: &mut [usize]) -> (), factor_body(a, n, pivots));
+with_simd!(solve_kernel, (lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64]) -> (), solve_body(lu, n, pivots, b));
+with_simd!(solve_t_kernel, (lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64]) -> (), solve_t_body(lu, n, pivots, b));
+
+#[inline(always)]
+fn factor_body(a: &mut [f64], n: usize, pivots: &mut [usize]) {
+    for k in 0..n {
+        let mut p = k;
+        let mut best = a[k * n + k].abs();
+        for i in (k + 1)..n {
+            let v = a[i * n + k].abs();
+            if v > best {
+                best = v;
+                p = i;
+            }
+        }
+        pivots[k] = p;
+        if p != k {
+            for j in 0..n {
+                a.swap(k * n + j, p * n + j);
+            }
+        }
+        let pivot = a[k * n + k];
+        if pivot == 0.0 {
+            continue;
+        }
+        let inv = 1.0 / pivot;
+        let (top, bottom) = a.split_at_mut((k + 1) * n);
+        let row_k = &top[k * n + k + 1..k * n + n];
+        for row_i in bottom.chunks_exact_mut(n) {
+            let f = row_i[k] * inv;
+            row_i[k] = f;
+            if f != 0.0 {
+                for (x, y) in row_i[k + 1..].iter_mut().zip(row_k) {
+                    *x -= f * y;
+                }
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn solve_body(lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64]) {
+    for k in 0..n {
+        b.swap(k, pivots[k]);
+    }
+    for i in 0..n {
+        let row = &lu[i * n..i * n + i];
+        let s: f64 = row.iter().zip(&b[..i]).map(|(l, x)| l * x).sum();
+        b[i] -= s;
+    }
+    for i in (0..n).rev() {
+        let row = &lu[i * n + i + 1..i * n + n];
+        let s: f64 = row.iter().zip(&b[i + 1..]).map(|(u, x)| u * x).sum();
+        b[i] = (b[i] - s) / lu[i * n + i];
+    }
+}
+
+#[inline(always)]
+fn solve_t_body(lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64]) {
+    // U^T y = b, column-oriented so the inner loop runs along rows of U.
+    for i in 0..n {
+        b[i] /= lu[i * n + i];
+        let bi = b[i];
+        let row = &lu[i * n + i + 1..i * n + n];
+        for (x, u) in b[i + 1..].iter_mut().zip(row) {
+            *x -= u * bi;
+        }
+    }
+    // L^T z = y.
+    for i in (0..n).rev() {
+        let bi = b[i];
+        let row = &lu[i * n..i * n + i];
+        for (x, l) in b[..i].iter_mut().zip(row) {
+            *x -= l * bi;
+        }
+    }
+    for k in (0..n).rev() {
+        b.swap(k, pivots[k]);
+    }
+}
+
 impl DenseLu {
     /// Factor `a` (row-major, `n * n`) in place.
     pub fn factor(mut a: Vec<f64>, n: usize) -> Self {
         debug_assert_eq!(a.len(), n * n);
         let mut pivots = vec![0usize; n];
-        for k in 0..n {
-            let mut p = k;
-            let mut best = a[k * n + k].abs();
-            for i in (k + 1)..n {
-                let v = a[i * n + k].abs();
-                if v > best {
-                    best = v;
-                    p = i;
-                }
-            }
-            pivots[k] = p;
-            if p != k {
-                for j in 0..n {
-                    a.swap(k * n + j, p * n + j);
-                }
-            }
-            let pivot = a[k * n + k];
-            if pivot == 0.0 {
-                continue;
-            }
-            let inv = 1.0 / pivot;
-            let (top, bottom) = a.split_at_mut((k + 1) * n);
-            let row_k = &top[k * n..k * n + n];
-            for i in 0..(n - k - 1) {
-                let row_i = &mut bottom[i * n..i * n + n];
-                let f = row_i[k] * inv;
-                row_i[k] = f;
-                if f != 0.0 {
-                    for j in (k + 1)..n {
-                        row_i[j] -= f * row_k[j];
-                    }
-                }
-            }
-        }
+        factor_kernel(&mut a, n, &mut pivots);
         DenseLu { n, lu: a, pivots }
     }
 
     /// Solve `A x = b` in place.
     pub fn solve_in_place(&self, b: &mut [f64]) {
-        let n = self.n;
-        for k in 0..n {
-            b.swap(k, self.pivots[k]);
-        }
-        for i in 0..n {
-            let row = &self.lu[i * n..i * n + i];
-            let mut s = b[i];
-            for (j, l) in row.iter().enumerate() {
-                s -= l * b[j];
-            }
-            b[i] = s;
-        }
-        for i in (0..n).rev() {
-            let row = &self.lu[i * n..i * n + n];
-            let mut s = b[i];
-            for j in (i + 1)..n {
-                s -= row[j] * b[j];
-            }
-            b[i] = s / row[i];
-        }
+        solve_kernel(&self.lu, self.n, &self.pivots, b)
     }
 
     /// Solve `A^T x = b` in place.
     pub fn solve_transpose_in_place(&self, b: &mut [f64]) {
-        let n = self.n;
-        // U^T y = b
-        for i in 0..n {
-            let mut s = b[i];
-            for j in 0..i {
-                s -= self.lu[j * n + i] * b[j];
-            }
-            b[i] = s / self.lu[i * n + i];
-        }
-        // L^T z = y
-        for i in (0..n).rev() {
-            let mut s = b[i];
-            for j in (i + 1)..n {
-                s -= self.lu[j * n + i] * b[j];
-            }
-            b[i] = s;
-        }
-        for k in (0..n).rev() {
-            b.swap(k, self.pivots[k]);
-        }
+        solve_t_kernel(&self.lu, self.n, &self.pivots, b)
     }
 }
 

@@ -176,6 +176,7 @@ pub struct Canceled;
 struct FoldState {
     train: FiniteMdp,
     valid: FiniteMdp,
+    /// The last solution's policy (warm start of the next inner solve).
     warm: Option<Vec<f64>>,
 }
 
@@ -193,13 +194,7 @@ fn fold_gradients(
     let mut mean = vec![0.0; param.dof()];
     let mut value = 0.0;
     for fold in folds.iter_mut() {
-        let sol = kl_regularised_policy_iteration(
-            &fold.train,
-            behaviour,
-            &alpha,
-            if form == HypergradientForm::ReferenceCode { None } else { fold.warm.as_deref() },
-            POLICY_TOLERANCE,
-        );
+        let sol = kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, fold.warm.as_deref(), POLICY_TOLERANCE);
         let hg = hypergradient_with(&fold.train, &fold.valid, behaviour, param, &alpha, &sol, form);
         if first.is_none() {
             *first = Some(hg.per_parameter.clone());
