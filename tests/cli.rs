@@ -1,0 +1,133 @@
+//! The command line as scripts use it: output shape, agreement with the library, and clear
+//! non-zero exits on bad input.
+
+use std::process::Command;
+
+use serde_json::Value;
+
+const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/bopah_tabular_seed0_zeta0.9.json");
+
+fn bopah(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_bopah")).args(args).output().expect("binary runs");
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+fn fixture() -> Value {
+    serde_json::from_str(&std::fs::read_to_string(FIXTURE).unwrap()).unwrap()
+}
+
+fn write_problem(name: &str, v: &Value) -> String {
+    let dir = std::env::temp_dir().join(format!("bopah-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, v.to_string()).unwrap();
+    path.to_string_lossy().into_owned()
+}
+
+#[test]
+fn solve_prints_the_documented_json_and_the_fixture_value() {
+    let (code, stdout, stderr) =
+        bopah(&["tabular", "solve", "--problem", FIXTURE, "--trajectories-key", "N10.trajectories", "--algorithm", "basic-rl"]);
+    assert_eq!(code, 0, "{stderr}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    for key in ["algorithm", "policy", "value", "alpha", "initial_hypergradient", "iterations", "seconds"] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(v["algorithm"], "basic-rl");
+    assert_eq!(v["policy"].as_array().unwrap().len(), 50);
+    assert_eq!(v["policy"][0].as_array().unwrap().len(), 4);
+    assert!(v["alpha"].is_null());
+    let expected = fixture()["N10"]["V_mbrl"].as_f64().unwrap();
+    assert!((v["value"].as_f64().unwrap() - expected).abs() < 1e-8);
+}
+
+#[test]
+fn solve_bopah_reports_alpha_and_the_initial_hypergradient() {
+    let (code, stdout, stderr) = bopah(&[
+        "tabular", "solve", "--problem", FIXTURE, "--trajectories-key", "N10.trajectories", "--algorithm", "bopah", "--dof",
+        "50", "--profile", "reference", "--seed", "3",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    let f = fixture();
+    let g0 = v["initial_hypergradient"].as_array().unwrap();
+    let expected = f["N10"]["fold0_initial_grad_D50"].as_array().unwrap();
+    assert_eq!(g0.len(), 50);
+    for (a, b) in g0.iter().zip(expected) {
+        assert!((a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-6);
+    }
+    assert!((v["value"].as_f64().unwrap() - f["N10"]["V_bopah_2_50"].as_f64().unwrap()).abs() < 1e-4);
+}
+
+#[test]
+fn hypergradient_command_matches_the_fixture_with_one_alpha_for_all_states() {
+    let (code, stdout, stderr) =
+        bopah(&["tabular", "hypergradient", "--problem", FIXTURE, "--trajectories-key", "N100.trajectories", "--alpha", "0.01"]);
+    assert_eq!(code, 0, "{stderr}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    let g = v["hypergradient"].as_array().unwrap();
+    let f = fixture();
+    let per_state = f["N100"]["fold0_initial_grad_D50"].as_array().unwrap();
+    for (a, b) in g.iter().zip(per_state) {
+        assert!((a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-6);
+    }
+    // The global gradient is the sum of the per-state ones.
+    let total: f64 = g.iter().map(|x| x.as_f64().unwrap()).sum();
+    assert!((total - f["N100"]["fold0_initial_grad_D1"][0].as_f64().unwrap()).abs() < 1e-6);
+    assert!(v["valid_value"].as_f64().unwrap().is_finite());
+}
+
+fn small_problem() -> Value {
+    serde_json::json!({
+        "S": 3, "A": 2, "gamma": 0.9, "initial_state": 0, "absorbing_state": 2,
+        "R": [[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]],
+        "pi_b": [[0.5, 0.5], [0.5, 0.5], [0.5, 0.5]],
+        "trajectories": [[[0, 0, 0.0, 1], [1, 0, 1.0, 2], [2, 0, 0.0, 2]], [[0, 1, 0.0, 2], [2, 1, 0.0, 2]]]
+    })
+}
+
+fn assert_rejected(name: &str, v: &Value, field: &str) {
+    let path = write_problem(name, v);
+    let (code, stdout, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "bopah"]);
+    assert_ne!(code, 0, "{name} accepted: {stdout}");
+    assert!(stdout.is_empty());
+    assert!(stderr.contains(field), "{name}: stderr does not name {field}: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn bad_problem_files_exit_non_zero_naming_the_field() {
+    let ok = small_problem();
+    let path = write_problem("ok.json", &ok);
+    assert_eq!(bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "bopah"]).0, 0);
+
+    let mut v = ok.clone();
+    v["trajectories"][1][0][3] = serde_json::json!(3);
+    assert_rejected("state.json", &v, "trajectories[1][0][3]");
+
+    let mut v = ok.clone();
+    v["pi_b"][1] = serde_json::json!([0.7, 0.7]);
+    assert_rejected("row.json", &v, "pi_b[1]");
+
+    let text = ok.to_string().replace("[1,0,1.0,2]", "[1,0,NaN,2]");
+    let dir = std::env::temp_dir().join(format!("bopah-cli-{}", std::process::id()));
+    let nan = dir.join("nan.json");
+    std::fs::write(&nan, text).unwrap();
+    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", nan.to_str().unwrap(), "--algorithm", "basic-rl"]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("trajectories[0][1][2] (reward)"), "{stderr}");
+
+    let mut v = ok.clone();
+    v["trajectories"] = serde_json::json!([]);
+    assert_rejected("empty.json", &v, "trajectories");
+
+    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "nope"]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("--algorithm"));
+    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "ramdp", "--kappa=-1"]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("--kappa"));
+    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", "/nonexistent.json", "--algorithm", "bopah"]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("--problem"));
+}
