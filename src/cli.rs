@@ -10,14 +10,21 @@ use serde_json::json;
 use crate::bench;
 use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::Protocol;
-use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
+use crate::rl::tabular::algorithm::{
+    solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE,
+};
 use crate::rl::tabular::kl_policy_iteration::POLICY_TOLERANCE;
 use crate::rl::tabular::{
-    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile, TabularProblem,
+    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig,
+    Profile, TabularProblem,
 };
 
 #[derive(Parser, Debug)]
-#[command(name = "bopah", version, about = "Offline RL with BOPAH (Lee et al., ICML 2020)")]
+#[command(
+    name = "bopah",
+    version,
+    about = "Offline RL with BOPAH (Lee et al., ICML 2020)"
+)]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -113,11 +120,19 @@ struct RandomMdpArgs {
     seeds: String,
     #[arg(long, default_value = "0.9,0.5", value_delimiter = ',')]
     zeta: Vec<f64>,
-    #[arg(long, default_value = "10,20,50,100,200,500,1000,2000", value_delimiter = ',')]
+    #[arg(
+        long,
+        default_value = "10,20,50,100,200,500,1000,2000",
+        value_delimiter = ','
+    )]
     trajectories: Vec<usize>,
     #[arg(long, default_value = "bopah")]
     protocol: String,
-    #[arg(long, default_value = "bopah,basic-rl,ramdp,robust-mdp,spibb,spibb-leq", value_delimiter = ',')]
+    #[arg(
+        long,
+        default_value = "bopah,basic-rl,ramdp,robust-mdp,spibb,spibb-leq",
+        value_delimiter = ','
+    )]
     algorithms: Vec<String>,
     #[arg(long)]
     out: PathBuf,
@@ -176,12 +191,19 @@ pub enum CliError {
 }
 
 fn arg_err(field: &str, message: impl Into<String>) -> CliError {
-    CliError::Argument { field: field.into(), message: message.into() }
+    CliError::Argument {
+        field: field.into(),
+        message: message.into(),
+    }
 }
 
 fn load(args: &ProblemArgs) -> Result<TabularProblemFile, CliError> {
-    let text = std::fs::read_to_string(&args.problem)
-        .map_err(|e| arg_err("--problem", format!("cannot read {}: {e}", args.problem.display())))?;
+    let text = std::fs::read_to_string(&args.problem).map_err(|e| {
+        arg_err(
+            "--problem",
+            format!("cannot read {}: {e}", args.problem.display()),
+        )
+    })?;
     Ok(TabularProblemFile::parse(&text, &args.trajectories_key)?)
 }
 
@@ -201,7 +223,10 @@ fn tabular_problem(f: &TabularProblemFile) -> TabularProblem<'_> {
 fn positive(field: &str, v: Option<f64>, default: f64) -> Result<f64, CliError> {
     let x = v.unwrap_or(default);
     if !x.is_finite() || x <= 0.0 {
-        return Err(arg_err(field, format!("must be a positive finite number, got {x}")));
+        return Err(arg_err(
+            field,
+            format!("must be a positive finite number, got {x}"),
+        ));
     }
     Ok(x)
 }
@@ -211,7 +236,10 @@ fn parse_dof(text: &str, states: usize) -> Result<usize, CliError> {
         "S" | "per-state" => Ok(states),
         t => match t.parse::<usize>() {
             Ok(d) if d >= 1 && d <= states => Ok(d),
-            _ => Err(arg_err("--dof", format!("expected 1..={states}, `S` or `per-state`, got '{t}'"))),
+            _ => Err(arg_err(
+                "--dof",
+                format!("expected 1..={states}, `S` or `per-state`, got '{t}'"),
+            )),
         },
     }
 }
@@ -278,20 +306,40 @@ fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliE
         .collect::<Result<_, _>>()
         .map_err(|e| arg_err("--alpha", format!("not a list of numbers: {e}")))?;
     if let Some(i) = values.iter().position(|x| !x.is_finite() || *x <= 0.0) {
-        return Err(arg_err("--alpha", format!("entry {i} must be a positive finite number, got {}", values[i])));
+        return Err(arg_err(
+            "--alpha",
+            format!(
+                "entry {i} must be a positive finite number, got {}",
+                values[i]
+            ),
+        ));
     }
     let alpha = match values.len() {
         1 => vec![values[0]; f.states],
         n if n == f.states => values,
-        n => return Err(arg_err("--alpha", format!("expected 1 or S = {} values, got {n}", f.states))),
+        n => {
+            return Err(arg_err(
+                "--alpha",
+                format!("expected 1 or S = {} values, got {n}", f.states),
+            ))
+        }
     };
     if f.trajectories.len() < 2 {
-        return Err(arg_err("trajectories", "at least two trajectories are needed for a train/valid split"));
+        return Err(arg_err(
+            "trajectories",
+            "at least two trajectories are needed for a train/valid split",
+        ));
     }
     let problem = tabular_problem(&f);
     let (train, valid) = problem.fold_models(2).swap_remove(0);
     let param = AlphaParameterisation::per_state(f.states);
-    let sol = kl_regularised_policy_iteration(&train, &f.behaviour_policy, &alpha, None, POLICY_TOLERANCE);
+    let sol = kl_regularised_policy_iteration(
+        &train,
+        &f.behaviour_policy,
+        &alpha,
+        None,
+        POLICY_TOLERANCE,
+    );
     let hg = hypergradient(&train, &valid, &f.behaviour_policy, &param, &alpha, &sol);
     Ok(json!({ "valid_value": hg.valid_value, "hypergradient": hg.per_state }))
 }
@@ -299,7 +347,10 @@ fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliE
 fn parse_range(text: &str) -> Result<std::ops::Range<u64>, CliError> {
     let bad = || arg_err("--seeds", format!("expected A..B with A < B, got '{text}'"));
     let (a, b) = text.split_once("..").ok_or_else(bad)?;
-    let (a, b) = (a.trim().parse::<u64>().map_err(|_| bad())?, b.trim().parse::<u64>().map_err(|_| bad())?);
+    let (a, b) = (
+        a.trim().parse::<u64>().map_err(|_| bad())?,
+        b.trim().parse::<u64>().map_err(|_| bad())?,
+    );
     if a >= b {
         return Err(bad());
     }
@@ -312,7 +363,10 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
         Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),
         Command::Bench(BenchCommand::RandomMdp(a)) => {
             let seeds = parse_range(&a.seeds)?;
-            let protocol: Protocol = a.protocol.parse().map_err(|e: String| arg_err("--protocol", e))?;
+            let protocol: Protocol = a
+                .protocol
+                .parse()
+                .map_err(|e: String| arg_err("--protocol", e))?;
             if let Some(z) = a.zeta.iter().find(|z| !(0.0..=1.0).contains(*z)) {
                 return Err(arg_err("--zeta", format!("must be in [0, 1], got {z}")));
             }
@@ -329,29 +383,52 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                 horizon: 50,
                 progress: !a.quiet,
             };
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads.unwrap_or(0)).build().map_err(anyhow::Error::from)?;
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(a.threads.unwrap_or(0))
+                .build()
+                .map_err(anyhow::Error::from)?;
             let t = Instant::now();
             let rows = pool.install(|| bench::random_mdp::run(&cfg))?;
-            Ok(Some(json!({ "new_rows": rows, "seconds": t.elapsed().as_secs_f64(), "out": cfg.out })))
+            Ok(Some(
+                json!({ "new_rows": rows, "seconds": t.elapsed().as_secs_f64(), "out": cfg.out }),
+            ))
         }
         Command::Bench(BenchCommand::AlphaSweep(a)) => {
             if a.trials == 0 {
                 return Err(arg_err("--trials", "must be at least 1"));
             }
-            let cfg = bench::alpha_sweep::AlphaSweep { seed: a.seed, trials: a.trials, out: a.out, grid_1d: 41, grid_2d: 21 };
+            let cfg = bench::alpha_sweep::AlphaSweep {
+                seed: a.seed,
+                trials: a.trials,
+                out: a.out,
+                grid_1d: 41,
+                grid_2d: 21,
+            };
             bench::alpha_sweep::run(&cfg)?;
             Ok(None)
         }
         Command::Bench(BenchCommand::Speed(a)) => {
             let f = load(&a.problem)?;
             let timings = bench::speed::bopah_timings(&f, a.repeats);
-            Ok(Some(json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings })))
+            Ok(Some(
+                json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings }),
+            ))
         }
         Command::Bench(BenchCommand::ScaleProblem(a)) => {
             if a.states < 2 || a.actions < 1 || a.transitions < 1 || a.horizon < 1 {
-                return Err(arg_err("--states", "need states >= 2, actions, transitions and horizon >= 1"));
+                return Err(arg_err(
+                    "--states",
+                    "need states >= 2, actions, transitions and horizon >= 1",
+                ));
             }
-            bench::speed::write_scale_problem(&a.out, a.states, a.actions, a.transitions, a.horizon, a.seed)?;
+            bench::speed::write_scale_problem(
+                &a.out,
+                a.states,
+                a.actions,
+                a.transitions,
+                a.horizon,
+                a.seed,
+            )?;
             Ok(None)
         }
     }

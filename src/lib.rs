@@ -7,6 +7,9 @@
 //! * [`bench`] drives the paper's experiments (Figures 1 and 3) and the speed benchmarks.
 //! * [`cli`] is the command line.
 
+// Index loops mirror the paper's sums over states and actions; iterator rewrites read worse.
+#![allow(clippy::needless_range_loop)]
+
 pub mod bench;
 pub mod cli;
 pub mod data;

@@ -5,11 +5,21 @@ use std::process::Command;
 
 use serde_json::Value;
 
-const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/bopah_tabular_seed0_zeta0.9.json");
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/fixtures/bopah_tabular_seed0_zeta0.9.json"
+);
 
 fn bopah(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_bopah")).args(args).output().expect("binary runs");
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+    let out = Command::new(env!("CARGO_BIN_EXE_bopah"))
+        .args(args)
+        .output()
+        .expect("binary runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
 }
 
 fn fixture() -> Value {
@@ -26,11 +36,27 @@ fn write_problem(name: &str, v: &Value) -> String {
 
 #[test]
 fn solve_prints_the_documented_json_and_the_fixture_value() {
-    let (code, stdout, stderr) =
-        bopah(&["tabular", "solve", "--problem", FIXTURE, "--trajectories-key", "N10.trajectories", "--algorithm", "basic-rl"]);
+    let (code, stdout, stderr) = bopah(&[
+        "tabular",
+        "solve",
+        "--problem",
+        FIXTURE,
+        "--trajectories-key",
+        "N10.trajectories",
+        "--algorithm",
+        "basic-rl",
+    ]);
     assert_eq!(code, 0, "{stderr}");
     let v: Value = serde_json::from_str(&stdout).unwrap();
-    for key in ["algorithm", "policy", "value", "alpha", "initial_hypergradient", "iterations", "seconds"] {
+    for key in [
+        "algorithm",
+        "policy",
+        "value",
+        "alpha",
+        "initial_hypergradient",
+        "iterations",
+        "seconds",
+    ] {
         assert!(v.get(key).is_some(), "missing {key}");
     }
     assert_eq!(v["algorithm"], "basic-rl");
@@ -44,8 +70,20 @@ fn solve_prints_the_documented_json_and_the_fixture_value() {
 #[test]
 fn solve_bopah_reports_alpha_and_the_initial_hypergradient() {
     let (code, stdout, stderr) = bopah(&[
-        "tabular", "solve", "--problem", FIXTURE, "--trajectories-key", "N10.trajectories", "--algorithm", "bopah", "--dof",
-        "50", "--profile", "reference", "--seed", "3",
+        "tabular",
+        "solve",
+        "--problem",
+        FIXTURE,
+        "--trajectories-key",
+        "N10.trajectories",
+        "--algorithm",
+        "bopah",
+        "--dof",
+        "50",
+        "--profile",
+        "reference",
+        "--seed",
+        "3",
     ]);
     assert_eq!(code, 0, "{stderr}");
     let v: Value = serde_json::from_str(&stdout).unwrap();
@@ -56,13 +94,23 @@ fn solve_bopah_reports_alpha_and_the_initial_hypergradient() {
     for (a, b) in g0.iter().zip(expected) {
         assert!((a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-6);
     }
-    assert!((v["value"].as_f64().unwrap() - f["N10"]["V_bopah_2_50"].as_f64().unwrap()).abs() < 1e-4);
+    assert!(
+        (v["value"].as_f64().unwrap() - f["N10"]["V_bopah_2_50"].as_f64().unwrap()).abs() < 1e-4
+    );
 }
 
 #[test]
 fn hypergradient_command_matches_the_fixture_with_one_alpha_for_all_states() {
-    let (code, stdout, stderr) =
-        bopah(&["tabular", "hypergradient", "--problem", FIXTURE, "--trajectories-key", "N100.trajectories", "--alpha", "0.01"]);
+    let (code, stdout, stderr) = bopah(&[
+        "tabular",
+        "hypergradient",
+        "--problem",
+        FIXTURE,
+        "--trajectories-key",
+        "N100.trajectories",
+        "--alpha",
+        "0.01",
+    ]);
     assert_eq!(code, 0, "{stderr}");
     let v: Value = serde_json::from_str(&stdout).unwrap();
     let g = v["hypergradient"].as_array().unwrap();
@@ -88,10 +136,20 @@ fn small_problem() -> Value {
 
 fn assert_rejected(name: &str, v: &Value, field: &str) {
     let path = write_problem(name, v);
-    let (code, stdout, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "bopah"]);
+    let (code, stdout, stderr) = bopah(&[
+        "tabular",
+        "solve",
+        "--problem",
+        &path,
+        "--algorithm",
+        "bopah",
+    ]);
     assert_ne!(code, 0, "{name} accepted: {stdout}");
     assert!(stdout.is_empty());
-    assert!(stderr.contains(field), "{name}: stderr does not name {field}: {stderr}");
+    assert!(
+        stderr.contains(field),
+        "{name}: stderr does not name {field}: {stderr}"
+    );
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
@@ -99,7 +157,18 @@ fn assert_rejected(name: &str, v: &Value, field: &str) {
 fn bad_problem_files_exit_non_zero_naming_the_field() {
     let ok = small_problem();
     let path = write_problem("ok.json", &ok);
-    assert_eq!(bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "bopah"]).0, 0);
+    assert_eq!(
+        bopah(&[
+            "tabular",
+            "solve",
+            "--problem",
+            &path,
+            "--algorithm",
+            "bopah"
+        ])
+        .0,
+        0
+    );
 
     let mut v = ok.clone();
     v["trajectories"][1][0][3] = serde_json::json!(3);
@@ -113,21 +182,53 @@ fn bad_problem_files_exit_non_zero_naming_the_field() {
     let dir = std::env::temp_dir().join(format!("bopah-cli-{}", std::process::id()));
     let nan = dir.join("nan.json");
     std::fs::write(&nan, text).unwrap();
-    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", nan.to_str().unwrap(), "--algorithm", "basic-rl"]);
+    let (code, _, stderr) = bopah(&[
+        "tabular",
+        "solve",
+        "--problem",
+        nan.to_str().unwrap(),
+        "--algorithm",
+        "basic-rl",
+    ]);
     assert_ne!(code, 0);
-    assert!(stderr.contains("trajectories[0][1][2] (reward)"), "{stderr}");
+    assert!(
+        stderr.contains("trajectories[0][1][2] (reward)"),
+        "{stderr}"
+    );
 
     let mut v = ok.clone();
     v["trajectories"] = serde_json::json!([]);
     assert_rejected("empty.json", &v, "trajectories");
 
-    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "nope"]);
+    let (code, _, stderr) = bopah(&[
+        "tabular",
+        "solve",
+        "--problem",
+        &path,
+        "--algorithm",
+        "nope",
+    ]);
     assert_ne!(code, 0);
     assert!(stderr.contains("--algorithm"));
-    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "ramdp", "--kappa=-1"]);
+    let (code, _, stderr) = bopah(&[
+        "tabular",
+        "solve",
+        "--problem",
+        &path,
+        "--algorithm",
+        "ramdp",
+        "--kappa=-1",
+    ]);
     assert_ne!(code, 0);
     assert!(stderr.contains("--kappa"));
-    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", "/nonexistent.json", "--algorithm", "bopah"]);
+    let (code, _, stderr) = bopah(&[
+        "tabular",
+        "solve",
+        "--problem",
+        "/nonexistent.json",
+        "--algorithm",
+        "bopah",
+    ]);
     assert_ne!(code, 0);
     assert!(stderr.contains("--problem"));
 }

@@ -2,14 +2,18 @@
 //! differences of the validation value, the limits of alpha, Lemma 4.2, and dense vs sparse
 //! evaluation.
 
-use bopah::rl::envs::random_mdp::{generate, sample_trajectories, zeta_optimal_behaviour, RandomMdpSpec};
+use bopah::rl::envs::random_mdp::{
+    generate, sample_trajectories, zeta_optimal_behaviour, RandomMdpSpec,
+};
 use bopah::rl::tabular::baselines::policy_iteration;
-use bopah::rl::tabular::evaluation::{policy_system, policy_reward};
-use bopah::rl::tabular::kl_policy_iteration::{kl_regularised_evaluation, kl_regularised_improvement, regularised_reward};
+use bopah::rl::tabular::evaluation::{policy_reward, policy_system};
+use bopah::rl::tabular::kl_policy_iteration::{
+    kl_regularised_evaluation, kl_regularised_improvement, regularised_reward,
+};
 use bopah::rl::tabular::mdp::max_abs_diff;
 use bopah::rl::tabular::{
-    hypergradient, hypergradient_forward, kl_regularised_policy_iteration, rho, AlphaParameterisation, FiniteMdp,
-    TabularProblem,
+    hypergradient, hypergradient_forward, kl_regularised_policy_iteration, rho,
+    AlphaParameterisation, FiniteMdp, TabularProblem,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -23,7 +27,10 @@ struct Case {
 
 fn case(seed: u64, states: usize, episodes: usize) -> Case {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let spec = RandomMdpSpec { states, ..Default::default() };
+    let spec = RandomMdpSpec {
+        states,
+        ..Default::default()
+    };
     let env = generate(&spec, &mut rng);
     let mu = zeta_optimal_behaviour(&env.mdp, 0.5, &mut rng);
     let trajs = sample_trajectories(&env, &mu, episodes, 50, &mut rng);
@@ -38,7 +45,12 @@ fn case(seed: u64, states: usize, episodes: usize) -> Case {
         unseen: env.unseen(),
     };
     let (train, valid) = problem.fold_models(2).swap_remove(0);
-    Case { train, valid, mu, truth: env.mdp.clone() }
+    Case {
+        train,
+        valid,
+        mu,
+        truth: env.mdp.clone(),
+    }
 }
 
 const TIGHT: f64 = 1e-13;
@@ -54,7 +66,11 @@ fn check_against_finite_differences(c: &Case, param: &AlphaParameterisation, psi
     let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &alpha, None, TIGHT);
     let hg = hypergradient(&c.train, &c.valid, &c.mu, param, &alpha, &sol);
     let forward = hypergradient_forward(&c.train, &c.valid, &c.mu, param, &alpha, &sol);
-    let scale = hg.per_parameter.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-3);
+    let scale = hg
+        .per_parameter
+        .iter()
+        .fold(0.0f64, |m, x| m.max(x.abs()))
+        .max(1e-3);
     for d in 0..param.dof() {
         let h = 1e-5 * psi[d].max(1e-3);
         let mut up = psi.to_vec();
@@ -64,9 +80,18 @@ fn check_against_finite_differences(c: &Case, param: &AlphaParameterisation, psi
         let fd = (valid_value(c, param, &up) - valid_value(c, param, &down)) / (2.0 * h);
         let g = hg.per_parameter[d];
         let rel = (g - fd).abs() / scale;
-        assert!(rel <= 1e-4, "{} d={d}: adjoint {g}, finite difference {fd}, relative error {rel}", param.name());
+        assert!(
+            rel <= 1e-4,
+            "{} d={d}: adjoint {g}, finite difference {fd}, relative error {rel}",
+            param.name()
+        );
         let rel_fwd = (g - forward[d]).abs() / scale;
-        assert!(rel_fwd <= 1e-9, "{} d={d}: adjoint {g} vs forward {}", param.name(), forward[d]);
+        assert!(
+            rel_fwd <= 1e-9,
+            "{} d={d}: adjoint {g} vs forward {}",
+            param.name(),
+            forward[d]
+        );
     }
 }
 
@@ -85,7 +110,9 @@ fn hypergradient_matches_finite_differences_per_state() {
     for seed in 0..3 {
         let c = case(100 + seed, 10, 40);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let psi: Vec<f64> = (0..10).map(|_| 10f64.powf(rng.gen_range(-1.5..0.5))).collect();
+        let psi: Vec<f64> = (0..10)
+            .map(|_| 10f64.powf(rng.gen_range(-1.5..0.5)))
+            .collect();
         check_against_finite_differences(&c, &AlphaParameterisation::per_state(10), &psi);
     }
 }
@@ -98,7 +125,11 @@ fn hypergradient_matches_finite_differences_for_featurised_alpha() {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         // Three positive features per state (alpha = xi . phi(s), eq. 13).
         let phi: Vec<f64> = (0..states * 3).map(|_| rng.gen_range(0.1..1.0)).collect();
-        let param = AlphaParameterisation::Features { states, dof: 3, phi };
+        let param = AlphaParameterisation::Features {
+            states,
+            dof: 3,
+            phi,
+        };
         check_against_finite_differences(&c, &param, &[0.2, 0.05, 0.4]);
     }
 }
@@ -106,14 +137,18 @@ fn hypergradient_matches_finite_differences_for_featurised_alpha() {
 #[test]
 fn a_large_alpha_gives_the_behaviour_policy() {
     let c = case(7, 15, 30);
-    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &vec![1e7; 15], None, 1e-12);
-    assert!(max_abs_diff(&sol.policy, &c.mu) < 1e-5, "{}", max_abs_diff(&sol.policy, &c.mu));
+    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[1e7; 15], None, 1e-12);
+    assert!(
+        max_abs_diff(&sol.policy, &c.mu) < 1e-5,
+        "{}",
+        max_abs_diff(&sol.policy, &c.mu)
+    );
 }
 
 #[test]
 fn zero_alpha_gives_the_mle_optimal_greedy_policy() {
     let c = case(8, 15, 30);
-    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &vec![0.0; 15], None, 1e-12);
+    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[0.0; 15], None, 1e-12);
     let (_, v_opt, _) = policy_iteration(&c.train);
     // Same optimal value in the train MDP (the greedy policy may break ties differently).
     let v = rho(&c.train, &sol.policy);
@@ -124,7 +159,7 @@ fn zero_alpha_gives_the_mle_optimal_greedy_policy() {
     system.solve(&mut vs);
     assert!(max_abs_diff(&vs, &v_opt) < 1e-10);
     // A tiny alpha approaches it continuously.
-    let tiny = kl_regularised_policy_iteration(&c.train, &c.mu, &vec![1e-6; 15], None, 1e-12);
+    let tiny = kl_regularised_policy_iteration(&c.train, &c.mu, &[1e-6; 15], None, 1e-12);
     assert!((rho(&c.train, &tiny.policy) - v_opt[0]).abs() < 1e-3);
 }
 
@@ -160,7 +195,7 @@ fn kl_regularised_policy_iteration_never_decreases_the_regularised_value() {
 #[test]
 fn the_true_value_is_finite_and_bounded_by_the_reward_scale() {
     let c = case(9, 20, 20);
-    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &vec![0.1; 20], None, 1e-10);
+    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[0.1; 20], None, 1e-10);
     let v = rho(&c.truth, &sol.policy);
     assert!(v.is_finite() && (0.0..=1.0 / (1.0 - 0.95)).contains(&v));
 }

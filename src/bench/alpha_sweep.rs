@@ -26,12 +26,17 @@ pub struct AlphaSweep {
 }
 
 fn log_grid(n: usize, lo: f64, hi: f64) -> Vec<f64> {
-    (0..n).map(|i| lo * (hi / lo).powf(i as f64 / (n - 1).max(1) as f64)).collect()
+    (0..n)
+        .map(|i| lo * (hi / lo).powf(i as f64 / (n - 1).max(1) as f64))
+        .collect()
 }
 
 /// Per trial: for each alpha vector, `(rho_train, rho_valid, rho_true)`, plus BasicRL's true value.
 fn trial(seed: u64, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, f64) {
-    let spec = RandomMdpSpec { states: 20, ..Default::default() };
+    let spec = RandomMdpSpec {
+        states: 20,
+        ..Default::default()
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let env = generate(&spec, &mut rng);
     let mu = mixed_behaviour(&env.mdp, 0.7);
@@ -47,13 +52,26 @@ fn trial(seed: u64, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, f64) {
         unseen: env.unseen(),
     };
     let (train, valid) = problem.fold_models(2).swap_remove(0);
-    let basic = rho(&env.mdp, &solve_quietly(&problem, &TabularAlgorithm::BasicRl).policy);
+    let basic = rho(
+        &env.mdp,
+        &solve_quietly(&problem, &TabularAlgorithm::BasicRl).policy,
+    );
     let mut warm: Option<Vec<f64>> = None;
     let values = alphas
         .iter()
         .map(|alpha| {
-            let sol = kl_regularised_policy_iteration(&train, &mu, alpha, warm.as_deref(), POLICY_TOLERANCE);
-            let v = [rho(&train, &sol.policy), rho(&valid, &sol.policy), rho(&env.mdp, &sol.policy)];
+            let sol = kl_regularised_policy_iteration(
+                &train,
+                &mu,
+                alpha,
+                warm.as_deref(),
+                POLICY_TOLERANCE,
+            );
+            let v = [
+                rho(&train, &sol.policy),
+                rho(&valid, &sol.policy),
+                rho(&env.mdp, &sol.policy),
+            ];
             warm = Some(sol.policy);
             v
         })
@@ -62,7 +80,10 @@ fn trial(seed: u64, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, f64) {
 }
 
 fn mean_over_trials(cfg: &AlphaSweep, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, f64) {
-    let per: Vec<(Vec<[f64; 3]>, f64)> = (0..cfg.trials as u64).into_par_iter().map(|t| trial(cfg.seed + t, alphas)).collect();
+    let per: Vec<(Vec<[f64; 3]>, f64)> = (0..cfg.trials as u64)
+        .into_par_iter()
+        .map(|t| trial(cfg.seed + t, alphas))
+        .collect();
     let n = per.len() as f64;
     let mut mean = vec![[0.0; 3]; alphas.len()];
     let mut sq = vec![[0.0; 3]; alphas.len()];
@@ -95,18 +116,37 @@ pub fn run(cfg: &AlphaSweep) -> anyhow::Result<()> {
     let alphas: Vec<Vec<f64>> = grid.iter().map(|&a| vec![a; 20]).collect();
     let (mean, se, basic) = mean_over_trials(cfg, &alphas);
     let mut w = csv::Writer::from_path(cfg.out.join("figure1a.csv"))?;
-    w.write_record(["alpha", "rho_train", "rho_valid", "rho_true", "se_train", "se_valid", "se_true", "rho_true_basic_rl"])?;
+    w.write_record([
+        "alpha",
+        "rho_train",
+        "rho_valid",
+        "rho_true",
+        "se_train",
+        "se_valid",
+        "se_true",
+        "rho_true_basic_rl",
+    ])?;
     for (i, a) in grid.iter().enumerate() {
         let m = mean[i];
         let e = se[i];
-        w.write_record([a, &m[0], &m[1], &m[2], &e[0], &e[1], &e[2], &basic].map(|x| x.to_string()))?;
+        w.write_record(
+            [a, &m[0], &m[1], &m[2], &e[0], &e[1], &e[2], &basic].map(|x| x.to_string()),
+        )?;
     }
     w.flush()?;
-    let best_valid = (0..grid.len()).max_by(|&i, &j| mean[i][1].partial_cmp(&mean[j][1]).unwrap()).unwrap();
-    let best_true = (0..grid.len()).max_by(|&i, &j| mean[i][2].partial_cmp(&mean[j][2]).unwrap()).unwrap();
+    let best_valid = (0..grid.len())
+        .max_by(|&i, &j| mean[i][1].partial_cmp(&mean[j][1]).unwrap())
+        .unwrap();
+    let best_true = (0..grid.len())
+        .max_by(|&i, &j| mean[i][2].partial_cmp(&mean[j][2]).unwrap())
+        .unwrap();
     let curve = |k: usize, label: &str| Series {
         label: label.into(),
-        points: grid.iter().enumerate().map(|(i, &a)| (a, mean[i][k], se[i][k])).collect(),
+        points: grid
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| (a, mean[i][k], se[i][k]))
+            .collect(),
     };
     let panel = Panel {
         title: format!(
@@ -120,7 +160,10 @@ pub fn run(cfg: &AlphaSweep) -> anyhow::Result<()> {
             curve(0, "train MDP"),
             curve(1, "valid MDP"),
             curve(2, "true MDP"),
-            Series { label: "BasicRL (true MDP)".into(), points: grid.iter().map(|&a| (a, basic, 0.0)).collect() },
+            Series {
+                label: "BasicRL (true MDP)".into(),
+                points: grid.iter().map(|&a| (a, basic, 0.0)).collect(),
+            },
         ],
     };
     line_panels(&cfg.out.join("figure1a.svg"), &[panel], 1, (760, 480))?;
@@ -130,12 +173,22 @@ pub fn run(cfg: &AlphaSweep) -> anyhow::Result<()> {
     let mut pairs = Vec::new();
     for &odd in &g2 {
         for &even in &g2 {
-            pairs.push((0..20).map(|s| if s % 2 == 1 { odd } else { even }).collect::<Vec<f64>>());
+            pairs.push(
+                (0..20)
+                    .map(|s| if s % 2 == 1 { odd } else { even })
+                    .collect::<Vec<f64>>(),
+            );
         }
     }
     let (m2, _, _) = mean_over_trials(cfg, &pairs);
     let mut w = csv::Writer::from_path(cfg.out.join("figure1b.csv"))?;
-    w.write_record(["alpha_odd", "alpha_even", "rho_train", "rho_valid", "rho_true"])?;
+    w.write_record([
+        "alpha_odd",
+        "alpha_even",
+        "rho_train",
+        "rho_valid",
+        "rho_true",
+    ])?;
     for (i, &odd) in g2.iter().enumerate() {
         for (j, &even) in g2.iter().enumerate() {
             let m = m2[i * g2.len() + j];
@@ -143,11 +196,17 @@ pub fn run(cfg: &AlphaSweep) -> anyhow::Result<()> {
         }
     }
     w.flush()?;
-    let argmax = |k: usize| (0..m2.len()).max_by(|&a, &b| m2[a][k].partial_cmp(&m2[b][k]).unwrap()).unwrap();
+    let argmax = |k: usize| {
+        (0..m2.len())
+            .max_by(|&a, &b| m2[a][k].partial_cmp(&m2[b][k]).unwrap())
+            .unwrap()
+    };
     let (bv, bt) = (argmax(1), argmax(2));
     let cell = |i: usize| ((i % g2.len()) as f64 + 0.3, (i / g2.len()) as f64 + 0.2);
     for (k, name) in [(1usize, "valid"), (2, "true")] {
-        let values: Vec<Vec<f64>> = (0..g2.len()).map(|i| (0..g2.len()).map(|j| m2[i * g2.len() + j][k]).collect()).collect();
+        let values: Vec<Vec<f64>> = (0..g2.len())
+            .map(|i| (0..g2.len()).map(|j| m2[i * g2.len() + j][k]).collect())
+            .collect();
         heat_map(
             &cfg.out.join(format!("figure1b_{name}.svg")),
             &format!("Figure 1b: rho in the {name} MDP (x: best valid, *: best true)"),

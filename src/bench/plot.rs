@@ -35,7 +35,12 @@ const COLOURS: [RGBColor; 10] = [
 ];
 
 fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
-    let mut b = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let mut b = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for s in &panel.series {
         for &(x, y, e) in &s.points {
             let x = if panel.log_x { x.log10() } else { x };
@@ -51,7 +56,12 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
 }
 
 /// Draw panels on a grid of `cols` columns and write `path` (.svg) and the same name in .png.
-pub fn line_panels(path: &Path, panels: &[Panel], cols: usize, panel_size: (u32, u32)) -> anyhow::Result<()> {
+pub fn line_panels(
+    path: &Path,
+    panels: &[Panel],
+    cols: usize,
+    panel_size: (u32, u32),
+) -> anyhow::Result<()> {
     let rows = panels.len().div_ceil(cols);
     let size = (panel_size.0 * cols as u32, panel_size.1 * rows as u32);
     let mut svg = String::new();
@@ -72,22 +82,38 @@ pub fn line_panels(path: &Path, panels: &[Panel], cols: usize, panel_size: (u32,
                 .configure_mesh()
                 .x_desc(&panel.x_label)
                 .y_desc(&panel.y_label)
-                .x_label_formatter(&|x| if log_x { format!("{:.0}", 10f64.powf(*x)) } else { format!("{x:.2}") })
+                .x_label_formatter(&|x| {
+                    if log_x {
+                        format!("{:.0}", 10f64.powf(*x))
+                    } else {
+                        format!("{x:.2}")
+                    }
+                })
                 .y_label_formatter(&|y| format!("{y:.2}"))
                 .draw()?;
             for (i, s) in panel.series.iter().enumerate() {
                 let c = COLOURS[i % COLOURS.len()];
                 let tx = |x: f64| if log_x { x.log10() } else { x };
                 if s.points.iter().any(|p| p.2 > 0.0) {
-                    let mut band: Vec<(f64, f64)> = s.points.iter().map(|p| (tx(p.0), p.1 + p.2)).collect();
+                    let mut band: Vec<(f64, f64)> =
+                        s.points.iter().map(|p| (tx(p.0), p.1 + p.2)).collect();
                     band.extend(s.points.iter().rev().map(|p| (tx(p.0), p.1 - p.2)));
                     chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.18))))?;
                 }
                 chart
-                    .draw_series(LineSeries::new(s.points.iter().map(|p| (tx(p.0), p.1)), c.stroke_width(2)))?
+                    .draw_series(LineSeries::new(
+                        s.points.iter().map(|p| (tx(p.0), p.1)),
+                        c.stroke_width(2),
+                    ))?
                     .label(&s.label)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
-                chart.draw_series(s.points.iter().map(|p| Circle::new((tx(p.0), p.1), 2, c.filled())))?;
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2))
+                    });
+                chart.draw_series(
+                    s.points
+                        .iter()
+                        .map(|p| Circle::new((tx(p.0), p.1), 2, c.filled())),
+                )?;
             }
             chart
                 .configure_series_labels()
@@ -121,7 +147,9 @@ pub fn heat_map(
         let (lo, hi) = values
             .iter()
             .flatten()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
+                (l.min(v), h.max(v))
+            });
         let n_x = xs.len();
         let n_y = ys.len();
         let mut chart = ChartBuilder::on(&root)
@@ -135,19 +163,32 @@ pub fn heat_map(
             .disable_mesh()
             .x_desc(x_label)
             .y_desc(y_label)
-            .x_label_formatter(&|x| xs.get(*x as usize).map_or(String::new(), |v| format!("{v:.3}")))
-            .y_label_formatter(&|y| ys.get(*y as usize).map_or(String::new(), |v| format!("{v:.3}")))
+            .x_label_formatter(&|x| {
+                xs.get(*x as usize)
+                    .map_or(String::new(), |v| format!("{v:.3}"))
+            })
+            .y_label_formatter(&|y| {
+                ys.get(*y as usize)
+                    .map_or(String::new(), |v| format!("{v:.3}"))
+            })
             .draw()?;
         let span = (hi - lo).max(1e-12);
         chart.draw_series(values.iter().enumerate().flat_map(|(r, row)| {
             row.iter().enumerate().map(move |(c, &v)| {
                 let t = ((v - lo) / span).clamp(0.0, 1.0);
                 let colour = ViridisRGB::get_color(t);
-                Rectangle::new([(c as f64, r as f64), (c as f64 + 1.0, r as f64 + 1.0)], colour.filled())
+                Rectangle::new(
+                    [(c as f64, r as f64), (c as f64 + 1.0, r as f64 + 1.0)],
+                    colour.filled(),
+                )
             })
         }))?;
         for &(x, y, label) in markers {
-            chart.draw_series(std::iter::once(Text::new(label.to_string(), (x, y), ("sans-serif", 18).into_font().color(&RED))))?;
+            chart.draw_series(std::iter::once(Text::new(
+                label.to_string(),
+                (x, y),
+                ("sans-serif", 18).into_font().color(&RED),
+            )))?;
         }
         root.present()?;
     }
@@ -158,8 +199,13 @@ struct ViridisRGB;
 impl ViridisRGB {
     fn get_color(t: f64) -> RGBColor {
         // A few stops of the viridis map, linearly interpolated.
-        const STOPS: [(f64, f64, f64); 5] =
-            [(68., 1., 84.), (59., 82., 139.), (33., 145., 140.), (94., 201., 98.), (253., 231., 37.)];
+        const STOPS: [(f64, f64, f64); 5] = [
+            (68., 1., 84.),
+            (59., 82., 139.),
+            (33., 145., 140.),
+            (94., 201., 98.),
+            (253., 231., 37.),
+        ];
         let x = t * (STOPS.len() - 1) as f64;
         let i = (x.floor() as usize).min(STOPS.len() - 2);
         let f = x - i as f64;
@@ -178,7 +224,11 @@ pub fn write_svg_and_png(path: &Path, svg: &str) -> anyhow::Result<()> {
     let size = tree.size().to_int_size();
     let mut pixmap = resvg::tiny_skia::Pixmap::new(size.width(), size.height())
         .ok_or_else(|| anyhow::anyhow!("empty image"))?;
-    resvg::render(&tree, resvg::tiny_skia::Transform::default(), &mut pixmap.as_mut());
+    resvg::render(
+        &tree,
+        resvg::tiny_skia::Transform::default(),
+        &mut pixmap.as_mut(),
+    );
     pixmap.save_png(path.with_extension("png"))?;
     Ok(())
 }

@@ -18,7 +18,10 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::plot::{line_panels, Panel, Series};
-use crate::rl::envs::random_mdp::{generate, reference_values, sample_trajectories, zeta_optimal_behaviour, Protocol, RandomMdpSpec};
+use crate::rl::envs::random_mdp::{
+    generate, reference_values, sample_trajectories, zeta_optimal_behaviour, Protocol,
+    RandomMdpSpec,
+};
 use crate::rl::metrics::{normalised_performance, summarise};
 use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
 use crate::rl::tabular::baselines::{RAMDP_KAPPAS, ROBUST_DELTAS, SPIBB_N_WEDGES};
@@ -56,7 +59,11 @@ pub fn variants(names: &[String], states: usize) -> anyhow::Result<Vec<Variant>>
             "bopah" => {
                 for profile in [Profile::Reference, Profile::Paper] {
                     for dof in [1, states] {
-                        let pname = if profile == Profile::Reference { "reference" } else { "paper" };
+                        let pname = if profile == Profile::Reference {
+                            "reference"
+                        } else {
+                            "paper"
+                        };
                         out.push(Variant {
                             algorithm: "bopah",
                             hyperparameter: format!("{pname}-D{dof}"),
@@ -68,7 +75,11 @@ pub fn variants(names: &[String], states: usize) -> anyhow::Result<Vec<Variant>>
                     }
                 }
             }
-            "basic-rl" => out.push(Variant { algorithm: "basic-rl", hyperparameter: "-".into(), spec: TabularAlgorithm::BasicRl }),
+            "basic-rl" => out.push(Variant {
+                algorithm: "basic-rl",
+                hyperparameter: "-".into(),
+                spec: TabularAlgorithm::BasicRl,
+            }),
             "ramdp" => out.extend(RAMDP_KAPPAS.iter().map(|&k| Variant {
                 algorithm: "ramdp",
                 hyperparameter: format!("kappa={}", fmt(k)),
@@ -151,7 +162,10 @@ fn read_rows(path: &Path) -> anyhow::Result<Vec<RunRow>> {
 /// Run the experiment; returns the number of new rows.
 pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
-    let spec = RandomMdpSpec { protocol: cfg.protocol, ..Default::default() };
+    let spec = RandomMdpSpec {
+        protocol: cfg.protocol,
+        ..Default::default()
+    };
     let variants = variants(&cfg.algorithms, spec.states)?;
     let runs_path = cfg.out.join("runs.csv");
     let existing = read_rows(&runs_path)?;
@@ -159,82 +173,118 @@ pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
     for r in &existing {
         *done.entry((r.seed, zeta_key(r.zeta), r.n)).or_default() += 1;
     }
-    let units: Vec<(u64, f64)> = cfg.seeds.clone().flat_map(|s| cfg.zetas.iter().map(move |&z| (s, z))).collect();
+    let units: Vec<(u64, f64)> = cfg
+        .seeds
+        .clone()
+        .flat_map(|s| cfg.zetas.iter().map(move |&z| (s, z)))
+        .collect();
     let todo: Vec<(u64, f64)> = units
         .into_iter()
-        .filter(|&(s, z)| cfg.trajectories.iter().any(|&n| done.get(&(s, zeta_key(z), n)).copied().unwrap_or(0) < variants.len()))
+        .filter(|&(s, z)| {
+            cfg.trajectories
+                .iter()
+                .any(|&n| done.get(&(s, zeta_key(z), n)).copied().unwrap_or(0) < variants.len())
+        })
         .collect();
     let needs_header = !runs_path.exists() || std::fs::metadata(&runs_path)?.len() == 0;
-    let file = OpenOptions::new().create(true).append(true).open(&runs_path)?;
-    let writer = Mutex::new(csv::WriterBuilder::new().has_headers(needs_header).from_writer(file));
-    let bar = if cfg.progress { ProgressBar::new(todo.len() as u64) } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} (seed, zeta) [{elapsed_precise} / eta {eta_precise}]").unwrap());
+    let file = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&runs_path)?;
+    let writer = Mutex::new(
+        csv::WriterBuilder::new()
+            .has_headers(needs_header)
+            .from_writer(file),
+    );
+    let bar = if cfg.progress {
+        ProgressBar::new(todo.len() as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} (seed, zeta) [{elapsed_precise} / eta {eta_precise}]",
+        )
+        .unwrap(),
+    );
     let written = std::sync::atomic::AtomicUsize::new(0);
     let max_n = cfg.trajectories.iter().copied().max().unwrap_or(0);
-    todo.par_iter().try_for_each(|&(seed, zeta)| -> anyhow::Result<()> {
-        let (mut mdp_rng, mut data_rng) = rngs(seed, zeta);
-        let env = generate(&spec, &mut mdp_rng);
-        let mu = zeta_optimal_behaviour(&env.mdp, zeta, &mut data_rng);
-        let (_, _, refs) = reference_values(&env.mdp);
-        let behaviour_value = rho(&env.mdp, &mu);
-        let all = sample_trajectories(&env, &mu, max_n, cfg.horizon, &mut data_rng);
-        for &n in &cfg.trajectories {
-            if done.get(&(seed, zeta_key(zeta), n)).copied().unwrap_or(0) >= variants.len() {
-                continue;
-            }
-            let trajs = &all[..n];
-            let reward = match cfg.protocol {
-                Protocol::Bopah => env.mdp.reward.clone(),
-                Protocol::Spibb => TransitionCounts::from_trajectories(spec.states, spec.actions, trajs).mean_reward(),
-            };
-            let problem = TabularProblem {
-                states: spec.states,
-                actions: spec.actions,
-                gamma: spec.gamma,
-                initial_state: env.mdp.initial_state,
-                reward: &reward,
-                behaviour_policy: &mu,
-                trajectories: trajs,
-                unseen: env.unseen(),
-            };
-            let rows: Vec<RunRow> = variants
-                .iter()
-                .map(|v| {
-                    let t = Instant::now();
-                    let out = solve_quietly(&problem, &v.spec);
-                    let seconds = t.elapsed().as_secs_f64();
-                    let value = rho(&env.mdp, &out.policy);
-                    RunRow {
-                        seed,
-                        zeta,
-                        n,
-                        algorithm: v.algorithm.to_string(),
-                        hyperparameter: v.hyperparameter.clone(),
-                        value,
-                        behaviour_value,
-                        optimal_value: refs.optimal,
-                        normalised: normalised_performance(value, behaviour_value, refs.optimal),
-                        seconds,
+    todo.par_iter()
+        .try_for_each(|&(seed, zeta)| -> anyhow::Result<()> {
+            let (mut mdp_rng, mut data_rng) = rngs(seed, zeta);
+            let env = generate(&spec, &mut mdp_rng);
+            let mu = zeta_optimal_behaviour(&env.mdp, zeta, &mut data_rng);
+            let (_, _, refs) = reference_values(&env.mdp);
+            let behaviour_value = rho(&env.mdp, &mu);
+            let all = sample_trajectories(&env, &mu, max_n, cfg.horizon, &mut data_rng);
+            for &n in &cfg.trajectories {
+                if done.get(&(seed, zeta_key(zeta), n)).copied().unwrap_or(0) >= variants.len() {
+                    continue;
+                }
+                let trajs = &all[..n];
+                let reward = match cfg.protocol {
+                    Protocol::Bopah => env.mdp.reward.clone(),
+                    Protocol::Spibb => {
+                        TransitionCounts::from_trajectories(spec.states, spec.actions, trajs)
+                            .mean_reward()
                     }
-                })
-                .collect();
-            let mut w = writer.lock().unwrap();
-            for r in &rows {
-                w.serialize(r)?;
+                };
+                let problem = TabularProblem {
+                    states: spec.states,
+                    actions: spec.actions,
+                    gamma: spec.gamma,
+                    initial_state: env.mdp.initial_state,
+                    reward: &reward,
+                    behaviour_policy: &mu,
+                    trajectories: trajs,
+                    unseen: env.unseen(),
+                };
+                let rows: Vec<RunRow> = variants
+                    .iter()
+                    .map(|v| {
+                        let t = Instant::now();
+                        let out = solve_quietly(&problem, &v.spec);
+                        let seconds = t.elapsed().as_secs_f64();
+                        let value = rho(&env.mdp, &out.policy);
+                        RunRow {
+                            seed,
+                            zeta,
+                            n,
+                            algorithm: v.algorithm.to_string(),
+                            hyperparameter: v.hyperparameter.clone(),
+                            value,
+                            behaviour_value,
+                            optimal_value: refs.optimal,
+                            normalised: normalised_performance(
+                                value,
+                                behaviour_value,
+                                refs.optimal,
+                            ),
+                            seconds,
+                        }
+                    })
+                    .collect();
+                let mut w = writer.lock().unwrap();
+                for r in &rows {
+                    w.serialize(r)?;
+                }
+                w.flush()?;
+                written.fetch_add(rows.len(), std::sync::atomic::Ordering::Relaxed);
             }
-            w.flush()?;
-            written.fetch_add(rows.len(), std::sync::atomic::Ordering::Relaxed);
-        }
-        bar.inc(1);
-        Ok(())
-    })?;
+            bar.inc(1);
+            Ok(())
+        })?;
     bar.finish_and_clear();
     drop(writer);
     let rows = read_rows(&runs_path)?;
     let wanted: HashSet<u64> = cfg.zetas.iter().map(|&z| zeta_key(z)).collect();
     let rows: Vec<RunRow> = rows
         .into_iter()
-        .filter(|r| cfg.seeds.contains(&r.seed) && wanted.contains(&zeta_key(r.zeta)) && cfg.trajectories.contains(&r.n))
+        .filter(|r| {
+            cfg.seeds.contains(&r.seed)
+                && wanted.contains(&zeta_key(r.zeta))
+                && cfg.trajectories.contains(&r.n)
+        })
         .collect();
     write_summary(&cfg.out, &rows)?;
     Ok(written.into_inner())
@@ -256,9 +306,17 @@ pub struct SummaryRow {
 }
 
 fn write_summary(out: &Path, rows: &[RunRow]) -> anyhow::Result<()> {
-    let mut cells: BTreeMap<(u64, usize, String, String), (Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    type Cell = (u64, usize, String, String);
+    let mut cells: BTreeMap<Cell, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
     for r in rows {
-        let e = cells.entry((zeta_key(r.zeta), r.n, r.algorithm.clone(), r.hyperparameter.clone())).or_default();
+        let e = cells
+            .entry((
+                zeta_key(r.zeta),
+                r.n,
+                r.algorithm.clone(),
+                r.hyperparameter.clone(),
+            ))
+            .or_default();
         e.0.push(r.normalised);
         e.1.push(r.seconds);
     }
@@ -299,7 +357,10 @@ fn figure3(out: &Path, summary: &[SummaryRow]) -> anyhow::Result<()> {
         let cells: Vec<&SummaryRow> = summary.iter().filter(|s| s.zeta == z).collect();
         let mut by_variant: BTreeMap<(String, String), Vec<&SummaryRow>> = BTreeMap::new();
         for c in &cells {
-            by_variant.entry((c.algorithm.clone(), c.hyperparameter.clone())).or_default().push(c);
+            by_variant
+                .entry((c.algorithm.clone(), c.hyperparameter.clone()))
+                .or_default()
+                .push(c);
         }
         let mut best: BTreeMap<String, (f64, String)> = BTreeMap::new();
         for ((alg, hp), cs) in &by_variant {
@@ -307,7 +368,9 @@ fn figure3(out: &Path, summary: &[SummaryRow]) -> anyhow::Result<()> {
                 continue;
             }
             let m = cs.iter().map(|c| c.mean).sum::<f64>() / cs.len() as f64;
-            let e = best.entry(alg.clone()).or_insert((f64::NEG_INFINITY, String::new()));
+            let e = best
+                .entry(alg.clone())
+                .or_insert((f64::NEG_INFINITY, String::new()));
             if m > e.0 {
                 *e = (m, hp.clone());
             }
@@ -333,7 +396,11 @@ fn figure3(out: &Path, summary: &[SummaryRow]) -> anyhow::Result<()> {
                         })
                         .collect();
                     pts.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
-                    let label = if key.1 == "-" { key.0.clone() } else { format!("{} {}", key.0, key.1) };
+                    let label = if key.1 == "-" {
+                        key.0.clone()
+                    } else {
+                        format!("{} {}", key.0, key.1)
+                    };
                     Series { label, points: pts }
                 })
                 .collect();

@@ -45,7 +45,10 @@ pub fn bopah_timings(file: &TabularProblemFile, repeats: usize) -> Vec<Timing> {
     for profile in [Profile::Reference, Profile::Paper] {
         for dof in [file.states, 1] {
             let alg = TabularAlgorithm::Bopah {
-                parameterisation: AlphaParameterisation::Tied { states: file.states, dof },
+                parameterisation: AlphaParameterisation::Tied {
+                    states: file.states,
+                    dof,
+                },
                 config: BopahConfig::new(profile),
             };
             let mut secs = Vec::new();
@@ -86,7 +89,9 @@ pub fn write_scale_problem(
     let mut row_ptr = vec![0];
     let (mut next, mut prob) = (Vec::new(), Vec::new());
     for _ in 0..states * actions {
-        let w: Vec<f64> = (0..successors).map(|_| -rng.gen::<f64>().max(1e-300).ln()).collect();
+        let w: Vec<f64> = (0..successors)
+            .map(|_| -rng.gen::<f64>().max(1e-300).ln())
+            .collect();
         let z: f64 = w.iter().sum();
         for wi in w {
             next.push(rng.gen_range(0..states));
@@ -94,30 +99,53 @@ pub fn write_scale_problem(
         }
         row_ptr.push(next.len());
     }
-    let reward: Vec<f64> = (0..states * actions).map(|k| if (k / actions) % 97 == 0 { rng.gen() } else { 0.0 }).collect();
+    let reward: Vec<f64> = (0..states * actions)
+        .map(|k| {
+            if (k / actions).is_multiple_of(97) {
+                rng.gen()
+            } else {
+                0.0
+            }
+        })
+        .collect();
     let mu: Vec<f64> = (0..states)
         .flat_map(|_| {
-            let w: Vec<f64> = (0..actions).map(|_| -rng.gen::<f64>().max(1e-300).ln()).collect();
+            let w: Vec<f64> = (0..actions)
+                .map(|_| -rng.gen::<f64>().max(1e-300).ln())
+                .collect();
             let z: f64 = w.iter().sum();
             w.into_iter().map(move |x| x / z)
         })
         .collect();
-    let mdp = FiniteMdp { states, actions, gamma: 0.95, initial_state: 0, reward, row_ptr, next, prob };
-    let env = RandomMdp { protocol: Protocol::Bopah, mdp, goal: 0, absorbing: None };
+    let mdp = FiniteMdp::new(states, actions, 0.95, 0, reward, row_ptr, next, prob);
+    let env = RandomMdp {
+        protocol: Protocol::Bopah,
+        mdp,
+        goal: 0,
+        absorbing: None,
+    };
     let episodes = transitions.div_ceil(horizon);
     let trajs = sample_trajectories(&env, &mu, episodes, horizon, &mut rng);
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     write!(f, "{{\"S\":{states},\"A\":{actions},\"gamma\":0.95,\"initial_state\":0,\"absorbing_state\":null,")?;
-    let table = |f: &mut std::io::BufWriter<std::fs::File>, name: &str, v: &[f64]| -> std::io::Result<()> {
-        write!(f, "\"{name}\":[")?;
-        for (s, row) in v.chunks(actions).enumerate() {
-            if s > 0 {
-                write!(f, ",")?;
+    let table =
+        |f: &mut std::io::BufWriter<std::fs::File>, name: &str, v: &[f64]| -> std::io::Result<()> {
+            write!(f, "\"{name}\":[")?;
+            for (s, row) in v.chunks(actions).enumerate() {
+                if s > 0 {
+                    write!(f, ",")?;
+                }
+                write!(
+                    f,
+                    "[{}]",
+                    row.iter()
+                        .map(|x| format!("{x}"))
+                        .collect::<Vec<_>>()
+                        .join(",")
+                )?;
             }
-            write!(f, "[{}]", row.iter().map(|x| format!("{x}")).collect::<Vec<_>>().join(","))?;
-        }
-        write!(f, "],")
-    };
+            write!(f, "],")
+        };
     table(&mut f, "R", &env.mdp.reward)?;
     table(&mut f, "pi_b", &mu)?;
     write!(f, "\"trajectories\":[")?;
@@ -137,7 +165,11 @@ pub fn write_scale_problem(
             if j > 0 {
                 write!(f, ",")?;
             }
-            write!(f, "[{},{},{},{}]", step.state, step.action, step.reward, step.next_state)?;
+            write!(
+                f,
+                "[{},{},{},{}]",
+                step.state, step.action, step.reward, step.next_state
+            )?;
             written += 1;
         }
         write!(f, "]")?;

@@ -20,7 +20,10 @@ pub struct ProblemError {
 }
 
 fn err(field: impl Into<String>, message: impl Into<String>) -> ProblemError {
-    ProblemError { field: field.into(), message: message.into() }
+    ProblemError {
+        field: field.into(),
+        message: message.into(),
+    }
 }
 
 /// Tolerance on a probability row's sum.
@@ -46,18 +49,22 @@ pub struct TabularProblemFile {
 impl TabularProblemFile {
     /// How the MLE model treats unseen pairs: the absorbing state if there is one.
     pub fn unseen(&self) -> UnseenPairs {
-        self.absorbing_state.map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing)
+        self.absorbing_state
+            .map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing)
     }
 
     /// Parse and validate JSON text.
     pub fn parse(text: &str, trajectories_key: &str) -> Result<Self, ProblemError> {
         let cleaned = non_finite_literals_to_null(text);
-        let root: Value = serde_json::from_str(&cleaned).map_err(|e| err("<file>", format!("not valid JSON: {e}")))?;
+        let root: Value = serde_json::from_str(&cleaned)
+            .map_err(|e| err("<file>", format!("not valid JSON: {e}")))?;
         Self::from_value(&root, trajectories_key)
     }
 
     pub fn from_value(root: &Value, trajectories_key: &str) -> Result<Self, ProblemError> {
-        let obj = root.as_object().ok_or_else(|| err("<file>", "expected a JSON object"))?;
+        let obj = root
+            .as_object()
+            .ok_or_else(|| err("<file>", "expected a JSON object"))?;
         let get = |k: &str| obj.get(k).ok_or_else(|| err(k, "missing"));
         let states = count(get("S")?, "S")?;
         let actions = count(get("A")?, "A")?;
@@ -79,12 +86,22 @@ impl TabularProblemFile {
             }
             let sum: f64 = row.iter().sum();
             if (sum - 1.0).abs() > ROW_SUM_TOLERANCE {
-                return Err(err(format!("pi_b[{s}]"), format!("probabilities sum to {sum}, not 1")));
+                return Err(err(
+                    format!("pi_b[{s}]"),
+                    format!("probabilities sum to {sum}, not 1"),
+                ));
             }
         }
         let true_mdp = match obj.get("T") {
             None | Some(Value::Null) => None,
-            Some(t) => Some(transitions(t, states, actions, gamma, initial_state, &reward)?),
+            Some(t) => Some(transitions(
+                t,
+                states,
+                actions,
+                gamma,
+                initial_state,
+                &reward,
+            )?),
         };
         let traj_value = lookup(root, trajectories_key)
             .ok_or_else(|| err(trajectories_key, "missing (no trajectories at this key)"))?;
@@ -128,7 +145,9 @@ pub fn non_finite_literals_to_null(text: &str) -> std::borrow::Cow<'_, str> {
         if c == '"' {
             in_string = true;
         }
-        let word = ["-Infinity", "Infinity", "NaN"].into_iter().find(|w| rest.starts_with(w));
+        let word = ["-Infinity", "Infinity", "NaN"]
+            .into_iter()
+            .find(|w| rest.starts_with(w));
         if let Some(w) = word {
             out.push_str("null");
             rest = &rest[w.len()..];
@@ -146,7 +165,9 @@ pub fn lookup<'a>(root: &'a Value, dotted: &str) -> Option<&'a Value> {
 }
 
 fn number(v: &Value, field: &str) -> Result<f64, ProblemError> {
-    let x = v.as_f64().ok_or_else(|| err(field, format!("expected a number, got {}", kind(v))))?;
+    let x = v
+        .as_f64()
+        .ok_or_else(|| err(field, format!("expected a number, got {}", kind(v))))?;
     if !x.is_finite() {
         return Err(err(field, "not a finite number"));
     }
@@ -174,16 +195,34 @@ fn count(v: &Value, field: &str) -> Result<usize, ProblemError> {
 fn index(v: &Value, field: &str, bound: usize) -> Result<usize, ProblemError> {
     let i = v
         .as_u64()
-        .or_else(|| v.as_f64().filter(|x| x.fract() == 0.0 && *x >= 0.0).map(|x| x as u64))
-        .ok_or_else(|| err(field, format!("expected a non-negative integer id, got {v}")))?;
+        .or_else(|| {
+            v.as_f64()
+                .filter(|x| x.fract() == 0.0 && *x >= 0.0)
+                .map(|x| x as u64)
+        })
+        .ok_or_else(|| {
+            err(
+                field,
+                format!("expected a non-negative integer id, got {v}"),
+            )
+        })?;
     if i as usize >= bound {
-        return Err(err(field, format!("id {i} out of range (must be < {bound})")));
+        return Err(err(
+            field,
+            format!("id {i} out of range (must be < {bound})"),
+        ));
     }
     Ok(i as usize)
 }
 
-fn array<'a>(v: &'a Value, field: &str, len: Option<usize>) -> Result<&'a Vec<Value>, ProblemError> {
-    let a = v.as_array().ok_or_else(|| err(field, format!("expected an array, got {}", kind(v))))?;
+fn array<'a>(
+    v: &'a Value,
+    field: &str,
+    len: Option<usize>,
+) -> Result<&'a Vec<Value>, ProblemError> {
+    let a = v
+        .as_array()
+        .ok_or_else(|| err(field, format!("expected an array, got {}", kind(v))))?;
     if let Some(n) = len {
         if a.len() != n {
             return Err(err(field, format!("expected {n} entries, got {}", a.len())));
@@ -227,19 +266,35 @@ fn transitions(
             }
             let sum: f64 = p.iter().sum();
             if sum != 0.0 && (sum - 1.0).abs() > ROW_SUM_TOLERANCE {
-                return Err(err(fa, format!("probabilities sum to {sum}, not 1 (or 0 for a terminal pair)")));
+                return Err(err(
+                    fa,
+                    format!("probabilities sum to {sum}, not 1 (or 0 for a terminal pair)"),
+                ));
             }
             per_action.push(p);
         }
         dense.push(per_action);
     }
-    Ok(FiniteMdp::from_dense(gamma, initial_state, &dense, reward.to_vec()))
+    Ok(FiniteMdp::from_dense(
+        gamma,
+        initial_state,
+        &dense,
+        reward.to_vec(),
+    ))
 }
 
-fn parse_trajectories(v: &Value, field: &str, states: usize, actions: usize) -> Result<Vec<Trajectory>, ProblemError> {
+fn parse_trajectories(
+    v: &Value,
+    field: &str,
+    states: usize,
+    actions: usize,
+) -> Result<Vec<Trajectory>, ProblemError> {
     let episodes = array(v, field, None)?;
     if episodes.is_empty() {
-        return Err(err(field, "empty trajectory list: at least one episode is needed"));
+        return Err(err(
+            field,
+            "empty trajectory list: at least one episode is needed",
+        ));
     }
     let mut out = Vec::with_capacity(episodes.len());
     for (i, ep) in episodes.iter().enumerate() {
@@ -278,7 +333,9 @@ mod tests {
     }
 
     fn field_of(v: &Value) -> String {
-        TabularProblemFile::from_value(v, "trajectories").unwrap_err().field
+        TabularProblemFile::from_value(v, "trajectories")
+            .unwrap_err()
+            .field
     }
 
     #[test]

@@ -4,7 +4,9 @@
 //! evaluations of Theorem 5.1) is a solve with the matrix `I - gamma P_pi`. [`PolicySystem`] hides
 //! the method: a dense LU with partial pivoting for small state spaces, and a sparse matrix with
 //! BiCGSTAB (falling back to the Neumann fixed-point iteration) for large ones. Both offer the
-//! transposed solve that the adjoint hypergradient needs.
+//! transposed solve that the adjoint hypergradient needs. The direct path uses the pattern-aware
+//! LU of [`crate::rl::sparse_lu`]; [`DenseLu`] is the plain dense factorisation it is tested
+//! against.
 
 /// Largest state count handled with the dense LU; larger systems use the sparse iterative path.
 pub const DENSE_MAX_STATES: usize = 400;
@@ -48,35 +50,41 @@ with_simd!(solve_t_kernel, (lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64
 
 #[inline(always)]
 fn factor_body(a: &mut [f64], n: usize, pivots: &mut [usize]) {
+    assert!(a.len() >= n * n && pivots.len() >= n);
+    let base = a.as_mut_ptr();
     for k in 0..n {
-        let mut p = k;
-        let mut best = a[k * n + k].abs();
-        for i in (k + 1)..n {
-            let v = a[i * n + k].abs();
-            if v > best {
-                best = v;
-                p = i;
+        // SAFETY: every index below is < n * n (asserted above), and row k and row i != k
+        // never overlap.
+        unsafe {
+            let mut p = k;
+            let mut best = (*base.add(k * n + k)).abs();
+            for i in (k + 1)..n {
+                let v = (*base.add(i * n + k)).abs();
+                if v > best {
+                    best = v;
+                    p = i;
+                }
             }
-        }
-        pivots[k] = p;
-        if p != k {
-            for j in 0..n {
-                a.swap(k * n + j, p * n + j);
+            pivots[k] = p;
+            if p != k {
+                std::ptr::swap_nonoverlapping(base.add(k * n), base.add(p * n), n);
             }
-        }
-        let pivot = a[k * n + k];
-        if pivot == 0.0 {
-            continue;
-        }
-        let inv = 1.0 / pivot;
-        let (top, bottom) = a.split_at_mut((k + 1) * n);
-        let row_k = &top[k * n + k + 1..k * n + n];
-        for row_i in bottom.chunks_exact_mut(n) {
-            let f = row_i[k] * inv;
-            row_i[k] = f;
-            if f != 0.0 {
-                for (x, y) in row_i[k + 1..].iter_mut().zip(row_k) {
-                    *x -= f * y;
+            let pivot = *base.add(k * n + k);
+            if pivot == 0.0 {
+                continue;
+            }
+            let inv = 1.0 / pivot;
+            let len = n - k - 1;
+            let row_k = std::slice::from_raw_parts(base.add(k * n + k + 1), len);
+            for i in (k + 1)..n {
+                let f_ptr = base.add(i * n + k);
+                let f = *f_ptr * inv;
+                *f_ptr = f;
+                if f != 0.0 {
+                    let row_i = std::slice::from_raw_parts_mut(base.add(i * n + k + 1), len);
+                    for j in 0..len {
+                        *row_i.get_unchecked_mut(j) -= f * *row_k.get_unchecked(j);
+                    }
                 }
             }
         }
@@ -187,7 +195,13 @@ impl CsrMatrix {
                 values[dst] = self.values[k];
             }
         }
-        CsrMatrix { rows: self.cols, cols: self.rows, row_ptr: counts, col_idx, values }
+        CsrMatrix {
+            rows: self.cols,
+            cols: self.rows,
+            row_ptr: counts,
+            col_idx,
+            values,
+        }
     }
 }
 
@@ -316,21 +330,22 @@ fn solve_discounted(gamma: f64, m: &CsrMatrix, b: &mut [f64]) {
 /// A factored `I - gamma P_pi`, ready for repeated solves with it and its transpose.
 #[derive(Debug, Clone)]
 pub enum PolicySystem {
-    Dense(DenseLu),
+    /// Direct: LU on the model's fixed sparsity pattern.
+    Direct(crate::rl::sparse_lu::SparseLu),
     Sparse(SparseDiscountedSystem),
 }
 
 impl PolicySystem {
     pub fn solve(&self, b: &mut [f64]) {
         match self {
-            PolicySystem::Dense(lu) => lu.solve_in_place(b),
+            PolicySystem::Direct(lu) => lu.solve_in_place(b),
             PolicySystem::Sparse(sp) => sp.solve(b),
         }
     }
 
     pub fn solve_transpose(&self, b: &mut [f64]) {
         match self {
-            PolicySystem::Dense(lu) => lu.solve_transpose_in_place(b),
+            PolicySystem::Direct(lu) => lu.solve_transpose_in_place(b),
             PolicySystem::Sparse(sp) => sp.solve_transpose(b),
         }
     }
@@ -343,7 +358,9 @@ mod tests {
     fn random_stochastic(n: usize, seed: u64) -> Vec<f64> {
         let mut state = seed;
         let mut next = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((state >> 11) as f64) / ((1u64 << 53) as f64)
         };
         let mut m = vec![0.0; n * n];
@@ -370,7 +387,11 @@ mod tests {
         for i in 0..n {
             let mut s = 0.0;
             for j in 0..n {
-                let aij = if transpose { a[j * n + i] } else { a[i * n + j] };
+                let aij = if transpose {
+                    a[j * n + i]
+                } else {
+                    a[i * n + j]
+                };
                 s += aij * x[j];
             }
             worst = worst.max((s - b[i]).abs());
@@ -399,7 +420,12 @@ mod tests {
     fn sparse_solver_agrees_with_dense_lu() {
         let n = 60;
         let p = random_stochastic(n, 11);
-        let mut csr = CsrMatrix { rows: n, cols: n, row_ptr: vec![0], ..Default::default() };
+        let mut csr = CsrMatrix {
+            rows: n,
+            cols: n,
+            row_ptr: vec![0],
+            ..Default::default()
+        };
         for i in 0..n {
             for j in 0..n {
                 if p[i * n + j] != 0.0 {
@@ -425,7 +451,10 @@ mod tests {
                 lu.solve_in_place(&mut xd);
                 sys.solve(&mut xs);
             }
-            let err = xd.iter().zip(&xs).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            let err = xd
+                .iter()
+                .zip(&xs)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             assert!(err < 1e-10, "transpose={transpose}: {err}");
         }
     }

@@ -3,4 +3,5 @@
 pub mod envs;
 pub mod linalg;
 pub mod metrics;
+pub mod sparse_lu;
 pub mod tabular;

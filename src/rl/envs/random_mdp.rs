@@ -31,7 +31,9 @@ impl std::str::FromStr for Protocol {
         match s {
             "bopah" => Ok(Protocol::Bopah),
             "spibb" => Ok(Protocol::Spibb),
-            other => Err(format!("unknown protocol '{other}' (expected bopah or spibb)")),
+            other => Err(format!(
+                "unknown protocol '{other}' (expected bopah or spibb)"
+            )),
         }
     }
 }
@@ -50,7 +52,8 @@ pub struct RandomMdp {
 impl RandomMdp {
     /// How the MLE model treats unseen pairs under this protocol.
     pub fn unseen(&self) -> UnseenPairs {
-        self.absorbing.map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing)
+        self.absorbing
+            .map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing)
     }
 }
 
@@ -66,7 +69,13 @@ pub struct RandomMdpSpec {
 
 impl Default for RandomMdpSpec {
     fn default() -> Self {
-        RandomMdpSpec { states: 50, actions: 4, gamma: 0.95, successors: 4, protocol: Protocol::Bopah }
+        RandomMdpSpec {
+            states: 50,
+            actions: 4,
+            gamma: 0.95,
+            successors: 4,
+            protocol: Protocol::Bopah,
+        }
     }
 }
 
@@ -129,7 +138,12 @@ pub fn generate(spec: &RandomMdpSpec, rng: &mut impl Rng) -> RandomMdp {
                     best = (g, v);
                 }
             }
-            RandomMdp { protocol: spec.protocol, mdp: with_goal(best.0), goal: best.0, absorbing: Some(z) }
+            RandomMdp {
+                protocol: spec.protocol,
+                mdp: with_goal(best.0),
+                goal: best.0,
+                absorbing: Some(z),
+            }
         }
         Protocol::Spibb => {
             let t = random_transitions(spec, ns, rng);
@@ -152,7 +166,12 @@ pub fn generate(spec: &RandomMdpSpec, rng: &mut impl Rng) -> RandomMdp {
             if best.0 == usize::MAX {
                 best.0 = ns - 1;
             }
-            RandomMdp { protocol: spec.protocol, mdp: with_goal(best.0), goal: best.0, absorbing: None }
+            RandomMdp {
+                protocol: spec.protocol,
+                mdp: with_goal(best.0),
+                goal: best.0,
+                absorbing: None,
+            }
         }
     }
 }
@@ -168,7 +187,14 @@ pub struct Benchmarks {
 pub fn reference_values(mdp: &FiniteMdp) -> (Vec<f64>, Vec<f64>, Benchmarks) {
     let (pi, v, q) = policy_iteration(mdp);
     let uniform = rho(mdp, &uniform_policy(mdp.states, mdp.actions));
-    (pi, q, Benchmarks { optimal: v[mdp.initial_state], uniform })
+    (
+        pi,
+        q,
+        Benchmarks {
+            optimal: v[mdp.initial_state],
+            uniform,
+        },
+    )
 }
 
 fn softmax_rows(actions: usize, q: &[f64], temperature: f64) -> Vec<f64> {
@@ -217,7 +243,9 @@ pub fn zeta_optimal_behaviour(mdp: &FiniteMdp, zeta: f64, rng: &mut impl Rng) ->
 pub fn mixed_behaviour(mdp: &FiniteMdp, weight_optimal: f64) -> Vec<f64> {
     let (pi, _, _) = reference_values(mdp);
     let u = 1.0 / mdp.actions as f64;
-    pi.iter().map(|p| weight_optimal * p + (1.0 - weight_optimal) * u).collect()
+    pi.iter()
+        .map(|p| weight_optimal * p + (1.0 - weight_optimal) * u)
+        .collect()
 }
 
 fn draw(p: impl Iterator<Item = (usize, f64)>, rng: &mut impl Rng) -> Option<usize> {
@@ -263,7 +291,12 @@ pub fn sample_trajectories(
                     Protocol::Bopah => mdp.reward[s * na + a],
                     Protocol::Spibb => f64::from(u8::from(s2 == env.goal)),
                 };
-                traj.push(Transition { state: s, action: a, reward, next_state: s2 });
+                traj.push(Transition {
+                    state: s,
+                    action: a,
+                    reward,
+                    next_state: s2,
+                });
                 if Some(s) == env.absorbing || (env.protocol == Protocol::Spibb && s2 == env.goal) {
                     break;
                 }

@@ -11,16 +11,34 @@ use super::model::TransitionCounts;
 /// A tabular algorithm with its hyperparameter.
 #[derive(Debug, Clone, PartialEq)]
 pub enum TabularAlgorithm {
-    Bopah { parameterisation: AlphaParameterisation, config: BopahConfig },
+    Bopah {
+        parameterisation: AlphaParameterisation,
+        config: BopahConfig,
+    },
     BasicRl,
-    Ramdp { kappa: f64 },
-    RobustMdp { delta: f64 },
-    Spibb { n_wedge: f64 },
-    SpibbLeq { n_wedge: f64 },
+    Ramdp {
+        kappa: f64,
+    },
+    RobustMdp {
+        delta: f64,
+    },
+    Spibb {
+        n_wedge: f64,
+    },
+    SpibbLeq {
+        n_wedge: f64,
+    },
 }
 
 /// Names used on the command line and in reports.
-pub const ALGORITHM_NAMES: [&str; 6] = ["bopah", "basic-rl", "ramdp", "robust-mdp", "spibb", "spibb-leq"];
+pub const ALGORITHM_NAMES: [&str; 6] = [
+    "bopah",
+    "basic-rl",
+    "ramdp",
+    "robust-mdp",
+    "spibb",
+    "spibb-leq",
+];
 
 impl TabularAlgorithm {
     pub fn name(&self) -> &'static str {
@@ -53,7 +71,11 @@ pub fn solve(
     algorithm: &TabularAlgorithm,
     progress: &mut dyn FnMut(Progress) -> ControlFlow<()>,
 ) -> Result<TabularOutcome, Canceled> {
-    if let TabularAlgorithm::Bopah { parameterisation, config } = algorithm {
+    if let TabularAlgorithm::Bopah {
+        parameterisation,
+        config,
+    } = algorithm
+    {
         let r = bopah(problem, parameterisation, config, progress)?;
         return Ok(TabularOutcome {
             policy: r.policy,
@@ -64,8 +86,14 @@ pub fn solve(
             validation_return: Some(r.validation_return),
         });
     }
-    let counts = TransitionCounts::from_trajectories(problem.states, problem.actions, problem.trajectories);
-    let mle = counts.mle_mdp(problem.gamma, problem.initial_state, problem.reward.to_vec(), problem.unseen);
+    let counts =
+        TransitionCounts::from_trajectories(problem.states, problem.actions, problem.trajectories);
+    let mle = counts.mle_mdp(
+        problem.gamma,
+        problem.initial_state,
+        problem.reward.to_vec(),
+        problem.unseen,
+    );
     let n = &counts.pair_count;
     let mu = problem.behaviour_policy;
     let policy = match algorithm {

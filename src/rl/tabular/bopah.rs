@@ -33,7 +33,9 @@ impl std::str::FromStr for Profile {
         match s {
             "reference" => Ok(Profile::Reference),
             "paper" => Ok(Profile::Paper),
-            other => Err(format!("unknown profile '{other}' (expected reference or paper)")),
+            other => Err(format!(
+                "unknown profile '{other}' (expected reference or paper)"
+            )),
         }
     }
 }
@@ -122,7 +124,9 @@ impl TabularProblem<'_> {
                 let (lo, hi) = bounds[i];
                 let train = self.model(&self.trajectories[lo..hi]);
                 let valid = self.model(
-                    self.trajectories[..lo].iter().chain(&self.trajectories[hi..]),
+                    self.trajectories[..lo]
+                        .iter()
+                        .chain(&self.trajectories[hi..]),
                 );
                 (train, valid)
             })
@@ -194,8 +198,22 @@ fn fold_gradients(
     let mut mean = vec![0.0; param.dof()];
     let mut value = 0.0;
     for fold in folds.iter_mut() {
-        let sol = kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, fold.warm.as_deref(), POLICY_TOLERANCE);
-        let hg = hypergradient_with(&fold.train, &fold.valid, behaviour, param, &alpha, &sol, form);
+        let sol = kl_regularised_policy_iteration(
+            &fold.train,
+            behaviour,
+            &alpha,
+            fold.warm.as_deref(),
+            POLICY_TOLERANCE,
+        );
+        let hg = hypergradient_with(
+            &fold.train,
+            &fold.valid,
+            behaviour,
+            param,
+            &alpha,
+            &sol,
+            form,
+        );
         if first.is_none() {
             *first = Some(hg.per_parameter.clone());
         }
@@ -218,12 +236,19 @@ pub fn bopah(
     progress: &mut dyn FnMut(Progress) -> ControlFlow<()>,
 ) -> Result<BopahResult, Canceled> {
     let n = problem.trajectories.len().max(1) as f64;
-    let init = config.initial_alpha.unwrap_or(1.0 / n).max(config.alpha_floor);
+    let init = config
+        .initial_alpha
+        .unwrap_or(1.0 / n)
+        .max(config.alpha_floor);
     let mut psi = vec![init; param.dof()];
     let mut folds: Vec<FoldState> = problem
         .fold_models(config.folds)
         .into_iter()
-        .map(|(train, valid)| FoldState { train, valid, warm: None })
+        .map(|(train, valid)| FoldState {
+            train,
+            valid,
+            warm: None,
+        })
         .collect();
     let behaviour = problem.behaviour_policy;
     let form = match config.profile {
@@ -241,15 +266,27 @@ pub fn bopah(
     let mut since_best = 0;
     let mut last_value;
     loop {
-        let (value, g) = fold_gradients(&mut folds, behaviour, param, &psi, config.gradient_clip, form, &mut first);
+        let (value, g) = fold_gradients(
+            &mut folds,
+            behaviour,
+            param,
+            &psi,
+            config.gradient_clip,
+            form,
+            &mut first,
+        );
         last_value = value;
         let point = CurvePoint {
             iteration: iterations,
             validation_return: value,
             alpha_mean: param.alpha(&psi).iter().sum::<f64>() / param.states() as f64,
         };
-        if progress(Progress { iteration: iterations, max_iterations: config.max_iterations, point: &point })
-            .is_break()
+        if progress(Progress {
+            iteration: iterations,
+            max_iterations: config.max_iterations,
+            point: &point,
+        })
+        .is_break()
         {
             return Err(Canceled);
         }
@@ -260,7 +297,8 @@ pub fn bopah(
         let max_g = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         match config.profile {
             Profile::Reference => {
-                let at_floor = psi.iter().all(|&p| p == config.alpha_floor) && g.iter().all(|&x| x < 0.0);
+                let at_floor =
+                    psi.iter().all(|&p| p == config.alpha_floor) && g.iter().all(|&x| x < 0.0);
                 if max_g < config.gradient_tolerance || at_floor {
                     break;
                 }
@@ -286,7 +324,9 @@ pub fn bopah(
                     m2[i] = b2 * m2[i] + (1.0 - b2) * gl * gl;
                     let mh = m1[i] / (1.0 - b1.powi(t));
                     let vh = m2[i] / (1.0 - b2.powi(t));
-                    psi[i] = (psi[i].ln() + config.learning_rate * mh / (vh.sqrt() + eps)).exp().max(config.alpha_floor);
+                    psi[i] = (psi[i].ln() + config.learning_rate * mh / (vh.sqrt() + eps))
+                        .exp()
+                        .max(config.alpha_floor);
                 }
             }
         }
@@ -306,7 +346,13 @@ pub fn bopah(
             }
             let mut mean = vec![0.0; problem.states * problem.actions];
             for fold in &folds {
-                let sol = kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, None, POLICY_TOLERANCE);
+                let sol = kl_regularised_policy_iteration(
+                    &fold.train,
+                    behaviour,
+                    &alpha,
+                    None,
+                    POLICY_TOLERANCE,
+                );
                 for (m, p) in mean.iter_mut().zip(&sol.policy) {
                     *m += p / folds.len() as f64;
                 }
@@ -315,7 +361,14 @@ pub fn bopah(
         }
         Profile::Paper => {
             let all = problem.model(problem.trajectories);
-            kl_regularised_policy_iteration(&all, behaviour, &alpha, folds[0].warm.as_deref(), POLICY_TOLERANCE).policy
+            kl_regularised_policy_iteration(
+                &all,
+                behaviour,
+                &alpha,
+                folds[0].warm.as_deref(),
+                POLICY_TOLERANCE,
+            )
+            .policy
         }
     };
     Ok(BopahResult {

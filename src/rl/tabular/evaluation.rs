@@ -2,15 +2,16 @@
 //! every other algorithm here builds on.
 
 use super::mdp::FiniteMdp;
-use crate::rl::linalg::{CsrMatrix, DenseLu, PolicySystem, SparseDiscountedSystem, DENSE_MAX_STATES};
+use crate::rl::linalg::{CsrMatrix, PolicySystem, SparseDiscountedSystem, DENSE_MAX_STATES};
+use crate::rl::sparse_lu::SparseLu;
 
-/// Factor `I - gamma P_pi` for the given policy (dense LU or sparse iterative by size).
+/// Factor `I - gamma P_pi` for the given policy (direct sparse LU up to `DENSE_MAX_STATES`
+/// states, an iterative solver beyond).
 pub fn policy_system(mdp: &FiniteMdp, pi: &[f64]) -> PolicySystem {
     let (n, na) = (mdp.states, mdp.actions);
     if n <= DENSE_MAX_STATES {
-        let mut m = vec![0.0; n * n];
-        for s in 0..n {
-            let row = &mut m[s * n..(s + 1) * n];
+        let lu = SparseLu::factor(mdp.symbolic_lu(), |s, push| {
+            push(s, 1.0);
             for a in 0..na {
                 let w = pi[s * na + a];
                 if w == 0.0 {
@@ -18,14 +19,18 @@ pub fn policy_system(mdp: &FiniteMdp, pi: &[f64]) -> PolicySystem {
                 }
                 let (next, prob) = mdp.row(s, a);
                 for (&s2, p) in next.iter().zip(prob) {
-                    row[s2] -= mdp.gamma * w * p;
+                    push(s2, -mdp.gamma * w * p);
                 }
             }
-            row[s] += 1.0;
-        }
-        PolicySystem::Dense(DenseLu::factor(m, n))
+        });
+        PolicySystem::Direct(lu)
     } else {
-        let mut csr = CsrMatrix { rows: n, cols: n, row_ptr: Vec::with_capacity(n + 1), ..Default::default() };
+        let mut csr = CsrMatrix {
+            rows: n,
+            cols: n,
+            row_ptr: Vec::with_capacity(n + 1),
+            ..Default::default()
+        };
         csr.row_ptr.push(0);
         let mut scratch: Vec<(usize, f64)> = Vec::new();
         for s in 0..n {

@@ -66,7 +66,15 @@ pub fn hypergradient(
     alpha: &[f64],
     solution: &KlRegularisedSolution,
 ) -> Hypergradient {
-    hypergradient_with(train, valid, behaviour, parameterisation, alpha, solution, HypergradientForm::Exact)
+    hypergradient_with(
+        train,
+        valid,
+        behaviour,
+        parameterisation,
+        alpha,
+        solution,
+        HypergradientForm::Exact,
+    )
 }
 
 /// Reverse-mode hypergradient in the given form.
@@ -102,7 +110,13 @@ pub fn hypergradient_with(
             continue;
         }
         denominator[s] = alpha[s] * alpha[s] + eps_alpha2;
-        let damped = |k: usize| if eps_pi > 0.0 { q_val[k] * pi[k] / (pi[k] + eps_pi) } else { q_val[k] };
+        let damped = |k: usize| {
+            if eps_pi > 0.0 {
+                q_val[k] * pi[k] / (pi[k] + eps_pi)
+            } else {
+                q_val[k]
+            }
+        };
         let mean: f64 = (0..na).map(|a| pi[s * na + a] * damped(s * na + a)).sum();
         for a in 0..na {
             let k = s * na + a;
@@ -146,7 +160,11 @@ pub fn hypergradient_with(
         per_state[s] = g;
     }
     let per_parameter = parameterisation.chain(&per_state);
-    Hypergradient { valid_value, per_state, per_parameter }
+    Hypergradient {
+        valid_value,
+        per_state,
+        per_parameter,
+    }
 }
 
 /// Forward-mode hypergradient, one pair of linear solves per parameter (the reference's form).
@@ -171,7 +189,8 @@ pub fn hypergradient_forward(
             for s in 0..ns {
                 for a in 0..na {
                     let k = s * na + a;
-                    r_dq[k] = e[s] * safe_ln(behaviour[k]) + train.gamma * train.expected_next(s, a, &eh);
+                    r_dq[k] =
+                        e[s] * safe_ln(behaviour[k]) + train.gamma * train.expected_next(s, a, &eh);
                 }
             }
             let mut z = super::evaluation::policy_reward(na, pi, &r_dq);
@@ -189,7 +208,9 @@ pub fn hypergradient_forward(
                     })
                     .collect();
                 let mean: f64 = (0..na).map(|a| pi[s * na + a] * beta[a]).sum();
-                r_dv[s] = (0..na).map(|a| pi[s * na + a] * (beta[a] - mean) * q_val[s * na + a]).sum();
+                r_dv[s] = (0..na)
+                    .map(|a| pi[s * na + a] * (beta[a] - mean) * q_val[s * na + a])
+                    .sum();
             }
             valid_system.solve(&mut r_dv);
             r_dv[valid.initial_state]

@@ -41,7 +41,12 @@ pub fn regularised_reward(mdp: &FiniteMdp, behaviour: &[f64], alpha: &[f64]) -> 
     (0..mdp.states * na)
         .map(|k| {
             let al = alpha[k / na];
-            mdp.reward[k] + if al != 0.0 { al * safe_ln(behaviour[k]) } else { 0.0 }
+            mdp.reward[k]
+                + if al != 0.0 {
+                    al * safe_ln(behaviour[k])
+                } else {
+                    0.0
+                }
         })
         .collect()
 }
@@ -74,7 +79,11 @@ pub fn kl_regularised_evaluation(
 
 /// KL-regularised policy improvement (eq. 5), written into `out`.
 pub fn kl_regularised_improvement(actions: usize, alpha: &[f64], q_reg: &[f64], out: &mut [f64]) {
-    for (s, (q, p)) in q_reg.chunks(actions).zip(out.chunks_mut(actions)).enumerate() {
+    for (s, (q, p)) in q_reg
+        .chunks(actions)
+        .zip(out.chunks_mut(actions))
+        .enumerate()
+    {
         let max = q.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let al = alpha[s];
         if al > 0.0 {
@@ -111,7 +120,13 @@ pub fn kl_regularised_policy_iteration(
         let (v, q, system) = kl_regularised_evaluation(mdp, &reg_reward, alpha, &pi);
         kl_regularised_improvement(mdp.actions, alpha, &q, &mut pi_new);
         if max_abs_diff(&pi, &pi_new) < tolerance || iterations >= 10_000 {
-            return KlRegularisedSolution { policy: pi, v_reg: v, q_reg: q, system, iterations };
+            return KlRegularisedSolution {
+                policy: pi,
+                v_reg: v,
+                q_reg: q,
+                system,
+                iterations,
+            };
         }
         std::mem::swap(&mut pi, &mut pi_new);
     }

@@ -4,9 +4,16 @@
 //! a terminal pair (value 0 from there on), as in the SPIBB protocol's MLE model. Policies are
 //! flat `S * A` row-major probability tables.
 
+use std::sync::{Arc, OnceLock};
+
+use crate::rl::sparse_lu::SymbolicLu;
+
 /// A finite MDP with sparse transitions and a known reward `R(s, a)`.
 #[derive(Debug, Clone)]
 pub struct FiniteMdp {
+    /// Ordering and fill pattern of `I - gamma P_pi`, computed on first use (see
+    /// [`crate::rl::sparse_lu`]); depends only on the transition pattern.
+    pub symbolic: OnceLock<Arc<SymbolicLu>>,
     pub states: usize,
     pub actions: usize,
     pub gamma: f64,
@@ -42,7 +49,40 @@ impl FiniteMdp {
                 row_ptr.push(next.len());
             }
         }
-        FiniteMdp { states, actions, gamma, initial_state, reward, row_ptr, next, prob }
+        FiniteMdp::new(states, actions, gamma, initial_state, reward, row_ptr, next, prob)
+    }
+
+    /// Assemble from sparse rows (`row_ptr` has `S * A + 1` offsets into `next`/`prob`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        states: usize,
+        actions: usize,
+        gamma: f64,
+        initial_state: usize,
+        reward: Vec<f64>,
+        row_ptr: Vec<usize>,
+        next: Vec<usize>,
+        prob: Vec<f64>,
+    ) -> Self {
+        FiniteMdp { symbolic: OnceLock::new(), states, actions, gamma, initial_state, reward, row_ptr, next, prob }
+    }
+
+    /// The symbolic LU of `I - gamma P_pi` for any policy (pattern: union over actions).
+    pub fn symbolic_lu(&self) -> Arc<SymbolicLu> {
+        self.symbolic
+            .get_or_init(|| {
+                let pattern: Vec<Vec<usize>> = (0..self.states)
+                    .map(|s| {
+                        let mut cols: Vec<usize> =
+                            (0..self.actions).flat_map(|a| self.row(s, a).0.iter().copied()).collect();
+                        cols.sort_unstable();
+                        cols.dedup();
+                        cols
+                    })
+                    .collect();
+                Arc::new(SymbolicLu::analyse(self.states, &pattern))
+            })
+            .clone()
     }
 
     /// The successors of `(s, a)` and their probabilities.
@@ -91,7 +131,10 @@ impl FiniteMdp {
 
     /// The same MDP with another reward table.
     pub fn with_reward(&self, reward: Vec<f64>) -> FiniteMdp {
-        FiniteMdp { reward, ..self.clone() }
+        FiniteMdp {
+            reward,
+            ..self.clone()
+        }
     }
 }
 
@@ -102,5 +145,7 @@ pub fn uniform_policy(states: usize, actions: usize) -> Vec<f64> {
 
 /// Max-norm distance between two tables.
 pub fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
 }

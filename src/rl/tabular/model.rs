@@ -74,7 +74,15 @@ impl TransitionCounts {
             }
             row_ptr[k + 1] = next.len();
         }
-        TransitionCounts { states, actions, row_ptr, next, count, pair_count, reward_sum }
+        TransitionCounts {
+            states,
+            actions,
+            row_ptr,
+            next,
+            count,
+            pair_count,
+            reward_sum,
+        }
     }
 
     /// Mean logged reward per pair, 0 where unseen.
@@ -95,7 +103,10 @@ impl TransitionCounts {
         unseen: UnseenPairs,
     ) -> FiniteMdp {
         let mut row_ptr = vec![0usize];
-        let (mut next, mut prob) = (Vec::with_capacity(self.next.len()), Vec::with_capacity(self.next.len()));
+        let (mut next, mut prob) = (
+            Vec::with_capacity(self.next.len()),
+            Vec::with_capacity(self.next.len()),
+        );
         for k in 0..self.states * self.actions {
             let (lo, hi) = (self.row_ptr[k], self.row_ptr[k + 1]);
             if hi > lo {
@@ -110,7 +121,7 @@ impl TransitionCounts {
             }
             row_ptr.push(next.len());
         }
-        FiniteMdp { states: self.states, actions: self.actions, gamma, initial_state, reward, row_ptr, next, prob }
+        FiniteMdp::new(self.states, self.actions, gamma, initial_state, reward, row_ptr, next, prob)
     }
 
     /// The behaviour policy estimated from counts, `mu(a|s) ∝ N(s, a) + prior` (uniform where a

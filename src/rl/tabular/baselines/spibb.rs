@@ -20,7 +20,11 @@ fn iterate(
         let (v, q) = evaluate(mle, &pi);
         let mut pi_new = behaviour.to_vec();
         for s in 0..mle.states {
-            improve(s, &q[s * na..(s + 1) * na], &mut pi_new[s * na..(s + 1) * na]);
+            improve(
+                s,
+                &q[s * na..(s + 1) * na],
+                &mut pi_new[s * na..(s + 1) * na],
+            );
         }
         if max_abs_diff(&pi, &pi_new) < 1e-8 || max_abs_diff(&v_old, &v) < 1e-8 {
             break;
@@ -62,7 +66,11 @@ pub fn spibb_leq(mle: &FiniteMdp, behaviour: &[f64], pair_count: &[f64], n_wedge
         order.sort_by(|&i, &j| q[j].partial_cmp(&q[i]).unwrap().then(i.cmp(&j)));
         let mut remaining = 1.0f64;
         for &a in &order {
-            let take = if counts[a] >= n_wedge { remaining } else { mu[a].min(remaining) };
+            let take = if counts[a] >= n_wedge {
+                remaining
+            } else {
+                mu[a].min(remaining)
+            };
             row[a] = take;
             remaining -= take;
         }
