@@ -113,15 +113,18 @@ impl SparseLu {
         }
         for k in 0..n {
             let inv_pivot = 1.0 / a[k * n + k];
-            let (top, bottom) = a.split_at_mut((k + 1) * n);
-            let row_k = &top[k * n..k * n + n];
+            let cols = &sym.u_cols[k];
             for &i in &sym.l_rows[k] {
-                let row_i = &mut bottom[(i - k - 1) * n..(i - k) * n];
-                let f = row_i[k] * inv_pivot;
-                row_i[k] = f;
+                debug_assert!(i > k);
+                let f = a[i * n + k] * inv_pivot;
+                a[i * n + k] = f;
                 if f != 0.0 {
-                    for &j in &sym.u_cols[k] {
-                        row_i[j] -= f * row_k[j];
+                    for &j in cols {
+                        // SAFETY: i, j, k < n (pattern indices), so both offsets are < n * n.
+                        unsafe {
+                            let u = *a.get_unchecked(k * n + j);
+                            *a.get_unchecked_mut(i * n + j) -= f * u;
+                        }
                     }
                 }
             }
