@@ -2,8 +2,15 @@ use std::time::Instant;
 fn main() {
     let n = 50;
     let mut state = 1u64;
-    let mut next = || { state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); ((state >> 11) as f64) / ((1u64 << 53) as f64) };
-    let a: Vec<f64> = (0..n * n).map(|k| if k / n == k % n { 1.0 } else { 0.0 } - 0.95 * next() / n as f64).collect();
+    let mut next = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 11) as f64) / ((1u64 << 53) as f64)
+    };
+    let a: Vec<f64> = (0..n * n)
+        .map(|k| if k / n == k % n { 1.0 } else { 0.0 } - 0.95 * next() / n as f64)
+        .collect();
     for _ in 0..3 {
         let t = Instant::now();
         let reps = 20000;

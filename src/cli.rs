@@ -10,21 +10,14 @@ use serde_json::json;
 use crate::bench;
 use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::Protocol;
-use crate::rl::tabular::algorithm::{
-    solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE,
-};
+use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
 use crate::rl::tabular::kl_policy_iteration::POLICY_TOLERANCE;
 use crate::rl::tabular::{
-    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig,
-    Profile, TabularProblem,
+    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile, TabularProblem,
 };
 
 #[derive(Parser, Debug)]
-#[command(
-    name = "bopah",
-    version,
-    about = "Offline RL with BOPAH (Lee et al., ICML 2020)"
-)]
+#[command(name = "bopah", version, about = "Offline RL with BOPAH (Lee et al., ICML 2020)")]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -120,11 +113,7 @@ struct RandomMdpArgs {
     seeds: String,
     #[arg(long, default_value = "0.9,0.5", value_delimiter = ',')]
     zeta: Vec<f64>,
-    #[arg(
-        long,
-        default_value = "10,20,50,100,200,500,1000,2000",
-        value_delimiter = ','
-    )]
+    #[arg(long, default_value = "10,20,50,100,200,500,1000,2000", value_delimiter = ',')]
     trajectories: Vec<usize>,
     #[arg(long, default_value = "bopah")]
     protocol: String,
@@ -198,12 +187,8 @@ fn arg_err(field: &str, message: impl Into<String>) -> CliError {
 }
 
 fn load(args: &ProblemArgs) -> Result<TabularProblemFile, CliError> {
-    let text = std::fs::read_to_string(&args.problem).map_err(|e| {
-        arg_err(
-            "--problem",
-            format!("cannot read {}: {e}", args.problem.display()),
-        )
-    })?;
+    let text = std::fs::read_to_string(&args.problem)
+        .map_err(|e| arg_err("--problem", format!("cannot read {}: {e}", args.problem.display())))?;
     Ok(TabularProblemFile::parse(&text, &args.trajectories_key)?)
 }
 
@@ -223,10 +208,7 @@ fn tabular_problem(f: &TabularProblemFile) -> TabularProblem<'_> {
 fn positive(field: &str, v: Option<f64>, default: f64) -> Result<f64, CliError> {
     let x = v.unwrap_or(default);
     if !x.is_finite() || x <= 0.0 {
-        return Err(arg_err(
-            field,
-            format!("must be a positive finite number, got {x}"),
-        ));
+        return Err(arg_err(field, format!("must be a positive finite number, got {x}")));
     }
     Ok(x)
 }
@@ -252,7 +234,10 @@ fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorith
             if args.folds < 2 || args.folds > f.trajectories.len() {
                 return Err(arg_err(
                     "--folds",
-                    format!("must be between 2 and the number of trajectories ({})", f.trajectories.len()),
+                    format!(
+                        "must be between 2 and the number of trajectories ({})",
+                        f.trajectories.len()
+                    ),
                 ));
             }
             config.folds = args.folds;
@@ -260,17 +245,30 @@ fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorith
                 config.max_iterations = m;
             }
             let dof = parse_dof(&args.dof, f.states)?;
-            TabularAlgorithm::Bopah { parameterisation: AlphaParameterisation::Tied { states: f.states, dof }, config }
+            TabularAlgorithm::Bopah {
+                parameterisation: AlphaParameterisation::Tied { states: f.states, dof },
+                config,
+            }
         }
         "basic-rl" => TabularAlgorithm::BasicRl,
-        "ramdp" => TabularAlgorithm::Ramdp { kappa: positive("--kappa", args.kappa, DEFAULT_KAPPA)? },
-        "robust-mdp" => TabularAlgorithm::RobustMdp { delta: positive("--delta", args.delta, DEFAULT_DELTA)? },
-        "spibb" => TabularAlgorithm::Spibb { n_wedge: positive("--n-wedge", args.n_wedge, DEFAULT_N_WEDGE)? },
-        "spibb-leq" => TabularAlgorithm::SpibbLeq { n_wedge: positive("--n-wedge", args.n_wedge, DEFAULT_N_WEDGE)? },
+        "ramdp" => TabularAlgorithm::Ramdp {
+            kappa: positive("--kappa", args.kappa, DEFAULT_KAPPA)?,
+        },
+        "robust-mdp" => TabularAlgorithm::RobustMdp {
+            delta: positive("--delta", args.delta, DEFAULT_DELTA)?,
+        },
+        "spibb" => TabularAlgorithm::Spibb {
+            n_wedge: positive("--n-wedge", args.n_wedge, DEFAULT_N_WEDGE)?,
+        },
+        "spibb-leq" => TabularAlgorithm::SpibbLeq {
+            n_wedge: positive("--n-wedge", args.n_wedge, DEFAULT_N_WEDGE)?,
+        },
         other => {
             return Err(arg_err(
                 "--algorithm",
-                format!("unknown algorithm '{other}' (expected bopah, basic-rl, ramdp, robust-mdp, spibb or spibb-leq)"),
+                format!(
+                    "unknown algorithm '{other}' (expected bopah, basic-rl, ramdp, robust-mdp, spibb or spibb-leq)"
+                ),
             ))
         }
     })
@@ -308,10 +306,7 @@ fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliE
     if let Some(i) = values.iter().position(|x| !x.is_finite() || *x <= 0.0) {
         return Err(arg_err(
             "--alpha",
-            format!(
-                "entry {i} must be a positive finite number, got {}",
-                values[i]
-            ),
+            format!("entry {i} must be a positive finite number, got {}", values[i]),
         ));
     }
     let alpha = match values.len() {
@@ -333,13 +328,7 @@ fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliE
     let problem = tabular_problem(&f);
     let (train, valid) = problem.fold_models(2).swap_remove(0);
     let param = AlphaParameterisation::per_state(f.states);
-    let sol = kl_regularised_policy_iteration(
-        &train,
-        &f.behaviour_policy,
-        &alpha,
-        None,
-        POLICY_TOLERANCE,
-    );
+    let sol = kl_regularised_policy_iteration(&train, &f.behaviour_policy, &alpha, None, POLICY_TOLERANCE);
     let hg = hypergradient(&train, &valid, &f.behaviour_policy, &param, &alpha, &sol);
     Ok(json!({ "valid_value": hg.valid_value, "hypergradient": hg.per_state }))
 }
@@ -363,10 +352,7 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
         Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),
         Command::Bench(BenchCommand::RandomMdp(a)) => {
             let seeds = parse_range(&a.seeds)?;
-            let protocol: Protocol = a
-                .protocol
-                .parse()
-                .map_err(|e: String| arg_err("--protocol", e))?;
+            let protocol: Protocol = a.protocol.parse().map_err(|e: String| arg_err("--protocol", e))?;
             if let Some(z) = a.zeta.iter().find(|z| !(0.0..=1.0).contains(*z)) {
                 return Err(arg_err("--zeta", format!("must be in [0, 1], got {z}")));
             }
@@ -421,14 +407,7 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                     "need states >= 2, actions, transitions and horizon >= 1",
                 ));
             }
-            bench::speed::write_scale_problem(
-                &a.out,
-                a.states,
-                a.actions,
-                a.transitions,
-                a.horizon,
-                a.seed,
-            )?;
+            bench::speed::write_scale_problem(&a.out, a.states, a.actions, a.transitions, a.horizon, a.seed)?;
             Ok(None)
         }
     }

@@ -94,9 +94,7 @@ fn solve_bopah_reports_alpha_and_the_initial_hypergradient() {
     for (a, b) in g0.iter().zip(expected) {
         assert!((a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-6);
     }
-    assert!(
-        (v["value"].as_f64().unwrap() - f["N10"]["V_bopah_2_50"].as_f64().unwrap()).abs() < 1e-4
-    );
+    assert!((v["value"].as_f64().unwrap() - f["N10"]["V_bopah_2_50"].as_f64().unwrap()).abs() < 1e-4);
 }
 
 #[test]
@@ -136,20 +134,10 @@ fn small_problem() -> Value {
 
 fn assert_rejected(name: &str, v: &Value, field: &str) {
     let path = write_problem(name, v);
-    let (code, stdout, stderr) = bopah(&[
-        "tabular",
-        "solve",
-        "--problem",
-        &path,
-        "--algorithm",
-        "bopah",
-    ]);
+    let (code, stdout, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "bopah"]);
     assert_ne!(code, 0, "{name} accepted: {stdout}");
     assert!(stdout.is_empty());
-    assert!(
-        stderr.contains(field),
-        "{name}: stderr does not name {field}: {stderr}"
-    );
+    assert!(stderr.contains(field), "{name}: stderr does not name {field}: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
@@ -158,15 +146,7 @@ fn bad_problem_files_exit_non_zero_naming_the_field() {
     let ok = small_problem();
     let path = write_problem("ok.json", &ok);
     assert_eq!(
-        bopah(&[
-            "tabular",
-            "solve",
-            "--problem",
-            &path,
-            "--algorithm",
-            "bopah"
-        ])
-        .0,
+        bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "bopah"]).0,
         0
     );
 
@@ -191,23 +171,13 @@ fn bad_problem_files_exit_non_zero_naming_the_field() {
         "basic-rl",
     ]);
     assert_ne!(code, 0);
-    assert!(
-        stderr.contains("trajectories[0][1][2] (reward)"),
-        "{stderr}"
-    );
+    assert!(stderr.contains("trajectories[0][1][2] (reward)"), "{stderr}");
 
     let mut v = ok.clone();
     v["trajectories"] = serde_json::json!([]);
     assert_rejected("empty.json", &v, "trajectories");
 
-    let (code, _, stderr) = bopah(&[
-        "tabular",
-        "solve",
-        "--problem",
-        &path,
-        "--algorithm",
-        "nope",
-    ]);
+    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "nope"]);
     assert_ne!(code, 0);
     assert!(stderr.contains("--algorithm"));
     let (code, _, stderr) = bopah(&[

@@ -3,15 +3,12 @@
 
 use bopah::data::TabularProblemFile;
 use bopah::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
-use bopah::rl::tabular::baselines::{
-    policy_iteration, RAMDP_KAPPAS, ROBUST_DELTAS, SPIBB_N_WEDGES,
-};
+use bopah::rl::tabular::baselines::{policy_iteration, RAMDP_KAPPAS, ROBUST_DELTAS, SPIBB_N_WEDGES};
 use bopah::rl::tabular::bopah::fold_models_of;
 use bopah::rl::tabular::kl_policy_iteration::POLICY_TOLERANCE;
 use bopah::rl::tabular::mdp::uniform_policy;
 use bopah::rl::tabular::{
-    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig,
-    Profile, TabularProblem,
+    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile, TabularProblem,
 };
 use serde_json::Value;
 
@@ -95,9 +92,7 @@ fn optimal_behaviour_and_uniform_values_match_the_fixture() {
     let (_, v, _) = policy_iteration(truth);
     assert!((v[0] - key_f64(&f.raw, "V_opt")).abs() < 1e-9);
     assert!((rho(truth, &p.behaviour_policy) - key_f64(&f.raw, "V_b")).abs() < 1e-9);
-    assert!(
-        (rho(truth, &uniform_policy(p.states, p.actions)) - key_f64(&f.raw, "V_unif")).abs() < 1e-9
-    );
+    assert!((rho(truth, &uniform_policy(p.states, p.actions)) - key_f64(&f.raw, "V_unif")).abs() < 1e-9);
 }
 
 #[test]
@@ -106,13 +101,9 @@ fn every_baseline_value_over_its_grid_matches_the_fixture() {
     for (n, p) in &f.problems {
         let truth = p.true_mdp.as_ref().unwrap();
         let prob = problem(p);
-        let mut cases: Vec<(String, TabularAlgorithm)> =
-            vec![("V_mbrl".into(), TabularAlgorithm::BasicRl)];
+        let mut cases: Vec<(String, TabularAlgorithm)> = vec![("V_mbrl".into(), TabularAlgorithm::BasicRl)];
         for k in RAMDP_KAPPAS {
-            cases.push((
-                format!("V_ramdp_{}", grid_key(k)),
-                TabularAlgorithm::Ramdp { kappa: k },
-            ));
+            cases.push((format!("V_ramdp_{}", grid_key(k)), TabularAlgorithm::Ramdp { kappa: k }));
         }
         for d in ROBUST_DELTAS {
             cases.push((
@@ -145,26 +136,13 @@ fn initial_hypergradients_match_the_fixture_for_one_and_fifty_parameters() {
         let (train, valid) = &fold_models_of(&prob, 2)[0];
         let init = (1.0 / p.trajectories.len() as f64).max(0.001);
         for dof in [1usize, 50] {
-            let param = AlphaParameterisation::Tied {
-                states: p.states,
-                dof,
-            };
+            let param = AlphaParameterisation::Tied { states: p.states, dof };
             let alpha = param.alpha(&vec![init; dof]);
-            let sol = kl_regularised_policy_iteration(
-                train,
-                &p.behaviour_policy,
-                &alpha,
-                None,
-                POLICY_TOLERANCE,
-            );
-            let g = hypergradient(train, valid, &p.behaviour_policy, &param, &alpha, &sol)
-                .per_parameter;
+            let sol = kl_regularised_policy_iteration(train, &p.behaviour_policy, &alpha, None, POLICY_TOLERANCE);
+            let g = hypergradient(train, valid, &p.behaviour_policy, &param, &alpha, &sol).per_parameter;
             let expected = key_vec(&f.raw, &format!("{n}.fold0_initial_grad_D{dof}"));
             for (i, (a, b)) in g.iter().zip(&expected).enumerate() {
-                assert!(
-                    (a - b).abs() < 1e-6,
-                    "{n} D={dof} [{i}]: got {a}, fixture {b}"
-                );
+                assert!((a - b).abs() < 1e-6, "{n} D={dof} [{i}]: got {a}, fixture {b}");
             }
         }
     }
@@ -178,10 +156,7 @@ fn reference_bopah(
     let mut config = BopahConfig::new(Profile::Reference);
     config.initial_alpha = initial_alpha;
     let alg = TabularAlgorithm::Bopah {
-        parameterisation: AlphaParameterisation::Tied {
-            states: p.states,
-            dof,
-        },
+        parameterisation: AlphaParameterisation::Tied { states: p.states, dof },
         config,
     };
     solve_quietly(&problem(p), &alg)
@@ -199,17 +174,11 @@ fn reference_profile_bopah_reproduces_final_alphas_and_values() {
         let expected = key_vec(&f.raw, &format!("{n}.bopah_D{dof}_alpha_final"));
         assert_eq!(alpha.len(), expected.len());
         for (i, (a, b)) in alpha.iter().zip(&expected).enumerate() {
-            assert!(
-                (a - b).abs() < 1e-4,
-                "{n} D={dof} alpha[{i}]: got {a}, fixture {b}"
-            );
+            assert!((a - b).abs() < 1e-4, "{n} D={dof} alpha[{i}]: got {a}, fixture {b}");
         }
         let value = rho(truth, &out.policy);
         let ev = key_f64(&f.raw, &format!("{n}.V_bopah_2_{dof}"));
-        assert!(
-            (value - ev).abs() < 1e-4,
-            "{n} D={dof}: value {value}, fixture {ev}"
-        );
+        assert!((value - ev).abs() < 1e-4, "{n} D={dof}: value {value}, fixture {ev}");
     }
 }
 
@@ -227,14 +196,8 @@ fn reference_profile_global_alpha_on_n100_is_chaotic_and_brackets_the_fixture() 
     let a = reference_bopah(p, 1, Some(0.01));
     let b = reference_bopah(p, 1, Some(0.01 + 1e-12));
     let (fa, fb) = (a.alpha.as_ref().unwrap()[0], b.alpha.as_ref().unwrap()[0]);
-    assert!(
-        (fa - fb).abs() > 1e-3,
-        "expected sensitivity, got {fa} vs {fb}"
-    );
-    let tail: Vec<f64> = a.validation_curve[2000..]
-        .iter()
-        .map(|c| c.alpha_mean)
-        .collect();
+    assert!((fa - fb).abs() > 1e-3, "expected sensitivity, got {fa} vs {fb}");
+    let tail: Vec<f64> = a.validation_curve[2000..].iter().map(|c| c.alpha_mean).collect();
     let (lo, hi) = tail
         .iter()
         .fold((f64::INFINITY, 0.0f64), |(l, h), &x| (l.min(x), h.max(x)));

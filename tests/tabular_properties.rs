@@ -2,9 +2,7 @@
 //! differences of the validation value, the limits of alpha, Lemma 4.2, and dense vs sparse
 //! evaluation.
 
-use bopah::rl::envs::random_mdp::{
-    generate, sample_trajectories, zeta_optimal_behaviour, RandomMdpSpec,
-};
+use bopah::rl::envs::random_mdp::{generate, sample_trajectories, zeta_optimal_behaviour, RandomMdpSpec};
 use bopah::rl::tabular::baselines::policy_iteration;
 use bopah::rl::tabular::evaluation::{policy_reward, policy_system};
 use bopah::rl::tabular::kl_policy_iteration::{
@@ -12,8 +10,8 @@ use bopah::rl::tabular::kl_policy_iteration::{
 };
 use bopah::rl::tabular::mdp::max_abs_diff;
 use bopah::rl::tabular::{
-    hypergradient, hypergradient_forward, kl_regularised_policy_iteration, rho,
-    AlphaParameterisation, FiniteMdp, TabularProblem,
+    hypergradient, hypergradient_forward, kl_regularised_policy_iteration, rho, AlphaParameterisation, FiniteMdp,
+    TabularProblem,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -66,11 +64,7 @@ fn check_against_finite_differences(c: &Case, param: &AlphaParameterisation, psi
     let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &alpha, None, TIGHT);
     let hg = hypergradient(&c.train, &c.valid, &c.mu, param, &alpha, &sol);
     let forward = hypergradient_forward(&c.train, &c.valid, &c.mu, param, &alpha, &sol);
-    let scale = hg
-        .per_parameter
-        .iter()
-        .fold(0.0f64, |m, x| m.max(x.abs()))
-        .max(1e-3);
+    let scale = hg.per_parameter.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-3);
     for d in 0..param.dof() {
         let h = 1e-5 * psi[d].max(1e-3);
         let mut up = psi.to_vec();
@@ -110,9 +104,7 @@ fn hypergradient_matches_finite_differences_per_state() {
     for seed in 0..3 {
         let c = case(100 + seed, 10, 40);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let psi: Vec<f64> = (0..10)
-            .map(|_| 10f64.powf(rng.gen_range(-1.5..0.5)))
-            .collect();
+        let psi: Vec<f64> = (0..10).map(|_| 10f64.powf(rng.gen_range(-1.5..0.5))).collect();
         check_against_finite_differences(&c, &AlphaParameterisation::per_state(10), &psi);
     }
 }
@@ -125,11 +117,7 @@ fn hypergradient_matches_finite_differences_for_featurised_alpha() {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         // Three positive features per state (alpha = xi . phi(s), eq. 13).
         let phi: Vec<f64> = (0..states * 3).map(|_| rng.gen_range(0.1..1.0)).collect();
-        let param = AlphaParameterisation::Features {
-            states,
-            dof: 3,
-            phi,
-        };
+        let param = AlphaParameterisation::Features { states, dof: 3, phi };
         check_against_finite_differences(&c, &param, &[0.2, 0.05, 0.4]);
     }
 }
@@ -176,11 +164,11 @@ fn kl_regularised_policy_iteration_never_decreases_the_regularised_value() {
             let z: f64 = row.iter().sum();
             row.iter_mut().for_each(|x| *x /= z);
         }
-        let (mut v, mut q, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &pi);
+        let (mut v, mut q, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &pi, None);
         let mut next = vec![0.0; pi.len()];
         for _ in 0..20 {
             kl_regularised_improvement(4, &alpha, &q, &mut next);
-            let (v2, q2, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &next);
+            let (v2, q2, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &next, None);
             for (k, (a, b)) in q2.iter().zip(&q).enumerate() {
                 assert!(a >= &(b - 1e-10), "Q decreased at {k}: {b} -> {a}");
             }

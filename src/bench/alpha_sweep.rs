@@ -52,27 +52,18 @@ fn trial(seed: u64, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, f64) {
         unseen: env.unseen(),
     };
     let (train, valid) = problem.fold_models(2).swap_remove(0);
-    let basic = rho(
-        &env.mdp,
-        &solve_quietly(&problem, &TabularAlgorithm::BasicRl).policy,
-    );
-    let mut warm: Option<Vec<f64>> = None;
+    let basic = rho(&env.mdp, &solve_quietly(&problem, &TabularAlgorithm::BasicRl).policy);
+    let mut warm: Option<crate::rl::tabular::KlRegularisedSolution> = None;
     let values = alphas
         .iter()
         .map(|alpha| {
-            let sol = kl_regularised_policy_iteration(
-                &train,
-                &mu,
-                alpha,
-                warm.as_deref(),
-                POLICY_TOLERANCE,
-            );
+            let sol = kl_regularised_policy_iteration(&train, &mu, alpha, warm.as_ref(), POLICY_TOLERANCE);
             let v = [
                 rho(&train, &sol.policy),
                 rho(&valid, &sol.policy),
                 rho(&env.mdp, &sol.policy),
             ];
-            warm = Some(sol.policy);
+            warm = Some(sol);
             v
         })
         .collect();
@@ -129,9 +120,7 @@ pub fn run(cfg: &AlphaSweep) -> anyhow::Result<()> {
     for (i, a) in grid.iter().enumerate() {
         let m = mean[i];
         let e = se[i];
-        w.write_record(
-            [a, &m[0], &m[1], &m[2], &e[0], &e[1], &e[2], &basic].map(|x| x.to_string()),
-        )?;
+        w.write_record([a, &m[0], &m[1], &m[2], &e[0], &e[1], &e[2], &basic].map(|x| x.to_string()))?;
     }
     w.flush()?;
     let best_valid = (0..grid.len())
@@ -182,13 +171,7 @@ pub fn run(cfg: &AlphaSweep) -> anyhow::Result<()> {
     }
     let (m2, _, _) = mean_over_trials(cfg, &pairs);
     let mut w = csv::Writer::from_path(cfg.out.join("figure1b.csv"))?;
-    w.write_record([
-        "alpha_odd",
-        "alpha_even",
-        "rho_train",
-        "rho_valid",
-        "rho_true",
-    ])?;
+    w.write_record(["alpha_odd", "alpha_even", "rho_train", "rho_valid", "rho_true"])?;
     for (i, &odd) in g2.iter().enumerate() {
         for (j, &even) in g2.iter().enumerate() {
             let m = m2[i * g2.len() + j];

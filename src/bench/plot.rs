@@ -35,12 +35,7 @@ const COLOURS: [RGBColor; 10] = [
 ];
 
 fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
-    let mut b = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
+    let mut b = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for s in &panel.series {
         for &(x, y, e) in &s.points {
             let x = if panel.log_x { x.log10() } else { x };
@@ -56,12 +51,7 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
 }
 
 /// Draw panels on a grid of `cols` columns and write `path` (.svg) and the same name in .png.
-pub fn line_panels(
-    path: &Path,
-    panels: &[Panel],
-    cols: usize,
-    panel_size: (u32, u32),
-) -> anyhow::Result<()> {
+pub fn line_panels(path: &Path, panels: &[Panel], cols: usize, panel_size: (u32, u32)) -> anyhow::Result<()> {
     let rows = panels.len().div_ceil(cols);
     let size = (panel_size.0 * cols as u32, panel_size.1 * rows as u32);
     let mut svg = String::new();
@@ -95,8 +85,7 @@ pub fn line_panels(
                 let c = COLOURS[i % COLOURS.len()];
                 let tx = |x: f64| if log_x { x.log10() } else { x };
                 if s.points.iter().any(|p| p.2 > 0.0) {
-                    let mut band: Vec<(f64, f64)> =
-                        s.points.iter().map(|p| (tx(p.0), p.1 + p.2)).collect();
+                    let mut band: Vec<(f64, f64)> = s.points.iter().map(|p| (tx(p.0), p.1 + p.2)).collect();
                     band.extend(s.points.iter().rev().map(|p| (tx(p.0), p.1 - p.2)));
                     chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.18))))?;
                 }
@@ -106,14 +95,8 @@ pub fn line_panels(
                         c.stroke_width(2),
                     ))?
                     .label(&s.label)
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2))
-                    });
-                chart.draw_series(
-                    s.points
-                        .iter()
-                        .map(|p| Circle::new((tx(p.0), p.1), 2, c.filled())),
-                )?;
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+                chart.draw_series(s.points.iter().map(|p| Circle::new((tx(p.0), p.1), 2, c.filled())))?;
             }
             chart
                 .configure_series_labels()
@@ -147,9 +130,7 @@ pub fn heat_map(
         let (lo, hi) = values
             .iter()
             .flatten()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
-                (l.min(v), h.max(v))
-            });
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
         let n_x = xs.len();
         let n_y = ys.len();
         let mut chart = ChartBuilder::on(&root)
@@ -163,14 +144,8 @@ pub fn heat_map(
             .disable_mesh()
             .x_desc(x_label)
             .y_desc(y_label)
-            .x_label_formatter(&|x| {
-                xs.get(*x as usize)
-                    .map_or(String::new(), |v| format!("{v:.3}"))
-            })
-            .y_label_formatter(&|y| {
-                ys.get(*y as usize)
-                    .map_or(String::new(), |v| format!("{v:.3}"))
-            })
+            .x_label_formatter(&|x| xs.get(*x as usize).map_or(String::new(), |v| format!("{v:.3}")))
+            .y_label_formatter(&|y| ys.get(*y as usize).map_or(String::new(), |v| format!("{v:.3}")))
             .draw()?;
         let span = (hi - lo).max(1e-12);
         chart.draw_series(values.iter().enumerate().flat_map(|(r, row)| {
@@ -222,13 +197,9 @@ pub fn write_svg_and_png(path: &Path, svg: &str) -> anyhow::Result<()> {
     opt.fontdb_mut().load_system_fonts();
     let tree = resvg::usvg::Tree::from_str(svg, &opt)?;
     let size = tree.size().to_int_size();
-    let mut pixmap = resvg::tiny_skia::Pixmap::new(size.width(), size.height())
-        .ok_or_else(|| anyhow::anyhow!("empty image"))?;
-    resvg::render(
-        &tree,
-        resvg::tiny_skia::Transform::default(),
-        &mut pixmap.as_mut(),
-    );
+    let mut pixmap =
+        resvg::tiny_skia::Pixmap::new(size.width(), size.height()).ok_or_else(|| anyhow::anyhow!("empty image"))?;
+    resvg::render(&tree, resvg::tiny_skia::Transform::default(), &mut pixmap.as_mut());
     pixmap.save_png(path.with_extension("png"))?;
     Ok(())
 }

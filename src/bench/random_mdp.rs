@@ -19,8 +19,7 @@ use rayon::prelude::*;
 
 use super::plot::{line_panels, Panel, Series};
 use crate::rl::envs::random_mdp::{
-    generate, reference_values, sample_trajectories, zeta_optimal_behaviour, Protocol,
-    RandomMdpSpec,
+    generate, reference_values, sample_trajectories, zeta_optimal_behaviour, Protocol, RandomMdpSpec,
 };
 use crate::rl::metrics::{normalised_performance, summarise};
 use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
@@ -187,93 +186,76 @@ pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
         })
         .collect();
     let needs_header = !runs_path.exists() || std::fs::metadata(&runs_path)?.len() == 0;
-    let file = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&runs_path)?;
-    let writer = Mutex::new(
-        csv::WriterBuilder::new()
-            .has_headers(needs_header)
-            .from_writer(file),
-    );
+    let file = OpenOptions::new().create(true).append(true).open(&runs_path)?;
+    let writer = Mutex::new(csv::WriterBuilder::new().has_headers(needs_header).from_writer(file));
     let bar = if cfg.progress {
         ProgressBar::new(todo.len() as u64)
     } else {
         ProgressBar::hidden()
     };
     bar.set_style(
-        ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} (seed, zeta) [{elapsed_precise} / eta {eta_precise}]",
-        )
-        .unwrap(),
+        ProgressStyle::with_template("{bar:40} {pos}/{len} (seed, zeta) [{elapsed_precise} / eta {eta_precise}]")
+            .unwrap(),
     );
     let written = std::sync::atomic::AtomicUsize::new(0);
     let max_n = cfg.trajectories.iter().copied().max().unwrap_or(0);
-    todo.par_iter()
-        .try_for_each(|&(seed, zeta)| -> anyhow::Result<()> {
-            let (mut mdp_rng, mut data_rng) = rngs(seed, zeta);
-            let env = generate(&spec, &mut mdp_rng);
-            let mu = zeta_optimal_behaviour(&env.mdp, zeta, &mut data_rng);
-            let (_, _, refs) = reference_values(&env.mdp);
-            let behaviour_value = rho(&env.mdp, &mu);
-            let all = sample_trajectories(&env, &mu, max_n, cfg.horizon, &mut data_rng);
-            for &n in &cfg.trajectories {
-                if done.get(&(seed, zeta_key(zeta), n)).copied().unwrap_or(0) >= variants.len() {
-                    continue;
-                }
-                let trajs = &all[..n];
-                let reward = match cfg.protocol {
-                    Protocol::Bopah => env.mdp.reward.clone(),
-                    Protocol::Spibb => {
-                        TransitionCounts::from_trajectories(spec.states, spec.actions, trajs)
-                            .mean_reward()
-                    }
-                };
-                let problem = TabularProblem {
-                    states: spec.states,
-                    actions: spec.actions,
-                    gamma: spec.gamma,
-                    initial_state: env.mdp.initial_state,
-                    reward: &reward,
-                    behaviour_policy: &mu,
-                    trajectories: trajs,
-                    unseen: env.unseen(),
-                };
-                let rows: Vec<RunRow> = variants
-                    .iter()
-                    .map(|v| {
-                        let t = Instant::now();
-                        let out = solve_quietly(&problem, &v.spec);
-                        let seconds = t.elapsed().as_secs_f64();
-                        let value = rho(&env.mdp, &out.policy);
-                        RunRow {
-                            seed,
-                            zeta,
-                            n,
-                            algorithm: v.algorithm.to_string(),
-                            hyperparameter: v.hyperparameter.clone(),
-                            value,
-                            behaviour_value,
-                            optimal_value: refs.optimal,
-                            normalised: normalised_performance(
-                                value,
-                                behaviour_value,
-                                refs.optimal,
-                            ),
-                            seconds,
-                        }
-                    })
-                    .collect();
-                let mut w = writer.lock().unwrap();
-                for r in &rows {
-                    w.serialize(r)?;
-                }
-                w.flush()?;
-                written.fetch_add(rows.len(), std::sync::atomic::Ordering::Relaxed);
+    todo.par_iter().try_for_each(|&(seed, zeta)| -> anyhow::Result<()> {
+        let (mut mdp_rng, mut data_rng) = rngs(seed, zeta);
+        let env = generate(&spec, &mut mdp_rng);
+        let mu = zeta_optimal_behaviour(&env.mdp, zeta, &mut data_rng);
+        let (_, _, refs) = reference_values(&env.mdp);
+        let behaviour_value = rho(&env.mdp, &mu);
+        let all = sample_trajectories(&env, &mu, max_n, cfg.horizon, &mut data_rng);
+        for &n in &cfg.trajectories {
+            if done.get(&(seed, zeta_key(zeta), n)).copied().unwrap_or(0) >= variants.len() {
+                continue;
             }
-            bar.inc(1);
-            Ok(())
-        })?;
+            let trajs = &all[..n];
+            let reward = match cfg.protocol {
+                Protocol::Bopah => env.mdp.reward.clone(),
+                Protocol::Spibb => TransitionCounts::from_trajectories(spec.states, spec.actions, trajs).mean_reward(),
+            };
+            let problem = TabularProblem {
+                states: spec.states,
+                actions: spec.actions,
+                gamma: spec.gamma,
+                initial_state: env.mdp.initial_state,
+                reward: &reward,
+                behaviour_policy: &mu,
+                trajectories: trajs,
+                unseen: env.unseen(),
+            };
+            let rows: Vec<RunRow> = variants
+                .iter()
+                .map(|v| {
+                    let t = Instant::now();
+                    let out = solve_quietly(&problem, &v.spec);
+                    let seconds = t.elapsed().as_secs_f64();
+                    let value = rho(&env.mdp, &out.policy);
+                    RunRow {
+                        seed,
+                        zeta,
+                        n,
+                        algorithm: v.algorithm.to_string(),
+                        hyperparameter: v.hyperparameter.clone(),
+                        value,
+                        behaviour_value,
+                        optimal_value: refs.optimal,
+                        normalised: normalised_performance(value, behaviour_value, refs.optimal),
+                        seconds,
+                    }
+                })
+                .collect();
+            let mut w = writer.lock().unwrap();
+            for r in &rows {
+                w.serialize(r)?;
+            }
+            w.flush()?;
+            written.fetch_add(rows.len(), std::sync::atomic::Ordering::Relaxed);
+        }
+        bar.inc(1);
+        Ok(())
+    })?;
     bar.finish_and_clear();
     drop(writer);
     let rows = read_rows(&runs_path)?;
@@ -281,9 +263,7 @@ pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
     let rows: Vec<RunRow> = rows
         .into_iter()
         .filter(|r| {
-            cfg.seeds.contains(&r.seed)
-                && wanted.contains(&zeta_key(r.zeta))
-                && cfg.trajectories.contains(&r.n)
+            cfg.seeds.contains(&r.seed) && wanted.contains(&zeta_key(r.zeta)) && cfg.trajectories.contains(&r.n)
         })
         .collect();
     write_summary(&cfg.out, &rows)?;
@@ -310,12 +290,7 @@ fn write_summary(out: &Path, rows: &[RunRow]) -> anyhow::Result<()> {
     let mut cells: BTreeMap<Cell, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
     for r in rows {
         let e = cells
-            .entry((
-                zeta_key(r.zeta),
-                r.n,
-                r.algorithm.clone(),
-                r.hyperparameter.clone(),
-            ))
+            .entry((zeta_key(r.zeta), r.n, r.algorithm.clone(), r.hyperparameter.clone()))
             .or_default();
         e.0.push(r.normalised);
         e.1.push(r.seconds);
@@ -368,9 +343,7 @@ fn figure3(out: &Path, summary: &[SummaryRow]) -> anyhow::Result<()> {
                 continue;
             }
             let m = cs.iter().map(|c| c.mean).sum::<f64>() / cs.len() as f64;
-            let e = best
-                .entry(alg.clone())
-                .or_insert((f64::NEG_INFINITY, String::new()));
+            let e = best.entry(alg.clone()).or_insert((f64::NEG_INFINITY, String::new()));
             if m > e.0 {
                 *e = (m, hp.clone());
             }

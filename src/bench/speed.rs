@@ -89,9 +89,7 @@ pub fn write_scale_problem(
     let mut row_ptr = vec![0];
     let (mut next, mut prob) = (Vec::new(), Vec::new());
     for _ in 0..states * actions {
-        let w: Vec<f64> = (0..successors)
-            .map(|_| -rng.gen::<f64>().max(1e-300).ln())
-            .collect();
+        let w: Vec<f64> = (0..successors).map(|_| -rng.gen::<f64>().max(1e-300).ln()).collect();
         let z: f64 = w.iter().sum();
         for wi in w {
             next.push(rng.gen_range(0..states));
@@ -110,9 +108,7 @@ pub fn write_scale_problem(
         .collect();
     let mu: Vec<f64> = (0..states)
         .flat_map(|_| {
-            let w: Vec<f64> = (0..actions)
-                .map(|_| -rng.gen::<f64>().max(1e-300).ln())
-                .collect();
+            let w: Vec<f64> = (0..actions).map(|_| -rng.gen::<f64>().max(1e-300).ln()).collect();
             let z: f64 = w.iter().sum();
             w.into_iter().map(move |x| x / z)
         })
@@ -127,25 +123,24 @@ pub fn write_scale_problem(
     let episodes = transitions.div_ceil(horizon);
     let trajs = sample_trajectories(&env, &mu, episodes, horizon, &mut rng);
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-    write!(f, "{{\"S\":{states},\"A\":{actions},\"gamma\":0.95,\"initial_state\":0,\"absorbing_state\":null,")?;
-    let table =
-        |f: &mut std::io::BufWriter<std::fs::File>, name: &str, v: &[f64]| -> std::io::Result<()> {
-            write!(f, "\"{name}\":[")?;
-            for (s, row) in v.chunks(actions).enumerate() {
-                if s > 0 {
-                    write!(f, ",")?;
-                }
-                write!(
-                    f,
-                    "[{}]",
-                    row.iter()
-                        .map(|x| format!("{x}"))
-                        .collect::<Vec<_>>()
-                        .join(",")
-                )?;
+    write!(
+        f,
+        "{{\"S\":{states},\"A\":{actions},\"gamma\":0.95,\"initial_state\":0,\"absorbing_state\":null,"
+    )?;
+    let table = |f: &mut std::io::BufWriter<std::fs::File>, name: &str, v: &[f64]| -> std::io::Result<()> {
+        write!(f, "\"{name}\":[")?;
+        for (s, row) in v.chunks(actions).enumerate() {
+            if s > 0 {
+                write!(f, ",")?;
             }
-            write!(f, "],")
-        };
+            write!(
+                f,
+                "[{}]",
+                row.iter().map(|x| format!("{x}")).collect::<Vec<_>>().join(",")
+            )?;
+        }
+        write!(f, "],")
+    };
     table(&mut f, "R", &env.mdp.reward)?;
     table(&mut f, "pi_b", &mu)?;
     write!(f, "\"trajectories\":[")?;

@@ -56,8 +56,7 @@ impl TabularProblemFile {
     /// Parse and validate JSON text.
     pub fn parse(text: &str, trajectories_key: &str) -> Result<Self, ProblemError> {
         let cleaned = non_finite_literals_to_null(text);
-        let root: Value = serde_json::from_str(&cleaned)
-            .map_err(|e| err("<file>", format!("not valid JSON: {e}")))?;
+        let root: Value = serde_json::from_str(&cleaned).map_err(|e| err("<file>", format!("not valid JSON: {e}")))?;
         Self::from_value(&root, trajectories_key)
     }
 
@@ -86,22 +85,12 @@ impl TabularProblemFile {
             }
             let sum: f64 = row.iter().sum();
             if (sum - 1.0).abs() > ROW_SUM_TOLERANCE {
-                return Err(err(
-                    format!("pi_b[{s}]"),
-                    format!("probabilities sum to {sum}, not 1"),
-                ));
+                return Err(err(format!("pi_b[{s}]"), format!("probabilities sum to {sum}, not 1")));
             }
         }
         let true_mdp = match obj.get("T") {
             None | Some(Value::Null) => None,
-            Some(t) => Some(transitions(
-                t,
-                states,
-                actions,
-                gamma,
-                initial_state,
-                &reward,
-            )?),
+            Some(t) => Some(transitions(t, states, actions, gamma, initial_state, &reward)?),
         };
         let traj_value = lookup(root, trajectories_key)
             .ok_or_else(|| err(trajectories_key, "missing (no trajectories at this key)"))?;
@@ -195,31 +184,15 @@ fn count(v: &Value, field: &str) -> Result<usize, ProblemError> {
 fn index(v: &Value, field: &str, bound: usize) -> Result<usize, ProblemError> {
     let i = v
         .as_u64()
-        .or_else(|| {
-            v.as_f64()
-                .filter(|x| x.fract() == 0.0 && *x >= 0.0)
-                .map(|x| x as u64)
-        })
-        .ok_or_else(|| {
-            err(
-                field,
-                format!("expected a non-negative integer id, got {v}"),
-            )
-        })?;
+        .or_else(|| v.as_f64().filter(|x| x.fract() == 0.0 && *x >= 0.0).map(|x| x as u64))
+        .ok_or_else(|| err(field, format!("expected a non-negative integer id, got {v}")))?;
     if i as usize >= bound {
-        return Err(err(
-            field,
-            format!("id {i} out of range (must be < {bound})"),
-        ));
+        return Err(err(field, format!("id {i} out of range (must be < {bound})")));
     }
     Ok(i as usize)
 }
 
-fn array<'a>(
-    v: &'a Value,
-    field: &str,
-    len: Option<usize>,
-) -> Result<&'a Vec<Value>, ProblemError> {
+fn array<'a>(v: &'a Value, field: &str, len: Option<usize>) -> Result<&'a Vec<Value>, ProblemError> {
     let a = v
         .as_array()
         .ok_or_else(|| err(field, format!("expected an array, got {}", kind(v))))?;
@@ -275,26 +248,13 @@ fn transitions(
         }
         dense.push(per_action);
     }
-    Ok(FiniteMdp::from_dense(
-        gamma,
-        initial_state,
-        &dense,
-        reward.to_vec(),
-    ))
+    Ok(FiniteMdp::from_dense(gamma, initial_state, &dense, reward.to_vec()))
 }
 
-fn parse_trajectories(
-    v: &Value,
-    field: &str,
-    states: usize,
-    actions: usize,
-) -> Result<Vec<Trajectory>, ProblemError> {
+fn parse_trajectories(v: &Value, field: &str, states: usize, actions: usize) -> Result<Vec<Trajectory>, ProblemError> {
     let episodes = array(v, field, None)?;
     if episodes.is_empty() {
-        return Err(err(
-            field,
-            "empty trajectory list: at least one episode is needed",
-        ));
+        return Err(err(field, "empty trajectory list: at least one episode is needed"));
     }
     let mut out = Vec::with_capacity(episodes.len());
     for (i, ep) in episodes.iter().enumerate() {
@@ -333,9 +293,7 @@ mod tests {
     }
 
     fn field_of(v: &Value) -> String {
-        TabularProblemFile::from_value(v, "trajectories")
-            .unwrap_err()
-            .field
+        TabularProblemFile::from_value(v, "trajectories").unwrap_err().field
     }
 
     #[test]

@@ -12,7 +12,7 @@
 pub const DENSE_MAX_STATES: usize = 400;
 
 /// Tolerance (max-norm of the residual) of the iterative solver.
-pub const ITERATIVE_TOLERANCE: f64 = 1e-13;
+pub const ITERATIVE_TOLERANCE: f64 = 1e-11;
 
 /// Dense LU factorisation `P A = L U` of an `n x n` matrix, row-major, with partial pivoting.
 #[derive(Debug, Clone)]
@@ -158,7 +158,8 @@ pub struct CsrMatrix {
     pub rows: usize,
     pub cols: usize,
     pub row_ptr: Vec<usize>,
-    pub col_idx: Vec<usize>,
+    /// Column of each stored value (`u32` halves the index traffic of the matrix-vector product).
+    pub col_idx: Vec<u32>,
     pub values: Vec<f64>,
 }
 
@@ -168,7 +169,7 @@ impl CsrMatrix {
         for (r, out) in y.iter_mut().enumerate().take(self.rows) {
             let mut s = 0.0;
             for k in self.row_ptr[r]..self.row_ptr[r + 1] {
-                s += self.values[k] * x[self.col_idx[k]];
+                s += self.values[k] * x[self.col_idx[k] as usize];
             }
             *out = s;
         }
@@ -178,20 +179,20 @@ impl CsrMatrix {
     pub fn transpose(&self) -> CsrMatrix {
         let mut counts = vec![0usize; self.cols + 1];
         for &c in &self.col_idx {
-            counts[c + 1] += 1;
+            counts[c as usize + 1] += 1;
         }
         for i in 0..self.cols {
             counts[i + 1] += counts[i];
         }
         let mut next = counts.clone();
-        let mut col_idx = vec![0usize; self.col_idx.len()];
+        let mut col_idx = vec![0u32; self.col_idx.len()];
         let mut values = vec![0.0; self.values.len()];
         for r in 0..self.rows {
             for k in self.row_ptr[r]..self.row_ptr[r + 1] {
-                let c = self.col_idx[k];
+                let c = self.col_idx[k] as usize;
                 let dst = next[c];
                 next[c] += 1;
-                col_idx[dst] = r;
+                col_idx[dst] = r as u32;
                 values[dst] = self.values[k];
             }
         }
@@ -220,11 +221,20 @@ impl SparseDiscountedSystem {
     }
 
     pub fn solve(&self, b: &mut [f64]) {
-        solve_discounted(self.gamma, &self.m, b)
+        solve_discounted(self.gamma, &self.m, b, None)
+    }
+
+    /// Solve starting from an approximate solution (e.g. the previous policy's values).
+    pub fn solve_from(&self, b: &mut [f64], guess: &[f64]) {
+        solve_discounted(self.gamma, &self.m, b, Some(guess))
     }
 
     pub fn solve_transpose(&self, b: &mut [f64]) {
-        solve_discounted(self.gamma, &self.mt, b)
+        solve_discounted(self.gamma, &self.mt, b, None)
+    }
+
+    pub fn solve_transpose_from(&self, b: &mut [f64], guess: &[f64]) {
+        solve_discounted(self.gamma, &self.mt, b, Some(guess))
     }
 }
 
@@ -243,71 +253,87 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Solve `(I - gamma M) x = b` by BiCGSTAB started from `b`; if it breaks down or stalls, finish
-/// with the fixed-point iteration `x <- b + gamma M x`, which converges since `||gamma M|| < 1`.
-fn solve_discounted(gamma: f64, m: &CsrMatrix, b: &mut [f64]) {
+/// A fixed pseudo-random shadow vector in `[0.5, 1.5)`: unlike `r_hat = r0`, it cannot be
+/// orthogonal to a residual that is zero outside a few states (e.g. `e_s0`).
+fn shadow(n: usize) -> Vec<f64> {
+    (0..n as u64)
+        .map(|i| {
+            let z = (i + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let z = (z ^ (z >> 31)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            0.5 + ((z >> 11) as f64) / ((1u64 << 53) as f64)
+        })
+        .collect()
+}
+
+/// Solve `(I - gamma M) x = b` by BiCGSTAB started from `guess` (or `b`), restarting on
+/// breakdown; if it still has not converged, finish with the fixed-point iteration
+/// `x <- b + gamma M x`, which converges since `||gamma M|| < 1`.
+fn solve_discounted(gamma: f64, m: &CsrMatrix, b: &mut [f64], guess: Option<&[f64]>) {
     let n = b.len();
     let rhs = b.to_vec();
-    let scale = max_abs(&rhs).max(1e-300);
-    let tol = ITERATIVE_TOLERANCE * scale.max(1.0);
-    let mut x = rhs.clone();
+    let tol = ITERATIVE_TOLERANCE * max_abs(&rhs).max(1.0);
+    let mut x = guess.map_or_else(|| rhs.clone(), |g| g.to_vec());
     let mut ax = vec![0.0; n];
-    apply(gamma, m, &x, &mut ax);
-    let mut r: Vec<f64> = rhs.iter().zip(&ax).map(|(b, a)| b - a).collect();
-    if max_abs(&r) <= tol {
-        b.copy_from_slice(&x);
-        return;
-    }
-    let r_hat = r.clone();
-    let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
-    let mut v = vec![0.0; n];
-    let mut p = vec![0.0; n];
-    let mut s = vec![0.0; n];
-    let mut t = vec![0.0; n];
+    let r_hat = shadow(n);
+    let (mut v, mut p, mut s, mut t) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     let mut converged = false;
-    for _ in 0..2000 {
-        let rho_new = dot(&r_hat, &r);
-        if rho_new.abs() < 1e-300 {
-            break;
-        }
-        let beta = (rho_new / rho) * (alpha / omega);
-        rho = rho_new;
-        for i in 0..n {
-            p[i] = r[i] + beta * (p[i] - omega * v[i]);
-        }
-        apply(gamma, m, &p, &mut v);
-        let denom = dot(&r_hat, &v);
-        if denom.abs() < 1e-300 {
-            break;
-        }
-        alpha = rho / denom;
-        for i in 0..n {
-            s[i] = r[i] - alpha * v[i];
-        }
-        if max_abs(&s) <= tol {
-            for i in 0..n {
-                x[i] += alpha * p[i];
-            }
-            converged = true;
-            break;
-        }
-        apply(gamma, m, &s, &mut t);
-        let tt = dot(&t, &t);
-        if tt < 1e-300 {
-            break;
-        }
-        omega = dot(&t, &s) / tt;
-        for i in 0..n {
-            x[i] += alpha * p[i] + omega * s[i];
-            r[i] = s[i] - omega * t[i];
-        }
+    let mut budget = 2000usize;
+    'restart: for _ in 0..5 {
+        apply(gamma, m, &x, &mut ax);
+        let mut r: Vec<f64> = rhs.iter().zip(&ax).map(|(b, a)| b - a).collect();
         if max_abs(&r) <= tol {
             converged = true;
             break;
         }
-        if omega.abs() < 1e-300 {
-            break;
+        let (mut rho, mut alpha, mut omega) = (1.0, 1.0, 1.0);
+        v.iter_mut().for_each(|x| *x = 0.0);
+        p.iter_mut().for_each(|x| *x = 0.0);
+        while budget > 0 {
+            budget -= 1;
+            let rho_new = dot(&r_hat, &r);
+            if rho_new.abs() < 1e-300 {
+                continue 'restart;
+            }
+            let beta = (rho_new / rho) * (alpha / omega);
+            rho = rho_new;
+            for i in 0..n {
+                p[i] = r[i] + beta * (p[i] - omega * v[i]);
+            }
+            apply(gamma, m, &p, &mut v);
+            let denom = dot(&r_hat, &v);
+            if denom.abs() < 1e-300 {
+                continue 'restart;
+            }
+            alpha = rho / denom;
+            for i in 0..n {
+                s[i] = r[i] - alpha * v[i];
+            }
+            if max_abs(&s) <= tol {
+                for i in 0..n {
+                    x[i] += alpha * p[i];
+                }
+                converged = true;
+                break 'restart;
+            }
+            apply(gamma, m, &s, &mut t);
+            let tt = dot(&t, &t);
+            if tt < 1e-300 {
+                continue 'restart;
+            }
+            omega = dot(&t, &s) / tt;
+            for i in 0..n {
+                x[i] += alpha * p[i] + omega * s[i];
+                r[i] = s[i] - omega * t[i];
+            }
+            if max_abs(&r) <= tol {
+                converged = true;
+                break 'restart;
+            }
+            if omega.abs() < 1e-300 {
+                continue 'restart;
+            }
         }
+        break;
     }
     if !converged {
         let mut mx = vec![0.0; n];
@@ -340,6 +366,23 @@ impl PolicySystem {
         match self {
             PolicySystem::Direct(lu) => lu.solve_in_place(b),
             PolicySystem::Sparse(sp) => sp.solve(b),
+        }
+    }
+
+    /// Solve `A x = b` using `guess` as the starting point of an iterative method (a direct
+    /// factorisation ignores it).
+    pub fn solve_from(&self, b: &mut [f64], guess: Option<&[f64]>) {
+        match (self, guess) {
+            (PolicySystem::Sparse(sp), Some(g)) => sp.solve_from(b, g),
+            _ => self.solve(b),
+        }
+    }
+
+    /// Solve `A^T x = b` from `guess` (see [`PolicySystem::solve_from`]).
+    pub fn solve_transpose_from(&self, b: &mut [f64], guess: Option<&[f64]>) {
+        match (self, guess) {
+            (PolicySystem::Sparse(sp), Some(g)) => sp.solve_transpose_from(b, g),
+            _ => self.solve_transpose(b),
         }
     }
 
@@ -387,11 +430,7 @@ mod tests {
         for i in 0..n {
             let mut s = 0.0;
             for j in 0..n {
-                let aij = if transpose {
-                    a[j * n + i]
-                } else {
-                    a[i * n + j]
-                };
+                let aij = if transpose { a[j * n + i] } else { a[i * n + j] };
                 s += aij * x[j];
             }
             worst = worst.max((s - b[i]).abs());
@@ -429,7 +468,7 @@ mod tests {
         for i in 0..n {
             for j in 0..n {
                 if p[i * n + j] != 0.0 {
-                    csr.col_idx.push(j);
+                    csr.col_idx.push(j as u32);
                     csr.values.push(p[i * n + j]);
                 }
             }
@@ -451,10 +490,7 @@ mod tests {
                 lu.solve_in_place(&mut xd);
                 sys.solve(&mut xs);
             }
-            let err = xd
-                .iter()
-                .zip(&xs)
-                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            let err = xd.iter().zip(&xs).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             assert!(err < 1e-10, "transpose={transpose}: {err}");
         }
     }

@@ -40,7 +40,10 @@ impl SymbolicLu {
         let mut perm = Vec::with_capacity(n);
         let mut degree: Vec<usize> = adj.iter().map(|r| r.iter().filter(|&&b| b).count()).collect();
         for _ in 0..n {
-            let v = (0..n).filter(|&i| alive[i]).min_by_key(|&i| (degree[i], i)).expect("a node is left");
+            let v = (0..n)
+                .filter(|&i| alive[i])
+                .min_by_key(|&i| (degree[i], i))
+                .expect("a node is left");
             alive[v] = false;
             perm.push(v);
             let nbrs: Vec<usize> = (0..n).filter(|&j| alive[j] && adj[v][j]).collect();
@@ -80,7 +83,13 @@ impl SymbolicLu {
             l_rows.push(rows);
             u_cols.push(cols);
         }
-        SymbolicLu { n, perm, inv, l_rows, u_cols }
+        SymbolicLu {
+            n,
+            perm,
+            inv,
+            l_rows,
+            u_cols,
+        }
     }
 
     pub fn size(&self) -> usize {
@@ -89,7 +98,11 @@ impl SymbolicLu {
 
     /// Multiply-adds per numeric factorisation.
     pub fn flops(&self) -> usize {
-        self.l_rows.iter().zip(&self.u_cols).map(|(r, c)| r.len() * (c.len() + 1)).sum()
+        self.l_rows
+            .iter()
+            .zip(&self.u_cols)
+            .map(|(r, c)| r.len() * (c.len() + 1))
+            .sum()
     }
 }
 
@@ -192,13 +205,17 @@ mod tests {
         let n = 40;
         let mut state = 5u64;
         let mut next = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((state >> 11) as f64) / ((1u64 << 53) as f64)
         };
         let mut rows: Vec<Vec<(usize, f64)>> = Vec::new();
         for _ in 0..n {
             let k = 1 + (next() * 4.0) as usize;
-            let mut r: Vec<(usize, f64)> = (0..k).map(|_| (((next() * n as f64) as usize).min(n - 1), next())).collect();
+            let mut r: Vec<(usize, f64)> = (0..k)
+                .map(|_| (((next() * n as f64) as usize).min(n - 1), next()))
+                .collect();
             let z: f64 = r.iter().map(|e| e.1).sum();
             r.iter_mut().for_each(|e| e.1 *= 0.95 / z);
             rows.push(r);

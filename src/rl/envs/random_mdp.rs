@@ -31,9 +31,7 @@ impl std::str::FromStr for Protocol {
         match s {
             "bopah" => Ok(Protocol::Bopah),
             "spibb" => Ok(Protocol::Spibb),
-            other => Err(format!(
-                "unknown protocol '{other}' (expected bopah or spibb)"
-            )),
+            other => Err(format!("unknown protocol '{other}' (expected bopah or spibb)")),
         }
     }
 }
@@ -52,8 +50,7 @@ pub struct RandomMdp {
 impl RandomMdp {
     /// How the MLE model treats unseen pairs under this protocol.
     pub fn unseen(&self) -> UnseenPairs {
-        self.absorbing
-            .map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing)
+        self.absorbing.map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing)
     }
 }
 

@@ -31,14 +31,7 @@ pub enum TabularAlgorithm {
 }
 
 /// Names used on the command line and in reports.
-pub const ALGORITHM_NAMES: [&str; 6] = [
-    "bopah",
-    "basic-rl",
-    "ramdp",
-    "robust-mdp",
-    "spibb",
-    "spibb-leq",
-];
+pub const ALGORITHM_NAMES: [&str; 6] = ["bopah", "basic-rl", "ramdp", "robust-mdp", "spibb", "spibb-leq"];
 
 impl TabularAlgorithm {
     pub fn name(&self) -> &'static str {
@@ -86,8 +79,7 @@ pub fn solve(
             validation_return: Some(r.validation_return),
         });
     }
-    let counts =
-        TransitionCounts::from_trajectories(problem.states, problem.actions, problem.trajectories);
+    let counts = TransitionCounts::from_trajectories(problem.states, problem.actions, problem.trajectories);
     let mle = counts.mle_mdp(
         problem.gamma,
         problem.initial_state,

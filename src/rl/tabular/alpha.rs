@@ -8,11 +8,7 @@ pub enum AlphaParameterisation {
     /// `alpha(s) = psi[s mod dof]`, the reference code's scheme.
     Tied { states: usize, dof: usize },
     /// `alpha(s) = sum_d psi[d] phi[s][d]`; `phi` is row-major `states * dof`.
-    Features {
-        states: usize,
-        dof: usize,
-        phi: Vec<f64>,
-    },
+    Features { states: usize, dof: usize, phi: Vec<f64> },
 }
 
 impl AlphaParameterisation {
@@ -21,24 +17,19 @@ impl AlphaParameterisation {
     }
 
     pub fn per_state(states: usize) -> Self {
-        AlphaParameterisation::Tied {
-            states,
-            dof: states,
-        }
+        AlphaParameterisation::Tied { states, dof: states }
     }
 
     /// Number of parameters `D`.
     pub fn dof(&self) -> usize {
         match self {
-            AlphaParameterisation::Tied { dof, .. }
-            | AlphaParameterisation::Features { dof, .. } => *dof,
+            AlphaParameterisation::Tied { dof, .. } | AlphaParameterisation::Features { dof, .. } => *dof,
         }
     }
 
     pub fn states(&self) -> usize {
         match self {
-            AlphaParameterisation::Tied { states, .. }
-            | AlphaParameterisation::Features { states, .. } => *states,
+            AlphaParameterisation::Tied { states, .. } | AlphaParameterisation::Features { states, .. } => *states,
         }
     }
 
@@ -55,17 +46,9 @@ impl AlphaParameterisation {
     /// `alpha(s)` for every state.
     pub fn alpha(&self, psi: &[f64]) -> Vec<f64> {
         match self {
-            AlphaParameterisation::Tied { states, dof } => {
-                (0..*states).map(|s| psi[s % dof]).collect()
-            }
+            AlphaParameterisation::Tied { states, dof } => (0..*states).map(|s| psi[s % dof]).collect(),
             AlphaParameterisation::Features { states, dof, phi } => (0..*states)
-                .map(|s| {
-                    phi[s * dof..(s + 1) * dof]
-                        .iter()
-                        .zip(psi)
-                        .map(|(f, p)| f * p)
-                        .sum()
-                })
+                .map(|s| phi[s * dof..(s + 1) * dof].iter().zip(psi).map(|(f, p)| f * p).sum())
                 .collect(),
         }
     }
@@ -95,12 +78,10 @@ impl AlphaParameterisation {
     /// `E[d, s] = d alpha(s) / d psi_d` for one parameter, as a vector over states.
     pub fn jacobian_row(&self, d: usize) -> Vec<f64> {
         match self {
-            AlphaParameterisation::Tied { states, dof } => (0..*states)
-                .map(|s| if s % dof == d { 1.0 } else { 0.0 })
-                .collect(),
-            AlphaParameterisation::Features { states, dof, phi } => {
-                (0..*states).map(|s| phi[s * dof + d]).collect()
+            AlphaParameterisation::Tied { states, dof } => {
+                (0..*states).map(|s| if s % dof == d { 1.0 } else { 0.0 }).collect()
             }
+            AlphaParameterisation::Features { states, dof, phi } => (0..*states).map(|s| phi[s * dof + d]).collect(),
         }
     }
 }

@@ -15,8 +15,8 @@
 use std::ops::ControlFlow;
 
 use super::alpha::AlphaParameterisation;
-use super::hypergradient::{hypergradient_with, HypergradientForm};
-use super::kl_policy_iteration::{kl_regularised_policy_iteration, POLICY_TOLERANCE};
+use super::hypergradient::{hypergradient_with, AdjointWarmStart, HypergradientForm, HypergradientOptions};
+use super::kl_policy_iteration::{kl_regularised_policy_iteration, KlRegularisedSolution, POLICY_TOLERANCE};
 use super::mdp::FiniteMdp;
 use super::model::{fold_bounds, Trajectory, TransitionCounts, UnseenPairs};
 
@@ -33,9 +33,7 @@ impl std::str::FromStr for Profile {
         match s {
             "reference" => Ok(Profile::Reference),
             "paper" => Ok(Profile::Paper),
-            other => Err(format!(
-                "unknown profile '{other}' (expected reference or paper)"
-            )),
+            other => Err(format!("unknown profile '{other}' (expected reference or paper)")),
         }
     }
 }
@@ -123,11 +121,7 @@ impl TabularProblem<'_> {
             .map(|i| {
                 let (lo, hi) = bounds[i];
                 let train = self.model(&self.trajectories[lo..hi]);
-                let valid = self.model(
-                    self.trajectories[..lo]
-                        .iter()
-                        .chain(&self.trajectories[hi..]),
-                );
+                let valid = self.model(self.trajectories[..lo].iter().chain(&self.trajectories[hi..]));
                 (train, valid)
             })
             .collect()
@@ -180,8 +174,10 @@ pub struct Canceled;
 struct FoldState {
     train: FiniteMdp,
     valid: FiniteMdp,
-    /// The last solution's policy (warm start of the next inner solve).
-    warm: Option<Vec<f64>>,
+    /// The last inner solution (warm start of the next inner solve).
+    warm: Option<KlRegularisedSolution>,
+    /// The last hypergradient's linear-system solutions.
+    adjoint: AdjointWarmStart,
 }
 
 /// Mean validation value and mean (clipped) per-parameter gradient over folds at `psi`.
@@ -198,22 +194,9 @@ fn fold_gradients(
     let mut mean = vec![0.0; param.dof()];
     let mut value = 0.0;
     for fold in folds.iter_mut() {
-        let sol = kl_regularised_policy_iteration(
-            &fold.train,
-            behaviour,
-            &alpha,
-            fold.warm.as_deref(),
-            POLICY_TOLERANCE,
-        );
-        let hg = hypergradient_with(
-            &fold.train,
-            &fold.valid,
-            behaviour,
-            param,
-            &alpha,
-            &sol,
-            form,
-        );
+        let sol =
+            kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, fold.warm.as_ref(), POLICY_TOLERANCE);
+        let hg = hypergradient_with(&fold.train, &fold.valid, behaviour, param, &alpha, &sol, HypergradientOptions { form, warm: Some(&mut fold.adjoint) });
         if first.is_none() {
             *first = Some(hg.per_parameter.clone());
         }
@@ -221,7 +204,7 @@ fn fold_gradients(
             *m += g.clamp(-clip, clip);
         }
         value += hg.valid_value;
-        fold.warm = Some(sol.policy);
+        fold.warm = Some(sol);
     }
     let k = folds.len() as f64;
     mean.iter_mut().for_each(|m| *m /= k);
@@ -236,10 +219,7 @@ pub fn bopah(
     progress: &mut dyn FnMut(Progress) -> ControlFlow<()>,
 ) -> Result<BopahResult, Canceled> {
     let n = problem.trajectories.len().max(1) as f64;
-    let init = config
-        .initial_alpha
-        .unwrap_or(1.0 / n)
-        .max(config.alpha_floor);
+    let init = config.initial_alpha.unwrap_or(1.0 / n).max(config.alpha_floor);
     let mut psi = vec![init; param.dof()];
     let mut folds: Vec<FoldState> = problem
         .fold_models(config.folds)
@@ -248,6 +228,7 @@ pub fn bopah(
             train,
             valid,
             warm: None,
+            adjoint: AdjointWarmStart::default(),
         })
         .collect();
     let behaviour = problem.behaviour_policy;
@@ -297,8 +278,7 @@ pub fn bopah(
         let max_g = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         match config.profile {
             Profile::Reference => {
-                let at_floor =
-                    psi.iter().all(|&p| p == config.alpha_floor) && g.iter().all(|&x| x < 0.0);
+                let at_floor = psi.iter().all(|&p| p == config.alpha_floor) && g.iter().all(|&x| x < 0.0);
                 if max_g < config.gradient_tolerance || at_floor {
                     break;
                 }
@@ -346,13 +326,7 @@ pub fn bopah(
             }
             let mut mean = vec![0.0; problem.states * problem.actions];
             for fold in &folds {
-                let sol = kl_regularised_policy_iteration(
-                    &fold.train,
-                    behaviour,
-                    &alpha,
-                    None,
-                    POLICY_TOLERANCE,
-                );
+                let sol = kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, None, POLICY_TOLERANCE);
                 for (m, p) in mean.iter_mut().zip(&sol.policy) {
                     *m += p / folds.len() as f64;
                 }
@@ -361,14 +335,7 @@ pub fn bopah(
         }
         Profile::Paper => {
             let all = problem.model(problem.trajectories);
-            kl_regularised_policy_iteration(
-                &all,
-                behaviour,
-                &alpha,
-                folds[0].warm.as_deref(),
-                POLICY_TOLERANCE,
-            )
-            .policy
+            kl_regularised_policy_iteration(&all, behaviour, &alpha, folds[0].warm.as_ref(), POLICY_TOLERANCE).policy
         }
     };
     Ok(BopahResult {

@@ -52,7 +52,7 @@ pub fn policy_system(mdp: &FiniteMdp, pi: &[f64]) -> PolicySystem {
                     v += scratch[i].1;
                     i += 1;
                 }
-                csr.col_idx.push(c);
+                csr.col_idx.push(c as u32);
                 csr.values.push(v);
             }
             csr.row_ptr.push(csr.col_idx.len());

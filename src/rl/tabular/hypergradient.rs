@@ -40,6 +40,22 @@ impl HypergradientForm {
     }
 }
 
+/// Solutions of the last call's three linear systems (`V_val`, `w`, `lambda`), used as starting
+/// points by the iterative solver on large models; direct solves ignore them.
+#[derive(Debug, Clone, Default)]
+pub struct AdjointWarmStart {
+    v_val: Option<Vec<f64>>,
+    w: Option<Vec<f64>>,
+    lambda: Option<Vec<f64>>,
+}
+
+/// How to compute the hypergradient.
+#[derive(Debug)]
+pub struct HypergradientOptions<'a> {
+    pub form: HypergradientForm,
+    pub warm: Option<&'a mut AdjointWarmStart>,
+}
+
 /// The validation value of the train solution and its gradient.
 #[derive(Debug, Clone)]
 pub struct Hypergradient {
@@ -66,15 +82,8 @@ pub fn hypergradient(
     alpha: &[f64],
     solution: &KlRegularisedSolution,
 ) -> Hypergradient {
-    hypergradient_with(
-        train,
-        valid,
-        behaviour,
-        parameterisation,
-        alpha,
-        solution,
-        HypergradientForm::Exact,
-    )
+    let options = HypergradientOptions { form: HypergradientForm::Exact, warm: None };
+    hypergradient_with(train, valid, behaviour, parameterisation, alpha, solution, options)
 }
 
 /// Reverse-mode hypergradient in the given form.
@@ -85,21 +94,23 @@ pub fn hypergradient_with(
     parameterisation: &AlphaParameterisation,
     alpha: &[f64],
     solution: &KlRegularisedSolution,
-    form: HypergradientForm,
+    options: HypergradientOptions,
 ) -> Hypergradient {
-    let (eps_pi, eps_alpha2) = form.fudges();
+    let (eps_pi, eps_alpha2) = options.form.fudges();
+    let mut scratch = AdjointWarmStart::default();
+    let warm = options.warm.unwrap_or(&mut scratch);
     let (ns, na) = (train.states, train.actions);
     let pi = &solution.policy;
     let valid_system = super::evaluation::policy_system(valid, pi);
     let mut v_val = super::evaluation::policy_reward(na, pi, &valid.reward);
-    valid_system.solve(&mut v_val);
+    valid_system.solve_from(&mut v_val, warm.v_val.as_deref());
     let q_val = valid.backup(&valid.reward, &v_val);
     let valid_value = v_val[valid.initial_state];
 
     // w = (I - gamma P_val,pi)^-T e_s0: discounted visits from s0 in the validation model.
     let mut w = vec![0.0; ns];
     w[valid.initial_state] = 1.0;
-    valid_system.solve_transpose(&mut w);
+    valid_system.solve_transpose_from(&mut w, warm.w.as_deref());
 
     // u(s,a) = w(s) pi(a|s) (Q_val(s,a) - V_val(s));  u_tilde = u / alpha.
     let mut u = vec![0.0; ns * na];
@@ -128,7 +139,10 @@ pub fn hypergradient_with(
     let mut lambda = vec![0.0; ns];
     train.pull_back(&u_tilde, &mut lambda);
     lambda.iter_mut().for_each(|x| *x *= train.gamma);
-    solution.system.solve_transpose(&mut lambda);
+    solution.system.solve_transpose_from(&mut lambda, warm.lambda.as_deref());
+    warm.v_val = Some(v_val.clone());
+    warm.w = Some(w.clone());
+    warm.lambda = Some(lambda.clone());
 
     // m = u_tilde + lambda pi;  G(s) = sum_a m log mu + H(s) (gamma P^T m)(s) - sum_a u Q_reg / alpha^2.
     let mut m = vec![0.0; ns * na];
@@ -189,8 +203,7 @@ pub fn hypergradient_forward(
             for s in 0..ns {
                 for a in 0..na {
                     let k = s * na + a;
-                    r_dq[k] =
-                        e[s] * safe_ln(behaviour[k]) + train.gamma * train.expected_next(s, a, &eh);
+                    r_dq[k] = e[s] * safe_ln(behaviour[k]) + train.gamma * train.expected_next(s, a, &eh);
                 }
             }
             let mut z = super::evaluation::policy_reward(na, pi, &r_dq);

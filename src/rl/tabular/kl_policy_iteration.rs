@@ -41,12 +41,7 @@ pub fn regularised_reward(mdp: &FiniteMdp, behaviour: &[f64], alpha: &[f64]) -> 
     (0..mdp.states * na)
         .map(|k| {
             let al = alpha[k / na];
-            mdp.reward[k]
-                + if al != 0.0 {
-                    al * safe_ln(behaviour[k])
-                } else {
-                    0.0
-                }
+            mdp.reward[k] + if al != 0.0 { al * safe_ln(behaviour[k]) } else { 0.0 }
         })
         .collect()
 }
@@ -57,6 +52,7 @@ pub fn kl_regularised_evaluation(
     reg_reward: &[f64],
     alpha: &[f64],
     pi: &[f64],
+    values_guess: Option<&[f64]>,
 ) -> (Vec<f64>, Vec<f64>, PolicySystem) {
     let na = mdp.actions;
     let system = policy_system(mdp, pi);
@@ -72,18 +68,14 @@ pub fn kl_regularised_evaluation(
             *vs += al * entropy;
         }
     }
-    system.solve(&mut v);
+    system.solve_from(&mut v, values_guess);
     let q = mdp.backup(reg_reward, &v);
     (v, q, system)
 }
 
 /// KL-regularised policy improvement (eq. 5), written into `out`.
 pub fn kl_regularised_improvement(actions: usize, alpha: &[f64], q_reg: &[f64], out: &mut [f64]) {
-    for (s, (q, p)) in q_reg
-        .chunks(actions)
-        .zip(out.chunks_mut(actions))
-        .enumerate()
-    {
+    for (s, (q, p)) in q_reg.chunks(actions).zip(out.chunks_mut(actions)).enumerate() {
         let max = q.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let al = alpha[s];
         if al > 0.0 {
@@ -102,22 +94,25 @@ pub fn kl_regularised_improvement(actions: usize, alpha: &[f64], q_reg: &[f64], 
     }
 }
 
-/// KL-regularised policy iteration from `start` (uniform if `None`) until
-/// `max |pi - pi_new| < tolerance`; returns the last evaluated policy with its values.
+/// KL-regularised policy iteration from a previous solution's policy (uniform if `None`) until
+/// `max |pi - pi_new| < tolerance`; returns the last evaluated policy with its values. The
+/// previous values only seed the iterative solver on large models; the fixed point does not
+/// depend on the start.
 pub fn kl_regularised_policy_iteration(
     mdp: &FiniteMdp,
     behaviour: &[f64],
     alpha: &[f64],
-    start: Option<&[f64]>,
+    start: Option<&KlRegularisedSolution>,
     tolerance: f64,
 ) -> KlRegularisedSolution {
     let reg_reward = regularised_reward(mdp, behaviour, alpha);
-    let mut pi = start.map_or_else(|| uniform_policy(mdp.states, mdp.actions), |p| p.to_vec());
+    let mut pi = start.map_or_else(|| uniform_policy(mdp.states, mdp.actions), |s| s.policy.clone());
+    let mut guess: Option<Vec<f64>> = start.map(|s| s.v_reg.clone());
     let mut pi_new = vec![0.0; pi.len()];
     let mut iterations = 0;
     loop {
         iterations += 1;
-        let (v, q, system) = kl_regularised_evaluation(mdp, &reg_reward, alpha, &pi);
+        let (v, q, system) = kl_regularised_evaluation(mdp, &reg_reward, alpha, &pi, guess.as_deref());
         kl_regularised_improvement(mdp.actions, alpha, &q, &mut pi_new);
         if max_abs_diff(&pi, &pi_new) < tolerance || iterations >= 10_000 {
             return KlRegularisedSolution {
@@ -129,5 +124,6 @@ pub fn kl_regularised_policy_iteration(
             };
         }
         std::mem::swap(&mut pi, &mut pi_new);
+        guess = Some(v);
     }
 }

@@ -28,12 +28,7 @@ pub struct FiniteMdp {
 
 impl FiniteMdp {
     /// Build from a dense `T[s][a][s']` table (zeros are dropped).
-    pub fn from_dense(
-        gamma: f64,
-        initial_state: usize,
-        transitions: &[Vec<Vec<f64>>],
-        reward: Vec<f64>,
-    ) -> Self {
+    pub fn from_dense(gamma: f64, initial_state: usize, transitions: &[Vec<Vec<f64>>], reward: Vec<f64>) -> Self {
         let states = transitions.len();
         let actions = transitions.first().map_or(0, |r| r.len());
         let mut row_ptr = vec![0];
@@ -64,7 +59,17 @@ impl FiniteMdp {
         next: Vec<usize>,
         prob: Vec<f64>,
     ) -> Self {
-        FiniteMdp { symbolic: OnceLock::new(), states, actions, gamma, initial_state, reward, row_ptr, next, prob }
+        FiniteMdp {
+            symbolic: OnceLock::new(),
+            states,
+            actions,
+            gamma,
+            initial_state,
+            reward,
+            row_ptr,
+            next,
+            prob,
+        }
     }
 
     /// The symbolic LU of `I - gamma P_pi` for any policy (pattern: union over actions).
@@ -73,8 +78,9 @@ impl FiniteMdp {
             .get_or_init(|| {
                 let pattern: Vec<Vec<usize>> = (0..self.states)
                     .map(|s| {
-                        let mut cols: Vec<usize> =
-                            (0..self.actions).flat_map(|a| self.row(s, a).0.iter().copied()).collect();
+                        let mut cols: Vec<usize> = (0..self.actions)
+                            .flat_map(|a| self.row(s, a).0.iter().copied())
+                            .collect();
                         cols.sort_unstable();
                         cols.dedup();
                         cols
@@ -131,10 +137,7 @@ impl FiniteMdp {
 
     /// The same MDP with another reward table.
     pub fn with_reward(&self, reward: Vec<f64>) -> FiniteMdp {
-        FiniteMdp {
-            reward,
-            ..self.clone()
-        }
+        FiniteMdp { reward, ..self.clone() }
     }
 }
 
@@ -145,7 +148,5 @@ pub fn uniform_policy(states: usize, actions: usize) -> Vec<f64> {
 
 /// Max-norm distance between two tables.
 pub fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
 }

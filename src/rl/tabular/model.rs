@@ -95,18 +95,9 @@ impl TransitionCounts {
     }
 
     /// The MLE MDP with the given reward table.
-    pub fn mle_mdp(
-        &self,
-        gamma: f64,
-        initial_state: usize,
-        reward: Vec<f64>,
-        unseen: UnseenPairs,
-    ) -> FiniteMdp {
+    pub fn mle_mdp(&self, gamma: f64, initial_state: usize, reward: Vec<f64>, unseen: UnseenPairs) -> FiniteMdp {
         let mut row_ptr = vec![0usize];
-        let (mut next, mut prob) = (
-            Vec::with_capacity(self.next.len()),
-            Vec::with_capacity(self.next.len()),
-        );
+        let (mut next, mut prob) = (Vec::with_capacity(self.next.len()), Vec::with_capacity(self.next.len()));
         for k in 0..self.states * self.actions {
             let (lo, hi) = (self.row_ptr[k], self.row_ptr[k + 1]);
             if hi > lo {
@@ -121,7 +112,16 @@ impl TransitionCounts {
             }
             row_ptr.push(next.len());
         }
-        FiniteMdp::new(self.states, self.actions, gamma, initial_state, reward, row_ptr, next, prob)
+        FiniteMdp::new(
+            self.states,
+            self.actions,
+            gamma,
+            initial_state,
+            reward,
+            row_ptr,
+            next,
+            prob,
+        )
     }
 
     /// The behaviour policy estimated from counts, `mu(a|s) ∝ N(s, a) + prior` (uniform where a

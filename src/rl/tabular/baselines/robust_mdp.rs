@@ -41,10 +41,7 @@ fn worst_case(p: &mut [f64], order: &[usize], e: f64) {
 /// accepted `Q`.
 pub fn robust_mdp(mle: &FiniteMdp, pair_count: &[f64], delta: f64) -> Vec<f64> {
     let (ns, na) = (mle.states, mle.actions);
-    let radii: Vec<f64> = pair_count
-        .iter()
-        .map(|&n| radius(ns, na, n, delta))
-        .collect();
+    let radii: Vec<f64> = pair_count.iter().map(|&n| radius(ns, na, n, delta)).collect();
     let mut v = vec![0.0; ns];
     let mut q = vec![0.0; ns * na];
     let mut q_new = vec![0.0; ns * na];
@@ -69,10 +66,7 @@ pub fn robust_mdp(mle: &FiniteMdp, pair_count: &[f64], delta: f64) -> Vec<f64> {
             .chunks(na)
             .map(|r| r.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
             .collect();
-        let change = v
-            .iter()
-            .zip(&v_new)
-            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        let change = v.iter().zip(&v_new).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
         if change < 1e-8 {
             break;
         }

@@ -8,11 +8,7 @@
 use crate::rl::tabular::evaluation::evaluate;
 use crate::rl::tabular::mdp::{max_abs_diff, FiniteMdp};
 
-fn iterate(
-    mle: &FiniteMdp,
-    behaviour: &[f64],
-    improve: impl Fn(usize, &[f64], &mut [f64]),
-) -> Vec<f64> {
+fn iterate(mle: &FiniteMdp, behaviour: &[f64], improve: impl Fn(usize, &[f64], &mut [f64])) -> Vec<f64> {
     let na = mle.actions;
     let mut pi = behaviour.to_vec();
     let mut v_old = vec![0.0; mle.states];
@@ -20,11 +16,7 @@ fn iterate(
         let (v, q) = evaluate(mle, &pi);
         let mut pi_new = behaviour.to_vec();
         for s in 0..mle.states {
-            improve(
-                s,
-                &q[s * na..(s + 1) * na],
-                &mut pi_new[s * na..(s + 1) * na],
-            );
+            improve(s, &q[s * na..(s + 1) * na], &mut pi_new[s * na..(s + 1) * na]);
         }
         if max_abs_diff(&pi, &pi_new) < 1e-8 || max_abs_diff(&v_old, &v) < 1e-8 {
             break;
