@@ -6,7 +6,7 @@ use bopah::rl::envs::random_mdp::{generate, sample_trajectories, zeta_optimal_be
 use bopah::rl::tabular::baselines::policy_iteration;
 use bopah::rl::tabular::evaluation::{policy_reward, policy_system};
 use bopah::rl::tabular::kl_policy_iteration::{
-    kl_regularised_evaluation, kl_regularised_improvement, regularised_reward,
+    kl_regularised_evaluation, kl_regularised_improvement, policy_entropy, regularised_reward,
 };
 use bopah::rl::tabular::mdp::max_abs_diff;
 use bopah::rl::tabular::{
@@ -164,11 +164,18 @@ fn kl_regularised_policy_iteration_never_decreases_the_regularised_value() {
             let z: f64 = row.iter().sum();
             row.iter_mut().for_each(|x| *x /= z);
         }
-        let (mut v, mut q, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &pi, None);
+        let h = policy_entropy(4, &pi);
+        let (mut v, mut q, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &pi, &h, None);
         let mut next = vec![0.0; pi.len()];
+        let mut h_next = vec![0.0; 12];
         for _ in 0..20 {
-            kl_regularised_improvement(4, &alpha, &q, &mut next);
-            let (v2, q2, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &next, None);
+            kl_regularised_improvement(4, &alpha, &q, &mut next, &mut h_next);
+            let direct = policy_entropy(4, &next);
+            assert!(
+                max_abs_diff(&direct, &h_next) < 1e-12,
+                "entropy from the log-partition function"
+            );
+            let (v2, q2, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &next, &h_next, None);
             for (k, (a, b)) in q2.iter().zip(&q).enumerate() {
                 assert!(a >= &(b - 1e-10), "Q decreased at {k}: {b} -> {a}");
             }

@@ -194,9 +194,19 @@ fn fold_gradients(
     let mut mean = vec![0.0; param.dof()];
     let mut value = 0.0;
     for fold in folds.iter_mut() {
-        let sol =
-            kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, fold.warm.as_ref(), POLICY_TOLERANCE);
-        let hg = hypergradient_with(&fold.train, &fold.valid, behaviour, param, &alpha, &sol, HypergradientOptions { form, warm: Some(&mut fold.adjoint) });
+        let sol = kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, fold.warm.as_ref(), POLICY_TOLERANCE);
+        let hg = hypergradient_with(
+            &fold.train,
+            &fold.valid,
+            behaviour,
+            param,
+            &alpha,
+            &sol,
+            HypergradientOptions {
+                form,
+                warm: Some(&mut fold.adjoint),
+            },
+        );
         if first.is_none() {
             *first = Some(hg.per_parameter.clone());
         }

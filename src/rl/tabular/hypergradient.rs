@@ -67,12 +67,6 @@ pub struct Hypergradient {
     pub per_parameter: Vec<f64>,
 }
 
-fn entropy(pi: &[f64], actions: usize) -> Vec<f64> {
-    pi.chunks(actions)
-        .map(|p| p.iter().filter(|&&x| x > 0.0).map(|&x| -x * x.ln()).sum())
-        .collect()
-}
-
 /// Reverse-mode hypergradient (see module docs), exact form.
 pub fn hypergradient(
     train: &FiniteMdp,
@@ -82,7 +76,10 @@ pub fn hypergradient(
     alpha: &[f64],
     solution: &KlRegularisedSolution,
 ) -> Hypergradient {
-    let options = HypergradientOptions { form: HypergradientForm::Exact, warm: None };
+    let options = HypergradientOptions {
+        form: HypergradientForm::Exact,
+        warm: None,
+    };
     hypergradient_with(train, valid, behaviour, parameterisation, alpha, solution, options)
 }
 
@@ -139,7 +136,9 @@ pub fn hypergradient_with(
     let mut lambda = vec![0.0; ns];
     train.pull_back(&u_tilde, &mut lambda);
     lambda.iter_mut().for_each(|x| *x *= train.gamma);
-    solution.system.solve_transpose_from(&mut lambda, warm.lambda.as_deref());
+    solution
+        .system
+        .solve_transpose_from(&mut lambda, warm.lambda.as_deref());
     warm.v_val = Some(v_val.clone());
     warm.w = Some(w.clone());
     warm.lambda = Some(lambda.clone());
@@ -154,7 +153,7 @@ pub fn hypergradient_with(
     }
     let mut pulled = vec![0.0; ns];
     train.pull_back(&m, &mut pulled);
-    let h = entropy(pi, na);
+    let h = &solution.entropy;
     let mut per_state = vec![0.0; ns];
     for s in 0..ns {
         let mut g = train.gamma * h[s] * pulled[s];
@@ -194,7 +193,7 @@ pub fn hypergradient_forward(
     let pi = &solution.policy;
     let (_, q_val) = evaluate(valid, pi);
     let valid_system = super::evaluation::policy_system(valid, pi);
-    let h = entropy(pi, na);
+    let h = &solution.entropy;
     (0..parameterisation.dof())
         .map(|d| {
             let e = parameterisation.jacobian_row(d);

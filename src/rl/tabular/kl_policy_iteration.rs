@@ -30,6 +30,8 @@ pub struct KlRegularisedSolution {
     pub v_reg: Vec<f64>,
     /// `Q_reg(s, a)` as defined in the module docs.
     pub q_reg: Vec<f64>,
+    /// `H(pi(.|s))` for every state.
+    pub entropy: Vec<f64>,
     /// `I - gamma P_pi` of the train model, factored for `policy`.
     pub system: PolicySystem,
     pub iterations: usize,
@@ -46,26 +48,29 @@ pub fn regularised_reward(mdp: &FiniteMdp, behaviour: &[f64], alpha: &[f64]) -> 
         .collect()
 }
 
-/// KL-regularised policy evaluation (eq. 4): solve for `V_reg`, `Q_reg` of a fixed policy.
+/// `H(pi(.|s)) = -sum_a pi log pi` for every state.
+pub fn policy_entropy(actions: usize, pi: &[f64]) -> Vec<f64> {
+    pi.chunks(actions)
+        .map(|p| p.iter().filter(|&&x| x > 0.0).map(|&x| -x * x.ln()).sum())
+        .collect()
+}
+
+/// KL-regularised policy evaluation (eq. 4): solve for `V_reg`, `Q_reg` of a fixed policy whose
+/// per-state entropy is `entropy`.
 pub fn kl_regularised_evaluation(
     mdp: &FiniteMdp,
     reg_reward: &[f64],
     alpha: &[f64],
     pi: &[f64],
+    entropy: &[f64],
     values_guess: Option<&[f64]>,
 ) -> (Vec<f64>, Vec<f64>, PolicySystem) {
     let na = mdp.actions;
     let system = policy_system(mdp, pi);
     let mut v = policy_reward(na, pi, reg_reward);
     for (s, vs) in v.iter_mut().enumerate() {
-        let al = alpha[s];
-        if al != 0.0 {
-            let entropy: f64 = pi[s * na..(s + 1) * na]
-                .iter()
-                .filter(|&&p| p > 0.0)
-                .map(|&p| -p * p.ln())
-                .sum();
-            *vs += al * entropy;
+        if alpha[s] != 0.0 {
+            *vs += alpha[s] * entropy[s];
         }
     }
     system.solve_from(&mut v, values_guess);
@@ -73,8 +78,9 @@ pub fn kl_regularised_evaluation(
     (v, q, system)
 }
 
-/// KL-regularised policy improvement (eq. 5), written into `out`.
-pub fn kl_regularised_improvement(actions: usize, alpha: &[f64], q_reg: &[f64], out: &mut [f64]) {
+/// KL-regularised policy improvement (eq. 5), written into `out`, with the new policy's
+/// entropy per state in `entropy` (from the log-partition function: one logarithm per state).
+pub fn kl_regularised_improvement(actions: usize, alpha: &[f64], q_reg: &[f64], out: &mut [f64], entropy: &mut [f64]) {
     for (s, (q, p)) in q_reg.chunks(actions).zip(out.chunks_mut(actions)).enumerate() {
         let max = q.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let al = alpha[s];
@@ -84,12 +90,19 @@ pub fn kl_regularised_improvement(actions: usize, alpha: &[f64], q_reg: &[f64], 
                 *pa = ((qa - max) / al).exp();
                 z += *pa;
             }
-            p.iter_mut().for_each(|x| *x /= z);
+            // log pi = (q - max) / alpha - log z, so H = log z - sum_a pi (q - max) / alpha.
+            let mut mean_logit = 0.0;
+            for (pa, &qa) in p.iter_mut().zip(q) {
+                *pa /= z;
+                mean_logit += *pa * (qa - max) / al;
+            }
+            entropy[s] = z.ln() - mean_logit;
         } else {
             let ties = q.iter().filter(|&&x| x == max).count() as f64;
             for (pa, &qa) in p.iter_mut().zip(q) {
                 *pa = if qa == max { 1.0 / ties } else { 0.0 };
             }
+            entropy[s] = ties.ln();
         }
     }
 }
@@ -107,23 +120,27 @@ pub fn kl_regularised_policy_iteration(
 ) -> KlRegularisedSolution {
     let reg_reward = regularised_reward(mdp, behaviour, alpha);
     let mut pi = start.map_or_else(|| uniform_policy(mdp.states, mdp.actions), |s| s.policy.clone());
+    let mut entropy = start.map_or_else(|| policy_entropy(mdp.actions, &pi), |s| s.entropy.clone());
     let mut guess: Option<Vec<f64>> = start.map(|s| s.v_reg.clone());
     let mut pi_new = vec![0.0; pi.len()];
+    let mut entropy_new = vec![0.0; mdp.states];
     let mut iterations = 0;
     loop {
         iterations += 1;
-        let (v, q, system) = kl_regularised_evaluation(mdp, &reg_reward, alpha, &pi, guess.as_deref());
-        kl_regularised_improvement(mdp.actions, alpha, &q, &mut pi_new);
+        let (v, q, system) = kl_regularised_evaluation(mdp, &reg_reward, alpha, &pi, &entropy, guess.as_deref());
+        kl_regularised_improvement(mdp.actions, alpha, &q, &mut pi_new, &mut entropy_new);
         if max_abs_diff(&pi, &pi_new) < tolerance || iterations >= 10_000 {
             return KlRegularisedSolution {
                 policy: pi,
                 v_reg: v,
                 q_reg: q,
+                entropy,
                 system,
                 iterations,
             };
         }
         std::mem::swap(&mut pi, &mut pi_new);
+        std::mem::swap(&mut entropy, &mut entropy_new);
         guess = Some(v);
     }
 }
