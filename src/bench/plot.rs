@@ -50,6 +50,20 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
     (b.0 - pad_x, b.1 + pad_x, b.2 - pad_y, b.3 + pad_y)
 }
 
+/// A tick label with three significant digits (`0.001`, `0.0316`, `10`, `2000`).
+fn tick(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let digits = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{v:.digits$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 /// Draw panels on a grid of `cols` columns and write `path` (.svg) and the same name in .png.
 pub fn line_panels(path: &Path, panels: &[Panel], cols: usize, panel_size: (u32, u32)) -> anyhow::Result<()> {
     let rows = panels.len().div_ceil(cols);
@@ -72,13 +86,7 @@ pub fn line_panels(path: &Path, panels: &[Panel], cols: usize, panel_size: (u32,
                 .configure_mesh()
                 .x_desc(&panel.x_label)
                 .y_desc(&panel.y_label)
-                .x_label_formatter(&|x| {
-                    if log_x {
-                        format!("{:.0}", 10f64.powf(*x))
-                    } else {
-                        format!("{x:.2}")
-                    }
-                })
+                .x_label_formatter(&|x| if log_x { tick(10f64.powf(*x)) } else { tick(*x) })
                 .y_label_formatter(&|y| format!("{y:.2}"))
                 .draw()?;
             for (i, s) in panel.series.iter().enumerate() {
@@ -133,8 +141,9 @@ pub fn heat_map(
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
         let n_x = xs.len();
         let n_y = ys.len();
+        let caption = format!("{title}; colour range {lo:.3} to {hi:.3}");
         let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 16))
+            .caption(caption, ("sans-serif", 14))
             .margin(10)
             .x_label_area_size(40)
             .y_label_area_size(60)
@@ -144,8 +153,8 @@ pub fn heat_map(
             .disable_mesh()
             .x_desc(x_label)
             .y_desc(y_label)
-            .x_label_formatter(&|x| xs.get(*x as usize).map_or(String::new(), |v| format!("{v:.3}")))
-            .y_label_formatter(&|y| ys.get(*y as usize).map_or(String::new(), |v| format!("{v:.3}")))
+            .x_label_formatter(&|x| xs.get(*x as usize).map_or(String::new(), |v| tick(*v)))
+            .y_label_formatter(&|y| ys.get(*y as usize).map_or(String::new(), |v| tick(*v)))
             .draw()?;
         let span = (hi - lo).max(1e-12);
         chart.draw_series(values.iter().enumerate().flat_map(|(r, row)| {
@@ -194,7 +203,17 @@ impl ViridisRGB {
 pub fn write_svg_and_png(path: &Path, svg: &str) -> anyhow::Result<()> {
     std::fs::write(path.with_extension("svg"), svg)?;
     let mut opt = resvg::usvg::Options::default();
-    opt.fontdb_mut().load_system_fonts();
+    let db = opt.fontdb_mut();
+    db.load_system_fonts();
+    // plotters writes the generic family `sans-serif`: map it to a font that is installed.
+    let family = ["DejaVu Sans", "Liberation Sans", "Noto Sans", "Arial", "Helvetica"]
+        .into_iter()
+        .find(|f| db.faces().any(|face| face.families.iter().any(|(name, _)| name == f)))
+        .map(str::to_string)
+        .or_else(|| db.faces().next().and_then(|face| face.families.first().map(|(n, _)| n.clone())));
+    if let Some(f) = family {
+        db.set_sans_serif_family(f);
+    }
     let tree = resvg::usvg::Tree::from_str(svg, &opt)?;
     let size = tree.size().to_int_size();
     let mut pixmap =
