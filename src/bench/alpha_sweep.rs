@@ -145,6 +145,7 @@ pub fn run(cfg: &AlphaSweep) -> anyhow::Result<()> {
         x_label: "alpha".into(),
         y_label: "rho".into(),
         log_x: true,
+        y_floor: None,
         series: vec![
             curve(0, "train MDP"),
             curve(1, "valid MDP"),

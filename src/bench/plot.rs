@@ -18,6 +18,8 @@ pub struct Panel {
     pub x_label: String,
     pub y_label: String,
     pub log_x: bool,
+    /// Lower end of the y axis (lines below it are cut off); `None` fits the data.
+    pub y_floor: Option<f64>,
     pub series: Vec<Series>,
 }
 
@@ -44,6 +46,9 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
     }
     if !b.0.is_finite() {
         return (0.0, 1.0, 0.0, 1.0);
+    }
+    if let Some(f) = panel.y_floor {
+        b.2 = b.2.max(f);
     }
     let pad_y = ((b.3 - b.2) * 0.05).max(1e-6);
     let pad_x = ((b.1 - b.0) * 0.02).max(1e-6);
@@ -210,7 +215,11 @@ pub fn write_svg_and_png(path: &Path, svg: &str) -> anyhow::Result<()> {
         .into_iter()
         .find(|f| db.faces().any(|face| face.families.iter().any(|(name, _)| name == f)))
         .map(str::to_string)
-        .or_else(|| db.faces().next().and_then(|face| face.families.first().map(|(n, _)| n.clone())));
+        .or_else(|| {
+            db.faces()
+                .next()
+                .and_then(|face| face.families.first().map(|(n, _)| n.clone()))
+        });
     if let Some(f) = family {
         db.set_sans_serif_family(f);
     }

@@ -378,10 +378,11 @@ fn figure3(out: &Path, summary: &[SummaryRow]) -> anyhow::Result<()> {
                 })
                 .collect();
             panels.push(Panel {
-                title: format!("zeta = {z}: {name} normalised performance"),
+                title: format!("zeta = {z}: {name} normalised performance (axis cut at -1)"),
                 x_label: "number of trajectories".into(),
                 y_label: name.into(),
                 log_x: true,
+                y_floor: Some(-1.0),
                 series,
             });
         }
