@@ -120,7 +120,8 @@ pub struct RunRow {
     pub seconds: f64,
 }
 
-type BlockKey = (u64, u64, usize);
+/// `(seed, zeta, n, algorithm, hyperparameter)`: what makes a row unique.
+type RowKey = (u64, u64, usize, String, String);
 
 fn zeta_key(z: f64) -> u64 {
     (z * 1e9).round() as u64
@@ -168,10 +169,32 @@ pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
     let variants = variants(&cfg.algorithms, spec.states)?;
     let runs_path = cfg.out.join("runs.csv");
     let existing = read_rows(&runs_path)?;
-    let mut done: BTreeMap<BlockKey, usize> = BTreeMap::new();
-    for r in &existing {
-        *done.entry((r.seed, zeta_key(r.zeta), r.n)).or_default() += 1;
-    }
+    let done: HashSet<RowKey> = existing
+        .iter()
+        .map(|r| {
+            (
+                r.seed,
+                zeta_key(r.zeta),
+                r.n,
+                r.algorithm.clone(),
+                r.hyperparameter.clone(),
+            )
+        })
+        .collect();
+    let missing = |seed: u64, zeta: f64, n: usize| -> Vec<&Variant> {
+        variants
+            .iter()
+            .filter(|v| {
+                !done.contains(&(
+                    seed,
+                    zeta_key(zeta),
+                    n,
+                    v.algorithm.to_string(),
+                    v.hyperparameter.clone(),
+                ))
+            })
+            .collect()
+    };
     let units: Vec<(u64, f64)> = cfg
         .seeds
         .clone()
@@ -179,11 +202,7 @@ pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
         .collect();
     let todo: Vec<(u64, f64)> = units
         .into_iter()
-        .filter(|&(s, z)| {
-            cfg.trajectories
-                .iter()
-                .any(|&n| done.get(&(s, zeta_key(z), n)).copied().unwrap_or(0) < variants.len())
-        })
+        .filter(|&(s, z)| cfg.trajectories.iter().any(|&n| !missing(s, z, n).is_empty()))
         .collect();
     let needs_header = !runs_path.exists() || std::fs::metadata(&runs_path)?.len() == 0;
     let file = OpenOptions::new().create(true).append(true).open(&runs_path)?;
@@ -207,7 +226,8 @@ pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
         let behaviour_value = rho(&env.mdp, &mu);
         let all = sample_trajectories(&env, &mu, max_n, cfg.horizon, &mut data_rng);
         for &n in &cfg.trajectories {
-            if done.get(&(seed, zeta_key(zeta), n)).copied().unwrap_or(0) >= variants.len() {
+            let todo_here = missing(seed, zeta, n);
+            if todo_here.is_empty() {
                 continue;
             }
             let trajs = &all[..n];
@@ -225,7 +245,7 @@ pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
                 trajectories: trajs,
                 unseen: env.unseen(),
             };
-            let rows: Vec<RunRow> = variants
+            let rows: Vec<RunRow> = todo_here
                 .iter()
                 .map(|v| {
                     let t = Instant::now();

@@ -119,6 +119,7 @@ pub fn write_scale_problem(
         mdp,
         goal: 0,
         absorbing: None,
+        candidate_values: Vec::new(),
     };
     let episodes = transitions.div_ceil(horizon);
     let trajs = sample_trajectories(&env, &mu, episodes, horizon, &mut rng);

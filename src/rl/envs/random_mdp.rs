@@ -45,6 +45,8 @@ pub struct RandomMdp {
     pub goal: usize,
     /// The absorbing state (BOPAH protocol).
     pub absorbing: Option<usize>,
+    /// `V*(0)` with each candidate as the goal (`NaN` for states that were not candidates).
+    pub candidate_values: Vec<f64>,
 }
 
 impl RandomMdp {
@@ -129,8 +131,10 @@ pub fn generate(spec: &RandomMdpSpec, rng: &mut impl Rng) -> RandomMdp {
                 FiniteMdp::from_dense(spec.gamma, 0, &tg, r)
             };
             let mut best = (usize::MAX, f64::INFINITY);
+            let mut candidate_values = vec![f64::NAN; ns];
             for g in 0..z {
                 let v = optimal_value(&with_goal(g));
+                candidate_values[g] = v;
                 if v < best.1 {
                     best = (g, v);
                 }
@@ -140,6 +144,7 @@ pub fn generate(spec: &RandomMdpSpec, rng: &mut impl Rng) -> RandomMdp {
                 mdp: with_goal(best.0),
                 goal: best.0,
                 absorbing: Some(z),
+                candidate_values,
             }
         }
         Protocol::Spibb => {
@@ -154,8 +159,10 @@ pub fn generate(spec: &RandomMdpSpec, rng: &mut impl Rng) -> RandomMdp {
             };
             let floor = spec.gamma.powi(50);
             let mut best = (usize::MAX, f64::INFINITY);
+            let mut candidate_values = vec![f64::NAN; ns];
             for f in 1..ns {
                 let v = optimal_value(&with_goal(f));
+                candidate_values[f] = v;
                 if v > floor && v < best.1 {
                     best = (f, v);
                 }
@@ -168,6 +175,7 @@ pub fn generate(spec: &RandomMdpSpec, rng: &mut impl Rng) -> RandomMdp {
                 mdp: with_goal(best.0),
                 goal: best.0,
                 absorbing: None,
+                candidate_values,
             }
         }
     }
