@@ -11,7 +11,7 @@ use crate::bench;
 use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::Protocol;
 use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
-use crate::rl::tabular::kl_policy_iteration::POLICY_TOLERANCE;
+use crate::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use crate::rl::tabular::{
     hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile, TabularProblem,
 };
@@ -328,7 +328,7 @@ fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliE
     let problem = tabular_problem(&f);
     let (train, valid) = problem.fold_models(2).swap_remove(0);
     let param = AlphaParameterisation::per_state(f.states);
-    let sol = kl_regularised_policy_iteration(&train, &f.behaviour_policy, &alpha, None, POLICY_TOLERANCE);
+    let sol = kl_regularised_policy_iteration(&train, &f.behaviour_policy, &alpha, Start::Uniform, POLICY_TOLERANCE);
     let hg = hypergradient(&train, &valid, &f.behaviour_policy, &param, &alpha, &sol);
     Ok(json!({ "valid_value": hg.valid_value, "hypergradient": hg.per_state }))
 }

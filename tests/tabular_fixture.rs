@@ -5,7 +5,7 @@ use bopah::data::TabularProblemFile;
 use bopah::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
 use bopah::rl::tabular::baselines::{policy_iteration, RAMDP_KAPPAS, ROBUST_DELTAS, SPIBB_N_WEDGES};
 use bopah::rl::tabular::bopah::fold_models_of;
-use bopah::rl::tabular::kl_policy_iteration::POLICY_TOLERANCE;
+use bopah::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use bopah::rl::tabular::mdp::uniform_policy;
 use bopah::rl::tabular::{
     hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile, TabularProblem,
@@ -138,7 +138,8 @@ fn initial_hypergradients_match_the_fixture_for_one_and_fifty_parameters() {
         for dof in [1usize, 50] {
             let param = AlphaParameterisation::Tied { states: p.states, dof };
             let alpha = param.alpha(&vec![init; dof]);
-            let sol = kl_regularised_policy_iteration(train, &p.behaviour_policy, &alpha, None, POLICY_TOLERANCE);
+            let sol =
+                kl_regularised_policy_iteration(train, &p.behaviour_policy, &alpha, Start::Uniform, POLICY_TOLERANCE);
             let g = hypergradient(train, valid, &p.behaviour_policy, &param, &alpha, &sol).per_parameter;
             let expected = key_vec(&f.raw, &format!("{n}.fold0_initial_grad_D{dof}"));
             for (i, (a, b)) in g.iter().zip(&expected).enumerate() {

@@ -6,7 +6,7 @@ use bopah::rl::envs::random_mdp::{generate, sample_trajectories, zeta_optimal_be
 use bopah::rl::tabular::baselines::policy_iteration;
 use bopah::rl::tabular::evaluation::{policy_reward, policy_system};
 use bopah::rl::tabular::kl_policy_iteration::{
-    kl_regularised_evaluation, kl_regularised_improvement, policy_entropy, regularised_reward,
+    kl_regularised_evaluation, kl_regularised_improvement, policy_entropy, regularised_reward, Start,
 };
 use bopah::rl::tabular::mdp::max_abs_diff;
 use bopah::rl::tabular::{
@@ -55,13 +55,13 @@ const TIGHT: f64 = 1e-13;
 
 fn valid_value(c: &Case, param: &AlphaParameterisation, psi: &[f64]) -> f64 {
     let alpha = param.alpha(psi);
-    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &alpha, None, TIGHT);
+    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &alpha, Start::Uniform, TIGHT);
     rho(&c.valid, &sol.policy)
 }
 
 fn check_against_finite_differences(c: &Case, param: &AlphaParameterisation, psi: &[f64]) {
     let alpha = param.alpha(psi);
-    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &alpha, None, TIGHT);
+    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &alpha, Start::Uniform, TIGHT);
     let hg = hypergradient(&c.train, &c.valid, &c.mu, param, &alpha, &sol);
     let forward = hypergradient_forward(&c.train, &c.valid, &c.mu, param, &alpha, &sol);
     let scale = hg.per_parameter.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-3);
@@ -125,7 +125,7 @@ fn hypergradient_matches_finite_differences_for_featurised_alpha() {
 #[test]
 fn a_large_alpha_gives_the_behaviour_policy() {
     let c = case(7, 15, 30);
-    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[1e7; 15], None, 1e-12);
+    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[1e7; 15], Start::Uniform, 1e-12);
     assert!(
         max_abs_diff(&sol.policy, &c.mu) < 1e-5,
         "{}",
@@ -136,7 +136,7 @@ fn a_large_alpha_gives_the_behaviour_policy() {
 #[test]
 fn zero_alpha_gives_the_mle_optimal_greedy_policy() {
     let c = case(8, 15, 30);
-    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[0.0; 15], None, 1e-12);
+    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[0.0; 15], Start::Uniform, 1e-12);
     let (_, v_opt, _) = policy_iteration(&c.train);
     // Same optimal value in the train MDP (the greedy policy may break ties differently).
     let v = rho(&c.train, &sol.policy);
@@ -147,7 +147,7 @@ fn zero_alpha_gives_the_mle_optimal_greedy_policy() {
     system.solve(&mut vs);
     assert!(max_abs_diff(&vs, &v_opt) < 1e-10);
     // A tiny alpha approaches it continuously.
-    let tiny = kl_regularised_policy_iteration(&c.train, &c.mu, &[1e-6; 15], None, 1e-12);
+    let tiny = kl_regularised_policy_iteration(&c.train, &c.mu, &[1e-6; 15], Start::Uniform, 1e-12);
     assert!((rho(&c.train, &tiny.policy) - v_opt[0]).abs() < 1e-3);
 }
 
@@ -190,7 +190,23 @@ fn kl_regularised_policy_iteration_never_decreases_the_regularised_value() {
 #[test]
 fn the_true_value_is_finite_and_bounded_by_the_reward_scale() {
     let c = case(9, 20, 20);
-    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[0.1; 20], None, 1e-10);
+    let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[0.1; 20], Start::Uniform, 1e-10);
     let v = rho(&c.truth, &sol.policy);
     assert!(v.is_finite() && (0.0..=1.0 / (1.0 - 0.95)).contains(&v));
+}
+
+#[test]
+fn a_warm_start_on_the_same_model_reaches_the_same_fixed_point() {
+    let c = case(11, 15, 30);
+    let first = kl_regularised_policy_iteration(&c.train, &c.mu, &[0.05; 15], Start::Uniform, 1e-12);
+    let alpha: Vec<f64> = (0..15).map(|s| 0.05 + 0.01 * (s % 3) as f64).collect();
+    let warm = kl_regularised_policy_iteration(&c.train, &c.mu, &alpha, Start::SameModel(&first), 1e-12);
+    let cold = kl_regularised_policy_iteration(&c.train, &c.mu, &alpha, Start::Uniform, 1e-12);
+    assert!(max_abs_diff(&warm.policy, &cold.policy) < 1e-10);
+    assert!(max_abs_diff(&warm.v_reg, &cold.v_reg) < 1e-9);
+    assert!(warm.iterations < cold.iterations);
+    // The reused factorisation belongs to the returned policy: re-solving with it reproduces V_reg.
+    let reg = regularised_reward(&c.train, &c.mu, &alpha);
+    let (v, _, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &warm.policy, &warm.entropy, None);
+    assert!(max_abs_diff(&v, &warm.v_reg) < 1e-12);
 }

@@ -13,7 +13,7 @@ use super::plot::{heat_map, line_panels, Panel, Series};
 use crate::rl::envs::random_mdp::{generate, mixed_behaviour, sample_trajectories, RandomMdpSpec};
 use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
 use crate::rl::tabular::evaluation::rho;
-use crate::rl::tabular::kl_policy_iteration::{kl_regularised_policy_iteration, POLICY_TOLERANCE};
+use crate::rl::tabular::kl_policy_iteration::{kl_regularised_policy_iteration, Start, POLICY_TOLERANCE};
 use crate::rl::tabular::TabularProblem;
 
 #[derive(Debug, Clone)]
@@ -57,7 +57,13 @@ fn trial(seed: u64, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, f64) {
     let values = alphas
         .iter()
         .map(|alpha| {
-            let sol = kl_regularised_policy_iteration(&train, &mu, alpha, warm.as_ref(), POLICY_TOLERANCE);
+            let sol = kl_regularised_policy_iteration(
+                &train,
+                &mu,
+                alpha,
+                warm.as_ref().map_or(Start::Uniform, Start::SameModel),
+                POLICY_TOLERANCE,
+            );
             let v = [
                 rho(&train, &sol.policy),
                 rho(&valid, &sol.policy),

@@ -16,7 +16,7 @@ use std::ops::ControlFlow;
 
 use super::alpha::AlphaParameterisation;
 use super::hypergradient::{hypergradient_with, AdjointWarmStart, HypergradientForm, HypergradientOptions};
-use super::kl_policy_iteration::{kl_regularised_policy_iteration, KlRegularisedSolution, POLICY_TOLERANCE};
+use super::kl_policy_iteration::{kl_regularised_policy_iteration, KlRegularisedSolution, Start, POLICY_TOLERANCE};
 use super::mdp::FiniteMdp;
 use super::model::{fold_bounds, Trajectory, TransitionCounts, UnseenPairs};
 
@@ -194,7 +194,13 @@ fn fold_gradients(
     let mut mean = vec![0.0; param.dof()];
     let mut value = 0.0;
     for fold in folds.iter_mut() {
-        let sol = kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, fold.warm.as_ref(), POLICY_TOLERANCE);
+        let sol = kl_regularised_policy_iteration(
+            &fold.train,
+            behaviour,
+            &alpha,
+            fold.warm.as_ref().map_or(Start::Uniform, Start::SameModel),
+            POLICY_TOLERANCE,
+        );
         let hg = hypergradient_with(
             &fold.train,
             &fold.valid,
@@ -336,7 +342,8 @@ pub fn bopah(
             }
             let mut mean = vec![0.0; problem.states * problem.actions];
             for fold in &folds {
-                let sol = kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, None, POLICY_TOLERANCE);
+                let sol =
+                    kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, Start::Uniform, POLICY_TOLERANCE);
                 for (m, p) in mean.iter_mut().zip(&sol.policy) {
                     *m += p / folds.len() as f64;
                 }
@@ -345,7 +352,12 @@ pub fn bopah(
         }
         Profile::Paper => {
             let all = problem.model(problem.trajectories);
-            kl_regularised_policy_iteration(&all, behaviour, &alpha, folds[0].warm.as_ref(), POLICY_TOLERANCE).policy
+            // Start from fold 0's policy; it belongs to another model, so nothing else is reused.
+            let start = folds[0]
+                .warm
+                .as_ref()
+                .map_or(Start::Uniform, |w| Start::Policy(&w.policy, Some(&w.v_reg)));
+            kl_regularised_policy_iteration(&all, behaviour, &alpha, start, POLICY_TOLERANCE).policy
         }
     };
     Ok(BopahResult {

@@ -7,6 +7,8 @@
 //! and `pi = softmax(Q_reg / alpha)`. A state with `alpha(s) = 0` is unregularised: its policy is
 //! greedy in `Q_reg`, split evenly over exact ties (as the reference code's softmax does).
 
+use std::borrow::Cow;
+
 use super::evaluation::{policy_reward, policy_system};
 use super::mdp::{max_abs_diff, uniform_policy, FiniteMdp};
 use crate::rl::linalg::PolicySystem;
@@ -65,8 +67,22 @@ pub fn kl_regularised_evaluation(
     entropy: &[f64],
     values_guess: Option<&[f64]>,
 ) -> (Vec<f64>, Vec<f64>, PolicySystem) {
-    let na = mdp.actions;
     let system = policy_system(mdp, pi);
+    let (v, q) = evaluate_on(mdp, &system, reg_reward, alpha, pi, entropy, values_guess);
+    (v, q, system)
+}
+
+/// [`kl_regularised_evaluation`] with `I - gamma P_pi` already factored.
+fn evaluate_on(
+    mdp: &FiniteMdp,
+    system: &PolicySystem,
+    reg_reward: &[f64],
+    alpha: &[f64],
+    pi: &[f64],
+    entropy: &[f64],
+    values_guess: Option<&[f64]>,
+) -> (Vec<f64>, Vec<f64>) {
+    let na = mdp.actions;
     let mut v = policy_reward(na, pi, reg_reward);
     for (s, vs) in v.iter_mut().enumerate() {
         if alpha[s] != 0.0 {
@@ -75,7 +91,20 @@ pub fn kl_regularised_evaluation(
     }
     system.solve_from(&mut v, values_guess);
     let q = mdp.backup(reg_reward, &v);
-    (v, q, system)
+    (v, q)
+}
+
+/// Where KL-regularised policy iteration starts.
+#[derive(Debug, Clone, Copy)]
+pub enum Start<'a> {
+    /// The uniform policy.
+    Uniform,
+    /// A previous solution on this same MDP (e.g. at another alpha): its policy is the start,
+    /// and since the first evaluation is of that policy, its factorisation of `I - gamma P_pi`
+    /// is reused as it is (only the reward changed).
+    SameModel(&'a KlRegularisedSolution),
+    /// A policy from elsewhere (e.g. another model), with values to seed iterative solvers.
+    Policy(&'a [f64], Option<&'a [f64]>),
 }
 
 /// KL-regularised policy improvement (eq. 5), written into `out`, with the new policy's
@@ -115,19 +144,32 @@ pub fn kl_regularised_policy_iteration(
     mdp: &FiniteMdp,
     behaviour: &[f64],
     alpha: &[f64],
-    start: Option<&KlRegularisedSolution>,
+    start: Start,
     tolerance: f64,
 ) -> KlRegularisedSolution {
     let reg_reward = regularised_reward(mdp, behaviour, alpha);
-    let mut pi = start.map_or_else(|| uniform_policy(mdp.states, mdp.actions), |s| s.policy.clone());
-    let mut entropy = start.map_or_else(|| policy_entropy(mdp.actions, &pi), |s| s.entropy.clone());
-    let mut guess: Option<Vec<f64>> = start.map(|s| s.v_reg.clone());
+    let (mut pi, mut guess, mut reuse) = match start {
+        Start::Uniform => (uniform_policy(mdp.states, mdp.actions), None, None),
+        Start::SameModel(s) => {
+            debug_assert_eq!(s.policy.len(), mdp.states * mdp.actions);
+            (s.policy.clone(), Some(s.v_reg.clone()), Some(&s.system))
+        }
+        Start::Policy(p, v) => (p.to_vec(), v.map(<[f64]>::to_vec), None),
+    };
+    let mut entropy = match start {
+        Start::SameModel(s) => s.entropy.clone(),
+        _ => policy_entropy(mdp.actions, &pi),
+    };
     let mut pi_new = vec![0.0; pi.len()];
     let mut entropy_new = vec![0.0; mdp.states];
     let mut iterations = 0;
     loop {
         iterations += 1;
-        let (v, q, system) = kl_regularised_evaluation(mdp, &reg_reward, alpha, &pi, &entropy, guess.as_deref());
+        let system = match reuse.take() {
+            Some(previous) => Cow::Borrowed(previous),
+            None => Cow::Owned(policy_system(mdp, &pi)),
+        };
+        let (v, q) = evaluate_on(mdp, &system, &reg_reward, alpha, &pi, &entropy, guess.as_deref());
         kl_regularised_improvement(mdp.actions, alpha, &q, &mut pi_new, &mut entropy_new);
         if max_abs_diff(&pi, &pi_new) < tolerance || iterations >= 10_000 {
             return KlRegularisedSolution {
@@ -135,7 +177,7 @@ pub fn kl_regularised_policy_iteration(
                 v_reg: v,
                 q_reg: q,
                 entropy,
-                system,
+                system: system.into_owned(),
                 iterations,
             };
         }
