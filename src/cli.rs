@@ -13,7 +13,7 @@ use crate::rl::envs::random_mdp::Protocol;
 use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
 use crate::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use crate::rl::tabular::{
-    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile, TabularProblem,
+    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile,
 };
 
 #[derive(Parser, Debug)]
@@ -192,19 +192,6 @@ fn load(args: &ProblemArgs) -> Result<TabularProblemFile, CliError> {
     Ok(TabularProblemFile::parse(&text, &args.trajectories_key)?)
 }
 
-fn tabular_problem(f: &TabularProblemFile) -> TabularProblem<'_> {
-    TabularProblem {
-        states: f.states,
-        actions: f.actions,
-        gamma: f.gamma,
-        initial_state: f.initial_state,
-        reward: &f.reward,
-        behaviour_policy: &f.behaviour_policy,
-        trajectories: &f.trajectories,
-        unseen: f.unseen(),
-    }
-}
-
 fn positive(field: &str, v: Option<f64>, default: f64) -> Result<f64, CliError> {
     let x = v.unwrap_or(default);
     if !x.is_finite() || x <= 0.0 {
@@ -278,7 +265,7 @@ fn solve(args: &SolveArgs) -> Result<serde_json::Value, CliError> {
     let f = load(&args.problem)?;
     let alg = algorithm(args, &f)?;
     let t = Instant::now();
-    let out = solve_quietly(&tabular_problem(&f), &alg);
+    let out = solve_quietly(&f.problem(), &alg);
     let seconds = t.elapsed().as_secs_f64();
     let policy: Vec<&[f64]> = out.policy.chunks(f.actions).collect();
     let value = f.true_mdp.as_ref().map(|m| rho(m, &out.policy));
@@ -325,7 +312,7 @@ fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliE
             "at least two trajectories are needed for a train/valid split",
         ));
     }
-    let problem = tabular_problem(&f);
+    let problem = f.problem();
     let (train, valid) = problem.fold_models(2).swap_remove(0);
     let param = AlphaParameterisation::per_state(f.states);
     let sol = kl_regularised_policy_iteration(&train, &f.behaviour_policy, &alpha, Start::Uniform, POLICY_TOLERANCE);

@@ -4,11 +4,10 @@
 use bopah::data::TabularProblemFile;
 use bopah::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
 use bopah::rl::tabular::baselines::{policy_iteration, RAMDP_KAPPAS, ROBUST_DELTAS, SPIBB_N_WEDGES};
-use bopah::rl::tabular::bopah::fold_models_of;
 use bopah::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use bopah::rl::tabular::mdp::uniform_policy;
 use bopah::rl::tabular::{
-    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile, TabularProblem,
+    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile,
 };
 use serde_json::Value;
 
@@ -38,19 +37,6 @@ fn fixture() -> Fixture {
         })
         .collect();
     Fixture { raw, problems }
-}
-
-fn problem(p: &TabularProblemFile) -> TabularProblem<'_> {
-    TabularProblem {
-        states: p.states,
-        actions: p.actions,
-        gamma: p.gamma,
-        initial_state: p.initial_state,
-        reward: &p.reward,
-        behaviour_policy: &p.behaviour_policy,
-        trajectories: &p.trajectories,
-        unseen: p.unseen(),
-    }
 }
 
 /// `raw["N10"]["V_ramdp_0.001"]` for `"N10.V_ramdp_0.001"`: only the first dot separates.
@@ -100,7 +86,7 @@ fn every_baseline_value_over_its_grid_matches_the_fixture() {
     let f = fixture();
     for (n, p) in &f.problems {
         let truth = p.true_mdp.as_ref().unwrap();
-        let prob = problem(p);
+        let prob = p.problem();
         let mut cases: Vec<(String, TabularAlgorithm)> = vec![("V_mbrl".into(), TabularAlgorithm::BasicRl)];
         for k in RAMDP_KAPPAS {
             cases.push((format!("V_ramdp_{}", grid_key(k)), TabularAlgorithm::Ramdp { kappa: k }));
@@ -132,8 +118,8 @@ fn every_baseline_value_over_its_grid_matches_the_fixture() {
 fn initial_hypergradients_match_the_fixture_for_one_and_fifty_parameters() {
     let f = fixture();
     for (n, p) in &f.problems {
-        let prob = problem(p);
-        let (train, valid) = &fold_models_of(&prob, 2)[0];
+        let prob = p.problem();
+        let (train, valid) = &prob.fold_models(2)[0];
         let init = (1.0 / p.trajectories.len() as f64).max(0.001);
         for dof in [1usize, 50] {
             let param = AlphaParameterisation::Tied { states: p.states, dof };
@@ -160,7 +146,7 @@ fn reference_bopah(
         parameterisation: AlphaParameterisation::Tied { states: p.states, dof },
         config,
     };
-    solve_quietly(&problem(p), &alg)
+    solve_quietly(&p.problem(), &alg)
 }
 
 #[test]

@@ -16,7 +16,7 @@ use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::{sample_trajectories, Protocol, RandomMdp};
 use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
 use crate::rl::tabular::mdp::FiniteMdp;
-use crate::rl::tabular::{AlphaParameterisation, BopahConfig, Profile, TabularProblem};
+use crate::rl::tabular::{AlphaParameterisation, BopahConfig, Profile};
 
 /// One timed configuration.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -31,16 +31,7 @@ pub struct Timing {
 
 /// Time BOPAH on `file`, `repeats` times per configuration, single-threaded.
 pub fn bopah_timings(file: &TabularProblemFile, repeats: usize) -> Vec<Timing> {
-    let problem = TabularProblem {
-        states: file.states,
-        actions: file.actions,
-        gamma: file.gamma,
-        initial_state: file.initial_state,
-        reward: &file.reward,
-        behaviour_policy: &file.behaviour_policy,
-        trajectories: &file.trajectories,
-        unseen: file.unseen(),
-    };
+    let problem = file.problem();
     let mut out = Vec::new();
     for profile in [Profile::Reference, Profile::Paper] {
         for dof in [file.states, 1] {

@@ -10,6 +10,7 @@ use serde_json::Value;
 
 use crate::rl::tabular::mdp::FiniteMdp;
 use crate::rl::tabular::model::{Trajectory, Transition, UnseenPairs};
+use crate::rl::tabular::TabularProblem;
 
 /// A problem file that failed validation: which field, and why.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -51,6 +52,20 @@ impl TabularProblemFile {
     pub fn unseen(&self) -> UnseenPairs {
         self.absorbing_state
             .map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing)
+    }
+
+    /// The data as the algorithms take it.
+    pub fn problem(&self) -> TabularProblem<'_> {
+        TabularProblem {
+            states: self.states,
+            actions: self.actions,
+            gamma: self.gamma,
+            initial_state: self.initial_state,
+            reward: &self.reward,
+            behaviour_policy: &self.behaviour_policy,
+            trajectories: &self.trajectories,
+            unseen: self.unseen(),
+        }
     }
 
     /// Parse and validate JSON text.

@@ -22,133 +22,77 @@ pub struct DenseLu {
     pivots: Vec<usize>,
 }
 
-/// Run `$body` compiled with AVX2 + FMA when the CPU has them (checked once per call, cheap),
-/// else with the baseline instruction set. The arithmetic is the same; only the instructions
-/// (and the rounding of fused multiply-adds) differ.
-macro_rules! with_simd {
-    ($name:ident, ($($arg:ident : $ty:ty),*) -> $ret:ty, $body:expr) => {
-        fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn fast($($arg: $ty),*) -> $ret {
-                    $body
-                }
-                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                    // SAFETY: the CPU supports the features `fast` was compiled for.
-                    return unsafe { fast($($arg),*) };
-                }
-            }
-            $body
-        }
-    };
-}
-
-with_simd!(factor_kernel, (a: &mut [f64], n: usize, pivots: &mut [usize]) -> (), factor_body(a, n, pivots));
-with_simd!(solve_kernel, (lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64]) -> (), solve_body(lu, n, pivots, b));
-with_simd!(solve_t_kernel, (lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64]) -> (), solve_t_body(lu, n, pivots, b));
-
-#[inline(always)]
-fn factor_body(a: &mut [f64], n: usize, pivots: &mut [usize]) {
-    assert!(a.len() >= n * n && pivots.len() >= n);
-    let base = a.as_mut_ptr();
-    for k in 0..n {
-        // SAFETY: every index below is < n * n (asserted above), and row k and row i != k
-        // never overlap.
-        unsafe {
-            let mut p = k;
-            let mut best = (*base.add(k * n + k)).abs();
-            for i in (k + 1)..n {
-                let v = (*base.add(i * n + k)).abs();
-                if v > best {
-                    best = v;
-                    p = i;
-                }
-            }
+impl DenseLu {
+    /// Factor `a` (row-major, `n * n`).
+    pub fn factor(mut a: Vec<f64>, n: usize) -> Self {
+        assert_eq!(a.len(), n * n);
+        let mut pivots = vec![0usize; n];
+        for k in 0..n {
+            let p = (k..n)
+                .max_by(|&i, &j| a[i * n + k].abs().total_cmp(&a[j * n + k].abs()))
+                .unwrap_or(k);
             pivots[k] = p;
             if p != k {
-                std::ptr::swap_nonoverlapping(base.add(k * n), base.add(p * n), n);
+                for j in 0..n {
+                    a.swap(k * n + j, p * n + j);
+                }
             }
-            let pivot = *base.add(k * n + k);
+            let pivot = a[k * n + k];
             if pivot == 0.0 {
                 continue;
             }
-            let inv = 1.0 / pivot;
-            let len = n - k - 1;
-            let row_k = std::slice::from_raw_parts(base.add(k * n + k + 1), len);
-            for i in (k + 1)..n {
-                let f_ptr = base.add(i * n + k);
-                let f = *f_ptr * inv;
-                *f_ptr = f;
-                if f != 0.0 {
-                    let row_i = std::slice::from_raw_parts_mut(base.add(i * n + k + 1), len);
-                    for j in 0..len {
-                        *row_i.get_unchecked_mut(j) -= f * *row_k.get_unchecked(j);
-                    }
+            let (top, bottom) = a.split_at_mut((k + 1) * n);
+            let row_k = &top[k * n + k + 1..(k + 1) * n];
+            for row_i in bottom.chunks_exact_mut(n) {
+                let f = row_i[k] / pivot;
+                row_i[k] = f;
+                for (x, y) in row_i[k + 1..].iter_mut().zip(row_k) {
+                    *x -= f * y;
                 }
             }
         }
-    }
-}
-
-#[inline(always)]
-fn solve_body(lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64]) {
-    for k in 0..n {
-        b.swap(k, pivots[k]);
-    }
-    for i in 0..n {
-        let row = &lu[i * n..i * n + i];
-        let s: f64 = row.iter().zip(&b[..i]).map(|(l, x)| l * x).sum();
-        b[i] -= s;
-    }
-    for i in (0..n).rev() {
-        let row = &lu[i * n + i + 1..i * n + n];
-        let s: f64 = row.iter().zip(&b[i + 1..]).map(|(u, x)| u * x).sum();
-        b[i] = (b[i] - s) / lu[i * n + i];
-    }
-}
-
-#[inline(always)]
-fn solve_t_body(lu: &[f64], n: usize, pivots: &[usize], b: &mut [f64]) {
-    // U^T y = b, column-oriented so the inner loop runs along rows of U.
-    for i in 0..n {
-        b[i] /= lu[i * n + i];
-        let bi = b[i];
-        let row = &lu[i * n + i + 1..i * n + n];
-        for (x, u) in b[i + 1..].iter_mut().zip(row) {
-            *x -= u * bi;
-        }
-    }
-    // L^T z = y.
-    for i in (0..n).rev() {
-        let bi = b[i];
-        let row = &lu[i * n..i * n + i];
-        for (x, l) in b[..i].iter_mut().zip(row) {
-            *x -= l * bi;
-        }
-    }
-    for k in (0..n).rev() {
-        b.swap(k, pivots[k]);
-    }
-}
-
-impl DenseLu {
-    /// Factor `a` (row-major, `n * n`) in place.
-    pub fn factor(mut a: Vec<f64>, n: usize) -> Self {
-        debug_assert_eq!(a.len(), n * n);
-        let mut pivots = vec![0usize; n];
-        factor_kernel(&mut a, n, &mut pivots);
         DenseLu { n, lu: a, pivots }
     }
 
     /// Solve `A x = b` in place.
     pub fn solve_in_place(&self, b: &mut [f64]) {
-        solve_kernel(&self.lu, self.n, &self.pivots, b)
+        let (n, lu) = (self.n, &self.lu);
+        for k in 0..n {
+            b.swap(k, self.pivots[k]);
+        }
+        for i in 0..n {
+            let s: f64 = lu[i * n..i * n + i].iter().zip(&b[..i]).map(|(l, x)| l * x).sum();
+            b[i] -= s;
+        }
+        for i in (0..n).rev() {
+            let s: f64 = lu[i * n + i + 1..(i + 1) * n]
+                .iter()
+                .zip(&b[i + 1..])
+                .map(|(u, x)| u * x)
+                .sum();
+            b[i] = (b[i] - s) / lu[i * n + i];
+        }
     }
 
     /// Solve `A^T x = b` in place.
     pub fn solve_transpose_in_place(&self, b: &mut [f64]) {
-        solve_t_kernel(&self.lu, self.n, &self.pivots, b)
+        let (n, lu) = (self.n, &self.lu);
+        for i in 0..n {
+            b[i] /= lu[i * n + i];
+            let bi = b[i];
+            for (x, u) in b[i + 1..].iter_mut().zip(&lu[i * n + i + 1..(i + 1) * n]) {
+                *x -= u * bi;
+            }
+        }
+        for i in (0..n).rev() {
+            let bi = b[i];
+            for (x, l) in b[..i].iter_mut().zip(&lu[i * n..i * n + i]) {
+                *x -= l * bi;
+            }
+        }
+        for k in (0..n).rev() {
+            b.swap(k, self.pivots[k]);
+        }
     }
 }
 

@@ -128,11 +128,6 @@ impl TabularProblem<'_> {
     }
 }
 
-/// `(train, valid)` models of every fold of `problem` (free-function form for tests and tools).
-pub fn fold_models_of(problem: &TabularProblem, folds: usize) -> Vec<(FiniteMdp, FiniteMdp)> {
-    problem.fold_models(folds)
-}
-
 /// One point of the validation curve.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CurvePoint {
