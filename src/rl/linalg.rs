@@ -2,14 +2,13 @@
 //!
 //! Every exact evaluation in the paper (the Bellman fixed points of §3, eq. 4, and the auxiliary
 //! evaluations of Theorem 5.1) is a solve with the matrix `I - gamma P_pi`. [`PolicySystem`] hides
-//! the method: a dense LU with partial pivoting for small state spaces, and a sparse matrix with
-//! BiCGSTAB (falling back to the Neumann fixed-point iteration) for large ones. Both offer the
-//! transposed solve that the adjoint hypergradient needs. The direct path uses the pattern-aware
-//! LU of [`crate::rl::sparse_lu`]; [`DenseLu`] is the plain dense factorisation it is tested
-//! against.
+//! the method: a direct LU on the model's sparsity pattern ([`crate::rl::sparse_lu`]) for small
+//! state spaces, and BiCGSTAB on a CSR matrix (falling back to the Neumann fixed-point
+//! iteration) for large ones. Both offer the transposed solve that the adjoint hypergradient
+//! needs. [`DenseLu`] is the plain dense factorisation the direct path is tested against.
 
-/// Largest state count handled with the dense LU; larger systems use the sparse iterative path.
-pub const DENSE_MAX_STATES: usize = 400;
+/// Largest state count factored directly; larger systems use the iterative path.
+pub const DIRECT_MAX_STATES: usize = 400;
 
 /// Tolerance (max-norm of the residual) of the iterative solver.
 pub const ITERATIVE_TOLERANCE: f64 = 1e-11;

@@ -2,14 +2,14 @@
 //! every other algorithm here builds on.
 
 use super::mdp::FiniteMdp;
-use crate::rl::linalg::{CsrMatrix, PolicySystem, SparseDiscountedSystem, DENSE_MAX_STATES};
+use crate::rl::linalg::{CsrMatrix, PolicySystem, SparseDiscountedSystem, DIRECT_MAX_STATES};
 use crate::rl::sparse_lu::SparseLu;
 
-/// Factor `I - gamma P_pi` for the given policy (direct sparse LU up to `DENSE_MAX_STATES`
+/// Factor `I - gamma P_pi` for the given policy (direct sparse LU up to `DIRECT_MAX_STATES`
 /// states, an iterative solver beyond).
 pub fn policy_system(mdp: &FiniteMdp, pi: &[f64]) -> PolicySystem {
     let (n, na) = (mdp.states, mdp.actions);
-    if n <= DENSE_MAX_STATES {
+    if n <= DIRECT_MAX_STATES {
         let lu = SparseLu::factor(mdp.symbolic_lu(), |s, push| {
             push(s, 1.0);
             for a in 0..na {
