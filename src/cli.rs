@@ -13,7 +13,7 @@ use crate::rl::envs::random_mdp::Protocol;
 use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
 use crate::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use crate::rl::tabular::{
-    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile,
+    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy, BopahConfig, Profile,
 };
 
 #[derive(Parser, Debug)]
@@ -315,8 +315,9 @@ fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliE
     let problem = f.problem();
     let (train, valid) = problem.fold_models(2).swap_remove(0);
     let param = AlphaParameterisation::per_state(f.states);
-    let sol = kl_regularised_policy_iteration(&train, &f.behaviour_policy, &alpha, Start::Uniform, POLICY_TOLERANCE);
-    let hg = hypergradient(&train, &valid, &f.behaviour_policy, &param, &alpha, &sol);
+    let mu = BehaviourPolicy::new(f.behaviour_policy.clone());
+    let sol = kl_regularised_policy_iteration(&train, &mu, &alpha, Start::Uniform, POLICY_TOLERANCE);
+    let hg = hypergradient(&train, &valid, &mu, &param, &alpha, &sol);
     Ok(json!({ "valid_value": hg.valid_value, "hypergradient": hg.per_state }))
 }
 

@@ -7,7 +7,7 @@ use bopah::rl::tabular::baselines::{policy_iteration, RAMDP_KAPPAS, ROBUST_DELTA
 use bopah::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use bopah::rl::tabular::mdp::uniform_policy;
 use bopah::rl::tabular::{
-    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BopahConfig, Profile,
+    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy, BopahConfig, Profile,
 };
 use serde_json::Value;
 
@@ -124,9 +124,9 @@ fn initial_hypergradients_match_the_fixture_for_one_and_fifty_parameters() {
         for dof in [1usize, 50] {
             let param = AlphaParameterisation::Tied { states: p.states, dof };
             let alpha = param.alpha(&vec![init; dof]);
-            let sol =
-                kl_regularised_policy_iteration(train, &p.behaviour_policy, &alpha, Start::Uniform, POLICY_TOLERANCE);
-            let g = hypergradient(train, valid, &p.behaviour_policy, &param, &alpha, &sol).per_parameter;
+            let mu = BehaviourPolicy::new(p.behaviour_policy.clone());
+            let sol = kl_regularised_policy_iteration(train, &mu, &alpha, Start::Uniform, POLICY_TOLERANCE);
+            let g = hypergradient(train, valid, &mu, &param, &alpha, &sol).per_parameter;
             let expected = key_vec(&f.raw, &format!("{n}.fold0_initial_grad_D{dof}"));
             for (i, (a, b)) in g.iter().zip(&expected).enumerate() {
                 assert!((a - b).abs() < 1e-6, "{n} D={dof} [{i}]: got {a}, fixture {b}");

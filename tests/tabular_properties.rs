@@ -10,8 +10,8 @@ use bopah::rl::tabular::kl_policy_iteration::{
 };
 use bopah::rl::tabular::mdp::max_abs_diff;
 use bopah::rl::tabular::{
-    hypergradient, hypergradient_forward, kl_regularised_policy_iteration, rho, AlphaParameterisation, FiniteMdp,
-    TabularProblem,
+    hypergradient, hypergradient_forward, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy,
+    FiniteMdp, TabularProblem,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,7 +19,7 @@ use rand_chacha::ChaCha8Rng;
 struct Case {
     train: FiniteMdp,
     valid: FiniteMdp,
-    mu: Vec<f64>,
+    mu: BehaviourPolicy,
     truth: FiniteMdp,
 }
 
@@ -46,7 +46,7 @@ fn case(seed: u64, states: usize, episodes: usize) -> Case {
     Case {
         train,
         valid,
-        mu,
+        mu: BehaviourPolicy::new(mu),
         truth: env.mdp.clone(),
     }
 }
@@ -127,9 +127,9 @@ fn a_large_alpha_gives_the_behaviour_policy() {
     let c = case(7, 15, 30);
     let sol = kl_regularised_policy_iteration(&c.train, &c.mu, &[1e7; 15], Start::Uniform, 1e-12);
     assert!(
-        max_abs_diff(&sol.policy, &c.mu) < 1e-5,
+        max_abs_diff(&sol.policy, c.mu.probs()) < 1e-5,
         "{}",
-        max_abs_diff(&sol.policy, &c.mu)
+        max_abs_diff(&sol.policy, c.mu.probs())
     );
 }
 

@@ -52,6 +52,7 @@ fn trial(seed: u64, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, f64) {
         unseen: env.unseen(),
     };
     let (train, valid) = problem.fold_models(2).swap_remove(0);
+    let behaviour = crate::rl::tabular::BehaviourPolicy::new(mu.clone());
     let basic = rho(&env.mdp, &solve_quietly(&problem, &TabularAlgorithm::BasicRl).policy);
     let mut warm: Option<crate::rl::tabular::KlRegularisedSolution> = None;
     let values = alphas
@@ -59,7 +60,7 @@ fn trial(seed: u64, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, f64) {
         .map(|alpha| {
             let sol = kl_regularised_policy_iteration(
                 &train,
-                &mu,
+                &behaviour,
                 alpha,
                 warm.as_ref().map_or(Start::Uniform, Start::SameModel),
                 POLICY_TOLERANCE,

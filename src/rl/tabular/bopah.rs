@@ -15,6 +15,7 @@
 use std::ops::ControlFlow;
 
 use super::alpha::AlphaParameterisation;
+use super::behaviour::BehaviourPolicy;
 use super::hypergradient::{hypergradient_with, AdjointWarmStart, HypergradientForm, HypergradientOptions};
 use super::kl_policy_iteration::{kl_regularised_policy_iteration, KlRegularisedSolution, Start, POLICY_TOLERANCE};
 use super::mdp::FiniteMdp;
@@ -178,7 +179,7 @@ struct FoldState {
 /// Mean validation value and mean (clipped) per-parameter gradient over folds at `psi`.
 fn fold_gradients(
     folds: &mut [FoldState],
-    behaviour: &[f64],
+    behaviour: &BehaviourPolicy,
     param: &AlphaParameterisation,
     psi: &[f64],
     clip: f64,
@@ -242,7 +243,7 @@ pub fn bopah(
             adjoint: AdjointWarmStart::default(),
         })
         .collect();
-    let behaviour = problem.behaviour_policy;
+    let behaviour = &BehaviourPolicy::new(problem.behaviour_policy.to_vec());
     let form = match config.profile {
         Profile::Reference => HypergradientForm::ReferenceCode,
         Profile::Paper => HypergradientForm::Exact,

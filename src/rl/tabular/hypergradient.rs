@@ -16,8 +16,9 @@
 //! linear solves whatever `D` is. [`hypergradient_forward`] keeps the forward form for tests.
 
 use super::alpha::AlphaParameterisation;
+use super::behaviour::BehaviourPolicy;
 use super::evaluation::evaluate;
-use super::kl_policy_iteration::{safe_ln, KlRegularisedSolution};
+use super::kl_policy_iteration::KlRegularisedSolution;
 use super::mdp::FiniteMdp;
 
 /// Which formula to evaluate.
@@ -71,7 +72,7 @@ pub struct Hypergradient {
 pub fn hypergradient(
     train: &FiniteMdp,
     valid: &FiniteMdp,
-    behaviour: &[f64],
+    behaviour: &BehaviourPolicy,
     parameterisation: &AlphaParameterisation,
     alpha: &[f64],
     solution: &KlRegularisedSolution,
@@ -87,7 +88,7 @@ pub fn hypergradient(
 pub fn hypergradient_with(
     train: &FiniteMdp,
     valid: &FiniteMdp,
-    behaviour: &[f64],
+    behaviour: &BehaviourPolicy,
     parameterisation: &AlphaParameterisation,
     alpha: &[f64],
     solution: &KlRegularisedSolution,
@@ -160,7 +161,7 @@ pub fn hypergradient_with(
         for a in 0..na {
             let k = s * na + a;
             if m[k] != 0.0 {
-                g += m[k] * safe_ln(behaviour[k]);
+                g += m[k] * behaviour.log_probs()[k];
             }
         }
         if denominator[s] > 0.0 {
@@ -184,7 +185,7 @@ pub fn hypergradient_with(
 pub fn hypergradient_forward(
     train: &FiniteMdp,
     valid: &FiniteMdp,
-    behaviour: &[f64],
+    behaviour: &BehaviourPolicy,
     parameterisation: &AlphaParameterisation,
     alpha: &[f64],
     solution: &KlRegularisedSolution,
@@ -202,7 +203,7 @@ pub fn hypergradient_forward(
             for s in 0..ns {
                 for a in 0..na {
                     let k = s * na + a;
-                    r_dq[k] = e[s] * safe_ln(behaviour[k]) + train.gamma * train.expected_next(s, a, &eh);
+                    r_dq[k] = e[s] * behaviour.log_probs()[k] + train.gamma * train.expected_next(s, a, &eh);
                 }
             }
             let mut z = super::evaluation::policy_reward(na, pi, &r_dq);

@@ -9,6 +9,7 @@
 
 use std::borrow::Cow;
 
+use super::behaviour::BehaviourPolicy;
 use super::evaluation::{policy_reward, policy_system};
 use super::mdp::{max_abs_diff, uniform_policy, FiniteMdp};
 use crate::rl::linalg::PolicySystem;
@@ -40,12 +41,13 @@ pub struct KlRegularisedSolution {
 }
 
 /// `R(s, a) + alpha(s) log mu(a|s)`.
-pub fn regularised_reward(mdp: &FiniteMdp, behaviour: &[f64], alpha: &[f64]) -> Vec<f64> {
+pub fn regularised_reward(mdp: &FiniteMdp, behaviour: &BehaviourPolicy, alpha: &[f64]) -> Vec<f64> {
+    let log_mu = behaviour.log_probs();
     let na = mdp.actions;
     (0..mdp.states * na)
         .map(|k| {
             let al = alpha[k / na];
-            mdp.reward[k] + if al != 0.0 { al * safe_ln(behaviour[k]) } else { 0.0 }
+            mdp.reward[k] + if al != 0.0 { al * log_mu[k] } else { 0.0 }
         })
         .collect()
 }
@@ -142,7 +144,7 @@ pub fn kl_regularised_improvement(actions: usize, alpha: &[f64], q_reg: &[f64], 
 /// depend on the start.
 pub fn kl_regularised_policy_iteration(
     mdp: &FiniteMdp,
-    behaviour: &[f64],
+    behaviour: &BehaviourPolicy,
     alpha: &[f64],
     start: Start,
     tolerance: f64,

@@ -5,6 +5,7 @@
 pub mod algorithm;
 pub mod alpha;
 pub mod baselines;
+pub mod behaviour;
 pub mod bopah;
 pub mod evaluation;
 pub mod hypergradient;
@@ -13,6 +14,7 @@ pub mod mdp;
 pub mod model;
 
 pub use alpha::AlphaParameterisation;
+pub use behaviour::BehaviourPolicy;
 pub use bopah::{bopah, BopahConfig, BopahResult, Profile, TabularProblem};
 pub use evaluation::{evaluate, rho};
 pub use hypergradient::{hypergradient, hypergradient_forward, Hypergradient};
