@@ -115,15 +115,31 @@ pub struct SparseLu {
 }
 
 impl SparseLu {
+    /// Where entry `(row, col)` (old numbering) lives in the factor's storage: lets a caller
+    /// precompute the scatter positions of a fixed pattern once.
+    pub fn position(sym: &SymbolicLu, row: usize, col: usize) -> usize {
+        sym.inv[row] * sym.n + sym.inv[col]
+    }
+
     /// Factor `A`, given by `entries(old_row, push)` for each row; every entry must lie in the
     /// analysed pattern (or on the diagonal).
     pub fn factor(sym: Arc<SymbolicLu>, entries: impl Fn(usize, &mut dyn FnMut(usize, f64))) -> Self {
         let n = sym.n;
+        let inv = sym.inv.clone();
+        Self::factor_assembled(sym, |a| {
+            for old in 0..n {
+                let r = inv[old] * n;
+                entries(old, &mut |col, v| a[r + inv[col]] += v);
+            }
+        })
+    }
+
+    /// Factor `A` written by `assemble` straight into the zeroed storage at the entries'
+    /// [`SparseLu::position`]s.
+    pub fn factor_assembled(sym: Arc<SymbolicLu>, assemble: impl FnOnce(&mut [f64])) -> Self {
+        let n = sym.n;
         let mut a = vec![0.0; n * n];
-        for old in 0..n {
-            let r = sym.inv[old] * n;
-            entries(old, &mut |col, v| a[r + sym.inv[col]] += v);
-        }
+        assemble(&mut a);
         for k in 0..n {
             let inv_pivot = 1.0 / a[k * n + k];
             let cols = &sym.u_cols[k];

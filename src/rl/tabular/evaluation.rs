@@ -10,16 +10,19 @@ use crate::rl::sparse_lu::SparseLu;
 pub fn policy_system(mdp: &FiniteMdp, pi: &[f64]) -> PolicySystem {
     let (n, na) = (mdp.states, mdp.actions);
     if n <= DIRECT_MAX_STATES {
-        let lu = SparseLu::factor(mdp.symbolic_lu(), |s, push| {
-            push(s, 1.0);
-            for a in 0..na {
-                let w = pi[s * na + a];
-                if w == 0.0 {
-                    continue;
-                }
-                let (next, prob) = mdp.row(s, a);
-                for (&s2, p) in next.iter().zip(prob) {
-                    push(s2, -mdp.gamma * w * p);
+        let layout = mdp.direct_layout();
+        let lu = SparseLu::factor_assembled(layout.symbolic.clone(), |a| {
+            for s in 0..n {
+                a[layout.diag_pos[s] as usize] += 1.0;
+                for act in 0..na {
+                    let w = mdp.gamma * pi[s * na + act];
+                    if w == 0.0 {
+                        continue;
+                    }
+                    let k = s * na + act;
+                    for e in mdp.row_ptr[k]..mdp.row_ptr[k + 1] {
+                        a[layout.entry_pos[e] as usize] -= w * mdp.prob[e];
+                    }
                 }
             }
         });

@@ -6,14 +6,24 @@
 
 use std::sync::{Arc, OnceLock};
 
-use crate::rl::sparse_lu::SymbolicLu;
+use crate::rl::sparse_lu::{SparseLu, SymbolicLu};
+
+/// How `I - gamma P_pi` of one MDP maps onto its sparse LU storage.
+#[derive(Debug)]
+pub struct DirectLayout {
+    pub symbolic: Arc<SymbolicLu>,
+    /// Storage position of each transition entry (parallel to [`FiniteMdp::next`]).
+    pub entry_pos: Vec<u32>,
+    /// Storage position of each diagonal entry.
+    pub diag_pos: Vec<u32>,
+}
 
 /// A finite MDP with sparse transitions and a known reward `R(s, a)`.
 #[derive(Debug, Clone)]
 pub struct FiniteMdp {
-    /// Ordering and fill pattern of `I - gamma P_pi`, computed on first use (see
-    /// [`crate::rl::sparse_lu`]); depends only on the transition pattern.
-    pub symbolic: OnceLock<Arc<SymbolicLu>>,
+    /// Ordering, fill pattern and scatter positions of `I - gamma P_pi`, computed on first use
+    /// (see [`crate::rl::sparse_lu`]); they depend only on the transition pattern.
+    pub symbolic: OnceLock<Arc<DirectLayout>>,
     pub states: usize,
     pub actions: usize,
     pub gamma: f64,
@@ -72,8 +82,9 @@ impl FiniteMdp {
         }
     }
 
-    /// The symbolic LU of `I - gamma P_pi` for any policy (pattern: union over actions).
-    pub fn symbolic_lu(&self) -> Arc<SymbolicLu> {
+    /// The symbolic LU of `I - gamma P_pi` for any policy (pattern: union over actions), with
+    /// the storage position of every transition entry and diagonal.
+    pub fn direct_layout(&self) -> Arc<DirectLayout> {
         self.symbolic
             .get_or_init(|| {
                 let pattern: Vec<Vec<usize>> = (0..self.states)
@@ -86,9 +97,28 @@ impl FiniteMdp {
                         cols
                     })
                     .collect();
-                Arc::new(SymbolicLu::analyse(self.states, &pattern))
+                let symbolic = Arc::new(SymbolicLu::analyse(self.states, &pattern));
+                let mut entry_pos = vec![0u32; self.next.len()];
+                for s in 0..self.states {
+                    for k in self.row_ptr[s * self.actions]..self.row_ptr[(s + 1) * self.actions] {
+                        entry_pos[k] = SparseLu::position(&symbolic, s, self.next[k]) as u32;
+                    }
+                }
+                let diag_pos = (0..self.states)
+                    .map(|s| SparseLu::position(&symbolic, s, s) as u32)
+                    .collect();
+                Arc::new(DirectLayout {
+                    symbolic,
+                    entry_pos,
+                    diag_pos,
+                })
             })
             .clone()
+    }
+
+    /// The symbolic LU of `I - gamma P_pi` (see [`FiniteMdp::direct_layout`]).
+    pub fn symbolic_lu(&self) -> Arc<SymbolicLu> {
+        self.direct_layout().symbolic.clone()
     }
 
     /// The successors of `(s, a)` and their probabilities.
