@@ -11,7 +11,7 @@
 pub const DIRECT_MAX_STATES: usize = 400;
 
 /// Tolerance (max-norm of the residual) of the iterative solver.
-pub const ITERATIVE_TOLERANCE: f64 = 1e-11;
+pub const ITERATIVE_TOLERANCE: f64 = 1e-13;
 
 /// Dense LU factorisation `P A = L U` of an `n x n` matrix, row-major, with partial pivoting.
 #[derive(Debug, Clone)]
