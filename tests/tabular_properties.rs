@@ -11,7 +11,7 @@ use bopah::rl::tabular::kl_policy_iteration::{
 use bopah::rl::tabular::mdp::max_abs_diff;
 use bopah::rl::tabular::{
     hypergradient, hypergradient_forward, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy,
-    FiniteMdp, TabularProblem,
+    FiniteMdp,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -32,16 +32,7 @@ fn case(seed: u64, states: usize, episodes: usize) -> Case {
     let env = generate(&spec, &mut rng);
     let mu = zeta_optimal_behaviour(&env.mdp, 0.5, &mut rng);
     let trajs = sample_trajectories(&env, &mu, episodes, 50, &mut rng);
-    let problem = TabularProblem {
-        states,
-        actions: spec.actions,
-        gamma: spec.gamma,
-        initial_state: 0,
-        reward: &env.mdp.reward,
-        behaviour_policy: &mu,
-        trajectories: &trajs,
-        unseen: env.unseen(),
-    };
+    let problem = env.problem(&env.mdp.reward, &mu, &trajs);
     let (train, valid) = problem.fold_models(2).swap_remove(0);
     Case {
         train,

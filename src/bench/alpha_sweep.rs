@@ -14,7 +14,6 @@ use crate::rl::envs::random_mdp::{generate, mixed_behaviour, sample_trajectories
 use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
 use crate::rl::tabular::evaluation::rho;
 use crate::rl::tabular::kl_policy_iteration::{kl_regularised_policy_iteration, Start, POLICY_TOLERANCE};
-use crate::rl::tabular::TabularProblem;
 
 #[derive(Debug, Clone)]
 pub struct AlphaSweep {
@@ -41,16 +40,7 @@ fn trial(seed: u64, alphas: &[Vec<f64>]) -> (Vec<[f64; 3]>, f64) {
     let env = generate(&spec, &mut rng);
     let mu = mixed_behaviour(&env.mdp, 0.7);
     let trajs = sample_trajectories(&env, &mu, 100, 50, &mut rng);
-    let problem = TabularProblem {
-        states: spec.states,
-        actions: spec.actions,
-        gamma: spec.gamma,
-        initial_state: 0,
-        reward: &env.mdp.reward,
-        behaviour_policy: &mu,
-        trajectories: &trajs,
-        unseen: env.unseen(),
-    };
+    let problem = env.problem(&env.mdp.reward, &mu, &trajs);
     let (train, valid) = problem.fold_models(2).swap_remove(0);
     let behaviour = crate::rl::tabular::BehaviourPolicy::new(mu.clone());
     let basic = rho(&env.mdp, &solve_quietly(&problem, &TabularAlgorithm::BasicRl).policy);

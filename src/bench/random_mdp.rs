@@ -26,7 +26,7 @@ use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
 use crate::rl::tabular::baselines::{RAMDP_KAPPAS, ROBUST_DELTAS, SPIBB_N_WEDGES};
 use crate::rl::tabular::evaluation::rho;
 use crate::rl::tabular::model::TransitionCounts;
-use crate::rl::tabular::{AlphaParameterisation, BopahConfig, Profile, TabularProblem};
+use crate::rl::tabular::{AlphaParameterisation, BopahConfig, Profile};
 
 /// Settings of one experiment.
 #[derive(Debug, Clone)]
@@ -235,16 +235,7 @@ pub fn run(cfg: &RandomMdpBench) -> anyhow::Result<usize> {
                 Protocol::Bopah => env.mdp.reward.clone(),
                 Protocol::Spibb => TransitionCounts::from_trajectories(spec.states, spec.actions, trajs).mean_reward(),
             };
-            let problem = TabularProblem {
-                states: spec.states,
-                actions: spec.actions,
-                gamma: spec.gamma,
-                initial_state: env.mdp.initial_state,
-                reward: &reward,
-                behaviour_policy: &mu,
-                trajectories: trajs,
-                unseen: env.unseen(),
-            };
+            let problem = env.problem(&reward, &mu, trajs);
             let rows: Vec<RunRow> = todo_here
                 .iter()
                 .map(|v| {

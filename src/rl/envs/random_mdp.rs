@@ -17,6 +17,7 @@ use crate::rl::tabular::baselines::policy_iteration;
 use crate::rl::tabular::evaluation::rho;
 use crate::rl::tabular::mdp::{uniform_policy, FiniteMdp};
 use crate::rl::tabular::model::{Trajectory, Transition, UnseenPairs};
+use crate::rl::tabular::TabularProblem;
 
 /// Which generator to follow.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,6 +51,25 @@ pub struct RandomMdp {
 }
 
 impl RandomMdp {
+    /// Logged data from this MDP as the algorithms take it, with the given reward model.
+    pub fn problem<'a>(
+        &'a self,
+        reward: &'a [f64],
+        behaviour_policy: &'a [f64],
+        trajectories: &'a [Trajectory],
+    ) -> TabularProblem<'a> {
+        TabularProblem {
+            states: self.mdp.states,
+            actions: self.mdp.actions,
+            gamma: self.mdp.gamma,
+            initial_state: self.mdp.initial_state,
+            reward,
+            behaviour_policy,
+            trajectories,
+            unseen: self.unseen(),
+        }
+    }
+
     /// How the MLE model treats unseen pairs under this protocol.
     pub fn unseen(&self) -> UnseenPairs {
         self.absorbing.map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing)
