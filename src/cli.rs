@@ -10,7 +10,8 @@ use serde_json::json;
 use crate::bench;
 use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::Protocol;
-use crate::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
+use crate::rl::tabular::algorithm::{solve_with, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
+use crate::rl::tabular::bopah::FoldMap;
 use crate::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use crate::rl::tabular::{
     hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy, BopahConfig, Profile,
@@ -261,11 +262,27 @@ fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorith
     })
 }
 
+/// BOPAH's folds on rayon's pool: a one-off solve may use every core.
+struct RayonFolds;
+
+impl FoldMap for RayonFolds {
+    fn map<T: Send, R: Send>(&self, items: &mut [T], f: &(dyn Fn(&mut T) -> R + Sync)) -> Vec<R> {
+        use rayon::prelude::*;
+        items.par_iter_mut().map(f).collect()
+    }
+}
+
 fn solve(args: &SolveArgs) -> Result<serde_json::Value, CliError> {
     let f = load(&args.problem)?;
     let alg = algorithm(args, &f)?;
     let t = Instant::now();
-    let out = solve_quietly(&f.problem(), &alg);
+    let out = solve_with(
+        &f.problem(),
+        &alg,
+        &mut |_| std::ops::ControlFlow::Continue(()),
+        &RayonFolds,
+    )
+    .expect("never canceled");
     let seconds = t.elapsed().as_secs_f64();
     let policy: Vec<&[f64]> = out.policy.chunks(f.actions).collect();
     let value = f.true_mdp.as_ref().map(|m| rho(m, &out.policy));

@@ -5,7 +5,7 @@ use std::ops::ControlFlow;
 
 use super::alpha::AlphaParameterisation;
 use super::baselines;
-use super::bopah::{bopah, BopahConfig, Canceled, CurvePoint, Progress, TabularProblem};
+use super::bopah::{bopah_with, BopahConfig, Canceled, CurvePoint, FoldMap, Progress, Sequential, TabularProblem};
 use super::model::TransitionCounts;
 
 /// A tabular algorithm with its hyperparameter.
@@ -64,12 +64,22 @@ pub fn solve(
     algorithm: &TabularAlgorithm,
     progress: &mut dyn FnMut(Progress) -> ControlFlow<()>,
 ) -> Result<TabularOutcome, Canceled> {
+    solve_with(problem, algorithm, progress, &Sequential)
+}
+
+/// [`solve`] with BOPAH's folds run by `fold_map`.
+pub fn solve_with(
+    problem: &TabularProblem,
+    algorithm: &TabularAlgorithm,
+    progress: &mut dyn FnMut(Progress) -> ControlFlow<()>,
+    fold_map: &impl FoldMap,
+) -> Result<TabularOutcome, Canceled> {
     if let TabularAlgorithm::Bopah {
         parameterisation,
         config,
     } = algorithm
     {
-        let r = bopah(problem, parameterisation, config, progress)?;
+        let r = bopah_with(problem, parameterisation, config, progress, fold_map)?;
         return Ok(TabularOutcome {
             policy: r.policy,
             alpha: Some(r.alpha),

@@ -176,7 +176,25 @@ struct FoldState {
     adjoint: AdjointWarmStart,
 }
 
+/// How the independent per-fold computations of one outer step are run. The algorithm itself has
+/// no threads: [`Sequential`] runs the folds in order, and a caller may supply a parallel map (the
+/// command line uses rayon). Results are combined in fold order, so they do not depend on which.
+pub trait FoldMap: Sync {
+    fn map<T: Send, R: Send>(&self, items: &mut [T], f: &(dyn Fn(&mut T) -> R + Sync)) -> Vec<R>;
+}
+
+/// Run the folds one after the other.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Sequential;
+
+impl FoldMap for Sequential {
+    fn map<T: Send, R: Send>(&self, items: &mut [T], f: &(dyn Fn(&mut T) -> R + Sync)) -> Vec<R> {
+        items.iter_mut().map(f).collect()
+    }
+}
+
 /// Mean validation value and mean (clipped) per-parameter gradient over folds at `psi`.
+#[allow(clippy::too_many_arguments)]
 fn fold_gradients(
     folds: &mut [FoldState],
     behaviour: &BehaviourPolicy,
@@ -185,38 +203,30 @@ fn fold_gradients(
     clip: f64,
     form: HypergradientForm,
     first: &mut Option<Vec<f64>>,
+    fold_map: &impl FoldMap,
 ) -> (f64, Vec<f64>) {
     let alpha = param.alpha(psi);
+    let per_fold = fold_map.map(folds, &|fold: &mut FoldState| {
+        let start = fold.warm.as_ref().map_or(Start::Uniform, Start::SameModel);
+        let sol = kl_regularised_policy_iteration(&fold.train, behaviour, &alpha, start, POLICY_TOLERANCE);
+        let options = HypergradientOptions {
+            form,
+            warm: Some(&mut fold.adjoint),
+        };
+        let hg = hypergradient_with(&fold.train, &fold.valid, behaviour, param, &alpha, &sol, options);
+        fold.warm = Some(sol);
+        hg
+    });
+    if first.is_none() {
+        *first = Some(per_fold[0].per_parameter.clone());
+    }
     let mut mean = vec![0.0; param.dof()];
     let mut value = 0.0;
-    for fold in folds.iter_mut() {
-        let sol = kl_regularised_policy_iteration(
-            &fold.train,
-            behaviour,
-            &alpha,
-            fold.warm.as_ref().map_or(Start::Uniform, Start::SameModel),
-            POLICY_TOLERANCE,
-        );
-        let hg = hypergradient_with(
-            &fold.train,
-            &fold.valid,
-            behaviour,
-            param,
-            &alpha,
-            &sol,
-            HypergradientOptions {
-                form,
-                warm: Some(&mut fold.adjoint),
-            },
-        );
-        if first.is_none() {
-            *first = Some(hg.per_parameter.clone());
-        }
+    for hg in &per_fold {
         for (m, g) in mean.iter_mut().zip(&hg.per_parameter) {
             *m += g.clamp(-clip, clip);
         }
         value += hg.valid_value;
-        fold.warm = Some(sol);
     }
     let k = folds.len() as f64;
     mean.iter_mut().for_each(|m| *m /= k);
@@ -229,6 +239,17 @@ pub fn bopah(
     param: &AlphaParameterisation,
     config: &BopahConfig,
     progress: &mut dyn FnMut(Progress) -> ControlFlow<()>,
+) -> Result<BopahResult, Canceled> {
+    bopah_with(problem, param, config, progress, &Sequential)
+}
+
+/// [`bopah`] with the folds of each step run by `fold_map`.
+pub fn bopah_with(
+    problem: &TabularProblem,
+    param: &AlphaParameterisation,
+    config: &BopahConfig,
+    progress: &mut dyn FnMut(Progress) -> ControlFlow<()>,
+    fold_map: &impl FoldMap,
 ) -> Result<BopahResult, Canceled> {
     let n = problem.trajectories.len().max(1) as f64;
     let init = config.initial_alpha.unwrap_or(1.0 / n).max(config.alpha_floor);
@@ -267,6 +288,7 @@ pub fn bopah(
             config.gradient_clip,
             form,
             &mut first,
+            fold_map,
         );
         last_value = value;
         let point = CurvePoint {
