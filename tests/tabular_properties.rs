@@ -201,3 +201,40 @@ fn a_warm_start_on_the_same_model_reaches_the_same_fixed_point() {
     let (v, _, _) = kl_regularised_evaluation(&c.train, &reg, &alpha, &warm.policy, &warm.entropy, None);
     assert!(max_abs_diff(&v, &warm.v_reg) < 1e-12);
 }
+
+/// Runs folds on rayon's pool, as the command line does.
+struct ParallelFolds;
+
+impl bopah::rl::tabular::bopah::FoldMap for ParallelFolds {
+    fn map<T: Send, R: Send>(&self, items: &mut [T], f: &(dyn Fn(&mut T) -> R + Sync)) -> Vec<R> {
+        use rayon::prelude::*;
+        items.par_iter_mut().map(f).collect()
+    }
+}
+
+#[test]
+fn bopah_gives_identical_results_with_folds_run_in_parallel() {
+    use bopah::rl::tabular::bopah::{bopah, bopah_with};
+    use bopah::rl::tabular::{BopahConfig, Profile};
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let spec = RandomMdpSpec {
+        states: 20,
+        ..Default::default()
+    };
+    let env = generate(&spec, &mut rng);
+    let mu = zeta_optimal_behaviour(&env.mdp, 0.9, &mut rng);
+    let trajs = sample_trajectories(&env, &mu, 60, 50, &mut rng);
+    let problem = env.problem(&env.mdp.reward, &mu, &trajs);
+    for profile in [Profile::Reference, Profile::Paper] {
+        let mut config = BopahConfig::new(profile);
+        config.folds = 3;
+        config.max_iterations = 200;
+        let param = AlphaParameterisation::per_state(20);
+        let cont = &mut |_: bopah::rl::tabular::bopah::Progress| std::ops::ControlFlow::Continue(());
+        let a = bopah(&problem, &param, &config, cont).unwrap();
+        let b = bopah_with(&problem, &param, &config, cont, &ParallelFolds).unwrap();
+        assert_eq!(a.psi, b.psi);
+        assert_eq!(a.policy, b.policy);
+        assert_eq!(a.validation_curve, b.validation_curve);
+    }
+}
