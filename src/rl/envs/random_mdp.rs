@@ -201,21 +201,22 @@ pub fn generate(spec: &RandomMdpSpec, rng: &mut impl Rng) -> RandomMdp {
     }
 }
 
-/// `rho` of the optimal, uniform policies and the targets of the zeta-optimal construction.
+/// `rho` of the optimal and of the uniform policy: the two ends the zeta-optimal behaviour and the
+/// normalised performance are measured against.
 #[derive(Debug, Clone, Copy)]
-pub struct Benchmarks {
+pub struct ReferenceValues {
     pub optimal: f64,
     pub uniform: f64,
 }
 
 /// The optimal policy, its `Q*`, and `rho(pi*)`, `rho(uniform)`.
-pub fn reference_values(mdp: &FiniteMdp) -> (Vec<f64>, Vec<f64>, Benchmarks) {
+pub fn reference_values(mdp: &FiniteMdp) -> (Vec<f64>, Vec<f64>, ReferenceValues) {
     let (pi, v, q) = policy_iteration(mdp);
     let uniform = rho(mdp, &uniform_policy(mdp.states, mdp.actions));
     (
         pi,
         q,
-        Benchmarks {
+        ReferenceValues {
             optimal: v[mdp.initial_state],
             uniform,
         },
