@@ -1,0 +1,426 @@
+//! Logged tabular transitions as users upload them (the service's `POST /v1/datasets` rows):
+//! JSON lines or CSV with `episode` (int or string), `step` (optional int), `state`, `action`,
+//! `reward`, `next_state`, `terminal` (bool), `timeout` (optional bool) and `behaviour_prob`
+//! (optional, the logged `mu(a|s)`).
+//!
+//! Every row is checked: types, finite numbers, ids in range (when `S` and `A` are given;
+//! otherwise they are inferred as max + 1), steps strictly increasing within an episode, nothing
+//! after a terminal or timeout row of the same episode, a behaviour probability in (0, 1]. The
+//! first bad row is reported with its 1-based line (JSONL) or record (CSV) number and the field.
+//! Rows of one episode need not be adjacent; episodes keep the order of their first row.
+
+use std::collections::HashMap;
+use std::io::BufRead;
+
+use serde_json::Value;
+
+use crate::rl::tabular::model::{Trajectory, Transition};
+
+/// The first bad row of an upload.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("row {row}, field `{field}`: {message}")]
+pub struct DatasetError {
+    /// 1-based line (JSONL) or data record (CSV); 0 for the dataset as a whole.
+    pub row: usize,
+    pub field: String,
+    pub message: String,
+}
+
+fn err(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
+    DatasetError {
+        row,
+        field: field.into(),
+        message: message.into(),
+    }
+}
+
+/// One validated logged step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggedStep {
+    pub step: Option<i64>,
+    pub state: usize,
+    pub action: usize,
+    pub reward: f64,
+    pub next_state: usize,
+    pub terminal: bool,
+    pub timeout: bool,
+    pub behaviour_prob: Option<f64>,
+}
+
+/// One episode: its id as uploaded and its steps in order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    pub id: String,
+    pub steps: Vec<LoggedStep>,
+}
+
+/// A validated tabular dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TabularDataset {
+    pub states: usize,
+    pub actions: usize,
+    pub episodes: Vec<Episode>,
+}
+
+impl TabularDataset {
+    pub fn transitions(&self) -> usize {
+        self.episodes.iter().map(|e| e.steps.len()).sum()
+    }
+
+    /// The episodes as the algorithms take them.
+    pub fn trajectories(&self) -> Vec<Trajectory> {
+        self.episodes
+            .iter()
+            .map(|e| {
+                e.steps
+                    .iter()
+                    .map(|s| Transition {
+                        state: s.state,
+                        action: s.action,
+                        reward: s.reward,
+                        next_state: s.next_state,
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+/// Declared state and action counts, if the uploader gave them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Dimensions {
+    pub states: Option<usize>,
+    pub actions: Option<usize>,
+}
+
+/// A row's fields before validation of the dataset as a whole.
+struct RawRow {
+    episode: String,
+    step: LoggedStep,
+}
+
+/// Accumulates rows into episodes, checking the per-episode rules as rows arrive.
+struct Builder {
+    dims: Dimensions,
+    index: HashMap<String, usize>,
+    episodes: Vec<Episode>,
+    max_state: usize,
+    max_action: usize,
+}
+
+impl Builder {
+    fn new(dims: Dimensions) -> Self {
+        Builder {
+            dims,
+            index: HashMap::new(),
+            episodes: Vec::new(),
+            max_state: 0,
+            max_action: 0,
+        }
+    }
+
+    fn push(&mut self, row: usize, raw: RawRow) -> Result<(), DatasetError> {
+        let s = &raw.step;
+        if let Some(n) = self.dims.states {
+            for (field, v) in [("state", s.state), ("next_state", s.next_state)] {
+                if v >= n {
+                    return Err(err(row, field, format!("state {v} out of range (states = {n})")));
+                }
+            }
+        }
+        if let Some(n) = self.dims.actions {
+            if s.action >= n {
+                return Err(err(
+                    row,
+                    "action",
+                    format!("action {} out of range (actions = {n})", s.action),
+                ));
+            }
+        }
+        self.max_state = self.max_state.max(s.state).max(s.next_state);
+        self.max_action = self.max_action.max(s.action);
+        let i = match self.index.get(&raw.episode) {
+            Some(&i) => i,
+            None => {
+                self.index.insert(raw.episode.clone(), self.episodes.len());
+                self.episodes.push(Episode {
+                    id: raw.episode.clone(),
+                    steps: Vec::new(),
+                });
+                self.episodes.len() - 1
+            }
+        };
+        let ep = &mut self.episodes[i];
+        if let Some(last) = ep.steps.last() {
+            if last.terminal || last.timeout {
+                return Err(err(
+                    row,
+                    "episode",
+                    format!("episode {} already ended (terminal or timeout) before this row", ep.id),
+                ));
+            }
+            if let (Some(prev), Some(cur)) = (last.step, s.step) {
+                if cur <= prev {
+                    return Err(err(
+                        row,
+                        "step",
+                        format!(
+                            "step {cur} does not increase within episode {} (previous {prev})",
+                            ep.id
+                        ),
+                    ));
+                }
+            }
+            if last.step.is_some() != s.step.is_some() {
+                return Err(err(
+                    row,
+                    "step",
+                    format!("episode {} mixes rows with and without `step`", ep.id),
+                ));
+            }
+        }
+        ep.steps.push(raw.step);
+        Ok(())
+    }
+
+    fn finish(self) -> Result<TabularDataset, DatasetError> {
+        if self.episodes.is_empty() {
+            return Err(err(0, "body", "no rows: the dataset is empty"));
+        }
+        Ok(TabularDataset {
+            states: self.dims.states.unwrap_or(self.max_state + 1),
+            actions: self.dims.actions.unwrap_or(self.max_action + 1),
+            episodes: self.episodes,
+        })
+    }
+}
+
+fn kind(v: &Value) -> &'static str {
+    match v {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+        Value::Object(_) => "an object",
+    }
+}
+
+fn id_field(obj: &serde_json::Map<String, Value>, row: usize, field: &str) -> Result<usize, DatasetError> {
+    let v = obj.get(field).ok_or_else(|| err(row, field, "missing"))?;
+    match v.as_u64() {
+        Some(x) if x <= u32::MAX as u64 => Ok(x as usize),
+        _ => Err(err(
+            row,
+            field,
+            format!("expected a non-negative integer id, got {} {v}", kind(v)),
+        )),
+    }
+}
+
+fn bool_field(
+    obj: &serde_json::Map<String, Value>,
+    row: usize,
+    field: &str,
+    required: bool,
+) -> Result<bool, DatasetError> {
+    match obj.get(field) {
+        None | Some(Value::Null) if !required => Ok(false),
+        None => Err(err(row, field, "missing")),
+        Some(Value::Bool(b)) => Ok(*b),
+        Some(v) => Err(err(row, field, format!("expected true or false, got {} {v}", kind(v)))),
+    }
+}
+
+fn finite(row: usize, field: &str, x: f64) -> Result<f64, DatasetError> {
+    if x.is_finite() {
+        Ok(x)
+    } else {
+        Err(err(row, field, format!("not a finite number ({x})")))
+    }
+}
+
+fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
+    let obj = v
+        .as_object()
+        .ok_or_else(|| err(row, "row", format!("expected a JSON object, got {}", kind(v))))?;
+    let episode = match obj.get("episode") {
+        Some(Value::Number(n)) if n.is_i64() || n.is_u64() => n.to_string(),
+        Some(Value::String(s)) if !s.is_empty() => s.clone(),
+        Some(v) => {
+            return Err(err(
+                row,
+                "episode",
+                format!("expected an integer or a non-empty string, got {} {v}", kind(v)),
+            ))
+        }
+        None => return Err(err(row, "episode", "missing")),
+    };
+    let step = match obj.get("step") {
+        None | Some(Value::Null) => None,
+        Some(v) => match v.as_i64() {
+            Some(x) if x >= 0 => Some(x),
+            _ => {
+                return Err(err(
+                    row,
+                    "step",
+                    format!("expected a non-negative integer, got {} {v}", kind(v)),
+                ))
+            }
+        },
+    };
+    let reward = match obj.get("reward") {
+        Some(Value::Number(n)) => finite(row, "reward", n.as_f64().unwrap_or(f64::NAN))?,
+        Some(v) => {
+            return Err(err(
+                row,
+                "reward",
+                format!("expected a finite number, got {} {v}", kind(v)),
+            ))
+        }
+        None => return Err(err(row, "reward", "missing")),
+    };
+    let behaviour_prob = match obj.get("behaviour_prob") {
+        None | Some(Value::Null) => None,
+        Some(Value::Number(n)) => Some(probability(row, n.as_f64().unwrap_or(f64::NAN))?),
+        Some(v) => {
+            return Err(err(
+                row,
+                "behaviour_prob",
+                format!("expected a number in (0, 1], got {} {v}", kind(v)),
+            ))
+        }
+    };
+    Ok(RawRow {
+        episode,
+        step: LoggedStep {
+            step,
+            state: id_field(obj, row, "state")?,
+            action: id_field(obj, row, "action")?,
+            reward,
+            next_state: id_field(obj, row, "next_state")?,
+            terminal: bool_field(obj, row, "terminal", true)?,
+            timeout: bool_field(obj, row, "timeout", false)?,
+            behaviour_prob,
+        },
+    })
+}
+
+fn probability(row: usize, p: f64) -> Result<f64, DatasetError> {
+    if p.is_finite() && p > 0.0 && p <= 1.0 {
+        Ok(p)
+    } else {
+        Err(err(row, "behaviour_prob", format!("must be in (0, 1], got {p}")))
+    }
+}
+
+/// Parse JSON lines (blank lines are skipped). Bare `NaN`/`Infinity` are reported at their field.
+pub fn parse_jsonl(reader: impl BufRead, dims: Dimensions) -> Result<TabularDataset, DatasetError> {
+    let mut b = Builder::new(dims);
+    for (i, line) in reader.lines().enumerate() {
+        let row = i + 1;
+        let line = line.map_err(|e| err(row, "body", format!("cannot read: {e}")))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cleaned = super::problem::non_finite_literals_to_null(&line);
+        let v: Value = serde_json::from_str(&cleaned).map_err(|e| err(row, "row", format!("malformed JSON: {e}")))?;
+        if let Some(obj) = v.as_object() {
+            // A field that was a bare NaN / Infinity is now null: name it.
+            for f in ["reward", "behaviour_prob"] {
+                if obj.get(f) == Some(&Value::Null) && cleaned.len() != line.len() {
+                    return Err(err(row, f, "not a finite number"));
+                }
+            }
+        }
+        b.push(row, json_row(row, &v)?)?;
+    }
+    b.finish()
+}
+
+fn csv_cell<'a>(rec: &'a csv::StringRecord, cols: &HashMap<String, usize>, field: &str) -> Option<&'a str> {
+    cols.get(field)
+        .and_then(|&i| rec.get(i))
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+}
+
+/// Parse CSV with a header row naming the columns (any order; optional columns may be absent).
+pub fn parse_csv(reader: impl std::io::Read, dims: Dimensions) -> Result<TabularDataset, DatasetError> {
+    let mut rdr = csv::ReaderBuilder::new().flexible(false).from_reader(reader);
+    let headers = rdr
+        .headers()
+        .map_err(|e| err(0, "header", format!("cannot read the header: {e}")))?
+        .clone();
+    let cols: HashMap<String, usize> = headers
+        .iter()
+        .enumerate()
+        .map(|(i, h)| (h.trim().to_string(), i))
+        .collect();
+    for required in ["episode", "state", "action", "reward", "next_state", "terminal"] {
+        if !cols.contains_key(required) {
+            return Err(err(0, required, "missing column in the header"));
+        }
+    }
+    let mut b = Builder::new(dims);
+    for (i, rec) in rdr.records().enumerate() {
+        let row = i + 1;
+        let rec = rec.map_err(|e| err(row, "row", format!("malformed CSV: {e}")))?;
+        let get = |f: &str| csv_cell(&rec, &cols, f);
+        let need = |f: &str| get(f).ok_or_else(|| err(row, f, "missing"));
+        let id = |f: &str| -> Result<usize, DatasetError> {
+            let t = need(f)?;
+            t.parse::<u32>()
+                .map(|x| x as usize)
+                .map_err(|_| err(row, f, format!("expected a non-negative integer id, got '{t}'")))
+        };
+        let boolean = |f: &str, required: bool| -> Result<bool, DatasetError> {
+            match get(f) {
+                None if !required => Ok(false),
+                None => Err(err(row, f, "missing")),
+                Some(t) => match t.to_ascii_lowercase().as_str() {
+                    "true" | "1" => Ok(true),
+                    "false" | "0" => Ok(false),
+                    _ => Err(err(row, f, format!("expected true or false, got '{t}'"))),
+                },
+            }
+        };
+        let episode = need("episode")?.to_string();
+        let step = match get("step") {
+            None => None,
+            Some(t) => Some(
+                t.parse::<i64>()
+                    .ok()
+                    .filter(|x| *x >= 0)
+                    .ok_or_else(|| err(row, "step", format!("expected a non-negative integer, got '{t}'")))?,
+            ),
+        };
+        let rt = need("reward")?;
+        let reward = finite(
+            row,
+            "reward",
+            rt.parse::<f64>()
+                .map_err(|_| err(row, "reward", format!("expected a number, got '{rt}'")))?,
+        )?;
+        let behaviour_prob = match get("behaviour_prob") {
+            None => None,
+            Some(t) => Some(probability(
+                row,
+                t.parse::<f64>()
+                    .map_err(|_| err(row, "behaviour_prob", format!("expected a number, got '{t}'")))?,
+            )?),
+        };
+        let step = LoggedStep {
+            step,
+            state: id("state")?,
+            action: id("action")?,
+            reward,
+            next_state: id("next_state")?,
+            terminal: boolean("terminal", true)?,
+            timeout: boolean("timeout", false)?,
+            behaviour_prob,
+        };
+        b.push(row, RawRow { episode, step })?;
+    }
+    b.finish()
+}
