@@ -165,7 +165,7 @@ pub fn heat_map(
         chart.draw_series(values.iter().enumerate().flat_map(|(r, row)| {
             row.iter().enumerate().map(move |(c, &v)| {
                 let t = ((v - lo) / span).clamp(0.0, 1.0);
-                let colour = ViridisRGB::get_color(t);
+                let colour = viridis(t);
                 Rectangle::new(
                     [(c as f64, r as f64), (c as f64 + 1.0, r as f64 + 1.0)],
                     colour.filled(),
@@ -184,24 +184,21 @@ pub fn heat_map(
     write_svg_and_png(path, &svg)
 }
 
-struct ViridisRGB;
-impl ViridisRGB {
-    fn get_color(t: f64) -> RGBColor {
-        // A few stops of the viridis map, linearly interpolated.
-        const STOPS: [(f64, f64, f64); 5] = [
-            (68., 1., 84.),
-            (59., 82., 139.),
-            (33., 145., 140.),
-            (94., 201., 98.),
-            (253., 231., 37.),
-        ];
-        let x = t * (STOPS.len() - 1) as f64;
-        let i = (x.floor() as usize).min(STOPS.len() - 2);
-        let f = x - i as f64;
-        let (a, b) = (STOPS[i], STOPS[i + 1]);
-        let mix = |p: f64, q: f64| (p + (q - p) * f).round() as u8;
-        RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
-    }
+fn viridis(t: f64) -> RGBColor {
+    // A few stops of the viridis map, linearly interpolated.
+    const STOPS: [(f64, f64, f64); 5] = [
+        (68., 1., 84.),
+        (59., 82., 139.),
+        (33., 145., 140.),
+        (94., 201., 98.),
+        (253., 231., 37.),
+    ];
+    let x = t * (STOPS.len() - 1) as f64;
+    let i = (x.floor() as usize).min(STOPS.len() - 2);
+    let f = x - i as f64;
+    let (a, b) = (STOPS[i], STOPS[i + 1]);
+    let mix = |p: f64, q: f64| (p + (q - p) * f).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
 }
 
 /// Write the SVG text and a PNG rendering of it next to it.

@@ -49,10 +49,21 @@ pub struct Variant {
     pub spec: TabularAlgorithm,
 }
 
+/// One variant per value of a baseline's hyperparameter, labelled `key=value`.
+fn grid(algorithm: &'static str, key: &str, values: &[f64], spec: impl Fn(f64) -> TabularAlgorithm) -> Vec<Variant> {
+    values
+        .iter()
+        .map(|&v| Variant {
+            algorithm,
+            hyperparameter: format!("{key}={v}"),
+            spec: spec(v),
+        })
+        .collect()
+}
+
 /// Expand algorithm names into their hyperparameter grids.
 pub fn variants(names: &[String], states: usize) -> anyhow::Result<Vec<Variant>> {
     let mut out = Vec::new();
-    let fmt = |x: f64| format!("{x}");
     for name in names {
         match name.as_str() {
             "bopah" => {
@@ -79,25 +90,17 @@ pub fn variants(names: &[String], states: usize) -> anyhow::Result<Vec<Variant>>
                 hyperparameter: "-".into(),
                 spec: TabularAlgorithm::BasicRl,
             }),
-            "ramdp" => out.extend(RAMDP_KAPPAS.iter().map(|&k| Variant {
-                algorithm: "ramdp",
-                hyperparameter: format!("kappa={}", fmt(k)),
-                spec: TabularAlgorithm::Ramdp { kappa: k },
+            "ramdp" => out.extend(grid("ramdp", "kappa", &RAMDP_KAPPAS, |kappa| TabularAlgorithm::Ramdp {
+                kappa,
             })),
-            "robust-mdp" => out.extend(ROBUST_DELTAS.iter().map(|&d| Variant {
-                algorithm: "robust-mdp",
-                hyperparameter: format!("delta={}", fmt(d)),
-                spec: TabularAlgorithm::RobustMdp { delta: d },
+            "robust-mdp" => out.extend(grid("robust-mdp", "delta", &ROBUST_DELTAS, |delta| {
+                TabularAlgorithm::RobustMdp { delta }
             })),
-            "spibb" => out.extend(SPIBB_N_WEDGES.iter().map(|&n| Variant {
-                algorithm: "spibb",
-                hyperparameter: format!("n_wedge={}", fmt(n)),
-                spec: TabularAlgorithm::Spibb { n_wedge: n },
+            "spibb" => out.extend(grid("spibb", "n_wedge", &SPIBB_N_WEDGES, |n_wedge| {
+                TabularAlgorithm::Spibb { n_wedge }
             })),
-            "spibb-leq" => out.extend(SPIBB_N_WEDGES.iter().map(|&n| Variant {
-                algorithm: "spibb-leq",
-                hyperparameter: format!("n_wedge={}", fmt(n)),
-                spec: TabularAlgorithm::SpibbLeq { n_wedge: n },
+            "spibb-leq" => out.extend(grid("spibb-leq", "n_wedge", &SPIBB_N_WEDGES, |n_wedge| {
+                TabularAlgorithm::SpibbLeq { n_wedge }
             })),
             other => anyhow::bail!("--algorithms: unknown algorithm '{other}'"),
         }

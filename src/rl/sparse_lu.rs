@@ -121,19 +121,6 @@ impl SparseLu {
         sym.inv[row] * sym.n + sym.inv[col]
     }
 
-    /// Factor `A`, given by `entries(old_row, push)` for each row; every entry must lie in the
-    /// analysed pattern (or on the diagonal).
-    pub fn factor(sym: Arc<SymbolicLu>, entries: impl Fn(usize, &mut dyn FnMut(usize, f64))) -> Self {
-        let n = sym.n;
-        let inv = sym.inv.clone();
-        Self::factor_assembled(sym, |a| {
-            for old in 0..n {
-                let r = inv[old] * n;
-                entries(old, &mut |col, v| a[r + inv[col]] += v);
-            }
-        })
-    }
-
     /// Factor `A` written by `assemble` straight into the zeroed storage at the entries'
     /// [`SparseLu::position`]s.
     pub fn factor_assembled(sym: Arc<SymbolicLu>, assemble: impl FnOnce(&mut [f64])) -> Self {
@@ -239,10 +226,12 @@ mod tests {
         let pattern: Vec<Vec<usize>> = rows.iter().map(|r| r.iter().map(|e| e.0).collect()).collect();
         let sym = Arc::new(SymbolicLu::analyse(n, &pattern));
         assert!(sym.flops() < n * n * n / 3);
-        let lu = SparseLu::factor(sym, |i, push| {
-            push(i, 1.0);
-            for &(j, p) in &rows[i] {
-                push(j, -p);
+        let lu = SparseLu::factor_assembled(sym.clone(), |a| {
+            for i in 0..n {
+                a[SparseLu::position(&sym, i, i)] += 1.0;
+                for &(j, p) in &rows[i] {
+                    a[SparseLu::position(&sym, i, j)] -= p;
+                }
             }
         });
         let mut dense = vec![0.0; n * n];

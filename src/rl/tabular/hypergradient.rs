@@ -140,9 +140,6 @@ pub fn hypergradient_with(
     solution
         .system
         .solve_transpose_from(&mut lambda, warm.lambda.as_deref());
-    warm.v_val = Some(v_val.clone());
-    warm.w = Some(w.clone());
-    warm.lambda = Some(lambda.clone());
 
     // m = u_tilde + lambda pi;  G(s) = sum_a m log mu + H(s) (gamma P^T m)(s) - sum_a u Q_reg / alpha^2.
     let mut m = vec![0.0; ns * na];
@@ -173,6 +170,9 @@ pub fn hypergradient_with(
         }
         per_state[s] = g;
     }
+    warm.v_val = Some(v_val);
+    warm.w = Some(w);
+    warm.lambda = Some(lambda);
     let per_parameter = parameterisation.chain(&per_state);
     Hypergradient {
         valid_value,

@@ -116,11 +116,6 @@ impl FiniteMdp {
             .clone()
     }
 
-    /// The symbolic LU of `I - gamma P_pi` (see [`FiniteMdp::direct_layout`]).
-    pub fn symbolic_lu(&self) -> Arc<SymbolicLu> {
-        self.direct_layout().symbolic.clone()
-    }
-
     /// The successors of `(s, a)` and their probabilities.
     #[inline]
     pub fn row(&self, s: usize, a: usize) -> (&[usize], &[f64]) {
