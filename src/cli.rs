@@ -10,7 +10,9 @@ use serde_json::json;
 use crate::bench;
 use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::Protocol;
-use crate::rl::tabular::algorithm::{solve_with, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
+use crate::rl::tabular::algorithm::{
+    solve_with, TabularAlgorithm, ALGORITHM_NAMES, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE,
+};
 use crate::rl::tabular::bopah::FoldMap;
 use crate::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use crate::rl::tabular::{
@@ -255,7 +257,8 @@ fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorith
             return Err(arg_err(
                 "--algorithm",
                 format!(
-                    "unknown algorithm '{other}' (expected bopah, basic-rl, ramdp, robust-mdp, spibb or spibb-leq)"
+                    "unknown algorithm '{other}' (expected one of {})",
+                    ALGORITHM_NAMES.join(", ")
                 ),
             ))
         }

@@ -148,3 +148,45 @@ impl TransitionCounts {
 pub fn fold_bounds(n: usize, k: usize) -> Vec<(usize, usize)> {
     (0..k).map(|j| (n * j / k, n * (j + 1) / k)).collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step(state: usize, action: usize, reward: f64, next_state: usize) -> Transition {
+        Transition {
+            state,
+            action,
+            reward,
+            next_state,
+        }
+    }
+
+    #[test]
+    fn counts_give_the_mle_model_the_mean_reward_and_the_behaviour_estimate() {
+        let trajs = vec![
+            vec![step(0, 1, 1.0, 1), step(1, 0, 0.0, 2)],
+            vec![step(0, 1, 3.0, 2), step(0, 0, 0.5, 1)],
+        ];
+        let c = TransitionCounts::from_trajectories(3, 2, &trajs);
+        assert_eq!(c.pair_count, vec![1.0, 2.0, 1.0, 0.0, 0.0, 0.0]);
+        assert_eq!(c.mean_reward(), vec![0.5, 2.0, 0.0, 0.0, 0.0, 0.0]);
+        let m = c.mle_mdp(0.9, 0, c.mean_reward(), UnseenPairs::Absorbing(2));
+        assert_eq!(m.row(0, 1), (&[1usize, 2][..], &[0.5, 0.5][..]));
+        assert_eq!(
+            m.row(2, 0),
+            (&[2usize][..], &[1.0][..]),
+            "unseen pairs go to the absorbing state"
+        );
+        let t = c.mle_mdp(0.9, 0, c.mean_reward(), UnseenPairs::Terminal);
+        assert!(t.row(1, 1).0.is_empty(), "or get an empty row");
+        let mu = c.behaviour_policy(0.5);
+        assert_eq!(&mu[0..2], &[1.5 / 4.0, 2.5 / 4.0]);
+        assert_eq!(
+            &mu[4..6],
+            &[0.5, 0.5],
+            "an unvisited state gets the prior, here uniform"
+        );
+        assert_eq!(fold_bounds(5, 2), vec![(0, 2), (2, 5)]);
+    }
+}
