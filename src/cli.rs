@@ -28,6 +28,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run the HTTP service (see README for the API).
+    Serve(crate::config::ServeConfig),
     /// Tabular (model-based) algorithms on a problem file.
     #[command(subcommand)]
     Tabular(TabularCommand),
@@ -354,8 +356,21 @@ fn parse_range(text: &str) -> Result<std::ops::Range<u64>, CliError> {
     Ok(a..b)
 }
 
+fn serve(config: crate::config::ServeConfig) -> Result<Option<serde_json::Value>, CliError> {
+    let filter = tracing_subscriber::EnvFilter::try_new(&config.log)
+        .map_err(|e| arg_err("--log", format!("not a log filter: {e}")))?;
+    tracing_subscriber::fmt().with_env_filter(filter).init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(anyhow::Error::from)?;
+    runtime.block_on(async { crate::app::Application::build(config).await?.run_until_signal().await })?;
+    Ok(None)
+}
+
 fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
     match cli.command {
+        Command::Serve(config) => serve(config),
         Command::Tabular(TabularCommand::Solve(a)) => solve(&a).map(Some),
         Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),
         Command::Bench(BenchCommand::RandomMdp(a)) => {

@@ -5,12 +5,20 @@
 //!   baselines), [`rl::envs`] (random MDPs), [`rl::metrics`].
 //! * [`data`] parses and validates problem files and trajectory data.
 //! * [`bench`] drives the paper's experiments (Figures 1 and 3) and the speed benchmarks.
+//! * [`store`] (SQLite through sqlx, plus payload files), [`jobs`] (the queue and its workers)
+//!   and [`api`] (axum routes, the one error type, OpenAPI) make the HTTP service that
+//!   [`app`] starts with a [`config::ServeConfig`].
 //! * [`cli`] is the command line.
 
 // Index loops mirror the paper's sums over states and actions; iterator rewrites read worse.
 #![allow(clippy::needless_range_loop)]
 
+pub mod api;
+pub mod app;
 pub mod bench;
 pub mod cli;
+pub mod config;
 pub mod data;
+pub mod jobs;
 pub mod rl;
+pub mod store;

@@ -16,6 +16,19 @@ use serde_json::Value;
 
 use crate::rl::tabular::model::{Trajectory, Transition};
 
+/// What is wrong with an upload, so that callers can map it to a status code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DatasetErrorKind {
+    /// Not JSON lines / CSV at all (a line that is not JSON, a CSV record that cannot be read).
+    Malformed,
+    /// Well-formed but breaking a rule (type, range, finiteness, ordering, missing field).
+    Invalid,
+    /// No rows.
+    Empty,
+    /// Valid in shape but of a kind this build does not train on yet (vector states).
+    Unsupported,
+}
+
 /// The first bad row of an upload.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("row {row}, field `{field}`: {message}")]
@@ -24,6 +37,7 @@ pub struct DatasetError {
     pub row: usize,
     pub field: String,
     pub message: String,
+    pub kind: DatasetErrorKind,
 }
 
 fn err(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
@@ -31,6 +45,14 @@ fn err(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
         row,
         field: field.into(),
         message: message.into(),
+        kind: DatasetErrorKind::Invalid,
+    }
+}
+
+fn malformed(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
+    DatasetError {
+        kind: DatasetErrorKind::Malformed,
+        ..err(row, field, message)
     }
 }
 
@@ -185,7 +207,10 @@ impl Builder {
 
     fn finish(self) -> Result<TabularDataset, DatasetError> {
         if self.episodes.is_empty() {
-            return Err(err(0, "body", "no rows: the dataset is empty"));
+            return Err(DatasetError {
+                kind: DatasetErrorKind::Empty,
+                ..err(0, "body", "no rows: the dataset is empty")
+            });
         }
         Ok(TabularDataset {
             states: self.dims.states.unwrap_or(self.max_state + 1),
@@ -208,6 +233,16 @@ fn kind(v: &Value) -> &'static str {
 
 fn id_field(obj: &serde_json::Map<String, Value>, row: usize, field: &str) -> Result<usize, DatasetError> {
     let v = obj.get(field).ok_or_else(|| err(row, field, "missing"))?;
+    if v.is_array() {
+        return Err(DatasetError {
+            kind: DatasetErrorKind::Unsupported,
+            ..err(
+                row,
+                field,
+                "vector states and actions (continuous datasets) are not supported yet: tabular datasets need integer ids",
+            )
+        });
+    }
     match v.as_u64() {
         Some(x) if x <= u32::MAX as u64 => Ok(x as usize),
         _ => Err(err(
@@ -319,12 +354,13 @@ pub fn parse_jsonl(reader: impl BufRead, dims: Dimensions) -> Result<TabularData
     let mut b = Builder::new(dims);
     for (i, line) in reader.lines().enumerate() {
         let row = i + 1;
-        let line = line.map_err(|e| err(row, "body", format!("cannot read: {e}")))?;
+        let line = line.map_err(|e| malformed(row, "body", format!("cannot read: {e}")))?;
         if line.trim().is_empty() {
             continue;
         }
         let cleaned = super::problem::non_finite_literals_to_null(&line);
-        let v: Value = serde_json::from_str(&cleaned).map_err(|e| err(row, "row", format!("malformed JSON: {e}")))?;
+        let v: Value =
+            serde_json::from_str(&cleaned).map_err(|e| malformed(row, "row", format!("malformed JSON: {e}")))?;
         if let Some(obj) = v.as_object() {
             // A field that was a bare NaN / Infinity is now null: name it.
             for f in ["reward", "behaviour_prob"] {
@@ -350,7 +386,7 @@ pub fn parse_csv(reader: impl std::io::Read, dims: Dimensions) -> Result<Tabular
     let mut rdr = csv::ReaderBuilder::new().flexible(false).from_reader(reader);
     let headers = rdr
         .headers()
-        .map_err(|e| err(0, "header", format!("cannot read the header: {e}")))?
+        .map_err(|e| malformed(0, "header", format!("cannot read the header: {e}")))?
         .clone();
     let cols: HashMap<String, usize> = headers
         .iter()
@@ -365,7 +401,7 @@ pub fn parse_csv(reader: impl std::io::Read, dims: Dimensions) -> Result<Tabular
     let mut b = Builder::new(dims);
     for (i, rec) in rdr.records().enumerate() {
         let row = i + 1;
-        let rec = rec.map_err(|e| err(row, "row", format!("malformed CSV: {e}")))?;
+        let rec = rec.map_err(|e| malformed(row, "row", format!("malformed CSV: {e}")))?;
         let get = |f: &str| csv_cell(&rec, &cols, f);
         let need = |f: &str| get(f).ok_or_else(|| err(row, f, "missing"));
         let id = |f: &str| -> Result<usize, DatasetError> {

@@ -1,7 +1,11 @@
-//! Data in and out of the algorithms: the tabular problem file (the fixture's JSON format) and
-//! uploaded logged transitions (JSON lines, CSV), with validation that names the offending field.
+//! Data in and out of the algorithms: the tabular problem file (the fixture's JSON format),
+//! uploaded logged transitions (JSON lines, CSV) and their summary statistics, job parameters,
+//! and the policy file, each with validation that names the offending field.
 
 pub mod dataset;
+pub mod params;
+pub mod policy_file;
 pub mod problem;
+pub mod summary;
 
 pub use problem::{ProblemError, TabularProblemFile};

@@ -12,6 +12,7 @@ pub mod hypergradient;
 pub mod kl_policy_iteration;
 pub mod mdp;
 pub mod model;
+pub mod policy;
 
 pub use alpha::AlphaParameterisation;
 pub use behaviour::BehaviourPolicy;
@@ -21,3 +22,4 @@ pub use hypergradient::{hypergradient, hypergradient_forward, Hypergradient};
 pub use kl_policy_iteration::{kl_regularised_policy_iteration, KlRegularisedSolution};
 pub use mdp::FiniteMdp;
 pub use model::{Trajectory, Transition, TransitionCounts, UnseenPairs};
+pub use policy::{ActMode, TabularPolicy};

@@ -1,0 +1,356 @@
+//! `/v1/datasets`: upload (streamed to a temporary file, hashed, size-limited, then validated
+//! row by row; nothing is stored unless every row passes), list, show with summary statistics,
+//! delete.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use axum::body::Body;
+use axum::extract::{Path, Query, State};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::IntoResponse;
+use axum::Json;
+use futures_util::StreamExt;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use tokio::io::AsyncWriteExt;
+use utoipa::ToSchema;
+
+use super::body::{media_type, parse_id};
+use super::error::{ApiError, ErrorBody};
+use super::AppState;
+use crate::data::dataset::{parse_csv, parse_jsonl, Dimensions};
+use crate::data::summary::DatasetSummary;
+use crate::store::datasets::{DatasetRow, DeleteOutcome};
+use crate::store::{self, files};
+
+/// A stored dataset.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DatasetView {
+    pub id: String,
+    pub name: String,
+    /// `tabular`.
+    pub kind: String,
+    /// `jsonl` or `csv`: the uploaded file's format.
+    pub format: String,
+    pub episodes: i64,
+    pub transitions: i64,
+    pub states: i64,
+    pub actions: i64,
+    /// Size of the uploaded file.
+    pub bytes: i64,
+    pub created_at: String,
+    /// SHA-256 (hex) of the uploaded file.
+    pub sha256: String,
+    /// Only in `GET /v1/datasets/{id}`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub summary: Option<DatasetSummary>,
+}
+
+impl DatasetView {
+    fn of(row: DatasetRow, with_summary: bool) -> Result<DatasetView, ApiError> {
+        let summary = if with_summary {
+            Some(serde_json::from_str(&row.summary).map_err(|e| ApiError::Internal(e.into()))?)
+        } else {
+            None
+        };
+        Ok(DatasetView {
+            id: row.id,
+            name: row.name,
+            kind: row.kind,
+            format: row.format,
+            episodes: row.episodes,
+            transitions: row.transitions,
+            states: row.states,
+            actions: row.actions,
+            bytes: row.bytes,
+            created_at: row.created_at,
+            sha256: row.sha256,
+            summary,
+        })
+    }
+}
+
+/// The dataset list.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct DatasetList {
+    pub datasets: Vec<DatasetView>,
+}
+
+/// Upload query parameters, checked by hand so every error names its parameter.
+struct UploadQuery {
+    name: String,
+    format: String,
+    dims: Dimensions,
+}
+
+fn upload_query(q: &HashMap<String, String>, headers: &HeaderMap) -> Result<UploadQuery, ApiError> {
+    if let Some(k) = q
+        .keys()
+        .find(|k| !["name", "format", "states", "actions"].contains(&k.as_str()))
+    {
+        return Err(ApiError::bad_query(
+            k,
+            format!("unknown parameter '{k}' (expected name, format, states, actions)"),
+        ));
+    }
+    let name = q.get("name").map(|s| s.trim()).unwrap_or("");
+    if name.is_empty() || name.len() > 200 {
+        return Err(ApiError::bad_query("name", "required: 1 to 200 characters"));
+    }
+    let media = media_type(headers);
+    let format = match q.get("format").map(String::as_str) {
+        Some(f @ ("jsonl" | "csv")) => f.to_string(),
+        Some(other) => {
+            return Err(ApiError::bad_query(
+                "format",
+                format!("expected jsonl or csv, got '{other}'"),
+            ))
+        }
+        None => match media.as_deref() {
+            Some("text/csv") => "csv".into(),
+            Some("application/x-ndjson" | "application/jsonl" | "application/jsonlines") => "jsonl".into(),
+            _ => {
+                return Err(ApiError::bad_query(
+                    "format",
+                    "required (jsonl or csv) unless the content type tells",
+                ))
+            }
+        },
+    };
+    let accepted: &[&str] = if format == "csv" {
+        &["text/csv", "text/plain", "application/octet-stream"]
+    } else {
+        &[
+            "application/x-ndjson",
+            "application/jsonl",
+            "application/jsonlines",
+            "application/json",
+            "text/plain",
+            "application/octet-stream",
+        ]
+    };
+    if let Some(m) = &media {
+        if !accepted.contains(&m.as_str()) {
+            return Err(ApiError::UnsupportedMediaType {
+                message: format!("a {format} upload takes Content-Type {}; got {m}", accepted.join(", ")),
+            });
+        }
+    }
+    let count = |field: &str| -> Result<Option<usize>, ApiError> {
+        match q.get(field) {
+            None => Ok(None),
+            Some(t) => match t.parse::<u32>() {
+                Ok(n) if n >= 1 => Ok(Some(n as usize)),
+                _ => Err(ApiError::bad_query(
+                    field,
+                    format!("expected a positive integer, got '{t}'"),
+                )),
+            },
+        }
+    };
+    Ok(UploadQuery {
+        name: name.to_string(),
+        format,
+        dims: Dimensions {
+            states: count("states")?,
+            actions: count("actions")?,
+        },
+    })
+}
+
+/// Removes a file when dropped, unless disarmed: no upload is left half-stored.
+struct RemoveOnDrop(Option<PathBuf>);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take() {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+}
+
+/// Upload a dataset.
+///
+/// The body is the file itself (JSON lines or CSV with a header). Rows: `episode` (int or
+/// string), `step` (optional int), `state`, `action`, `reward`, `next_state`, `terminal`,
+/// `timeout` (optional), `behaviour_prob` (optional, the logged mu(a|s)). S and A are inferred
+/// as max + 1 unless given.
+#[utoipa::path(
+    post,
+    path = "/v1/datasets",
+    tag = "datasets",
+    params(
+        ("name" = String, Query, description = "A name for the dataset"),
+        ("format" = Option<String>, Query, description = "jsonl or csv (or implied by Content-Type)"),
+        ("states" = Option<u32>, Query, description = "Number of states S (default: max id + 1)"),
+        ("actions" = Option<u32>, Query, description = "Number of actions A (default: max id + 1)"),
+    ),
+    request_body(content = String, description = "The file: JSON lines or CSV", content_type = "application/x-ndjson"),
+    responses(
+        (status = 201, description = "Stored", body = DatasetView),
+        (status = 400, description = "Bad query or malformed rows", body = ErrorBody),
+        (status = 413, description = "Larger than the upload limit", body = ErrorBody),
+        (status = 415, description = "Wrong content type", body = ErrorBody),
+        (status = 422, description = "A row breaks a rule (named row and field)", body = ErrorBody),
+    )
+)]
+pub async fn upload_dataset(
+    State(state): State<AppState>,
+    Query(q): Query<HashMap<String, String>>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<impl IntoResponse, ApiError> {
+    let query = upload_query(&q, &headers)?;
+    let limit = state.max_upload_bytes;
+    if let Some(len) = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        if len > limit {
+            return Err(ApiError::PayloadTooLarge { limit });
+        }
+    }
+    let id = uuid::Uuid::new_v4().to_string();
+    let part = state.store.path_of(&format!("uploads/{id}.part"));
+    let mut guard = RemoveOnDrop(Some(part.clone()));
+    let mut file = tokio::fs::File::create(&part)
+        .await
+        .map_err(|e| ApiError::Internal(e.into()))?;
+    let mut hasher = Sha256::new();
+    let mut bytes: u64 = 0;
+    let mut stream = body.into_data_stream();
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(|e| ApiError::MalformedBody {
+            field: Some("body".into()),
+            row: None,
+            message: format!("the upload was cut off: {e}"),
+        })?;
+        bytes += chunk.len() as u64;
+        if bytes > limit {
+            return Err(ApiError::PayloadTooLarge { limit });
+        }
+        hasher.update(&chunk);
+        file.write_all(&chunk).await.map_err(|e| ApiError::Internal(e.into()))?;
+    }
+    file.sync_all().await.map_err(|e| ApiError::Internal(e.into()))?;
+    drop(file);
+    if bytes == 0 {
+        return Err(ApiError::Unprocessable {
+            code: "empty_dataset",
+            field: Some("body".into()),
+            row: None,
+            message: "the body is empty: no rows".into(),
+        });
+    }
+    let sha256 = files::hex(&hasher.finalize());
+    let (format, dims) = (query.format.clone(), query.dims);
+    let parse_path = part.clone();
+    let (dataset, summary) = tokio::task::spawn_blocking(move || {
+        let f = std::fs::File::open(&parse_path)?;
+        let reader = std::io::BufReader::with_capacity(1 << 20, f);
+        let parsed = match format.as_str() {
+            "csv" => parse_csv(reader, dims),
+            _ => parse_jsonl(reader, dims),
+        };
+        Ok::<_, std::io::Error>(parsed.map(|d| {
+            let s = DatasetSummary::of(&d);
+            (d, s)
+        }))
+    })
+    .await
+    .map_err(|e| ApiError::Internal(e.into()))?
+    .map_err(|e| ApiError::Internal(e.into()))??;
+    let relative = format!("datasets/{id}.{}", query.format);
+    let final_path = state.store.path_of(&relative);
+    tokio::fs::rename(&part, &final_path)
+        .await
+        .map_err(|e| ApiError::Internal(e.into()))?;
+    guard.0 = Some(final_path);
+    let row = DatasetRow {
+        id,
+        name: query.name,
+        kind: "tabular".into(),
+        format: query.format,
+        episodes: dataset.episodes.len() as i64,
+        transitions: dataset.transitions() as i64,
+        states: dataset.states as i64,
+        actions: dataset.actions as i64,
+        bytes: bytes as i64,
+        sha256,
+        path: relative,
+        summary: serde_json::to_string(&summary).map_err(|e| ApiError::Internal(e.into()))?,
+        created_at: store::now(),
+    };
+    store::datasets::insert(&state.store.pool, &row).await?;
+    guard.0 = None;
+    tracing::info!(dataset_id = %row.id, transitions = row.transitions, bytes, "dataset stored");
+    let location = format!("/v1/datasets/{}", row.id);
+    Ok((
+        StatusCode::CREATED,
+        [(header::LOCATION, location)],
+        Json(DatasetView::of(row, false)?),
+    ))
+}
+
+/// List datasets, newest first.
+#[utoipa::path(get, path = "/v1/datasets", tag = "datasets",
+    responses((status = 200, body = DatasetList)))]
+pub async fn list_datasets(State(state): State<AppState>) -> Result<Json<DatasetList>, ApiError> {
+    let rows = store::datasets::list(&state.store.pool).await?;
+    Ok(Json(DatasetList {
+        datasets: rows
+            .into_iter()
+            .map(|r| DatasetView::of(r, false))
+            .collect::<Result<_, _>>()?,
+    }))
+}
+
+/// A dataset with summary statistics (episode lengths, returns, visit counts).
+#[utoipa::path(get, path = "/v1/datasets/{id}", tag = "datasets",
+    params(("id" = String, Path, description = "Dataset id (uuid)")),
+    responses(
+        (status = 200, body = DatasetView),
+        (status = 400, description = "Not a uuid", body = ErrorBody),
+        (status = 404, body = ErrorBody),
+    ))]
+pub async fn get_dataset(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<DatasetView>, ApiError> {
+    let id = parse_id("id", &id)?;
+    let row = store::datasets::get(&state.store.pool, &id)
+        .await?
+        .ok_or(ApiError::NotFound {
+            resource: "dataset",
+            id,
+            field: Some("id".into()),
+        })?;
+    Ok(Json(DatasetView::of(row, true)?))
+}
+
+/// Delete a dataset and its file (409 while a queued or running job uses it). Finished jobs
+/// and their policies are kept.
+#[utoipa::path(delete, path = "/v1/datasets/{id}", tag = "datasets",
+    params(("id" = String, Path, description = "Dataset id (uuid)")),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 404, body = ErrorBody),
+        (status = 409, description = "A queued or running job uses it", body = ErrorBody),
+    ))]
+pub async fn delete_dataset(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+    let id = parse_id("id", &id)?;
+    match store::datasets::delete_unless_in_use(&state.store.pool, &id).await? {
+        DeleteOutcome::Deleted { path } => {
+            let _ = tokio::fs::remove_file(state.store.path_of(&path)).await;
+            Ok(StatusCode::NO_CONTENT)
+        }
+        DeleteOutcome::InUse => Err(ApiError::Conflict {
+            code: "dataset_in_use",
+            message: format!("dataset {id} is used by a queued or running job; cancel it first"),
+        }),
+        DeleteOutcome::NotFound => Err(ApiError::NotFound {
+            resource: "dataset",
+            id,
+            field: Some("id".into()),
+        }),
+    }
+}

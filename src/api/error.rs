@@ -1,0 +1,202 @@
+//! The one error type of the HTTP API. Every variant has a stable snake_case `code` and a
+//! status; the body is `{"error": {"code", "message", "field"?, "row"?}}`. A 5xx body never
+//! carries the cause: the cause is logged with the request's span.
+
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use crate::data::dataset::{DatasetError, DatasetErrorKind};
+use crate::data::params::{ParamError, ParamErrorKind};
+use crate::store::StoreError;
+
+/// The error body.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ErrorBody {
+    pub error: ErrorDetail,
+}
+
+/// What went wrong.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ErrorDetail {
+    /// Stable machine-readable code, e.g. `invalid_dataset`, `not_found`.
+    pub code: String,
+    pub message: String,
+    /// The offending query parameter, body field or dataset column.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+    /// 1-based row of an upload (JSONL line or CSV record).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub row: Option<usize>,
+}
+
+/// Every way a request can fail.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// 400 `invalid_query` / `invalid_id`: a query or path parameter is missing or malformed.
+    #[error("{message}")]
+    BadParameter {
+        code: &'static str,
+        field: String,
+        message: String,
+    },
+    /// 400 `malformed_body`: the body is not JSON / JSON lines / CSV at all.
+    #[error("{message}")]
+    MalformedBody {
+        field: Option<String>,
+        row: Option<usize>,
+        message: String,
+    },
+    /// 404 `not_found`.
+    #[error("{resource} {id} not found")]
+    NotFound {
+        resource: &'static str,
+        id: String,
+        field: Option<String>,
+    },
+    /// 409: the resource is in a state that does not allow this (`dataset_in_use`,
+    /// `job_finished`, `no_result`).
+    #[error("{message}")]
+    Conflict { code: &'static str, message: String },
+    /// 413 `payload_too_large`.
+    #[error("the body exceeds the limit of {limit} bytes")]
+    PayloadTooLarge { limit: u64 },
+    /// 415 `unsupported_media_type`.
+    #[error("{message}")]
+    UnsupportedMediaType { message: String },
+    /// 422: well-formed but invalid (`invalid_dataset`, `empty_dataset`, `unsupported_kind`,
+    /// `invalid_request`, `unknown_algorithm`, `unsupported_algorithm`, `invalid_params`,
+    /// `state_out_of_range`).
+    #[error("{message}")]
+    Unprocessable {
+        code: &'static str,
+        field: Option<String>,
+        row: Option<usize>,
+        message: String,
+    },
+    /// 503 `shutting_down`.
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    /// 500 `internal`: logged, never shown.
+    #[error("internal error: {0}")]
+    Internal(#[from] anyhow::Error),
+}
+
+impl ApiError {
+    pub fn bad_query(field: &str, message: impl Into<String>) -> Self {
+        ApiError::BadParameter {
+            code: "invalid_query",
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    pub fn invalid_request(field: &str, message: impl Into<String>) -> Self {
+        ApiError::Unprocessable {
+            code: "invalid_request",
+            field: Some(field.into()),
+            row: None,
+            message: message.into(),
+        }
+    }
+
+    pub fn status(&self) -> StatusCode {
+        match self {
+            ApiError::BadParameter { .. } | ApiError::MalformedBody { .. } => StatusCode::BAD_REQUEST,
+            ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
+            ApiError::Conflict { .. } => StatusCode::CONFLICT,
+            ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::Unprocessable { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    fn detail(&self) -> ErrorDetail {
+        let (code, field, row) = match self {
+            ApiError::BadParameter { code, field, .. } => (*code, Some(field.clone()), None),
+            ApiError::MalformedBody { field, row, .. } => ("malformed_body", field.clone(), *row),
+            ApiError::NotFound { field, .. } => ("not_found", field.clone(), None),
+            ApiError::Conflict { code, .. } => (*code, None, None),
+            ApiError::PayloadTooLarge { .. } => ("payload_too_large", Some("body".into()), None),
+            ApiError::UnsupportedMediaType { .. } => ("unsupported_media_type", Some("content-type".into()), None),
+            ApiError::Unprocessable { code, field, row, .. } => (*code, field.clone(), *row),
+            ApiError::ShuttingDown => ("shutting_down", None, None),
+            ApiError::Internal(_) => ("internal", None, None),
+        };
+        let message = match self {
+            ApiError::Internal(_) => "internal error; the cause is in the server log".to_string(),
+            other => other.to_string(),
+        };
+        ErrorDetail {
+            code: code.to_string(),
+            message,
+            field,
+            row,
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        if let ApiError::Internal(cause) = &self {
+            tracing::error!(error = ?cause, "request failed");
+        }
+        (self.status(), Json(ErrorBody { error: self.detail() })).into_response()
+    }
+}
+
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
+        ApiError::Internal(anyhow::Error::new(e))
+    }
+}
+
+impl From<DatasetError> for ApiError {
+    fn from(e: DatasetError) -> Self {
+        let row = (e.row > 0).then_some(e.row);
+        let message = e.to_string();
+        match e.kind {
+            DatasetErrorKind::Malformed => ApiError::MalformedBody {
+                field: Some(e.field),
+                row,
+                message,
+            },
+            DatasetErrorKind::Invalid | DatasetErrorKind::Empty | DatasetErrorKind::Unsupported => {
+                ApiError::Unprocessable {
+                    code: match e.kind {
+                        DatasetErrorKind::Empty => "empty_dataset",
+                        DatasetErrorKind::Unsupported => "unsupported_kind",
+                        _ => "invalid_dataset",
+                    },
+                    field: Some(e.field),
+                    row,
+                    message,
+                }
+            }
+        }
+    }
+}
+
+impl From<ParamError> for ApiError {
+    fn from(e: ParamError) -> Self {
+        let field = if e.field == "algorithm" || e.field == "params" {
+            e.field.clone()
+        } else {
+            format!("params.{}", e.field)
+        };
+        ApiError::Unprocessable {
+            code: match e.kind {
+                ParamErrorKind::UnknownAlgorithm => "unknown_algorithm",
+                ParamErrorKind::UnsupportedAlgorithm => "unsupported_algorithm",
+                ParamErrorKind::InvalidParams => "invalid_params",
+            },
+            field: Some(field),
+            row: None,
+            message: e.to_string(),
+        }
+    }
+}

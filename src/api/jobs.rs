@@ -1,0 +1,415 @@
+//! `/v1/jobs`: submit (validated against the dataset before it is queued), list with filters,
+//! show, follow as server-sent events, cancel, and fetch the result.
+
+use std::collections::HashMap;
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::extract::{Path, Query, State};
+use axum::http::{header, StatusCode};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::IntoResponse;
+use axum::Json;
+use futures_util::Stream;
+use serde::Serialize;
+use serde_json::Value;
+use utoipa::ToSchema;
+
+use super::body::{json_kind, only_fields, parse_id, JsonObject};
+use super::error::{ApiError, ErrorBody};
+use super::AppState;
+use crate::data::params::{tabular_job_spec, DatasetShape};
+use crate::jobs::result::JobResult;
+use crate::store::jobs::{CancelOutcome, JobFilter, JobRow, STATUSES};
+use crate::store::{self, StoreError};
+
+/// A job's progress.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ProgressView {
+    pub step: i64,
+    pub total: i64,
+    /// `step / total` in [0, 1] (1 once succeeded).
+    pub fraction: f64,
+    pub message: String,
+}
+
+/// Why a job failed or was canceled.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobErrorView {
+    /// `canceled`, `interrupted`, `dataset_missing`, `invalid_dataset`, `invalid_params`, `internal`.
+    pub code: String,
+    pub message: String,
+}
+
+/// A job.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobView {
+    pub id: String,
+    /// queued | running | succeeded | failed | canceled
+    pub status: String,
+    pub algorithm: String,
+    pub dataset_id: String,
+    #[schema(value_type = Object)]
+    pub params: Value,
+    pub seed: u64,
+    pub progress: ProgressView,
+    pub enqueued_at: String,
+    pub started_at: Option<String>,
+    pub finished_at: Option<String>,
+    pub error: Option<JobErrorView>,
+    pub policy_id: Option<String>,
+    /// Times a worker started the job.
+    pub attempts: i64,
+    /// A cancel was requested (the job stops at its next progress check).
+    pub cancel_requested: bool,
+}
+
+impl JobView {
+    pub fn of(row: JobRow) -> JobView {
+        let fraction = if row.status == "succeeded" {
+            1.0
+        } else if row.progress_total > 0 {
+            (row.progress_step as f64 / row.progress_total as f64).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        JobView {
+            error: row.error_code.map(|code| JobErrorView {
+                code,
+                message: row.error_message.unwrap_or_default(),
+            }),
+            progress: ProgressView {
+                step: row.progress_step,
+                total: row.progress_total,
+                fraction,
+                message: row.progress_message,
+            },
+            params: serde_json::from_str(&row.params).unwrap_or(Value::Null),
+            id: row.id,
+            status: row.status,
+            algorithm: row.algorithm,
+            dataset_id: row.dataset_id,
+            seed: row.seed as u64,
+            enqueued_at: row.enqueued_at,
+            started_at: row.started_at,
+            finished_at: row.finished_at,
+            policy_id: row.policy_id,
+            attempts: row.attempts,
+            cancel_requested: row.cancel_requested != 0,
+        }
+    }
+}
+
+/// A page of jobs.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobList {
+    pub jobs: Vec<JobView>,
+    /// Jobs matching the filters in all.
+    pub total: i64,
+    pub limit: i64,
+    pub offset: i64,
+}
+
+/// A job submission (documentation schema; the handler validates the JSON by hand).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobRequest {
+    pub dataset_id: String,
+    /// bopah, basic-rl, ramdp, robust-mdp, spibb, spibb-leq.
+    pub algorithm: String,
+    /// bopah: dof (1 | "per-state" | D), profile ("reference" | "paper"), folds,
+    /// max_iterations; ramdp: kappa; robust-mdp: delta; spibb / spibb-leq: n_wedge; all:
+    /// behaviour_policy ("estimated" | S x A table), gamma (0.95), initial_state,
+    /// absorbing_state.
+    #[schema(value_type = Object)]
+    pub params: Option<Value>,
+    /// Default 0.
+    pub seed: Option<u64>,
+}
+
+fn not_found(id: String) -> ApiError {
+    ApiError::NotFound {
+        resource: "job",
+        id,
+        field: Some("id".into()),
+    }
+}
+
+async fn job_or_404(state: &AppState, id: &str) -> Result<JobRow, ApiError> {
+    store::jobs::get(&state.store.pool, id)
+        .await?
+        .ok_or_else(|| not_found(id.to_string()))
+}
+
+/// Submit a job; it is validated against its dataset, then queued.
+#[utoipa::path(post, path = "/v1/jobs", tag = "jobs",
+    request_body = JobRequest,
+    responses(
+        (status = 202, description = "Queued", body = JobView),
+        (status = 400, description = "Malformed JSON", body = ErrorBody),
+        (status = 404, description = "No such dataset", body = ErrorBody),
+        (status = 415, body = ErrorBody),
+        (status = 422, description = "Unknown algorithm or bad params", body = ErrorBody),
+        (status = 503, description = "Shutting down", body = ErrorBody),
+    ))]
+pub async fn submit_job(
+    State(state): State<AppState>,
+    JsonObject(body): JsonObject,
+) -> Result<impl IntoResponse, ApiError> {
+    only_fields(&body, &["dataset_id", "algorithm", "params", "seed"])?;
+    let text = |field: &str| -> Result<&str, ApiError> {
+        match body.get(field) {
+            Some(Value::String(s)) => Ok(s),
+            None => Err(ApiError::invalid_request(field, "missing")),
+            Some(v) => Err(ApiError::invalid_request(
+                field,
+                format!("expected a string, got {}", json_kind(v)),
+            )),
+        }
+    };
+    let dataset_id = uuid::Uuid::parse_str(text("dataset_id")?)
+        .map_err(|_| ApiError::invalid_request("dataset_id", "not a uuid"))?
+        .hyphenated()
+        .to_string();
+    let algorithm = text("algorithm")?.to_string();
+    let seed = match body.get("seed") {
+        None | Some(Value::Null) => 0,
+        Some(v) => v
+            .as_u64()
+            .filter(|s| *s <= i64::MAX as u64)
+            .ok_or_else(|| ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}")))?,
+    };
+    let params = body.get("params").cloned().unwrap_or(Value::Null);
+    let dataset_missing = || ApiError::NotFound {
+        resource: "dataset",
+        id: dataset_id.clone(),
+        field: Some("dataset_id".into()),
+    };
+    let dataset = store::datasets::get(&state.store.pool, &dataset_id)
+        .await?
+        .ok_or_else(dataset_missing)?;
+    let shape = DatasetShape {
+        states: dataset.states as usize,
+        actions: dataset.actions as usize,
+        episodes: dataset.episodes as usize,
+    };
+    tabular_job_spec(&algorithm, &params, shape)?;
+    if state.queue.is_stopping() {
+        return Err(ApiError::ShuttingDown);
+    }
+    let params = if params.is_null() {
+        Value::Object(Default::default())
+    } else {
+        params
+    };
+    let id = uuid::Uuid::new_v4().to_string();
+    let row = store::jobs::insert(
+        &state.store.pool,
+        &id,
+        &dataset_id,
+        &algorithm,
+        &params.to_string(),
+        seed as i64,
+    )
+    .await?
+    .ok_or_else(dataset_missing)?;
+    state.queue.enqueued(&id);
+    tracing::info!(job_id = %id, %dataset_id, %algorithm, "job queued");
+    Ok((
+        StatusCode::ACCEPTED,
+        [(header::LOCATION, format!("/v1/jobs/{id}"))],
+        Json(JobView::of(row)),
+    ))
+}
+
+/// List jobs, newest first, filtered and paged.
+#[utoipa::path(get, path = "/v1/jobs", tag = "jobs",
+    params(
+        ("status" = Option<String>, Query, description = "queued, running, succeeded, failed or canceled"),
+        ("algorithm" = Option<String>, Query),
+        ("dataset_id" = Option<String>, Query),
+        ("limit" = Option<i64>, Query, description = "1..=1000, default 50"),
+        ("offset" = Option<i64>, Query, description = "default 0"),
+    ),
+    responses((status = 200, body = JobList), (status = 400, body = ErrorBody)))]
+pub async fn list_jobs(
+    State(state): State<AppState>,
+    Query(q): Query<HashMap<String, String>>,
+) -> Result<Json<JobList>, ApiError> {
+    let known = ["status", "algorithm", "dataset_id", "limit", "offset"];
+    if let Some(k) = q.keys().find(|k| !known.contains(&k.as_str())) {
+        return Err(ApiError::bad_query(
+            k,
+            format!("unknown parameter (expected {})", known.join(", ")),
+        ));
+    }
+    if let Some(s) = q.get("status") {
+        if !STATUSES.contains(&s.as_str()) {
+            return Err(ApiError::bad_query(
+                "status",
+                format!("expected one of {}", STATUSES.join(", ")),
+            ));
+        }
+    }
+    let number =
+        |field: &str, default: i64, lo: i64, hi: i64| -> Result<i64, ApiError> {
+            match q.get(field) {
+                None => Ok(default),
+                Some(t) => t.parse::<i64>().ok().filter(|x| (lo..=hi).contains(x)).ok_or_else(|| {
+                    ApiError::bad_query(field, format!("expected an integer in [{lo}, {hi}], got '{t}'"))
+                }),
+            }
+        };
+    let dataset_id = q.get("dataset_id").map(|d| parse_id("dataset_id", d)).transpose()?;
+    let filter = JobFilter {
+        status: q.get("status").cloned(),
+        algorithm: q.get("algorithm").cloned(),
+        dataset_id,
+        limit: number("limit", 50, 1, 1000)?,
+        offset: number("offset", 0, 0, i64::MAX)?,
+    };
+    let (rows, total) = store::jobs::list(&state.store.pool, &filter).await?;
+    Ok(Json(JobList {
+        jobs: rows.into_iter().map(JobView::of).collect(),
+        total,
+        limit: filter.limit,
+        offset: filter.offset,
+    }))
+}
+
+/// A job's status and progress.
+#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs",
+    params(("id" = String, Path, description = "Job id (uuid)")),
+    responses((status = 200, body = JobView), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn get_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<JobView>, ApiError> {
+    let id = parse_id("id", &id)?;
+    Ok(Json(JobView::of(job_or_404(&state, &id).await?)))
+}
+
+/// Cancel a job: a queued one at once (200), a running one at its next progress check (202).
+#[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
+    params(("id" = String, Path, description = "Job id (uuid)")),
+    responses(
+        (status = 200, description = "Canceled", body = JobView),
+        (status = 202, description = "Cancel requested; the job stops shortly", body = JobView),
+        (status = 404, body = ErrorBody),
+        (status = 409, description = "Already finished", body = ErrorBody),
+    ))]
+pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<impl IntoResponse, ApiError> {
+    let id = parse_id("id", &id)?;
+    match store::jobs::cancel(&state.store.pool, &id).await? {
+        CancelOutcome::Canceled(row) => {
+            state.queue.changed(&id);
+            Ok((StatusCode::OK, Json(JobView::of(row))))
+        }
+        CancelOutcome::Requested(row) => {
+            state.queue.request_cancel(&id);
+            state.queue.changed(&id);
+            Ok((StatusCode::ACCEPTED, Json(JobView::of(row))))
+        }
+        CancelOutcome::Finished(row) => Err(ApiError::Conflict {
+            code: "job_finished",
+            message: format!("job {id} has already {}", row.status),
+        }),
+        CancelOutcome::NotFound => Err(not_found(id)),
+    }
+}
+
+/// A succeeded job's result: alpha map, validation curve and returns.
+#[utoipa::path(get, path = "/v1/jobs/{id}/result", tag = "jobs",
+    params(("id" = String, Path, description = "Job id (uuid)")),
+    responses(
+        (status = 200, body = JobResult),
+        (status = 404, body = ErrorBody),
+        (status = 409, description = "The job has not succeeded", body = ErrorBody),
+    ))]
+pub async fn get_result(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<JobResult>, ApiError> {
+    let id = parse_id("id", &id)?;
+    let job = job_or_404(&state, &id).await?;
+    let text = store::policies::result_of(&state.store.pool, &id).await?;
+    match text {
+        Some(t) => Ok(Json(
+            serde_json::from_str(&t).map_err(|e| ApiError::Internal(e.into()))?,
+        )),
+        None => Err(ApiError::Conflict {
+            code: "no_result",
+            message: format!("job {id} is {}; only a succeeded job has a result", job.status),
+        }),
+    }
+}
+
+fn event_of(row: JobRow) -> Event {
+    let kind = if row.is_finished() { "status" } else { "progress" };
+    Event::default()
+        .event(kind)
+        .json_data(JobView::of(row))
+        .unwrap_or_else(|_| Event::default().comment("unserialisable"))
+}
+
+/// Server-sent events: the job's state now, then an event per change (`progress` while queued
+/// or running, `status` once finished, which ends the stream).
+#[utoipa::path(get, path = "/v1/jobs/{id}/events", tag = "jobs",
+    params(("id" = String, Path, description = "Job id (uuid)")),
+    responses(
+        (status = 200, description = "text/event-stream of JobView objects", content_type = "text/event-stream", body = JobView),
+        (status = 404, body = ErrorBody),
+    ))]
+pub async fn job_events(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
+    let id = parse_id("id", &id)?;
+    // Subscribe first so no change between the read and the subscription is missed.
+    let changes = state.queue.subscribe();
+    let first = job_or_404(&state, &id).await?;
+    let follow = Follow {
+        pending: Some(first),
+        last: None,
+        changes,
+        pool: state.store.pool.clone(),
+        id,
+    };
+    let stream = futures_util::stream::unfold(follow, |mut f| async move {
+        let row = f.next().await?;
+        Some((Ok(event_of(row)), f))
+    });
+    Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
+}
+
+/// State of one event stream.
+struct Follow {
+    pending: Option<JobRow>,
+    last: Option<JobRow>,
+    changes: tokio::sync::broadcast::Receiver<String>,
+    pool: sqlx::SqlitePool,
+    id: String,
+}
+
+impl Follow {
+    /// The next different row of the job, or `None` once it has finished (or vanished).
+    async fn next(&mut self) -> Option<JobRow> {
+        if let Some(row) = self.pending.take() {
+            self.last = Some(row.clone());
+            return Some(row);
+        }
+        if self.last.as_ref().is_some_and(JobRow::is_finished) {
+            return None;
+        }
+        loop {
+            use tokio::sync::broadcast::error::RecvError;
+            match tokio::time::timeout(Duration::from_secs(1), self.changes.recv()).await {
+                Ok(Ok(changed)) if changed != self.id => continue,
+                Ok(Err(RecvError::Closed)) => tokio::time::sleep(Duration::from_secs(1)).await,
+                _ => {}
+            }
+            let row: Result<Option<JobRow>, StoreError> = store::jobs::get(&self.pool, &self.id).await;
+            match row {
+                Ok(Some(r)) if Some(&r) != self.last.as_ref() => {
+                    self.last = Some(r.clone());
+                    return Some(r);
+                }
+                Ok(Some(_)) => continue,
+                _ => return None,
+            }
+        }
+    }
+}

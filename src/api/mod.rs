@@ -1,0 +1,100 @@
+//! The HTTP API (axum). One module per resource; [`error::ApiError`] is the one error type.
+//! Routes are registered through utoipa-axum's `OpenApiRouter`, so a route cannot exist without
+//! its entry in the OpenAPI document ([`openapi`], served at `/openapi.json` and committed as
+//! `openapi/openapi.json`).
+
+pub mod body;
+pub mod datasets;
+pub mod error;
+pub mod jobs;
+pub mod metrics;
+pub mod policies;
+pub mod system;
+
+use std::sync::{Arc, OnceLock};
+
+use axum::extract::DefaultBodyLimit;
+use axum::http::Request;
+use axum::Router;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::TraceLayer;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use crate::jobs::JobQueue;
+use crate::store::Store;
+
+/// What every handler can reach.
+#[derive(Debug, Clone)]
+pub struct AppState {
+    pub store: Store,
+    pub queue: Arc<JobQueue>,
+    pub policies: Arc<policies::PolicyCache>,
+    pub metrics: Arc<metrics::Metrics>,
+    /// Largest accepted dataset upload, in bytes.
+    pub max_upload_bytes: u64,
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "bopah",
+        description = "Offline RL with BOPAH: upload logged transitions, train KL-regularised policies whose alpha(s) is tuned on a validation split, query actions.",
+        license(name = "MIT")
+    ),
+    tags(
+        (name = "datasets", description = "Uploaded batch datasets"),
+        (name = "jobs", description = "Training jobs on the queue"),
+        (name = "policies", description = "Trained policies and action queries"),
+        (name = "system", description = "Health, metrics, this document"),
+    )
+)]
+struct ApiDoc;
+
+fn routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .routes(routes!(datasets::upload_dataset, datasets::list_datasets))
+        .routes(routes!(datasets::get_dataset, datasets::delete_dataset))
+        .routes(routes!(jobs::submit_job, jobs::list_jobs))
+        .routes(routes!(jobs::get_job))
+        .routes(routes!(jobs::job_events))
+        .routes(routes!(jobs::cancel_job))
+        .routes(routes!(jobs::get_result))
+        .routes(routes!(policies::get_policy))
+        .routes(routes!(policies::download_policy))
+        .routes(routes!(policies::act))
+        .routes(routes!(system::healthz))
+        .routes(routes!(system::metrics))
+        .routes(routes!(system::openapi_json))
+}
+
+/// The OpenAPI document of [`router`].
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    routes().split_for_parts().1
+}
+
+/// [`openapi`] as pretty JSON, as committed in `openapi/openapi.json`.
+pub fn openapi_text() -> &'static str {
+    static TEXT: OnceLock<String> = OnceLock::new();
+    TEXT.get_or_init(|| openapi().to_pretty_json().expect("the spec serialises") + "\n")
+}
+
+/// The whole application: routes, per-route metrics, request ids and a trace span per request.
+pub fn router(state: AppState) -> Router {
+    let (router, _) = routes().split_for_parts();
+    router
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
+        .layer(DefaultBodyLimit::max(body::MAX_JSON_BYTES))
+        .layer(TraceLayer::new_for_http().make_span_with(|req: &Request<_>| {
+            let id = req
+                .headers()
+                .get("x-request-id")
+                .and_then(|v| v.to_str().ok())
+                .unwrap_or("-");
+            tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
+        }))
+        .layer(PropagateRequestIdLayer::x_request_id())
+        .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+        .with_state(state)
+}

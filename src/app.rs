@@ -1,0 +1,119 @@
+//! Start-up and shutdown of the service: open the store (migrations, WAL), recover jobs a
+//! killed process left running, bind the listener, start the workers, serve until a shutdown
+//! signal, then stop the workers (running jobs are requeued).
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use tokio::net::TcpListener;
+
+use crate::api::{self, AppState};
+use crate::config::ServeConfig;
+use crate::jobs::{self, JobQueue};
+use crate::store::{self, Store};
+
+/// A built, not yet serving, application.
+pub struct Application {
+    listener: TcpListener,
+    state: AppState,
+    config: ServeConfig,
+    /// What recovery did at start-up.
+    pub recovery: store::jobs::Recovery,
+}
+
+impl Application {
+    /// Open the store, recover interrupted jobs and bind the listener.
+    pub async fn build(config: ServeConfig) -> anyhow::Result<Application> {
+        let store = Store::open(&config.data_dir)
+            .await
+            .with_context(|| format!("opening the data directory {}", config.data_dir.display()))?;
+        let recovery = store::jobs::recover_interrupted(&store.pool, config.max_attempts as i64).await?;
+        if !recovery.requeued.is_empty() || !recovery.failed.is_empty() {
+            tracing::warn!(requeued = ?recovery.requeued, failed = ?recovery.failed, "recovered jobs of a stopped process");
+        }
+        let listener = TcpListener::bind(&config.listen)
+            .await
+            .with_context(|| format!("binding {}", config.listen))?;
+        let state = AppState {
+            queue: JobQueue::new(store.clone()),
+            store,
+            policies: Arc::default(),
+            metrics: Arc::default(),
+            max_upload_bytes: config.max_upload_bytes,
+        };
+        Ok(Application {
+            listener,
+            state,
+            config,
+            recovery,
+        })
+    }
+
+    pub fn local_addr(&self) -> SocketAddr {
+        self.listener.local_addr().expect("a bound listener has an address")
+    }
+
+    pub fn state(&self) -> &AppState {
+        &self.state
+    }
+
+    /// Serve with `workers` worker tasks until `shutdown` resolves; then stop taking jobs,
+    /// requeue the running ones and wait (up to the grace period) for the workers.
+    pub async fn run_until(
+        self,
+        workers: usize,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> anyhow::Result<()> {
+        let queue = self.state.queue.clone();
+        let handles = jobs::spawn_workers(&queue, workers);
+        tracing::info!(addr = %self.local_addr(), workers, data_dir = %self.config.data_dir.display(), "serving");
+        let q = queue.clone();
+        axum::serve(self.listener, api::router(self.state))
+            .with_graceful_shutdown(async move {
+                shutdown.await;
+                tracing::info!("shutting down: no new jobs; running ones are requeued");
+                q.begin_shutdown();
+            })
+            .await?;
+        queue.begin_shutdown();
+        let grace = Duration::from_secs(self.config.shutdown_grace_seconds);
+        if tokio::time::timeout(grace, futures_util::future::join_all(handles))
+            .await
+            .is_err()
+        {
+            tracing::warn!("workers did not stop within the grace period; recovery will requeue their jobs");
+        }
+        Ok(())
+    }
+
+    /// Serve with the configured worker count until SIGINT or SIGTERM.
+    pub async fn run_until_signal(self) -> anyhow::Result<()> {
+        let workers = self.config.worker_count();
+        self.run_until(workers, shutdown_signal()).await
+    }
+}
+
+/// SIGINT (Ctrl-C) or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}

@@ -1,0 +1,137 @@
+//! The job queue and its workers: jobs are rows of the `jobs` table (see [`crate::store::jobs`]);
+//! `N` worker tasks claim them one at a time, run the algorithm on a blocking thread (never on
+//! the async runtime), write progress to the store at most every [`PROGRESS_INTERVAL`], and store
+//! the policy and result in one transaction.
+//!
+//! Cancellation is cooperative: a flag per running job that the algorithm's progress callback
+//! polls once per outer step. A graceful shutdown raises every running job's shutdown flag; the
+//! job stops and goes back to the queue without counting the attempt. A process killed outright
+//! leaves its jobs `running`; [`crate::store::jobs::recover_interrupted`] requeues them at the
+//! next start (or fails them with code `interrupted` after `max_attempts`).
+
+pub mod result;
+pub mod tabular;
+pub mod worker;
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::sync::{broadcast, watch, Notify};
+
+use crate::store::Store;
+
+/// How often a running job's progress reaches the store (and event streams).
+pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(200);
+
+/// Flags a running job's progress callback polls.
+#[derive(Debug, Default)]
+pub struct JobControl {
+    /// A client asked to cancel.
+    pub cancel: AtomicBool,
+    /// The server is stopping: requeue, do not cancel.
+    pub shutdown: AtomicBool,
+}
+
+impl JobControl {
+    pub fn should_stop(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed) || self.shutdown.load(Ordering::Relaxed)
+    }
+}
+
+/// Shared state of the queue: the store, the wake-up signal for idle workers, the running
+/// jobs' flags and the change notifications that event streams follow.
+#[derive(Debug)]
+pub struct JobQueue {
+    pub store: Store,
+    wake: Notify,
+    /// Sends the id of a job whose status or progress changed.
+    changes: broadcast::Sender<String>,
+    running: Mutex<HashMap<String, Arc<JobControl>>>,
+    stopping: watch::Sender<bool>,
+}
+
+impl JobQueue {
+    pub fn new(store: Store) -> Arc<JobQueue> {
+        Arc::new(JobQueue {
+            store,
+            wake: Notify::new(),
+            changes: broadcast::channel(1024).0,
+            running: Mutex::new(HashMap::new()),
+            stopping: watch::channel(false).0,
+        })
+    }
+
+    /// A job was enqueued: wake one idle worker.
+    pub fn enqueued(&self, id: &str) {
+        self.wake.notify_one();
+        self.changed(id);
+    }
+
+    /// Tell event streams that the job changed.
+    pub fn changed(&self, id: &str) {
+        let _ = self.changes.send(id.to_string());
+    }
+
+    /// Follow changes (ids of jobs that changed).
+    pub fn subscribe(&self) -> broadcast::Receiver<String> {
+        self.changes.subscribe()
+    }
+
+    /// Raise the cancel flag of a running job (no-op if it is not running here).
+    pub fn request_cancel(&self, id: &str) {
+        if let Some(c) = self.running.lock().unwrap().get(id) {
+            c.cancel.store(true, Ordering::Relaxed);
+        }
+    }
+
+    pub fn is_stopping(&self) -> bool {
+        *self.stopping.borrow()
+    }
+
+    /// Stop claiming jobs and ask running ones to stop for requeueing.
+    pub fn begin_shutdown(&self) {
+        self.stopping.send_replace(true);
+        for c in self.running.lock().unwrap().values() {
+            c.shutdown.store(true, Ordering::Relaxed);
+        }
+        self.wake.notify_waiters();
+    }
+
+    fn register(&self, id: &str) -> Arc<JobControl> {
+        let c = Arc::new(JobControl::default());
+        if self.is_stopping() {
+            c.shutdown.store(true, Ordering::Relaxed);
+        }
+        self.running.lock().unwrap().insert(id.to_string(), c.clone());
+        c
+    }
+
+    fn unregister(&self, id: &str) {
+        self.running.lock().unwrap().remove(id);
+    }
+
+    /// Wait until a job may be available (woken, a second passed, or shutdown began).
+    async fn idle(&self) {
+        let mut stop = self.stopping.subscribe();
+        if *stop.borrow_and_update() {
+            return;
+        }
+        tokio::select! {
+            _ = self.wake.notified() => {}
+            _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+            _ = stop.changed() => {}
+        }
+    }
+}
+
+/// Start `n` worker tasks.
+pub fn spawn_workers(queue: &Arc<JobQueue>, n: usize) -> Vec<tokio::task::JoinHandle<()>> {
+    (0..n)
+        .map(|i| {
+            let q = queue.clone();
+            tokio::spawn(async move { worker::work(q, i).await })
+        })
+        .collect()
+}

@@ -1,0 +1,240 @@
+//! One worker: claim a job, run it on a blocking thread while relaying its progress to the
+//! store, then store the outcome. [`try_execute_job`] does one job (tests drive it directly);
+//! [`work`] loops until shutdown.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use tracing::Instrument;
+
+use super::result::JobResult;
+use super::tabular::{run_tabular_job, TabularReport};
+use super::{JobControl, JobQueue, PROGRESS_INTERVAL};
+use crate::data::dataset::{parse_csv, parse_jsonl, Dimensions, TabularDataset};
+use crate::data::params::{tabular_job_spec, DatasetShape};
+use crate::data::policy_file::{PolicyFile, POLICY_FORMAT};
+use crate::store::jobs::JobRow;
+use crate::store::policies::PolicyRow;
+use crate::store::{self, files, StoreError};
+
+/// What one call of [`try_execute_job`] did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Executed {
+    /// Ran the job with this id to an end (succeeded, failed, canceled or requeued).
+    Job(String),
+    EmptyQueue,
+}
+
+/// The worker loop.
+pub async fn work(queue: Arc<JobQueue>, index: usize) {
+    while !queue.is_stopping() {
+        match try_execute_job(&queue).await {
+            Ok(Executed::Job(_)) => {}
+            Ok(Executed::EmptyQueue) => queue.idle().await,
+            Err(e) => {
+                tracing::error!(worker = index, error = %e, "worker could not reach the store");
+                queue.idle().await;
+            }
+        }
+    }
+}
+
+/// Why a run ended without a policy.
+enum RunError {
+    Canceled,
+    Failed { code: &'static str, message: String },
+}
+
+/// Read and validate the job's dataset file, and run the job.
+fn run_blocking(
+    path: &Path,
+    format: &str,
+    dims: Dimensions,
+    job: &JobRow,
+    control: &JobControl,
+    progress: &Mutex<Option<(i64, i64, String)>>,
+) -> Result<TabularReport, RunError> {
+    let fail = |code, message: String| RunError::Failed { code, message };
+    let file =
+        std::fs::File::open(path).map_err(|e| fail("dataset_missing", format!("cannot open the dataset file: {e}")))?;
+    let reader = std::io::BufReader::with_capacity(1 << 20, file);
+    let dataset: TabularDataset = match format {
+        "csv" => parse_csv(reader, dims),
+        _ => parse_jsonl(reader, dims),
+    }
+    .map_err(|e| {
+        fail(
+            "invalid_dataset",
+            format!("the stored dataset no longer validates: {e}"),
+        )
+    })?;
+    let params: serde_json::Value =
+        serde_json::from_str(&job.params).map_err(|e| fail("invalid_params", format!("stored params: {e}")))?;
+    let shape = DatasetShape {
+        states: dataset.states,
+        actions: dataset.actions,
+        episodes: dataset.episodes.len(),
+    };
+    let spec = tabular_job_spec(&job.algorithm, &params, shape).map_err(|e| fail("invalid_params", e.to_string()))?;
+    let mut report = |p: crate::rl::tabular::bopah::Progress| {
+        *progress.lock().unwrap() = Some((
+            p.iteration as i64,
+            p.max_iterations as i64,
+            format!(
+                "iteration {}/{}: validation return {:.6}, mean alpha {:.6}",
+                p.iteration, p.max_iterations, p.point.validation_return, p.point.alpha_mean
+            ),
+        ));
+        if control.should_stop() {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    };
+    if control.should_stop() {
+        return Err(RunError::Canceled);
+    }
+    run_tabular_job(&dataset, &spec, &mut report).map_err(|_| RunError::Canceled)
+}
+
+/// Claim and run the oldest queued job, if any.
+pub async fn try_execute_job(queue: &Arc<JobQueue>) -> Result<Executed, StoreError> {
+    if queue.is_stopping() {
+        return Ok(Executed::EmptyQueue);
+    }
+    let Some(job) = store::jobs::claim_next(&queue.store.pool).await? else {
+        return Ok(Executed::EmptyQueue);
+    };
+    let span = tracing::info_span!("job", job_id = %job.id, dataset_id = %job.dataset_id, algorithm = %job.algorithm);
+    let id = job.id.clone();
+    let control = queue.register(&id);
+    queue.changed(&id);
+    let outcome = execute(queue, job, control).instrument(span).await;
+    queue.unregister(&id);
+    queue.changed(&id);
+    outcome.map(|_| Executed::Job(id))
+}
+
+async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -> Result<(), StoreError> {
+    let pool = &queue.store.pool;
+    tracing::info!(attempt = job.attempts, "job started");
+    let Some(dataset) = store::datasets::get(pool, &job.dataset_id).await? else {
+        let msg = "the dataset was deleted before the job ran";
+        store::jobs::finish_unsuccessfully(pool, &job.id, "failed", "dataset_missing", msg).await?;
+        return Ok(());
+    };
+    let progress = Arc::new(Mutex::new(None));
+    let started = Instant::now();
+    let task = {
+        let (path, format) = (queue.store.path_of(&dataset.path), dataset.format.clone());
+        let dims = Dimensions {
+            states: Some(dataset.states as usize),
+            actions: Some(dataset.actions as usize),
+        };
+        let (job, control, progress) = (job.clone(), control.clone(), progress.clone());
+        let span = tracing::Span::current();
+        tokio::task::spawn_blocking(move || {
+            span.in_scope(|| run_blocking(&path, &format, dims, &job, &control, &progress))
+        })
+    };
+    tokio::pin!(task);
+    let mut tick = tokio::time::interval(PROGRESS_INTERVAL);
+    let joined = loop {
+        tokio::select! {
+            r = &mut task => break r,
+            _ = tick.tick() => {
+                let latest = progress.lock().unwrap().take();
+                if let Some((step, total, message)) = latest {
+                    store::jobs::update_progress(pool, &job.id, step, total, &message).await?;
+                    queue.changed(&job.id);
+                }
+                // A cancel that reached the store before this worker registered the job.
+                if store::jobs::cancel_requested(pool, &job.id).await? {
+                    control.cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            }
+        }
+    };
+    let seconds = started.elapsed().as_secs_f64();
+    match joined {
+        Ok(Ok(report)) => store_success(queue, &job, &report, seconds).await,
+        Ok(Err(RunError::Canceled)) if control.cancel.load(std::sync::atomic::Ordering::Relaxed) => {
+            tracing::info!("job canceled");
+            let msg = "canceled while running";
+            store::jobs::finish_unsuccessfully(pool, &job.id, "canceled", "canceled", msg).await
+        }
+        Ok(Err(RunError::Canceled)) => {
+            tracing::info!("job interrupted by shutdown; requeued");
+            store::jobs::requeue_after_shutdown(pool, &job.id).await
+        }
+        Ok(Err(RunError::Failed { code, message })) => {
+            tracing::warn!(code, %message, "job failed");
+            store::jobs::finish_unsuccessfully(pool, &job.id, "failed", code, &message).await
+        }
+        Err(panic) => {
+            tracing::error!(error = %panic, "job panicked");
+            let msg = "the algorithm stopped on an internal error";
+            store::jobs::finish_unsuccessfully(pool, &job.id, "failed", "internal", msg).await
+        }
+    }
+}
+
+/// Write the policy file, then the policy row, result row and final status in one transaction.
+async fn store_success(
+    queue: &Arc<JobQueue>,
+    job: &JobRow,
+    report: &TabularReport,
+    seconds: f64,
+) -> Result<(), StoreError> {
+    let policy_id = uuid::Uuid::new_v4().to_string();
+    let created_at = store::now();
+    let file = PolicyFile {
+        format: POLICY_FORMAT.into(),
+        version: 1,
+        id: policy_id.clone(),
+        job_id: job.id.clone(),
+        dataset_id: job.dataset_id.clone(),
+        algorithm: job.algorithm.clone(),
+        params: serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null),
+        seed: job.seed as u64,
+        states: report.states,
+        actions: report.actions,
+        gamma: report.gamma,
+        initial_state: report.initial_state,
+        probabilities: report.policy.chunks(report.actions).map(<[f64]>::to_vec).collect(),
+        alpha: report.alpha.as_ref().map(|(_, v)| v.clone()),
+        created_at: created_at.clone(),
+    };
+    let relative = format!("policies/{policy_id}.json");
+    let path = queue.store.path_of(&relative);
+    let bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    let sha256 = {
+        let path = path.clone();
+        tokio::task::spawn_blocking(move || files::write_atomically(&path, &bytes))
+            .await
+            .map_err(|e| StoreError::Corrupt(e.to_string()))??
+    };
+    let result = JobResult::new(&job.id, &job.algorithm, &policy_id, report, seconds);
+    let row = PolicyRow {
+        id: policy_id,
+        job_id: job.id.clone(),
+        dataset_id: job.dataset_id.clone(),
+        kind: "tabular".into(),
+        algorithm: job.algorithm.clone(),
+        states: report.states as i64,
+        actions: report.actions as i64,
+        path: relative,
+        sha256,
+        created_at,
+    };
+    let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    if store::policies::finish_succeeded(&queue.store.pool, &row, &result_json).await? {
+        tracing::info!(seconds, validation_return = result.validation_return, "job succeeded");
+    } else {
+        // The job stopped being ours (it cannot, short of a second process on this directory).
+        let _ = std::fs::remove_file(&path);
+    }
+    Ok(())
+}

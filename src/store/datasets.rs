@@ -1,0 +1,98 @@
+//! The `datasets` table: one row per accepted upload; the file itself lives under `datasets/`.
+
+use sqlx::SqlitePool;
+
+use super::StoreError;
+
+/// A stored dataset's metadata.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct DatasetRow {
+    pub id: String,
+    pub name: String,
+    pub kind: String,
+    pub format: String,
+    pub episodes: i64,
+    pub transitions: i64,
+    pub states: i64,
+    pub actions: i64,
+    pub bytes: i64,
+    pub sha256: String,
+    pub path: String,
+    /// JSON summary statistics.
+    pub summary: String,
+    pub created_at: String,
+}
+
+/// Register an uploaded dataset whose file is already in place.
+pub async fn insert(pool: &SqlitePool, row: &DatasetRow) -> Result<(), StoreError> {
+    sqlx::query(
+        "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+    )
+    .bind(&row.id)
+    .bind(&row.name)
+    .bind(&row.kind)
+    .bind(&row.format)
+    .bind(row.episodes)
+    .bind(row.transitions)
+    .bind(row.states)
+    .bind(row.actions)
+    .bind(row.bytes)
+    .bind(&row.sha256)
+    .bind(&row.path)
+    .bind(&row.summary)
+    .bind(&row.created_at)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<DatasetRow>, StoreError> {
+    Ok(sqlx::query_as("SELECT * FROM datasets WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?)
+}
+
+/// All datasets, newest first.
+pub async fn list(pool: &SqlitePool) -> Result<Vec<DatasetRow>, StoreError> {
+    Ok(sqlx::query_as("SELECT * FROM datasets ORDER BY created_at DESC, id")
+        .fetch_all(pool)
+        .await?)
+}
+
+pub async fn count(pool: &SqlitePool) -> Result<i64, StoreError> {
+    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM datasets")
+        .fetch_one(pool)
+        .await?)
+}
+
+/// What [`delete_unless_in_use`] did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DeleteOutcome {
+    /// Deleted; the file at this relative path is now unreferenced.
+    Deleted {
+        path: String,
+    },
+    NotFound,
+    /// A queued or running job uses the dataset.
+    InUse,
+}
+
+/// Delete the dataset's row unless a queued or running job uses it, in one statement (so no
+/// job can be enqueued on it in between).
+pub async fn delete_unless_in_use(pool: &SqlitePool, id: &str) -> Result<DeleteOutcome, StoreError> {
+    let deleted: Option<String> = sqlx::query_scalar(
+        "DELETE FROM datasets WHERE id = ?1
+           AND NOT EXISTS (SELECT 1 FROM jobs WHERE dataset_id = ?1 AND status IN ('queued', 'running'))
+         RETURNING path",
+    )
+    .bind(id)
+    .fetch_optional(pool)
+    .await?;
+    Ok(match deleted {
+        Some(path) => DeleteOutcome::Deleted { path },
+        None if get(pool, id).await?.is_some() => DeleteOutcome::InUse,
+        None => DeleteOutcome::NotFound,
+    })
+}

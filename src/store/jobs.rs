@@ -1,0 +1,278 @@
+//! The `jobs` table, which is also the queue: a worker claims the oldest queued job with one
+//! `UPDATE ... RETURNING` (SQLite serialises writers, so two workers never get the same job).
+//!
+//! Status moves `queued -> running -> succeeded | failed | canceled`; `running -> queued` only
+//! by recovery at start-up (a killed process) or a graceful shutdown.
+
+use sqlx::SqlitePool;
+
+use super::{now, StoreError};
+
+/// Job statuses as stored.
+pub const STATUSES: [&str; 5] = ["queued", "running", "succeeded", "failed", "canceled"];
+
+/// A job as stored.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct JobRow {
+    pub seq: i64,
+    pub id: String,
+    pub dataset_id: String,
+    pub algorithm: String,
+    /// JSON.
+    pub params: String,
+    pub seed: i64,
+    pub status: String,
+    pub progress_step: i64,
+    pub progress_total: i64,
+    pub progress_message: String,
+    pub enqueued_at: String,
+    pub started_at: Option<String>,
+    pub finished_at: Option<String>,
+    pub error_code: Option<String>,
+    pub error_message: Option<String>,
+    pub attempts: i64,
+    pub cancel_requested: i64,
+    pub policy_id: Option<String>,
+}
+
+impl JobRow {
+    pub fn is_finished(&self) -> bool {
+        matches!(self.status.as_str(), "succeeded" | "failed" | "canceled")
+    }
+}
+
+/// Enqueue a job on an existing dataset, atomically with the check that the dataset exists.
+/// `None` if it does not.
+pub async fn insert(
+    pool: &SqlitePool,
+    id: &str,
+    dataset_id: &str,
+    algorithm: &str,
+    params: &str,
+    seed: i64,
+) -> Result<Option<JobRow>, StoreError> {
+    Ok(sqlx::query_as(
+        "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at)
+         SELECT ?1, ?2, ?3, ?4, ?5, 'queued', ?6 WHERE EXISTS (SELECT 1 FROM datasets WHERE id = ?2)
+         RETURNING *",
+    )
+    .bind(id)
+    .bind(dataset_id)
+    .bind(algorithm)
+    .bind(params)
+    .bind(seed)
+    .bind(now())
+    .fetch_optional(pool)
+    .await?)
+}
+
+pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, StoreError> {
+    Ok(sqlx::query_as("SELECT * FROM jobs WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?)
+}
+
+/// Filters of `GET /v1/jobs` (all optional) and the page.
+#[derive(Debug, Clone, Default)]
+pub struct JobFilter {
+    pub status: Option<String>,
+    pub algorithm: Option<String>,
+    pub dataset_id: Option<String>,
+    pub limit: i64,
+    pub offset: i64,
+}
+
+/// A page of jobs, newest first, and how many match in all.
+pub async fn list(pool: &SqlitePool, f: &JobFilter) -> Result<(Vec<JobRow>, i64), StoreError> {
+    const WHERE: &str =
+        "WHERE (?1 IS NULL OR status = ?1) AND (?2 IS NULL OR algorithm = ?2) AND (?3 IS NULL OR dataset_id = ?3)";
+    let rows = sqlx::query_as(&format!(
+        "SELECT * FROM jobs {WHERE} ORDER BY seq DESC LIMIT ?4 OFFSET ?5"
+    ))
+    .bind(&f.status)
+    .bind(&f.algorithm)
+    .bind(&f.dataset_id)
+    .bind(f.limit)
+    .bind(f.offset)
+    .fetch_all(pool)
+    .await?;
+    let total = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM jobs {WHERE}"))
+        .bind(&f.status)
+        .bind(&f.algorithm)
+        .bind(&f.dataset_id)
+        .fetch_one(pool)
+        .await?;
+    Ok((rows, total))
+}
+
+/// Number of jobs per status (every status, zero included).
+pub async fn count_by_status(pool: &SqlitePool) -> Result<Vec<(String, i64)>, StoreError> {
+    let rows: Vec<(String, i64)> = sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status")
+        .fetch_all(pool)
+        .await?;
+    Ok(STATUSES
+        .iter()
+        .map(|s| {
+            let n = rows.iter().find(|(k, _)| k == s).map_or(0, |(_, n)| *n);
+            (s.to_string(), n)
+        })
+        .collect())
+}
+
+/// Claim the oldest queued job: mark it running, count the attempt.
+pub async fn claim_next(pool: &SqlitePool) -> Result<Option<JobRow>, StoreError> {
+    Ok(sqlx::query_as(
+        "UPDATE jobs SET status = 'running', started_at = ?1, attempts = attempts + 1,
+                progress_step = 0, progress_message = 'started'
+         WHERE seq = (SELECT seq FROM jobs WHERE status = 'queued' AND cancel_requested = 0 ORDER BY seq LIMIT 1)
+         RETURNING *",
+    )
+    .bind(now())
+    .fetch_optional(pool)
+    .await?)
+}
+
+/// Record progress of a running job.
+pub async fn update_progress(
+    pool: &SqlitePool,
+    id: &str,
+    step: i64,
+    total: i64,
+    message: &str,
+) -> Result<(), StoreError> {
+    sqlx::query(
+        "UPDATE jobs SET progress_step = ?2, progress_total = ?3, progress_message = ?4 WHERE id = ?1 AND status = 'running'",
+    )
+    .bind(id)
+    .bind(step)
+    .bind(total)
+    .bind(message)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+/// What a cancel request did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CancelOutcome {
+    /// A queued job, canceled at once.
+    Canceled(JobRow),
+    /// A running job, flagged; its worker stops at the next progress check.
+    Requested(JobRow),
+    /// Already succeeded, failed or canceled.
+    Finished(JobRow),
+    NotFound,
+}
+
+pub async fn cancel(pool: &SqlitePool, id: &str) -> Result<CancelOutcome, StoreError> {
+    let canceled: Option<JobRow> = sqlx::query_as(
+        "UPDATE jobs SET status = 'canceled', finished_at = ?2, cancel_requested = 1,
+                error_code = 'canceled', error_message = 'canceled while queued'
+         WHERE id = ?1 AND status = 'queued' RETURNING *",
+    )
+    .bind(id)
+    .bind(now())
+    .fetch_optional(pool)
+    .await?;
+    if let Some(row) = canceled {
+        return Ok(CancelOutcome::Canceled(row));
+    }
+    let requested: Option<JobRow> =
+        sqlx::query_as("UPDATE jobs SET cancel_requested = 1 WHERE id = ?1 AND status = 'running' RETURNING *")
+            .bind(id)
+            .fetch_optional(pool)
+            .await?;
+    if let Some(row) = requested {
+        return Ok(CancelOutcome::Requested(row));
+    }
+    Ok(match get(pool, id).await? {
+        Some(row) => CancelOutcome::Finished(row),
+        None => CancelOutcome::NotFound,
+    })
+}
+
+/// End a running job as failed or canceled.
+pub async fn finish_unsuccessfully(
+    pool: &SqlitePool,
+    id: &str,
+    status: &str,
+    code: &str,
+    message: &str,
+) -> Result<(), StoreError> {
+    sqlx::query(
+        "UPDATE jobs SET status = ?2, finished_at = ?3, error_code = ?4, error_message = ?5 WHERE id = ?1 AND status = 'running'",
+    )
+    .bind(id)
+    .bind(status)
+    .bind(now())
+    .bind(code)
+    .bind(message)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+/// Put a running job back in the queue after a graceful shutdown interrupted it; the attempt
+/// does not count.
+pub async fn requeue_after_shutdown(pool: &SqlitePool, id: &str) -> Result<(), StoreError> {
+    sqlx::query(
+        "UPDATE jobs SET status = 'queued', started_at = NULL, attempts = MAX(attempts - 1, 0),
+                progress_step = 0, progress_message = 'requeued at shutdown'
+         WHERE id = ?1 AND status = 'running'",
+    )
+    .bind(id)
+    .execute(pool)
+    .await?;
+    Ok(())
+}
+
+/// Jobs [`recover_interrupted`] touched.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Recovery {
+    pub requeued: Vec<String>,
+    pub failed: Vec<String>,
+}
+
+/// At start-up: a job still `running` belonged to a process that died. It goes back to the
+/// queue, or fails with code `interrupted` once it has been started `max_attempts` times. A
+/// job whose cancel had been requested is canceled instead.
+pub async fn recover_interrupted(pool: &SqlitePool, max_attempts: i64) -> Result<Recovery, StoreError> {
+    let mut tx = pool.begin().await?;
+    let t = now();
+    sqlx::query(
+        "UPDATE jobs SET status = 'canceled', finished_at = ?1, error_code = 'canceled',
+                error_message = 'canceled; the process stopped before the job did'
+         WHERE status = 'running' AND cancel_requested = 1",
+    )
+    .bind(&t)
+    .execute(&mut *tx)
+    .await?;
+    let failed: Vec<String> = sqlx::query_scalar(
+        "UPDATE jobs SET status = 'failed', finished_at = ?1, error_code = 'interrupted',
+                error_message = 'the process stopped during each of ' || attempts || ' attempts'
+         WHERE status = 'running' AND attempts >= ?2 RETURNING id",
+    )
+    .bind(&t)
+    .bind(max_attempts)
+    .fetch_all(&mut *tx)
+    .await?;
+    let requeued: Vec<String> = sqlx::query_scalar(
+        "UPDATE jobs SET status = 'queued', started_at = NULL, progress_step = 0,
+                progress_message = 'requeued after an interrupted attempt'
+         WHERE status = 'running' RETURNING id",
+    )
+    .fetch_all(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(Recovery { requeued, failed })
+}
+
+/// Whether a client asked to cancel the job.
+pub async fn cancel_requested(pool: &SqlitePool, id: &str) -> Result<bool, StoreError> {
+    let flag: Option<i64> = sqlx::query_scalar("SELECT cancel_requested FROM jobs WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?;
+    Ok(flag == Some(1))
+}

@@ -1,0 +1,94 @@
+//! The SQLite store (through sqlx) and the payload files beside it. Nothing else in the crate
+//! writes SQL. One module per table: [`datasets`], [`jobs`] (the queue) and [`policies`] (with
+//! job results, written in one transaction with the job's final status).
+//!
+//! Layout of the data directory:
+//! ```text
+//! bopah.db (+ -wal, -shm)   SQLite in WAL mode
+//! uploads/                  uploads in flight (uuid.part), removed on any failure
+//! datasets/                 accepted uploads, as sent (uuid.jsonl | uuid.csv)
+//! policies/                 trained policies (uuid.json, self-describing)
+//! ```
+
+pub mod datasets;
+pub mod files;
+pub mod jobs;
+pub mod policies;
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::time::Duration;
+
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::SqlitePool;
+
+/// A store failure: the database or a payload file.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("database: {0}")]
+    Database(#[from] sqlx::Error),
+    #[error("migrations: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("file {path}: {source}")]
+    File {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("corrupt row: {0}")]
+    Corrupt(String),
+}
+
+/// Attach a path to an I/O error.
+pub fn file_error(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
+    move |source| StoreError::File {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The database pool and the data directory.
+#[derive(Debug, Clone)]
+pub struct Store {
+    pub pool: SqlitePool,
+    pub data_dir: PathBuf,
+}
+
+impl Store {
+    /// Create the data directory if needed, open (or create) the database in WAL mode with
+    /// foreign keys and a busy timeout, apply the migrations, and clear uploads left by a crash.
+    pub async fn open(data_dir: &Path) -> Result<Store, StoreError> {
+        for sub in ["", "uploads", "datasets", "policies"] {
+            let dir = data_dir.join(sub);
+            std::fs::create_dir_all(&dir).map_err(file_error(&dir))?;
+        }
+        let db = data_dir.join("bopah.db");
+        let options = SqliteConnectOptions::from_str(&format!("sqlite://{}", db.display()))?
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Full)
+            .foreign_keys(true)
+            .busy_timeout(Duration::from_secs(10));
+        let pool = SqlitePoolOptions::new()
+            .max_connections(8)
+            .connect_with(options)
+            .await?;
+        sqlx::migrate!("./migrations").run(&pool).await?;
+        let store = Store {
+            pool,
+            data_dir: data_dir.to_path_buf(),
+        };
+        files::remove_stale_uploads(&store.data_dir.join("uploads"))?;
+        Ok(store)
+    }
+
+    /// Absolute path of a payload file stored by its relative path.
+    pub fn path_of(&self, relative: &str) -> PathBuf {
+        self.data_dir.join(relative)
+    }
+}
+
+/// Now, as stored: RFC 3339 in UTC with milliseconds (sorts as text).
+pub fn now() -> String {
+    chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true)
+}

@@ -1,0 +1,81 @@
+//! The `policies` and `job_results` tables. A job's success is one transaction: the policy row,
+//! the result row and the job's final status, so a kill at any point leaves either all three or
+//! none (the job is then rerun by recovery).
+
+use sqlx::SqlitePool;
+
+use super::{now, StoreError};
+
+/// A stored policy's metadata; the table itself is in the file at `path`.
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
+pub struct PolicyRow {
+    pub id: String,
+    pub job_id: String,
+    pub dataset_id: String,
+    pub kind: String,
+    pub algorithm: String,
+    pub states: i64,
+    pub actions: i64,
+    pub path: String,
+    pub sha256: String,
+    pub created_at: String,
+}
+
+/// Mark a running job succeeded with its policy (file already written) and result JSON.
+/// Returns false (and writes nothing) if the job was no longer running.
+pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &str) -> Result<bool, StoreError> {
+    let mut tx = pool.begin().await?;
+    let updated = sqlx::query(
+        "UPDATE jobs SET status = 'succeeded', finished_at = ?2, policy_id = ?3,
+                progress_step = progress_total, progress_message = 'done'
+         WHERE id = ?1 AND status = 'running'",
+    )
+    .bind(&policy.job_id)
+    .bind(now())
+    .bind(&policy.id)
+    .execute(&mut *tx)
+    .await?
+    .rows_affected();
+    if updated == 0 {
+        tx.rollback().await?;
+        return Ok(false);
+    }
+    sqlx::query(
+        "INSERT INTO policies (id, job_id, dataset_id, kind, algorithm, states, actions, path, sha256, created_at)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+    )
+    .bind(&policy.id)
+    .bind(&policy.job_id)
+    .bind(&policy.dataset_id)
+    .bind(&policy.kind)
+    .bind(&policy.algorithm)
+    .bind(policy.states)
+    .bind(policy.actions)
+    .bind(&policy.path)
+    .bind(&policy.sha256)
+    .bind(&policy.created_at)
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query("INSERT INTO job_results (job_id, result) VALUES (?, ?)")
+        .bind(&policy.job_id)
+        .bind(result)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(true)
+}
+
+pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<PolicyRow>, StoreError> {
+    Ok(sqlx::query_as("SELECT * FROM policies WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?)
+}
+
+/// The result JSON of a succeeded job.
+pub async fn result_of(pool: &SqlitePool, job_id: &str) -> Result<Option<String>, StoreError> {
+    Ok(sqlx::query_scalar("SELECT result FROM job_results WHERE job_id = ?")
+        .bind(job_id)
+        .fetch_optional(pool)
+        .await?)
+}
