@@ -8,16 +8,13 @@ use clap::{Args, Parser, Subcommand};
 use serde_json::json;
 
 use crate::bench;
+use crate::data::params::{tabular_job_spec, DatasetShape};
 use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::Protocol;
-use crate::rl::tabular::algorithm::{
-    solve_with, TabularAlgorithm, ALGORITHM_NAMES, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE,
-};
+use crate::rl::tabular::algorithm::{solve_with, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
 use crate::rl::tabular::bopah::FoldMap;
 use crate::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
-use crate::rl::tabular::{
-    hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy, BopahConfig, Profile,
-};
+use crate::rl::tabular::{hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy};
 
 #[derive(Parser, Debug)]
 #[command(name = "bopah", version, about = "Offline RL with BOPAH (Lee et al., ICML 2020)")]
@@ -197,74 +194,48 @@ fn load(args: &ProblemArgs) -> Result<TabularProblemFile, CliError> {
     Ok(TabularProblemFile::parse(&text, &args.trajectories_key)?)
 }
 
-fn positive(field: &str, v: Option<f64>, default: f64) -> Result<f64, CliError> {
-    let x = v.unwrap_or(default);
-    if !x.is_finite() || x <= 0.0 {
-        return Err(arg_err(field, format!("must be a positive finite number, got {x}")));
-    }
-    Ok(x)
-}
-
-fn parse_dof(text: &str, states: usize) -> Result<usize, CliError> {
-    match text {
-        "S" | "per-state" => Ok(states),
-        t => match t.parse::<usize>() {
-            Ok(d) if d >= 1 && d <= states => Ok(d),
-            _ => Err(arg_err(
-                "--dof",
-                format!("expected 1..={states}, `S` or `per-state`, got '{t}'"),
-            )),
-        },
-    }
-}
-
+/// The flags of `tabular solve` as a job's `params` object, validated by the same function the
+/// service uses (so a flag and a job parameter mean the same thing).
 fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorithm, CliError> {
-    Ok(match args.algorithm.as_str() {
+    // JSON has no NaN or infinity: refuse them here rather than let them become null (default).
+    for (flag, v) in [
+        ("--kappa", args.kappa),
+        ("--delta", args.delta),
+        ("--n-wedge", args.n_wedge),
+    ] {
+        if v.is_some_and(|x| !x.is_finite()) {
+            return Err(arg_err(flag, "must be a positive finite number"));
+        }
+    }
+    let mut params = serde_json::Map::new();
+    let mut put = |key: &str, v: serde_json::Value| {
+        params.insert(key.to_string(), v);
+    };
+    match args.algorithm.as_str() {
         "bopah" => {
-            let profile: Profile = args.profile.parse().map_err(|e: String| arg_err("--profile", e))?;
-            let mut config = BopahConfig::new(profile);
-            if args.folds < 2 || args.folds > f.trajectories.len() {
-                return Err(arg_err(
-                    "--folds",
-                    format!(
-                        "must be between 2 and the number of trajectories ({})",
-                        f.trajectories.len()
-                    ),
-                ));
-            }
-            config.folds = args.folds;
+            put("profile", json!(args.profile));
+            put("folds", json!(args.folds));
             if let Some(m) = args.max_iterations {
-                config.max_iterations = m;
+                put("max_iterations", json!(m));
             }
-            let dof = parse_dof(&args.dof, f.states)?;
-            TabularAlgorithm::Bopah {
-                parameterisation: AlphaParameterisation::Tied { states: f.states, dof },
-                config,
-            }
+            put(
+                "dof",
+                args.dof.parse::<u64>().map_or_else(|_| json!(args.dof), |d| json!(d)),
+            );
         }
-        "basic-rl" => TabularAlgorithm::BasicRl,
-        "ramdp" => TabularAlgorithm::Ramdp {
-            kappa: positive("--kappa", args.kappa, DEFAULT_KAPPA)?,
-        },
-        "robust-mdp" => TabularAlgorithm::RobustMdp {
-            delta: positive("--delta", args.delta, DEFAULT_DELTA)?,
-        },
-        "spibb" => TabularAlgorithm::Spibb {
-            n_wedge: positive("--n-wedge", args.n_wedge, DEFAULT_N_WEDGE)?,
-        },
-        "spibb-leq" => TabularAlgorithm::SpibbLeq {
-            n_wedge: positive("--n-wedge", args.n_wedge, DEFAULT_N_WEDGE)?,
-        },
-        other => {
-            return Err(arg_err(
-                "--algorithm",
-                format!(
-                    "unknown algorithm '{other}' (expected one of {})",
-                    ALGORITHM_NAMES.join(", ")
-                ),
-            ))
-        }
-    })
+        "ramdp" => put("kappa", json!(args.kappa.unwrap_or(DEFAULT_KAPPA))),
+        "robust-mdp" => put("delta", json!(args.delta.unwrap_or(DEFAULT_DELTA))),
+        "spibb" | "spibb-leq" => put("n_wedge", json!(args.n_wedge.unwrap_or(DEFAULT_N_WEDGE))),
+        _ => {}
+    }
+    let shape = DatasetShape {
+        states: f.states,
+        actions: f.actions,
+        episodes: f.trajectories.len(),
+    };
+    tabular_job_spec(&args.algorithm, &serde_json::Value::Object(params), shape)
+        .map(|spec| spec.algorithm)
+        .map_err(|e| arg_err(&format!("--{}", e.field.replace('_', "-")), e.message))
 }
 
 /// BOPAH's folds on rayon's pool: a one-off solve may use every core.

@@ -1,6 +1,7 @@
 //! Experiment drivers that reproduce the paper's figures, and speed benchmarks.
 
 pub mod alpha_sweep;
+pub mod http;
 pub mod plot;
 pub mod random_mdp;
 pub mod speed;

@@ -1,0 +1,152 @@
+//! An in-process server on port 0 with a fresh data directory per test, and typed helpers.
+
+use std::time::{Duration, Instant};
+
+use bopah::app::Application;
+use bopah::bench::http::{Client, Reply};
+use bopah::config::ServeConfig;
+use hyper::http::Method;
+use serde_json::{json, Value};
+
+pub const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/fixtures/bopah_tabular_seed0_zeta0.9.json"
+);
+
+pub fn fixture() -> Value {
+    serde_json::from_str(&std::fs::read_to_string(FIXTURE).unwrap()).unwrap()
+}
+
+/// The fixture's trajectories (`N10` or `N100`) as upload rows: `[s, a, r, s']` steps, the last
+/// step terminal when it enters the absorbing state 49, else a timeout.
+pub fn fixture_rows(key: &str) -> Vec<Value> {
+    let f = fixture();
+    let mut rows = Vec::new();
+    for (i, ep) in f[key]["trajectories"].as_array().unwrap().iter().enumerate() {
+        let steps = ep.as_array().unwrap();
+        for (t, s) in steps.iter().enumerate() {
+            let last = t + 1 == steps.len();
+            let entered = s[3].as_u64() == Some(49);
+            rows.push(json!({
+                "episode": i, "step": t, "state": s[0], "action": s[1], "reward": s[2],
+                "next_state": s[3], "terminal": last && entered, "timeout": last && !entered,
+            }));
+        }
+    }
+    rows
+}
+
+pub fn jsonl(rows: &[Value]) -> String {
+    rows.iter().map(|r| r.to_string() + "\n").collect()
+}
+
+/// A running server and its data directory.
+pub struct TestApp {
+    pub client: Client,
+    pub dir: tempfile::TempDir,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    server: Option<tokio::task::JoinHandle<anyhow::Result<()>>>,
+}
+
+pub async fn spawn_app() -> TestApp {
+    spawn_app_with(2, |_| {}).await
+}
+
+/// A server with `workers` workers (0: jobs stay queued) and a tweaked config.
+pub async fn spawn_app_with(workers: usize, tweak: impl FnOnce(&mut ServeConfig)) -> TestApp {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = ServeConfig::new(dir.path(), "127.0.0.1:0");
+    tweak(&mut config);
+    let app = Application::build(config).await.expect("the app builds");
+    let client = Client::new(&format!("http://{}", app.local_addr()));
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(app.run_until(workers, async {
+        let _ = rx.await;
+    }));
+    TestApp {
+        client,
+        dir,
+        stop: Some(tx),
+        server: Some(server),
+    }
+}
+
+impl TestApp {
+    /// Stop gracefully and wait for the server.
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(h) = self.server.take() {
+            h.await.unwrap().unwrap();
+        }
+    }
+
+    pub async fn upload(&self, query: &str, content_type: Option<&str>, body: impl Into<axum::body::Bytes>) -> Reply {
+        self.client
+            .send(Method::POST, &format!("/v1/datasets?{query}"), content_type, body)
+            .await
+            .unwrap()
+    }
+
+    /// Upload the fixture's `N100` trajectories (S = 50, A = 4) and return the dataset id.
+    pub async fn upload_fixture(&self, key: &str) -> String {
+        let r = self
+            .upload(
+                &format!("name={key}&format=jsonl&states=50&actions=4"),
+                Some("application/x-ndjson"),
+                jsonl(&fixture_rows(key)),
+            )
+            .await;
+        assert_eq!(r.status, 201, "{}", r.text());
+        r.json()["id"].as_str().unwrap().to_string()
+    }
+
+    pub async fn submit(&self, dataset_id: &str, algorithm: &str, params: Value) -> Reply {
+        self.client
+            .post_json(
+                "/v1/jobs",
+                &json!({"dataset_id": dataset_id, "algorithm": algorithm, "params": params, "seed": 7}),
+            )
+            .await
+            .unwrap()
+    }
+
+    pub async fn get(&self, path: &str) -> Reply {
+        self.client.get(path).await.unwrap()
+    }
+
+    /// Poll the job until `done(job)` or panic after `timeout`.
+    pub async fn wait_for(&self, job_id: &str, timeout: Duration, done: impl Fn(&Value) -> bool) -> Value {
+        let start = Instant::now();
+        loop {
+            let job = self.get(&format!("/v1/jobs/{job_id}")).await.json();
+            if done(&job) {
+                return job;
+            }
+            assert!(start.elapsed() < timeout, "job did not get there in {timeout:?}: {job}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    pub async fn wait_finished(&self, job_id: &str) -> Value {
+        self.wait_for(job_id, Duration::from_secs(120), |j| {
+            matches!(j["status"].as_str(), Some("succeeded" | "failed" | "canceled"))
+        })
+        .await
+    }
+
+    /// (datasets listed, jobs listed, payload files on disk).
+    pub async fn stored(&self) -> (usize, i64, usize) {
+        let datasets = self.get("/v1/datasets").await.json()["datasets"]
+            .as_array()
+            .unwrap()
+            .len();
+        let jobs = self.get("/v1/jobs").await.json()["total"].as_i64().unwrap();
+        let files = ["uploads", "datasets", "policies"]
+            .iter()
+            .map(|d| std::fs::read_dir(self.dir.path().join(d)).unwrap().count())
+            .sum();
+        (datasets, jobs, files)
+    }
+}

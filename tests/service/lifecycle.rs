@@ -1,0 +1,206 @@
+//! A job's life: cancel (queued and running), deleting a dataset in use, the event stream,
+//! filters, determinism by seed, metrics.
+
+use std::time::{Duration, Instant};
+
+use serde_json::{json, Value};
+
+use crate::helpers::{spawn_app, spawn_app_with};
+
+/// A BOPAH job on the fixture that runs for seconds (per-state alpha, 20,000 steps).
+fn long_bopah() -> Value {
+    json!({"dof": "per-state", "max_iterations": 20000, "absorbing_state": 49})
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_running_job_is_canceled_within_a_second_and_a_queued_one_at_once() {
+    let app = spawn_app_with(1, |_| {}).await;
+    let ds = app.upload_fixture("N100").await;
+    let running = app.submit(&ds, "bopah", long_bopah()).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let queued = app.submit(&ds, "basic-rl", json!({})).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    app.wait_for(&running, Duration::from_secs(60), |j| {
+        j["status"] == "running" && j["progress"]["step"].as_i64().unwrap_or(0) > 0
+    })
+    .await;
+    // The single worker is busy, so the second job is still queued: canceled at once.
+    let r = app
+        .client
+        .post_json(&format!("/v1/jobs/{queued}/cancel"), &json!({}))
+        .await
+        .unwrap();
+    assert_eq!(
+        (r.status, r.json()["status"].as_str()),
+        (200, Some("canceled")),
+        "{}",
+        r.text()
+    );
+    let start = Instant::now();
+    let r = app
+        .client
+        .post_json(&format!("/v1/jobs/{running}/cancel"), &json!({}))
+        .await
+        .unwrap();
+    assert_eq!(r.status, 202, "{}", r.text());
+    let job = app
+        .wait_for(&running, Duration::from_secs(5), |j| j["status"] != "running")
+        .await;
+    let took = start.elapsed();
+    assert_eq!(job["status"], "canceled", "{job}");
+    assert_eq!(job["error"]["code"], "canceled");
+    assert!(took < Duration::from_secs(1), "cancel took {took:?}");
+    assert!(job["policy_id"].is_null());
+    let r = app.get(&format!("/v1/jobs/{running}/result")).await;
+    assert_eq!((r.status, r.error_code().as_str()), (409, "no_result"));
+    let again = app
+        .client
+        .post_json(&format!("/v1/jobs/{running}/cancel"), &json!({}))
+        .await
+        .unwrap();
+    assert_eq!((again.status, again.error_code().as_str()), (409, "job_finished"));
+    // The canceled queued job never ran.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let q = app.get(&format!("/v1/jobs/{queued}")).await.json();
+    assert_eq!(
+        (q["status"].as_str(), q["attempts"].as_i64()),
+        (Some("canceled"), Some(0))
+    );
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dataset_in_use_cannot_be_deleted_and_finished_jobs_outlive_it() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let ds = app.upload_fixture("N10").await;
+    let job = app.submit(&ds, "basic-rl", json!({})).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let r = app.client.delete(&format!("/v1/datasets/{ds}")).await.unwrap();
+    assert_eq!((r.status, r.error_code().as_str()), (409, "dataset_in_use"));
+    assert_eq!(app.get(&format!("/v1/datasets/{ds}")).await.status, 200);
+    app.client
+        .post_json(&format!("/v1/jobs/{job}/cancel"), &json!({}))
+        .await
+        .unwrap();
+    let r = app.client.delete(&format!("/v1/datasets/{ds}")).await.unwrap();
+    assert_eq!(r.status, 204, "{}", r.text());
+    assert_eq!(app.get(&format!("/v1/datasets/{ds}")).await.status, 404);
+    assert_eq!(std::fs::read_dir(app.dir.path().join("datasets")).unwrap().count(), 0);
+    assert_eq!(
+        app.get(&format!("/v1/jobs/{job}")).await.json()["dataset_id"],
+        ds.as_str()
+    );
+    let r = app.submit(&ds, "basic-rl", json!({})).await;
+    assert_eq!((r.status, r.error_code().as_str()), (404, "not_found"));
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn events_stream_progress_then_the_final_status() {
+    let app = spawn_app().await;
+    let ds = app.upload_fixture("N100").await;
+    let job = app
+        .submit(
+            &ds,
+            "bopah",
+            json!({"dof": "per-state", "max_iterations": 5000, "absorbing_state": 49}),
+        )
+        .await
+        .json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let r = app.get(&format!("/v1/jobs/{job}/events")).await;
+    assert_eq!(r.status, 200);
+    assert!(r.headers["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/event-stream"));
+    let text = r.text();
+    let events: Vec<(String, Value)> = text
+        .split("\n\n")
+        .filter_map(|block| {
+            let kind = block.lines().find_map(|l| l.strip_prefix("event: "))?;
+            let data = block.lines().find_map(|l| l.strip_prefix("data: "))?;
+            Some((kind.to_string(), serde_json::from_str(data).unwrap()))
+        })
+        .collect();
+    let (last_kind, last) = events.last().expect("at least one event");
+    assert_eq!(
+        (last_kind.as_str(), last["status"].as_str()),
+        ("status", Some("succeeded")),
+        "{text}"
+    );
+    assert!(events[..events.len() - 1].iter().all(|(k, _)| k == "progress"));
+    let steps: Vec<i64> = events
+        .iter()
+        .map(|(_, j)| j["progress"]["step"].as_i64().unwrap())
+        .collect();
+    assert!(
+        steps.windows(2).all(|w| w[0] <= w[1]),
+        "progress goes forward: {steps:?}"
+    );
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_same_dataset_params_and_seed_give_the_same_policy_and_alpha() {
+    let app = spawn_app().await;
+    let ds = app.upload_fixture("N100").await;
+    let params = json!({"dof": "per-state", "profile": "paper", "absorbing_state": 49});
+    let a = app.submit(&ds, "bopah", params.clone()).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let b = app.submit(&ds, "bopah", params).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let (ja, jb) = (app.wait_finished(&a).await, app.wait_finished(&b).await);
+    let (ra, rb) = (
+        app.get(&format!("/v1/jobs/{a}/result")).await.json(),
+        app.get(&format!("/v1/jobs/{b}/result")).await.json(),
+    );
+    assert_eq!(ra["alpha"], rb["alpha"]);
+    assert_eq!(ra["validation_curve"], rb["validation_curve"]);
+    let pa = app
+        .get(&format!("/v1/policies/{}/download", ja["policy_id"].as_str().unwrap()))
+        .await
+        .json();
+    let pb = app
+        .get(&format!("/v1/policies/{}/download", jb["policy_id"].as_str().unwrap()))
+        .await
+        .json();
+    assert_eq!(pa["probabilities"], pb["probabilities"]);
+
+    // Filters and the page.
+    let all = app.get("/v1/jobs?status=succeeded&algorithm=bopah").await.json();
+    assert_eq!(all["total"], 2);
+    let page = app.get("/v1/jobs?limit=1&offset=1").await.json();
+    assert_eq!(
+        (page["jobs"].as_array().unwrap().len(), page["jobs"][0]["id"].as_str()),
+        (1, Some(a.as_str()))
+    );
+    assert_eq!(
+        app.get(&format!("/v1/jobs?dataset_id={}", uuid::Uuid::new_v4()))
+            .await
+            .json()["total"],
+        0
+    );
+
+    let metrics = app.get("/metrics").await.text();
+    assert!(metrics.contains("bopah_jobs{status=\"succeeded\"} 2"), "{metrics}");
+    assert!(metrics.contains("bopah_datasets 1"));
+    assert!(
+        metrics.contains("bopah_http_request_duration_seconds_count{method=\"POST\",route=\"/v1/jobs\"} 2"),
+        "{metrics}"
+    );
+    assert_eq!(app.get("/healthz").await.json()["status"], "ok");
+    app.stop().await;
+}

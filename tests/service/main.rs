@@ -1,0 +1,9 @@
+//! The HTTP service end to end, against an in-process server on port 0 (and, for the kill
+//! test, the real binary as a child process).
+
+mod bad_input;
+mod full_path;
+mod helpers;
+mod lifecycle;
+mod openapi;
+mod restart;

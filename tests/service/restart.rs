@@ -1,0 +1,158 @@
+//! The real binary as a child process: a SIGTERM requeues the running job without counting the
+//! attempt, a SIGKILL mid-job loses nothing, and the restarted server finishes the job with the
+//! result an uninterrupted run gives.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bopah::bench::http::Client;
+use bopah::data::dataset::{parse_jsonl, Dimensions};
+use bopah::data::params::{tabular_job_spec, DatasetShape};
+use bopah::jobs::tabular::run_tabular_job;
+use serde_json::json;
+
+use crate::helpers::{fixture_rows, jsonl};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+struct Server {
+    child: Child,
+    client: Client,
+}
+
+async fn start(dir: &std::path::Path) -> Server {
+    let port = free_port();
+    let child = Command::new(env!("CARGO_BIN_EXE_bopah"))
+        .args([
+            "serve",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--workers",
+            "1",
+            "--log",
+            "warn",
+        ])
+        .arg("--data-dir")
+        .arg(dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let client = Client::new(&format!("http://127.0.0.1:{port}"));
+    let start = Instant::now();
+    while client.get("/healthz").await.map(|r| r.status).ok() != Some(200) {
+        assert!(start.elapsed() < Duration::from_secs(30), "the server did not start");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    Server { child, client }
+}
+
+async fn wait_running_with_progress(client: &Client, job: &str) {
+    let start = Instant::now();
+    loop {
+        let j = client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
+        if j["status"] == "running" && j["progress"]["step"].as_i64().unwrap_or(0) > 0 {
+            return;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "never ran: {j}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let body = jsonl(&fixture_rows("N100"));
+    let params = json!({"dof": "per-state", "max_iterations": 20000, "absorbing_state": 49});
+
+    // First process: upload, submit, then SIGTERM while the job runs.
+    let mut a = start(dir.path()).await;
+    let r = a
+        .client
+        .send(
+            hyper::http::Method::POST,
+            "/v1/datasets?name=n100&format=jsonl&states=50&actions=4",
+            Some("application/x-ndjson"),
+            body.clone(),
+        )
+        .await
+        .unwrap();
+    assert_eq!(r.status, 201, "{}", r.text());
+    let dataset = r.json();
+    let ds = dataset["id"].as_str().unwrap().to_string();
+    let r = a
+        .client
+        .post_json(
+            "/v1/jobs",
+            &json!({"dataset_id": ds, "algorithm": "bopah", "params": params, "seed": 1}),
+        )
+        .await
+        .unwrap();
+    let job = r.json()["id"].as_str().unwrap().to_string();
+    wait_running_with_progress(&a.client, &job).await;
+    let term = Command::new("kill")
+        .args(["-TERM", &a.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    let status = a.child.wait().unwrap();
+    assert!(status.success(), "graceful shutdown exits 0, got {status:?}");
+
+    // Second process: the job was requeued with its attempt uncounted; SIGKILL it mid-run.
+    let mut b = start(dir.path()).await;
+    wait_running_with_progress(&b.client, &job).await;
+    let j = b.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
+    assert_eq!(j["attempts"], 1, "the SIGTERM-interrupted attempt is not counted: {j}");
+    b.child.kill().unwrap();
+    b.child.wait().unwrap();
+
+    // Third process: recovery requeues it (attempts + 1) and it finishes.
+    let mut c = start(dir.path()).await;
+    let start_wait = Instant::now();
+    let done = loop {
+        let j = c.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
+        if j["status"] != "queued" && j["status"] != "running" {
+            break j;
+        }
+        assert!(start_wait.elapsed() < Duration::from_secs(120));
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["attempts"], 2);
+    let kept = c.client.get(&format!("/v1/datasets/{ds}")).await.unwrap().json();
+    assert_eq!(kept["sha256"], dataset["sha256"], "the dataset survived");
+    let result = c.client.get(&format!("/v1/jobs/{job}/result")).await.unwrap().json();
+    c.child.kill().unwrap();
+    c.child.wait().unwrap();
+
+    // The same job run straight through the library, never interrupted.
+    let data = parse_jsonl(
+        body.as_bytes(),
+        Dimensions {
+            states: Some(50),
+            actions: Some(4),
+        },
+    )
+    .unwrap();
+    let shape = DatasetShape {
+        states: 50,
+        actions: 4,
+        episodes: data.episodes.len(),
+    };
+    let spec = tabular_job_spec("bopah", &params, shape).unwrap();
+    let direct = run_tabular_job(&data, &spec, &mut |_| std::ops::ControlFlow::Continue(())).unwrap();
+    let alpha: Vec<f64> = result["alpha"]["values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(alpha, direct.alpha.unwrap().1);
+    assert_eq!(result["validation_return"].as_f64().unwrap(), direct.validation_return);
+}
