@@ -4,7 +4,6 @@
 
 use std::future::Future;
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -37,13 +36,7 @@ impl Application {
         let listener = TcpListener::bind(&config.listen)
             .await
             .with_context(|| format!("binding {}", config.listen))?;
-        let state = AppState {
-            queue: JobQueue::new(store.clone()),
-            store,
-            policies: Arc::default(),
-            metrics: Arc::default(),
-            max_upload_bytes: config.max_upload_bytes,
-        };
+        let state = AppState::new(store.clone(), JobQueue::new(store), config.max_upload_bytes);
         Ok(Application {
             listener,
             state,

@@ -106,6 +106,29 @@ enum BenchCommand {
     Speed(SpeedArgs),
     /// Write a large random problem file for the scale benchmark.
     ScaleProblem(ScaleArgs),
+    /// HTTP load: upload throughput, and act beside the empty handler (requests/s, p50/p99).
+    Load(LoadArgs),
+}
+
+#[derive(Args, Debug)]
+struct LoadArgs {
+    /// Rows of the upload file.
+    #[arg(long, default_value_t = 1_000_000)]
+    rows: usize,
+    /// Upload repeats (median reported).
+    #[arg(long, default_value_t = 3)]
+    upload_repeats: usize,
+    /// Concurrent connections of the closed-loop load.
+    #[arg(long, default_value_t = 32)]
+    connections: usize,
+    /// Seconds of load per target and round.
+    #[arg(long, default_value_t = 2.0)]
+    seconds: f64,
+    /// Rounds over the targets (each reports its median round).
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -393,6 +416,25 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             Ok(Some(
                 json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings }),
             ))
+        }
+        Command::Bench(BenchCommand::Load(a)) => {
+            if a.rows == 0 || a.connections == 0 || !a.seconds.is_finite() || a.seconds <= 0.0 {
+                return Err(arg_err("--rows", "rows, connections and seconds must be positive"));
+            }
+            let cfg = bench::load::LoadBench {
+                rows: a.rows,
+                upload_repeats: a.upload_repeats,
+                connections: a.connections,
+                seconds: a.seconds,
+                rounds: a.rounds,
+                seed: a.seed,
+            };
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+                .map_err(anyhow::Error::from)?;
+            let report = runtime.block_on(bench::load::run(&cfg))?;
+            Ok(Some(serde_json::to_value(report).map_err(anyhow::Error::from)?))
         }
         Command::Bench(BenchCommand::ScaleProblem(a)) => {
             if a.states < 2 || a.actions < 1 || a.transitions < 1 || a.horizon < 1 {

@@ -16,6 +16,11 @@ pub const MAX_JSON_BYTES: usize = 8 << 20;
 #[derive(Debug)]
 pub struct JsonObject(pub Map<String, Value>);
 
+/// The raw bytes of a non-empty body sent as `application/json` (for handlers that parse it
+/// into a typed struct first and fall back to [`JsonObject::parse`] for a precise error).
+#[derive(Debug)]
+pub struct JsonBytes(pub Bytes);
+
 /// The media type of a request, lower-cased, without parameters.
 pub fn media_type(headers: &HeaderMap) -> Option<String> {
     let v = headers.get(CONTENT_TYPE)?.to_str().ok()?;
@@ -23,6 +28,33 @@ pub fn media_type(headers: &HeaderMap) -> Option<String> {
 }
 
 impl<S: Send + Sync> FromRequest<S> for JsonObject {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
+        let JsonBytes(bytes) = JsonBytes::from_request(req, state).await?;
+        JsonObject::parse(&bytes)
+    }
+}
+
+impl JsonObject {
+    /// Parse bytes that must hold one JSON object.
+    pub fn parse(bytes: &[u8]) -> Result<JsonObject, ApiError> {
+        let value: Value = serde_json::from_slice(bytes).map_err(|e| ApiError::MalformedBody {
+            field: Some("body".into()),
+            row: None,
+            message: format!("malformed JSON: {e}"),
+        })?;
+        match value {
+            Value::Object(m) => Ok(JsonObject(m)),
+            other => Err(ApiError::invalid_request(
+                "body",
+                format!("expected a JSON object, got {}", json_kind(&other)),
+            )),
+        }
+    }
+}
+
+impl<S: Send + Sync> FromRequest<S> for JsonBytes {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
@@ -58,18 +90,7 @@ impl<S: Send + Sync> FromRequest<S> for JsonObject {
                 message: "the body is empty; expected a JSON object".into(),
             });
         }
-        let value: Value = serde_json::from_slice(&bytes).map_err(|e| ApiError::MalformedBody {
-            field: Some("body".into()),
-            row: None,
-            message: format!("malformed JSON: {e}"),
-        })?;
-        match value {
-            Value::Object(m) => Ok(JsonObject(m)),
-            other => Err(ApiError::invalid_request(
-                "body",
-                format!("expected a JSON object, got {}", json_kind(&other)),
-            )),
-        }
+        Ok(JsonBytes(bytes))
     }
 }
 

@@ -25,15 +25,38 @@ use utoipa_axum::routes;
 use crate::jobs::JobQueue;
 use crate::store::Store;
 
-/// What every handler can reach.
+/// What every handler can reach; one pointer, cloned per request.
 #[derive(Debug, Clone)]
-pub struct AppState {
+pub struct AppState(Arc<Shared>);
+
+/// The state behind [`AppState`].
+#[derive(Debug)]
+pub struct Shared {
     pub store: Store,
     pub queue: Arc<JobQueue>,
-    pub policies: Arc<policies::PolicyCache>,
-    pub metrics: Arc<metrics::Metrics>,
+    pub policies: policies::PolicyCache,
+    pub metrics: metrics::Metrics,
     /// Largest accepted dataset upload, in bytes.
     pub max_upload_bytes: u64,
+}
+
+impl AppState {
+    pub fn new(store: Store, queue: Arc<JobQueue>, max_upload_bytes: u64) -> AppState {
+        AppState(Arc::new(Shared {
+            store,
+            queue,
+            policies: policies::PolicyCache::default(),
+            metrics: metrics::Metrics::default(),
+            max_upload_bytes,
+        }))
+    }
+}
+
+impl std::ops::Deref for AppState {
+    type Target = Shared;
+    fn deref(&self) -> &Shared {
+        &self.0
+    }
 }
 
 #[derive(OpenApi)]

@@ -3,6 +3,7 @@
 //! so they are read from their file once and kept in memory.
 
 use std::collections::HashMap;
+use std::fmt::Write;
 use std::sync::{Arc, RwLock};
 
 use axum::extract::{Path, State};
@@ -15,11 +16,12 @@ use serde::Serialize;
 use serde_json::Value;
 use utoipa::ToSchema;
 
-use super::body::{json_kind, only_fields, parse_id, JsonObject};
+use super::body::{json_kind, only_fields, parse_id, JsonBytes, JsonObject};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::data::policy_file::PolicyFile;
 use crate::rl::tabular::{ActMode, TabularPolicy};
+
 use crate::store::{self, policies::PolicyRow};
 
 /// Largest batch of states in one action query.
@@ -28,12 +30,20 @@ pub const MAX_ACT_BATCH: usize = 65_536;
 /// Loaded policies by id.
 #[derive(Debug, Default)]
 pub struct PolicyCache {
-    loaded: RwLock<HashMap<String, Arc<TabularPolicy>>>,
+    loaded: RwLock<HashMap<String, Arc<LoadedPolicy>>>,
+}
+
+/// A policy in memory, with `log pi(a|s)` already rendered as JSON numbers (formatting 256
+/// floats per query was a third of a batch-256 query's handler time).
+#[derive(Debug)]
+pub struct LoadedPolicy {
+    pub policy: TabularPolicy,
+    log_prob_json: Vec<String>,
 }
 
 impl PolicyCache {
     /// The policy, from memory or its file.
-    async fn get(&self, state: &AppState, id: &str) -> Result<(Arc<TabularPolicy>, Option<PolicyRow>), ApiError> {
+    async fn get(&self, state: &AppState, id: &str) -> Result<(Arc<LoadedPolicy>, Option<PolicyRow>), ApiError> {
         if let Some(p) = self.loaded.read().unwrap().get(id) {
             return Ok((p.clone(), None));
         }
@@ -42,10 +52,15 @@ impl PolicyCache {
             .await
             .map_err(|e| ApiError::Internal(e.into()))?;
         let file: PolicyFile = serde_json::from_slice(&bytes).map_err(|e| ApiError::Internal(e.into()))?;
-        let policy = Arc::new(
-            file.policy()
-                .ok_or_else(|| ApiError::Internal(anyhow::anyhow!("policy file {} has a bad shape", row.path)))?,
-        );
+        let policy = file
+            .policy()
+            .ok_or_else(|| ApiError::Internal(anyhow::anyhow!("policy file {} has a bad shape", row.path)))?;
+        let log_prob_json = policy
+            .log_probabilities
+            .iter()
+            .map(|l| serde_json::to_string(l).unwrap_or_else(|_| "null".into()))
+            .collect();
+        let policy = Arc::new(LoadedPolicy { policy, log_prob_json });
         self.loaded.write().unwrap().insert(id.to_string(), policy.clone());
         Ok((policy, Some(row)))
     }
@@ -92,6 +107,74 @@ pub struct ActResponse {
     /// The sampler's seed (sample mode only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+}
+
+/// The act body as the fast path reads it.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ActBody {
+    states: Vec<u64>,
+    #[serde(default)]
+    mode: Option<String>,
+    #[serde(default)]
+    seed: Option<u64>,
+}
+
+fn parse_mode(mode: Option<&str>) -> Result<ActMode, ApiError> {
+    match mode {
+        None | Some("sample") => Ok(ActMode::Sample),
+        Some("greedy") => Ok(ActMode::Greedy),
+        Some("distribution") => Ok(ActMode::Distribution),
+        Some(other) => Err(ApiError::invalid_request(
+            "mode",
+            format!("expected sample, greedy or distribution, got '{other}'"),
+        )),
+    }
+}
+
+/// Validate an act body field by field, naming the first bad one.
+fn act_body_slowly(bytes: &[u8]) -> Result<ActBody, ApiError> {
+    let JsonObject(body) = JsonObject::parse(bytes)?;
+    only_fields(&body, &["states", "mode", "seed"])?;
+    let mode = match body.get("mode") {
+        None | Some(Value::Null) => None,
+        Some(Value::String(m)) => Some(m.clone()),
+        Some(v) => {
+            return Err(ApiError::invalid_request(
+                "mode",
+                format!("expected a string, got {}", json_kind(v)),
+            ))
+        }
+    };
+    let seed =
+        match body.get("seed") {
+            None | Some(Value::Null) => None,
+            Some(v) => Some(v.as_u64().ok_or_else(|| {
+                ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}"))
+            })?),
+        };
+    let states = match body.get("states") {
+        Some(Value::Array(a)) => a
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                v.as_u64().ok_or_else(|| {
+                    ApiError::invalid_request(
+                        &format!("states[{i}]"),
+                        format!("expected a non-negative integer state id, got {v}"),
+                    )
+                })
+            })
+            .collect::<Result<Vec<u64>, ApiError>>()?,
+        None => return Err(ApiError::invalid_request("states", "missing")),
+        Some(v) => {
+            return Err(ApiError::invalid_request(
+                "states",
+                format!("expected an array, got {}", json_kind(v)),
+            ))
+        }
+    };
+    Ok(ActBody { states, mode, seed })
 }
 
 async fn policy_or_404(state: &AppState, id: &str) -> Result<PolicyRow, ApiError> {
@@ -164,87 +247,65 @@ pub async fn download_policy(
 pub async fn act(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    JsonObject(body): JsonObject,
-) -> Result<Json<ActResponse>, ApiError> {
+    JsonBytes(bytes): JsonBytes,
+) -> Result<impl IntoResponse, ApiError> {
     let id = parse_id("id", &id)?;
-    only_fields(&body, &["states", "mode", "seed"])?;
-    let mode = match body.get("mode") {
-        None | Some(Value::Null) => ActMode::Sample,
-        Some(Value::String(m)) => match m.as_str() {
-            "sample" => ActMode::Sample,
-            "greedy" => ActMode::Greedy,
-            "distribution" => ActMode::Distribution,
-            other => {
-                return Err(ApiError::invalid_request(
-                    "mode",
-                    format!("expected sample, greedy or distribution, got '{other}'"),
-                ))
-            }
-        },
-        Some(v) => {
-            return Err(ApiError::invalid_request(
-                "mode",
-                format!("expected a string, got {}", json_kind(v)),
-            ))
-        }
+    let query = match serde_json::from_slice::<ActBody>(&bytes) {
+        Ok(typed) => typed,
+        // The typed parse failed: find the exact field and reason on the slow path.
+        Err(_) => act_body_slowly(&bytes)?,
     };
-    let seed =
-        match body.get("seed") {
-            None | Some(Value::Null) => None,
-            Some(v) => Some(v.as_u64().ok_or_else(|| {
-                ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}"))
-            })?),
-        };
-    let states = match body.get("states") {
-        Some(Value::Array(a)) if !a.is_empty() && a.len() <= MAX_ACT_BATCH => a,
-        Some(Value::Array(a)) => {
-            return Err(ApiError::invalid_request(
-                "states",
-                format!("expected 1 to {MAX_ACT_BATCH} states, got {}", a.len()),
-            ))
-        }
-        None => return Err(ApiError::invalid_request("states", "missing")),
-        Some(v) => {
-            return Err(ApiError::invalid_request(
-                "states",
-                format!("expected an array, got {}", json_kind(v)),
-            ))
-        }
-    };
-    let (policy, _) = state.policies.get(&state, &id).await?;
-    let mut ids = Vec::with_capacity(states.len());
-    for (i, v) in states.iter().enumerate() {
-        match v.as_u64() {
-            Some(s) if (s as usize) < policy.states => ids.push(s as usize),
-            Some(s) => {
-                return Err(ApiError::Unprocessable {
-                    code: "state_out_of_range",
-                    field: Some(format!("states[{i}]")),
-                    row: None,
-                    message: format!("state {s} at index {i} is out of range (states = {})", policy.states),
-                })
-            }
-            None => {
-                return Err(ApiError::invalid_request(
-                    &format!("states[{i}]"),
-                    format!("expected a non-negative integer state id, got {v}"),
-                ))
-            }
-        }
+    let mode = parse_mode(query.mode.as_deref())?;
+    if query.states.is_empty() || query.states.len() > MAX_ACT_BATCH {
+        return Err(ApiError::invalid_request(
+            "states",
+            format!("expected 1 to {MAX_ACT_BATCH} states, got {}", query.states.len()),
+        ));
     }
+    let (seed, states) = (query.seed, query.states);
+    let (loaded, _) = state.policies.get(&state, &id).await?;
+    let policy = &loaded.policy;
+    if let Some(i) = states.iter().position(|s| *s as usize >= policy.states) {
+        return Err(ApiError::Unprocessable {
+            code: "state_out_of_range",
+            field: Some(format!("states[{i}]")),
+            row: None,
+            message: format!(
+                "state {} at index {i} is out of range (states = {})",
+                states[i], policy.states
+            ),
+        });
+    }
+    let ids: Vec<usize> = states.iter().map(|s| *s as usize).collect();
     let seed = (mode == ActMode::Sample).then(|| seed.unwrap_or_else(rand::random));
     let mut rng = ChaCha8Rng::seed_from_u64(seed.unwrap_or(0));
-    let (mut actions, mut log_probs) = (Vec::with_capacity(ids.len()), Vec::with_capacity(ids.len()));
-    for &s in &ids {
-        let a = policy.act(s, mode, &mut rng);
-        actions.push(a.action);
-        log_probs.push(a.log_prob);
+    let answers: Vec<(usize, usize)> = ids.iter().map(|&s| (s, policy.act(s, mode, &mut rng).action)).collect();
+    // The ActResponse document, written directly.
+    let mut out = String::with_capacity(32 + answers.len() * 24);
+    out.push_str("{\"actions\":[");
+    let mut digits = itoa::Buffer::new();
+    for (i, (_, a)) in answers.iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        out.push_str(digits.format(*a));
     }
-    let probabilities = (mode == ActMode::Distribution).then(|| ids.iter().map(|&s| policy.row(s).to_vec()).collect());
-    Ok(Json(ActResponse {
-        actions,
-        log_probs,
-        probabilities,
-        seed,
-    }))
+    out.push_str("],\"log_probs\":[");
+    for (i, (s, a)) in answers.iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        out.push_str(&loaded.log_prob_json[s * policy.actions + a]);
+    }
+    out.push(']');
+    if mode == ActMode::Distribution {
+        let rows: Vec<&[f64]> = ids.iter().map(|&s| policy.row(s)).collect();
+        out.push_str(",\"probabilities\":");
+        out.push_str(&serde_json::to_string(&rows).map_err(|e| ApiError::Internal(e.into()))?);
+    }
+    if let Some(seed) = seed {
+        let _ = write!(out, ",\"seed\":{seed}");
+    }
+    out.push('}');
+    Ok(([(header::CONTENT_TYPE, "application/json")], out))
 }

@@ -2,6 +2,7 @@
 
 pub mod alpha_sweep;
 pub mod http;
+pub mod load;
 pub mod plot;
 pub mod random_mdp;
 pub mod speed;

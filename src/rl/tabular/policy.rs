@@ -22,6 +22,8 @@ pub struct TabularPolicy {
     pub states: usize,
     pub actions: usize,
     pub probabilities: Vec<f64>,
+    /// `ln pi(a|s)`, computed once.
+    pub log_probabilities: Vec<f64>,
 }
 
 /// One answered query.
@@ -34,9 +36,10 @@ pub struct Action {
 impl TabularPolicy {
     /// A policy from its S x A table; `None` if the shape is wrong.
     pub fn new(states: usize, actions: usize, probabilities: Vec<f64>) -> Option<Self> {
-        (actions > 0 && probabilities.len() == states * actions).then_some(TabularPolicy {
+        (actions > 0 && probabilities.len() == states * actions).then(|| TabularPolicy {
             states,
             actions,
+            log_probabilities: probabilities.iter().map(|p| p.ln()).collect(),
             probabilities,
         })
     }
@@ -77,7 +80,7 @@ impl TabularPolicy {
         };
         Action {
             action,
-            log_prob: row[action].ln(),
+            log_prob: self.log_probabilities[state * self.actions + action],
         }
     }
 }
