@@ -346,7 +346,7 @@ fn event_of(row: JobRow) -> Event {
 }
 
 /// Server-sent events: the job's state now, then an event per change (`progress` while queued
-/// or running, `status` once finished, which ends the stream).
+/// or running, `status` once finished, which ends the stream; a server shutdown also ends it).
 #[utoipa::path(get, path = "/v1/jobs/{id}/events", tag = "jobs",
     params(("id" = String, Path, description = "Job id (uuid)")),
     responses(
@@ -366,6 +366,7 @@ pub async fn job_events(
         last: None,
         changes,
         pool: state.store.pool.clone(),
+        queue: state.queue.clone(),
         id,
     };
     let stream = futures_util::stream::unfold(follow, |mut f| async move {
@@ -381,6 +382,7 @@ struct Follow {
     last: Option<JobRow>,
     changes: tokio::sync::broadcast::Receiver<String>,
     pool: sqlx::SqlitePool,
+    queue: std::sync::Arc<crate::jobs::JobQueue>,
     id: String,
 }
 
@@ -395,6 +397,11 @@ impl Follow {
             return None;
         }
         loop {
+            // A shutting-down server ends its streams, or the graceful shutdown would wait for
+            // them (clients reconnect and resume from the job's current state).
+            if self.queue.is_stopping() {
+                return None;
+            }
             use tokio::sync::broadcast::error::RecvError;
             match tokio::time::timeout(Duration::from_secs(1), self.changes.recv()).await {
                 Ok(Ok(changed)) if changed != self.id => continue,

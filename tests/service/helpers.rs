@@ -71,7 +71,24 @@ pub async fn spawn_app_with(workers: usize, tweak: impl FnOnce(&mut ServeConfig)
     }
 }
 
+/// What is left of a stopped app: its data directory (removed when dropped).
+pub struct TestAppParts {
+    pub dir: tempfile::TempDir,
+}
+
 impl TestApp {
+    /// Stop gracefully, wait for the server, and hand back the data directory.
+    pub async fn stop_keeping_dir(mut self) -> TestAppParts {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(h) = self.server.take() {
+            h.await.unwrap().unwrap();
+        }
+        let TestApp { dir, .. } = self;
+        TestAppParts { dir }
+    }
+
     /// Stop gracefully and wait for the server.
     pub async fn stop(mut self) {
         if let Some(tx) = self.stop.take() {

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-use crate::helpers::{spawn_app, spawn_app_with};
+use crate::helpers::{spawn_app, spawn_app_with, TestAppParts};
 
 /// A BOPAH job on the fixture that runs for seconds (per-state alpha, 20,000 steps).
 fn long_bopah() -> Value {
@@ -203,4 +203,38 @@ async fn the_same_dataset_params_and_seed_give_the_same_policy_and_alpha() {
     );
     assert_eq!(app.get("/healthz").await.json()["status"], "ok");
     app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_graceful_stop_ends_event_streams_and_requeues_the_running_job() {
+    let app = spawn_app_with(1, |_| {}).await;
+    let ds = app.upload_fixture("N100").await;
+    let job = app.submit(&ds, "bopah", long_bopah()).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    app.wait_for(&job, Duration::from_secs(60), |j| j["status"] == "running")
+        .await;
+    let client = app.client.clone();
+    let path = format!("/v1/jobs/{job}/events");
+    let stream = tokio::spawn(async move { client.get(&path).await });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let dir = app.dir.path().to_path_buf();
+    let _keep = tokio::time::timeout(Duration::from_secs(5), async move {
+        let TestAppParts { dir } = app.stop_keeping_dir().await;
+        dir
+    })
+    .await
+    .expect("the server stops within the grace period despite an open event stream");
+    let events = tokio::time::timeout(Duration::from_secs(2), stream)
+        .await
+        .expect("the stream ended");
+    assert!(events.unwrap().is_ok());
+    let store = bopah::store::Store::open(&dir).await.unwrap();
+    let row = bopah::store::jobs::get(&store.pool, &job).await.unwrap().unwrap();
+    assert_eq!(
+        (row.status.as_str(), row.attempts),
+        ("queued", 0),
+        "requeued, the attempt not counted"
+    );
 }
