@@ -37,6 +37,8 @@ pub enum StoreError {
     },
     #[error("corrupt row: {0}")]
     Corrupt(String),
+    #[error("the data directory {0} is in use by another bopah process")]
+    InUse(PathBuf),
 }
 
 /// Attach a path to an I/O error.
@@ -52,15 +54,29 @@ pub fn file_error(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_
 pub struct Store {
     pub pool: SqlitePool,
     pub data_dir: PathBuf,
+    /// An exclusive lock on `bopah.lock`, held while any clone lives: a second process on the
+    /// same directory would requeue this one's running jobs and delete its files in flight.
+    _lock: std::sync::Arc<std::fs::File>,
 }
 
 impl Store {
-    /// Create the data directory if needed, open (or create) the database in WAL mode with
-    /// foreign keys and a busy timeout, apply the migrations, and clear uploads left by a crash.
+    /// Create the data directory if needed, lock it, open (or create) the database in WAL mode
+    /// with foreign keys and a busy timeout, apply the migrations, and clear files left by a
+    /// crash.
     pub async fn open(data_dir: &Path) -> Result<Store, StoreError> {
         for sub in ["", "uploads", "datasets", "policies"] {
             let dir = data_dir.join(sub);
             std::fs::create_dir_all(&dir).map_err(file_error(&dir))?;
+        }
+        let lock_path = data_dir.join("bopah.lock");
+        let lock = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&lock_path)
+            .map_err(file_error(&lock_path))?;
+        if lock.try_lock().is_err() {
+            return Err(StoreError::InUse(data_dir.to_path_buf()));
         }
         let db = data_dir.join("bopah.db");
         let options = SqliteConnectOptions::from_str(&format!("sqlite://{}", db.display()))?
@@ -77,9 +93,33 @@ impl Store {
         let store = Store {
             pool,
             data_dir: data_dir.to_path_buf(),
+            _lock: std::sync::Arc::new(lock),
         };
         files::remove_stale_uploads(&store.data_dir.join("uploads"))?;
+        store.remove_unreferenced_files().await?;
         Ok(store)
+    }
+
+    /// Remove payload files no row points to: a crash between writing a file and committing its
+    /// row (an upload being registered, a job's success) leaves one behind. Nothing
+    /// acknowledged is touched: a file is only acknowledged once its row is committed.
+    async fn remove_unreferenced_files(&self) -> Result<(), StoreError> {
+        for (dir, table) in [("datasets", "datasets"), ("policies", "policies")] {
+            let referenced: Vec<String> = sqlx::query_scalar(&format!("SELECT path FROM {table}"))
+                .fetch_all(&self.pool)
+                .await?;
+            let referenced: std::collections::HashSet<String> = referenced.into_iter().collect();
+            let full = self.data_dir.join(dir);
+            for entry in std::fs::read_dir(&full).map_err(file_error(&full))? {
+                let path = entry.map_err(file_error(&full))?.path();
+                let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+                if path.is_file() && !referenced.contains(&format!("{dir}/{name}")) {
+                    tracing::warn!(path = %path.display(), "removing a payload file no row refers to");
+                    std::fs::remove_file(&path).map_err(file_error(&path))?;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Absolute path of a payload file stored by its relative path.

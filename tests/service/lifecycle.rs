@@ -238,3 +238,35 @@ async fn a_graceful_stop_ends_event_streams_and_requeues_the_running_job() {
         "requeued, the attempt not counted"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn start_up_removes_payload_files_no_row_refers_to_and_keeps_the_rest() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let ds = app.upload_fixture("N10").await;
+    let TestAppParts { dir } = app.stop_keeping_dir().await;
+    // What a crash between writing a file and committing its row leaves behind.
+    for orphan in ["datasets/orphan.jsonl", "policies/orphan.json", "uploads/x.part"] {
+        std::fs::write(dir.path().join(orphan), b"{}").unwrap();
+    }
+    let store = bopah::store::Store::open(dir.path()).await.unwrap();
+    for orphan in ["datasets/orphan.jsonl", "policies/orphan.json", "uploads/x.part"] {
+        assert!(!dir.path().join(orphan).exists(), "{orphan} is still there");
+    }
+    let row = bopah::store::datasets::get(&store.pool, &ds).await.unwrap().unwrap();
+    assert!(
+        store.path_of(&row.path).exists(),
+        "the registered dataset's file is kept"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_server_on_the_same_data_directory_is_refused() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let second = bopah::store::Store::open(app.dir.path()).await;
+    assert!(matches!(second, Err(bopah::store::StoreError::InUse(_))), "{second:?}");
+    let TestAppParts { dir } = app.stop_keeping_dir().await;
+    assert!(
+        bopah::store::Store::open(dir.path()).await.is_ok(),
+        "free again once stopped"
+    );
+}
