@@ -108,6 +108,26 @@ enum BenchCommand {
     ScaleProblem(ScaleArgs),
     /// HTTP load: upload throughput, and act beside the empty handler (requests/s, p50/p99).
     Load(LoadArgs),
+    /// One critic training step (MLP regression + AdamW): fused MLP and plain candle-nn.
+    CriticStep(CriticStepArgs),
+}
+
+#[derive(Args, Debug)]
+struct CriticStepArgs {
+    #[arg(long, default_value_t = 23)]
+    in_dim: usize,
+    #[arg(long, default_value_t = 100)]
+    hidden: usize,
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Steps per timing.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    /// Timings (median reported).
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -416,6 +436,13 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             Ok(Some(
                 json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings }),
             ))
+        }
+        Command::Bench(BenchCommand::CriticStep(a)) => {
+            if a.in_dim == 0 || a.hidden == 0 || a.batch == 0 || a.steps == 0 {
+                return Err(arg_err("--in-dim", "dimensions, batch and steps must be positive"));
+            }
+            let r = bench::critic_step::run(a.in_dim, a.hidden, a.batch, a.steps, a.repeats, a.seed)?;
+            Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
         }
         Command::Bench(BenchCommand::Load(a)) => {
             if a.rows == 0 || a.connections == 0 || !a.seconds.is_finite() || a.seconds <= 0.0 {

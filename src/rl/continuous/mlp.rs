@@ -1,0 +1,187 @@
+//! A multilayer perceptron (ReLU hidden layers, linear output) with explicit forward and
+//! backward passes over preallocated buffers: no allocation and no autograd graph per step.
+//! Parameters live in one flat `f32` vector (per layer: `W` as `in x out` row-major, then
+//! `b`), so one optimiser update covers the whole network and checkpoints are one array.
+
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::matmul::matmul;
+
+/// Layer sizes and parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mlp {
+    /// `[in, hidden..., out]`.
+    pub sizes: Vec<usize>,
+    pub params: Vec<f32>,
+}
+
+/// Activations and deltas of one forward/backward pass, reused across steps.
+#[derive(Debug, Clone, Default)]
+pub struct MlpTape {
+    batch: usize,
+    /// `activations[0]` is the input; `activations[l + 1]` the output of layer `l`.
+    activations: Vec<Vec<f32>>,
+    delta: Vec<Vec<f32>>,
+    /// d loss / d input after [`Mlp::backward`] (if asked for).
+    pub input_grad: Vec<f32>,
+}
+
+impl Mlp {
+    /// Weights `N(0, 1 / fan_in)`, biases 0 (the peer benchmark's initialisation).
+    pub fn new(sizes: &[usize], rng: &mut impl Rng) -> Mlp {
+        assert!(
+            sizes.len() >= 2 && sizes.iter().all(|s| *s > 0),
+            "an MLP needs at least two positive sizes"
+        );
+        let mut params = Vec::new();
+        for w in sizes.windows(2) {
+            let scale = (1.0 / w[0] as f64).sqrt();
+            for _ in 0..w[0] * w[1] {
+                let z: f64 = StandardNormal.sample(rng);
+                params.push((z * scale) as f32);
+            }
+            params.extend(std::iter::repeat_n(0.0f32, w[1]));
+        }
+        Mlp {
+            sizes: sizes.to_vec(),
+            params,
+        }
+    }
+
+    pub fn layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    /// `(offset of W, offset of b)` of layer `l`.
+    fn offsets(&self, l: usize) -> (usize, usize) {
+        let mut off = 0;
+        for w in self.sizes.windows(2).take(l) {
+            off += w[0] * w[1] + w[1];
+        }
+        (off, off + self.sizes[l] * self.sizes[l + 1])
+    }
+
+    /// Outputs (`batch x out`, row-major) for inputs `x` (`batch x in`); keeps what backward needs.
+    pub fn forward<'t>(&self, x: &[f32], batch: usize, tape: &'t mut MlpTape) -> &'t [f32] {
+        assert_eq!(x.len(), batch * self.sizes[0], "input shape");
+        let layers = self.layers();
+        if tape.batch != batch || tape.activations.len() != layers + 1 {
+            tape.batch = batch;
+            tape.activations = self.sizes.iter().map(|s| vec![0.0; batch * s]).collect();
+            tape.delta = self.sizes.iter().map(|s| vec![0.0; batch * s]).collect();
+        }
+        tape.activations[0].copy_from_slice(x);
+        for l in 0..layers {
+            let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, b) = self.offsets(l);
+            let (before, after) = tape.activations.split_at_mut(l + 1);
+            let (input, out) = (&before[l], &mut after[0]);
+            for row in out.chunks_mut(fan_out) {
+                row.copy_from_slice(&self.params[b..b + fan_out]);
+            }
+            matmul(
+                out,
+                input,
+                false,
+                &self.params[w..b],
+                false,
+                batch,
+                fan_in,
+                fan_out,
+                true,
+            );
+            if l + 1 < layers {
+                for v in out.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+        }
+        &tape.activations[layers]
+    }
+
+    /// Given d loss / d output (`batch x out`), write d loss / d params into `grad` (overwritten)
+    /// and, if `input_grad`, d loss / d input into `tape.input_grad`.
+    pub fn backward(&self, tape: &mut MlpTape, d_output: &[f32], grad: &mut [f32], input_grad: bool) {
+        let (layers, batch) = (self.layers(), tape.batch);
+        assert_eq!(grad.len(), self.params.len(), "gradient length");
+        assert_eq!(d_output.len(), batch * self.sizes[layers], "output gradient shape");
+        tape.delta[layers].copy_from_slice(d_output);
+        for l in (0..layers).rev() {
+            let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, b) = self.offsets(l);
+            let (lower, upper) = tape.delta.split_at_mut(l + 1);
+            let delta = &upper[0];
+            let (gw, gb) = grad[w..b + fan_out].split_at_mut(fan_in * fan_out);
+            // dW = input^T delta; db = column sums of delta.
+            matmul(
+                gw,
+                &tape.activations[l],
+                true,
+                delta,
+                false,
+                fan_in,
+                batch,
+                fan_out,
+                false,
+            );
+            gb.fill(0.0);
+            for row in delta.chunks(fan_out) {
+                for (g, d) in gb.iter_mut().zip(row) {
+                    *g += d;
+                }
+            }
+            if l == 0 && !input_grad {
+                break;
+            }
+            // d input = delta W^T, then through the ReLU of the layer below (none for the input).
+            let below = &mut lower[l];
+            matmul(
+                below,
+                delta,
+                false,
+                &self.params[w..b],
+                true,
+                batch,
+                fan_out,
+                fan_in,
+                false,
+            );
+            if l > 0 {
+                for (d, a) in below.iter_mut().zip(&tape.activations[l]) {
+                    if *a <= 0.0 {
+                        *d = 0.0;
+                    }
+                }
+            }
+        }
+        if input_grad {
+            tape.input_grad.clear();
+            tape.input_grad.extend_from_slice(&tape.delta[0]);
+        }
+    }
+}
+
+/// One squared-error regression step's loss and gradient: `mean((f(x) - y)^2)`; returns the
+/// loss and leaves d loss / d params in `grad`.
+pub fn squared_error_gradient(
+    net: &Mlp,
+    x: &[f32],
+    y: &[f32],
+    batch: usize,
+    tape: &mut MlpTape,
+    d_output: &mut Vec<f32>,
+    grad: &mut [f32],
+) -> f32 {
+    let out = net.forward(x, batch, tape);
+    let n = out.len() as f32;
+    d_output.clear();
+    let mut loss = 0.0;
+    for (o, t) in out.iter().zip(y) {
+        let e = o - t;
+        loss += e * e;
+        d_output.push(2.0 * e / n);
+    }
+    net.backward(tape, d_output, grad, false);
+    loss / n
+}

@@ -1,0 +1,7 @@
+//! Continuous control (paper §6): networks and their training steps. So far: a fused MLP with
+//! explicit forward and backward passes and Adam(W), the building block of every critic and
+//! actor of §6.2 (see README's status table for what is still to come).
+
+pub mod adam;
+pub mod matmul;
+pub mod mlp;

@@ -1,0 +1,125 @@
+//! The fused MLP's gradients against candle's autograd on the same weights and against central
+//! finite differences; AdamW's first step against its closed form.
+
+#![allow(clippy::needless_range_loop)]
+
+use bopah::rl::continuous::adam::AdamW;
+use bopah::rl::continuous::mlp::{squared_error_gradient, Mlp, MlpTape};
+use candle_core::{Device, Tensor, Var};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+fn data(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            let z: f64 = StandardNormal.sample(rng);
+            z as f32
+        })
+        .collect()
+}
+
+/// Loss, parameter gradient and input gradient with candle's autograd.
+fn candle_reference(net: &Mlp, x: &[f32], y: &[f32], batch: usize) -> (f32, Vec<f32>, Vec<f32>) {
+    let dev = Device::Cpu;
+    let xin = Var::from_vec(x.to_vec(), (batch, net.sizes[0]), &dev).unwrap();
+    let mut h = xin.as_tensor().clone();
+    let mut vars = Vec::new();
+    let mut off = 0;
+    for (l, w) in net.sizes.windows(2).enumerate() {
+        let wv = Var::from_vec(net.params[off..off + w[0] * w[1]].to_vec(), (w[0], w[1]), &dev).unwrap();
+        off += w[0] * w[1];
+        let bv = Var::from_vec(net.params[off..off + w[1]].to_vec(), (1, w[1]), &dev).unwrap();
+        off += w[1];
+        h = h.matmul(wv.as_tensor()).unwrap().broadcast_add(bv.as_tensor()).unwrap();
+        if l + 2 < net.sizes.len() {
+            h = h.relu().unwrap();
+        }
+        vars.push(wv);
+        vars.push(bv);
+    }
+    let yt = Tensor::from_vec(y.to_vec(), (batch, *net.sizes.last().unwrap()), &dev).unwrap();
+    let loss = (h - yt).unwrap().sqr().unwrap().mean_all().unwrap();
+    let grads = loss.backward().unwrap();
+    let mut g = Vec::new();
+    for v in &vars {
+        g.extend(grads.get(v).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap());
+    }
+    let gx = grads
+        .get(&xin)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    (loss.to_scalar::<f32>().unwrap(), g, gx)
+}
+
+#[test]
+fn fused_mlp_gradients_match_candle_autograd_and_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let batch = 7;
+    let net = Mlp::new(&[3, 6, 5, 2], &mut rng);
+    let x = data(batch * 3, &mut rng);
+    let y = data(batch * 2, &mut rng);
+    let (mut tape, mut d_out, mut grad) = (MlpTape::default(), Vec::new(), vec![0.0; net.params.len()]);
+    let loss = squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d_out, &mut grad);
+    net.backward(&mut tape, &d_out, &mut grad, true);
+    let (want_loss, want_grad, want_gx) = candle_reference(&net, &x, &y, batch);
+    assert!((loss - want_loss).abs() < 1e-5 * (1.0 + want_loss.abs()));
+    for (i, (g, w)) in grad.iter().zip(&want_grad).enumerate() {
+        assert!((g - w).abs() < 1e-5 * (1.0 + w.abs()), "param {i}: {g} vs candle {w}");
+    }
+    for (i, (g, w)) in tape.input_grad.iter().zip(&want_gx).enumerate() {
+        assert!((g - w).abs() < 1e-5 * (1.0 + w.abs()), "input {i}: {g} vs candle {w}");
+    }
+    // Central differences in f32 (step 1e-3; ReLU kinks are rare at this size and seed).
+    let mut probe = net.clone();
+    let mut worst: f32 = 0.0;
+    for i in 0..net.params.len() {
+        let mut at = |delta: f32| {
+            probe.params[i] = net.params[i] + delta;
+            let (mut t, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; net.params.len()]);
+            squared_error_gradient(&probe, &x, &y, batch, &mut t, &mut d, &mut g)
+        };
+        let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
+        probe.params[i] = net.params[i];
+        worst = worst.max((fd - grad[i]).abs() / (1.0 + grad[i].abs()));
+    }
+    assert!(worst < 1e-3, "worst relative finite-difference error {worst}");
+}
+
+#[test]
+fn adamw_first_step_is_the_sign_step_plus_decay() {
+    let mut opt = AdamW::new(3, 0.1);
+    let mut p = vec![1.0f32, -2.0, 0.5];
+    let g = [0.3f32, -4.0, 1e-3];
+    opt.update(&mut p, &g);
+    // m_hat = g and v_hat = g^2 after one step, so the update is g / (|g| + eps) + wd * p.
+    let want = [
+        1.0 - 0.1 * (0.3 / (0.3 + 1e-8) + 1e-4 * 1.0),
+        -2.0 - 0.1 * (-1.0 + 1e-4 * -2.0),
+        0.5 - 0.1 * (1e-3 / (1e-3 + 1e-8) + 1e-4 * 0.5),
+    ];
+    for (a, b) in p.iter().zip(want) {
+        assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn regression_steps_drive_the_loss_down() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let batch = 32;
+    let mut net = Mlp::new(&[4, 16, 16, 1], &mut rng);
+    let x = data(batch * 4, &mut rng);
+    let y: Vec<f32> = x.chunks(4).map(|r| r[0] * r[1] - r[2]).collect();
+    let mut opt = AdamW::new(net.params.len(), 1e-2);
+    let (mut tape, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; net.params.len()]);
+    let first = squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d, &mut g);
+    let mut last = first;
+    for _ in 0..300 {
+        last = squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d, &mut g);
+        opt.update(&mut net.params, &g);
+    }
+    assert!(last < 0.05 * first, "loss {first} -> {last}");
+}
