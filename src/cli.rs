@@ -110,6 +110,25 @@ enum BenchCommand {
     Load(LoadArgs),
     /// One critic training step (MLP regression + AdamW): fused MLP and plain candle-nn.
     CriticStep(CriticStepArgs),
+    /// Pendulum behaviour data: SAC trained online, then episodes of its stochastic policy.
+    PendulumData(PendulumDataArgs),
+}
+
+#[derive(Args, Debug)]
+struct PendulumDataArgs {
+    /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
+    #[arg(long, default_value = "pendulum-v1")]
+    env: String,
+    #[arg(long, default_value_t = 1000)]
+    episodes: usize,
+    /// SAC steps before collecting (the behaviour checkpoint; fewer give a worse behaviour).
+    #[arg(long, default_value_t = 10_000)]
+    behaviour_steps: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// FILE.jsonl (upload rows) or FILE.npz (D4RL keys).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -436,6 +455,25 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             Ok(Some(
                 json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings }),
             ))
+        }
+        Command::Bench(BenchCommand::PendulumData(a)) => {
+            let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+            if a.episodes == 0 {
+                return Err(arg_err("--episodes", "must be at least 1"));
+            }
+            let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
+            if ext != "jsonl" && ext != "npz" {
+                return Err(arg_err("--out", "must end in .jsonl or .npz"));
+            }
+            let cfg = bench::pendulum_data::PendulumData {
+                version,
+                episodes: a.episodes,
+                behaviour_steps: a.behaviour_steps,
+                seed: a.seed,
+                out: a.out,
+            };
+            let r = bench::pendulum_data::run(&cfg)?;
+            Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
         }
         Command::Bench(BenchCommand::CriticStep(a)) => {
             if a.in_dim == 0 || a.hidden == 0 || a.batch == 0 || a.steps == 0 {

@@ -4,6 +4,7 @@ pub mod alpha_sweep;
 pub mod critic_step;
 pub mod http;
 pub mod load;
+pub mod pendulum_data;
 pub mod plot;
 pub mod random_mdp;
 pub mod speed;

@@ -3,6 +3,7 @@
 //! and the policy file, each with validation that names the offending field.
 
 pub mod dataset;
+pub mod npz;
 pub mod params;
 pub mod policy_file;
 pub mod problem;

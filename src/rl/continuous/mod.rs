@@ -3,5 +3,8 @@
 //! actor of §6.2 (see README's status table for what is still to come).
 
 pub mod adam;
+pub mod collect;
 pub mod matmul;
 pub mod mlp;
+pub mod sac;
+pub mod tanh_gaussian;

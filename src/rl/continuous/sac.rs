@@ -1,0 +1,375 @@
+//! Soft actor-critic (Haarnoja et al. 2018), the online learner that produces the behaviour
+//! policy of the paper's continuous experiments (continuous.md: hidden 100, gamma 0.99,
+//! tau 0.005, Adam 3e-4, batch 64, automatic entropy coefficient with target `-dim(A)`),
+//! built on the fused [`Mlp`]: twin critics with Polyak targets, a tanh-Gaussian actor trained
+//! through the reparameterisation, and `log alpha` tuned towards the target entropy.
+//! Actions are in (-1, 1); callers scale them to the environment's range.
+
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::adam::AdamW;
+use super::mlp::{Mlp, MlpTape};
+use super::tanh_gaussian::{clamp_log_std, sample};
+use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
+
+/// SAC's hyperparameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SacConfig {
+    pub hidden: usize,
+    pub gamma: f32,
+    pub tau: f32,
+    pub learning_rate: f32,
+    pub batch: usize,
+    /// Uniformly random actions for this many environment steps before the policy acts.
+    pub random_steps: usize,
+    /// Updates start once the buffer holds this many transitions.
+    pub learning_starts: usize,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig {
+            hidden: 100,
+            gamma: 0.99,
+            tau: 0.005,
+            learning_rate: 3e-4,
+            batch: 64,
+            random_steps: 1000,
+            learning_starts: 1000,
+        }
+    }
+}
+
+/// Transitions seen so far (`done` is a true terminal, never a time-limit truncation).
+#[derive(Debug, Clone, Default)]
+pub struct ReplayBuffer {
+    pub observation_dim: usize,
+    pub action_dim: usize,
+    pub observations: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub next_observations: Vec<f32>,
+    pub terminals: Vec<f32>,
+}
+
+impl ReplayBuffer {
+    pub fn new(observation_dim: usize, action_dim: usize) -> Self {
+        ReplayBuffer {
+            observation_dim,
+            action_dim,
+            ..Default::default()
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next: &[f32], terminal: bool) {
+        self.observations.extend_from_slice(obs);
+        self.actions.extend_from_slice(action);
+        self.rewards.push(reward);
+        self.next_observations.extend_from_slice(next);
+        self.terminals.push(if terminal { 1.0 } else { 0.0 });
+    }
+}
+
+/// Losses of one update, for monitoring.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SacLosses {
+    pub critic: f32,
+    pub actor: f32,
+    pub alpha: f32,
+    pub entropy_coefficient: f32,
+}
+
+/// The agent.
+#[derive(Debug, Clone)]
+pub struct Sac {
+    pub config: SacConfig,
+    pub observation_dim: usize,
+    pub action_dim: usize,
+    /// Outputs `[means (A), raw log stds (A)]`.
+    pub actor: Mlp,
+    pub critics: [Mlp; 2],
+    pub targets: [Mlp; 2],
+    pub log_alpha: f32,
+    pub target_entropy: f32,
+    actor_opt: AdamW,
+    critic_opts: [AdamW; 2],
+    alpha_opt: AdamW,
+    scratch: Scratch,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    actor_tape: MlpTape,
+    critic_tape: MlpTape,
+    obs: Vec<f32>,
+    next: Vec<f32>,
+    act: Vec<f32>,
+    rew: Vec<f32>,
+    done: Vec<f32>,
+    sa: Vec<f32>,
+    y: Vec<f32>,
+    d_out: Vec<f32>,
+    grad: Vec<f32>,
+    eps: Vec<f32>,
+}
+
+fn normal(rng: &mut impl Rng) -> f32 {
+    let z: f64 = StandardNormal.sample(rng);
+    z as f32
+}
+
+fn polyak(target: &mut Mlp, source: &Mlp, tau: f32) {
+    for (t, s) in target.params.iter_mut().zip(&source.params) {
+        *t = (1.0 - tau) * *t + tau * s;
+    }
+}
+
+/// Rows `[obs, act]` of a batch.
+fn concat_rows(out: &mut Vec<f32>, obs: &[f32], od: usize, act: &[f32], ad: usize) {
+    out.clear();
+    for (o, a) in obs.chunks(od).zip(act.chunks(ad)) {
+        out.extend_from_slice(o);
+        out.extend_from_slice(a);
+    }
+}
+
+impl Sac {
+    pub fn new(observation_dim: usize, action_dim: usize, config: SacConfig, rng: &mut impl Rng) -> Sac {
+        let h = config.hidden;
+        let actor = Mlp::new(&[observation_dim, h, h, 2 * action_dim], rng);
+        let sizes = [observation_dim + action_dim, h, h, 1];
+        let critics = [Mlp::new(&sizes, rng), Mlp::new(&sizes, rng)];
+        let lr = config.learning_rate;
+        let opt = |n| {
+            let mut o = AdamW::new(n, lr);
+            o.weight_decay = 0.0;
+            o
+        };
+        Sac {
+            actor_opt: opt(actor.params.len()),
+            critic_opts: [opt(critics[0].params.len()), opt(critics[1].params.len())],
+            alpha_opt: opt(1),
+            targets: critics.clone(),
+            critics,
+            actor,
+            log_alpha: 0.0,
+            target_entropy: -(action_dim as f32),
+            observation_dim,
+            action_dim,
+            config,
+            scratch: Scratch::default(),
+        }
+    }
+
+    /// An action in (-1, 1): sampled, or the mean's tanh when not `stochastic`.
+    pub fn act(&self, obs: &[f32], stochastic: bool, rng: &mut impl Rng) -> Vec<f32> {
+        let mut tape = MlpTape::default();
+        let out = self.actor.forward(obs, 1, &mut tape);
+        let a_n = self.action_dim;
+        (0..a_n)
+            .map(|j| {
+                if stochastic {
+                    sample(out[j], clamp_log_std(out[a_n + j]).0, normal(rng)).action
+                } else {
+                    out[j].tanh()
+                }
+            })
+            .collect()
+    }
+
+    /// `(means, clamped log stds)` of the actor at one observation.
+    pub fn distribution(&self, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let mut tape = MlpTape::default();
+        let out = self.actor.forward(obs, 1, &mut tape);
+        let a_n = self.action_dim;
+        (
+            out[..a_n].to_vec(),
+            out[a_n..].iter().map(|l| clamp_log_std(*l).0).collect(),
+        )
+    }
+
+    /// The actor's loss `mean_b(alpha log pi(a_b|s_b) - min_k Q_k(s_b, a_b))` with
+    /// `a_b = tanh(m + exp(ls) eps_b)` for the given noise, its gradient with respect to the
+    /// actor's parameters (into `grad`), and the mean log-probability.
+    pub fn actor_loss_gradient(&self, obs: &[f32], eps: &[f32], grad: &mut Vec<f32>) -> (f32, f32) {
+        let (od, ad) = (self.observation_dim, self.action_dim);
+        let b = obs.len() / od;
+        let alpha = self.log_alpha.exp();
+        let mut actor_tape = MlpTape::default();
+        let out = self.actor.forward(obs, b, &mut actor_tape).to_vec();
+        let mut samples = Vec::with_capacity(b * ad);
+        let mut logp = vec![0.0f32; b];
+        let mut acts = Vec::with_capacity(b * ad);
+        for r in 0..b {
+            for j in 0..ad {
+                let (ls, passes) = clamp_log_std(out[r * 2 * ad + ad + j]);
+                let smp = sample(out[r * 2 * ad + j], ls, eps[r * ad + j]);
+                acts.push(smp.action);
+                logp[r] += smp.log_prob;
+                samples.push((smp, passes));
+            }
+        }
+        let mut sa = Vec::with_capacity(b * (od + ad));
+        concat_rows(&mut sa, obs, od, &acts, ad);
+        let (mut q, mut dq_da) = ([Vec::new(), Vec::new()], [Vec::new(), Vec::new()]);
+        let ones = vec![1.0f32; b];
+        let mut tape = MlpTape::default();
+        for k in 0..2 {
+            q[k] = self.critics[k].forward(&sa, b, &mut tape).to_vec();
+            let mut unused = vec![0.0; self.critics[k].params.len()];
+            self.critics[k].backward(&mut tape, &ones, &mut unused, true);
+            dq_da[k] = tape.input_grad.clone();
+        }
+        let mut loss = 0.0;
+        let mut d_out = vec![0.0f32; b * 2 * ad];
+        for r in 0..b {
+            let k = if q[0][r] <= q[1][r] { 0 } else { 1 };
+            loss += (alpha * logp[r] - q[k][r]) / b as f32;
+            for j in 0..ad {
+                let (smp, passes) = samples[r * ad + j];
+                let dq = dq_da[k][r * (od + ad) + od + j];
+                d_out[r * 2 * ad + j] = (alpha * smp.dlogp_dmean - dq * smp.da_dmean) / b as f32;
+                if passes {
+                    d_out[r * 2 * ad + ad + j] = (alpha * smp.dlogp_dlogstd - dq * smp.da_dlogstd) / b as f32;
+                }
+            }
+        }
+        grad.resize(self.actor.params.len(), 0.0);
+        self.actor.backward(&mut actor_tape, &d_out, grad, false);
+        (loss, logp.iter().sum::<f32>() / b as f32)
+    }
+
+    /// One gradient step of both critics, the actor and the entropy coefficient.
+    pub fn update(&mut self, buffer: &ReplayBuffer, rng: &mut impl Rng) -> SacLosses {
+        let (od, ad, b) = (self.observation_dim, self.action_dim, self.config.batch);
+        let s = &mut self.scratch;
+        for v in [&mut s.obs, &mut s.next, &mut s.act, &mut s.rew, &mut s.done] {
+            v.clear();
+        }
+        for _ in 0..b {
+            let i = rng.gen_range(0..buffer.len());
+            s.obs.extend_from_slice(&buffer.observations[i * od..(i + 1) * od]);
+            s.next
+                .extend_from_slice(&buffer.next_observations[i * od..(i + 1) * od]);
+            s.act.extend_from_slice(&buffer.actions[i * ad..(i + 1) * ad]);
+            s.rew.push(buffer.rewards[i]);
+            s.done.push(buffer.terminals[i]);
+        }
+        let alpha = self.log_alpha.exp();
+
+        // Critic targets: y = r + gamma (1 - d) (min_k Q'_k(s', a') - alpha log pi(a'|s')).
+        s.eps.clear();
+        s.eps.extend((0..b * ad).map(|_| normal(rng)));
+        let out = self.actor.forward(&s.next, b, &mut s.actor_tape).to_vec();
+        let mut next_act = Vec::with_capacity(b * ad);
+        let mut next_logp = vec![0.0f32; b];
+        for r in 0..b {
+            for j in 0..ad {
+                let (ls, _) = clamp_log_std(out[r * 2 * ad + ad + j]);
+                let smp = sample(out[r * 2 * ad + j], ls, s.eps[r * ad + j]);
+                next_act.push(smp.action);
+                next_logp[r] += smp.log_prob;
+            }
+        }
+        concat_rows(&mut s.sa, &s.next, od, &next_act, ad);
+        let q0 = self.targets[0].forward(&s.sa, b, &mut s.critic_tape).to_vec();
+        let q1 = self.targets[1].forward(&s.sa, b, &mut s.critic_tape);
+        s.y.clear();
+        for r in 0..b {
+            let v = q0[r].min(q1[r]) - alpha * next_logp[r];
+            s.y.push(s.rew[r] + self.config.gamma * (1.0 - s.done[r]) * v);
+        }
+
+        // Critics: mean (Q(s, a) - y)^2.
+        concat_rows(&mut s.sa, &s.obs, od, &s.act, ad);
+        let mut critic_loss = 0.0;
+        for k in 0..2 {
+            let q = self.critics[k].forward(&s.sa, b, &mut s.critic_tape);
+            s.d_out.clear();
+            for (qv, y) in q.iter().zip(&s.y) {
+                critic_loss += (qv - y) * (qv - y) / b as f32;
+                s.d_out.push(2.0 * (qv - y) / b as f32);
+            }
+            s.grad.resize(self.critics[k].params.len(), 0.0);
+            self.critics[k].backward(&mut s.critic_tape, &s.d_out, &mut s.grad, false);
+            self.critic_opts[k].update(&mut self.critics[k].params, &s.grad);
+        }
+
+        // Actor: mean(alpha log pi(a|s) - min_k Q_k(s, a)), a reparameterised.
+        s.eps.clear();
+        s.eps.extend((0..b * ad).map(|_| normal(rng)));
+        let (obs, eps) = (std::mem::take(&mut s.obs), std::mem::take(&mut s.eps));
+        let mut grad = std::mem::take(&mut s.grad);
+        let (actor_loss, mean_logp) = self.actor_loss_gradient(&obs, &eps, &mut grad);
+        self.actor_opt.update(&mut self.actor.params, &grad);
+        (self.scratch.obs, self.scratch.eps, self.scratch.grad) = (obs, eps, grad);
+
+        // Entropy coefficient: loss -log_alpha * mean(log pi + target entropy).
+        let g = -(mean_logp + self.target_entropy);
+        let mut la = [self.log_alpha];
+        self.alpha_opt.update(&mut la, &[g]);
+        self.log_alpha = la[0];
+
+        for k in 0..2 {
+            polyak(&mut self.targets[k], &self.critics[k], self.config.tau);
+        }
+        SacLosses {
+            critic: critic_loss / 2.0,
+            actor: actor_loss,
+            alpha: -self.log_alpha * (mean_logp + self.target_entropy),
+            entropy_coefficient: alpha,
+        }
+    }
+}
+
+/// Pendulum observation as f32.
+pub fn pendulum_observation(env: &Pendulum) -> [f32; 3] {
+    let o = env.observation();
+    [o[0] as f32, o[1] as f32, o[2] as f32]
+}
+
+/// Train SAC online on Pendulum for `steps` environment steps (one update per step once the
+/// buffer holds `learning_starts` transitions). `progress(step, episode_return)` is called at
+/// each episode end.
+pub fn train_on_pendulum(
+    version: PendulumVersion,
+    steps: usize,
+    config: SacConfig,
+    rng: &mut impl Rng,
+    progress: &mut dyn FnMut(usize, f64),
+) -> Sac {
+    let mut agent = Sac::new(3, 1, config, rng);
+    let mut buffer = ReplayBuffer::new(3, 1);
+    let mut env = Pendulum::reset(version, rng);
+    let mut episode_return = 0.0;
+    for t in 0..steps {
+        let obs = pendulum_observation(&env);
+        let a = if t < agent.config.random_steps {
+            rng.gen_range(-1.0f32..1.0)
+        } else {
+            agent.act(&obs, true, rng)[0]
+        };
+        let step = env.step(f64::from(a) * MAX_TORQUE);
+        episode_return += step.reward;
+        let next = pendulum_observation(&env);
+        buffer.push(&obs, &[a], step.reward as f32, &next, step.terminal);
+        if buffer.len() >= agent.config.learning_starts.max(agent.config.batch) {
+            agent.update(&buffer, rng);
+        }
+        if step.terminal || step.timeout {
+            progress(t + 1, episode_return);
+            env = Pendulum::reset(version, rng);
+            episode_return = 0.0;
+        }
+    }
+    agent
+}
