@@ -132,3 +132,43 @@ fn sac_learns_to_swing_pendulum_up_in_ten_thousand_steps() {
         "trained {trained}, random {random}"
     );
 }
+
+#[test]
+fn the_behaviour_model_likelihood_gradient_matches_finite_differences_and_fits() {
+    use bopah::rl::continuous::behaviour_model::BehaviourModel;
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut model = BehaviourModel::new(2, 1, 8, 3e-3, &mut rng);
+    let b = 5;
+    let obs: Vec<f32> = (0..b * 2).map(|_| normal(&mut rng)).collect();
+    let acts: Vec<f32> = (0..b).map(|_| (0.8 * normal(&mut rng)).tanh()).collect();
+    let mut grad = Vec::new();
+    model.nll_gradient(&obs, &acts, &mut grad);
+    let base = model.net.params.clone();
+    let mut worst: f32 = 0.0;
+    for i in 0..base.len() {
+        let mut at = |d: f32| {
+            model.net.params[i] = base[i] + d;
+            model.nll_gradient(&obs, &acts, &mut Vec::new())
+        };
+        let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
+        model.net.params[i] = base[i];
+        worst = worst.max((fd - grad[i]).abs() / (1e-2 + grad[i].abs()));
+    }
+    assert!(worst < 2e-2, "worst relative error {worst}");
+
+    // Data from mu(a|s) = tanh(N(0.5 s_0 - 0.3, 0.2^2)): the fit recovers mean and spread.
+    let mut model = BehaviourModel::new(2, 1, 32, 3e-3, &mut rng);
+    let n = 4096;
+    let obs: Vec<f32> = (0..n * 2).map(|_| normal(&mut rng)).collect();
+    let acts: Vec<f32> = (0..n)
+        .map(|i| (0.5 * obs[2 * i] - 0.3 + 0.2 * normal(&mut rng)).tanh())
+        .collect();
+    for step in 0..3000 {
+        let lo = (step * 64) % (n - 64);
+        model.train_step(&obs[lo * 2..(lo + 64) * 2], &acts[lo..lo + 64], &mut grad);
+    }
+    let mut tape = bopah::rl::continuous::mlp::MlpTape::default();
+    let out = model.net.forward(&[1.0, 0.0], 1, &mut tape);
+    assert!((out[0] - 0.2).abs() < 0.1, "mean {}", out[0]);
+    assert!((out[1].exp() - 0.2).abs() < 0.08, "std {}", out[1].exp());
+}

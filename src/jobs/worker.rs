@@ -141,6 +141,10 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     };
     tokio::pin!(task);
     let mut tick = tokio::time::interval(PROGRESS_INTERVAL);
+    // The last progress written, repeated with the elapsed time when an algorithm reports
+    // nothing for a second (the baselines report only at the end), so progress is at least
+    // once a second.
+    let (mut last, mut last_write) = ((0i64, 0i64, "running".to_string()), Instant::now());
     let joined = loop {
         tokio::select! {
             r = &mut task => break r,
@@ -149,6 +153,12 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
                 if let Some((step, total, message)) = latest {
                     store::jobs::update_progress(pool, &job.id, step, total, &message).await?;
                     queue.changed(&job.id);
+                    (last, last_write) = ((step, total, message), Instant::now());
+                } else if last_write.elapsed() >= std::time::Duration::from_secs(1) {
+                    let message = format!("{} ({:.0} s)", last.2, started.elapsed().as_secs_f64());
+                    store::jobs::update_progress(pool, &job.id, last.0, last.1, &message).await?;
+                    queue.changed(&job.id);
+                    last_write = Instant::now();
                 }
                 // A cancel that reached the store before this worker registered the job.
                 if store::jobs::cancel_requested(pool, &job.id).await? {

@@ -3,7 +3,9 @@
 //! actor of §6.2 (see README's status table for what is still to come).
 
 pub mod adam;
+pub mod behaviour_model;
 pub mod collect;
+pub mod features;
 pub mod matmul;
 pub mod mlp;
 pub mod sac;
