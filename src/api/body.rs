@@ -8,6 +8,7 @@ use axum::http::HeaderMap;
 use serde_json::{Map, Value};
 
 use super::error::ApiError;
+pub use crate::data::json_kind;
 
 /// Largest JSON request body (act queries, job submissions).
 pub const MAX_JSON_BYTES: usize = 8 << 20;
@@ -91,18 +92,6 @@ impl<S: Send + Sync> FromRequest<S> for JsonBytes {
             });
         }
         Ok(JsonBytes(bytes))
-    }
-}
-
-/// "a string", "an array", ... for messages.
-pub fn json_kind(v: &Value) -> &'static str {
-    match v {
-        Value::Null => "null",
-        Value::Bool(_) => "a boolean",
-        Value::Number(_) => "a number",
-        Value::String(_) => "a string",
-        Value::Array(_) => "an array",
-        Value::Object(_) => "an object",
     }
 }
 

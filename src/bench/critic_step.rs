@@ -10,11 +10,11 @@ use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Optimizer, VarBuilder, VarMap};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 use serde::Serialize;
 
 use crate::rl::continuous::adam::AdamW;
 use crate::rl::continuous::mlp::{squared_error_gradient, Mlp, MlpTape};
+use crate::rl::continuous::standard_normal;
 
 /// Steps per second of each implementation.
 #[derive(Debug, Clone, Serialize)]
@@ -32,12 +32,7 @@ pub struct CriticStepReport {
 }
 
 fn normal(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
-    (0..n)
-        .map(|_| {
-            let z: f64 = StandardNormal.sample(rng);
-            z as f32
-        })
-        .collect()
+    (0..n).map(|_| standard_normal(rng)).collect()
 }
 
 /// Median of `repeats` timings of `steps` steps, in steps/s.

@@ -14,6 +14,7 @@ use std::io::BufRead;
 
 use serde_json::Value;
 
+use super::json_kind;
 use crate::rl::tabular::model::{Trajectory, Transition};
 
 /// What is wrong with an upload, so that callers can map it to a status code.
@@ -220,17 +221,6 @@ impl Builder {
     }
 }
 
-fn kind(v: &Value) -> &'static str {
-    match v {
-        Value::Null => "null",
-        Value::Bool(_) => "a boolean",
-        Value::Number(_) => "a number",
-        Value::String(_) => "a string",
-        Value::Array(_) => "an array",
-        Value::Object(_) => "an object",
-    }
-}
-
 fn id_field(obj: &serde_json::Map<String, Value>, row: usize, field: &str) -> Result<usize, DatasetError> {
     let v = obj.get(field).ok_or_else(|| err(row, field, "missing"))?;
     if v.is_array() {
@@ -248,7 +238,7 @@ fn id_field(obj: &serde_json::Map<String, Value>, row: usize, field: &str) -> Re
         _ => Err(err(
             row,
             field,
-            format!("expected a non-negative integer id, got {} {v}", kind(v)),
+            format!("expected a non-negative integer id, got {} {v}", json_kind(v)),
         )),
     }
 }
@@ -263,7 +253,11 @@ fn bool_field(
         None | Some(Value::Null) if !required => Ok(false),
         None => Err(err(row, field, "missing")),
         Some(Value::Bool(b)) => Ok(*b),
-        Some(v) => Err(err(row, field, format!("expected true or false, got {} {v}", kind(v)))),
+        Some(v) => Err(err(
+            row,
+            field,
+            format!("expected true or false, got {} {v}", json_kind(v)),
+        )),
     }
 }
 
@@ -278,7 +272,7 @@ fn finite(row: usize, field: &str, x: f64) -> Result<f64, DatasetError> {
 fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
     let obj = v
         .as_object()
-        .ok_or_else(|| err(row, "row", format!("expected a JSON object, got {}", kind(v))))?;
+        .ok_or_else(|| err(row, "row", format!("expected a JSON object, got {}", json_kind(v))))?;
     let episode = match obj.get("episode") {
         Some(Value::Number(n)) if n.is_i64() || n.is_u64() => n.to_string(),
         Some(Value::String(s)) if !s.is_empty() => s.clone(),
@@ -286,7 +280,7 @@ fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
             return Err(err(
                 row,
                 "episode",
-                format!("expected an integer or a non-empty string, got {} {v}", kind(v)),
+                format!("expected an integer or a non-empty string, got {} {v}", json_kind(v)),
             ))
         }
         None => return Err(err(row, "episode", "missing")),
@@ -299,7 +293,7 @@ fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
                 return Err(err(
                     row,
                     "step",
-                    format!("expected a non-negative integer, got {} {v}", kind(v)),
+                    format!("expected a non-negative integer, got {} {v}", json_kind(v)),
                 ))
             }
         },
@@ -310,7 +304,7 @@ fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
             return Err(err(
                 row,
                 "reward",
-                format!("expected a finite number, got {} {v}", kind(v)),
+                format!("expected a finite number, got {} {v}", json_kind(v)),
             ))
         }
         None => return Err(err(row, "reward", "missing")),
@@ -322,7 +316,7 @@ fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
             return Err(err(
                 row,
                 "behaviour_prob",
-                format!("expected a number in (0, 1], got {} {v}", kind(v)),
+                format!("expected a number in (0, 1], got {} {v}", json_kind(v)),
             ))
         }
     };

@@ -10,3 +10,16 @@ pub mod problem;
 pub mod summary;
 
 pub use problem::{ProblemError, TabularProblemFile};
+
+/// "a string", "an array", ... of a JSON value, for error messages.
+pub fn json_kind(v: &serde_json::Value) -> &'static str {
+    use serde_json::Value;
+    match v {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+        Value::Object(_) => "an object",
+    }
+}

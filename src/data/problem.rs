@@ -178,14 +178,11 @@ fn number(v: &Value, field: &str) -> Result<f64, ProblemError> {
     Ok(x)
 }
 
+/// [`super::json_kind`], saying why a null is there (the file's bare NaN / Infinity became null).
 fn kind(v: &Value) -> &'static str {
     match v {
         Value::Null => "null (NaN or infinity are not allowed)",
-        Value::Bool(_) => "a boolean",
-        Value::Number(_) => "a number",
-        Value::String(_) => "a string",
-        Value::Array(_) => "an array",
-        Value::Object(_) => "an object",
+        other => super::json_kind(other),
     }
 }
 

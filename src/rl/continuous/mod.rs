@@ -10,3 +10,9 @@ pub mod matmul;
 pub mod mlp;
 pub mod sac;
 pub mod tanh_gaussian;
+
+/// A standard normal draw in f32 (every network and policy here samples its noise this way).
+pub fn standard_normal(rng: &mut impl rand::Rng) -> f32 {
+    let z: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng);
+    z as f32
+}

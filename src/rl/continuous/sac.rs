@@ -6,10 +6,10 @@
 //! Actions are in (-1, 1); callers scale them to the environment's range.
 
 use rand::Rng;
-use rand_distr::{Distribution, StandardNormal};
 
 use super::adam::AdamW;
 use super::mlp::{Mlp, MlpTape};
+use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, sample};
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
 
@@ -122,11 +122,6 @@ struct Scratch {
     eps: Vec<f32>,
 }
 
-fn normal(rng: &mut impl Rng) -> f32 {
-    let z: f64 = StandardNormal.sample(rng);
-    z as f32
-}
-
 fn polyak(target: &mut Mlp, source: &Mlp, tau: f32) {
     for (t, s) in target.params.iter_mut().zip(&source.params) {
         *t = (1.0 - tau) * *t + tau * s;
@@ -178,7 +173,7 @@ impl Sac {
         (0..a_n)
             .map(|j| {
                 if stochastic {
-                    sample(out[j], clamp_log_std(out[a_n + j]).0, normal(rng)).action
+                    sample(out[j], clamp_log_std(out[a_n + j]).0, standard_normal(rng)).action
                 } else {
                     out[j].tanh()
                 }
@@ -268,7 +263,7 @@ impl Sac {
 
         // Critic targets: y = r + gamma (1 - d) (min_k Q'_k(s', a') - alpha log pi(a'|s')).
         s.eps.clear();
-        s.eps.extend((0..b * ad).map(|_| normal(rng)));
+        s.eps.extend((0..b * ad).map(|_| standard_normal(rng)));
         let out = self.actor.forward(&s.next, b, &mut s.actor_tape).to_vec();
         let mut next_act = Vec::with_capacity(b * ad);
         let mut next_logp = vec![0.0f32; b];
@@ -306,7 +301,7 @@ impl Sac {
 
         // Actor: mean(alpha log pi(a|s) - min_k Q_k(s, a)), a reparameterised.
         s.eps.clear();
-        s.eps.extend((0..b * ad).map(|_| normal(rng)));
+        s.eps.extend((0..b * ad).map(|_| standard_normal(rng)));
         let (obs, eps) = (std::mem::take(&mut s.obs), std::mem::take(&mut s.eps));
         let mut grad = std::mem::take(&mut s.grad);
         let (actor_loss, mean_logp) = self.actor_loss_gradient(&obs, &eps, &mut grad);
