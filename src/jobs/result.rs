@@ -23,6 +23,28 @@ pub struct ValidationPoint {
     pub alpha_mean: f64,
 }
 
+/// Importance-sampling estimates of the policy's discounted return from the held-out (fold 0
+/// validation) episodes, with a bootstrap interval: a model-free check of `validation_return`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct OffPolicyView {
+    /// Per-decision importance sampling.
+    pub pdis: f64,
+    /// Weighted (self-normalised) per-decision importance sampling.
+    pub wpdis: f64,
+    /// Bootstrap 95% interval and standard error of WPDIS (200 resamples of episodes, seeded
+    /// by the job's seed).
+    pub wpdis_ci_low: f64,
+    pub wpdis_ci_high: f64,
+    pub wpdis_std_error: f64,
+    /// `(sum w)^2 / sum w^2` of the full-episode weights.
+    pub effective_sample_size: f64,
+    pub episodes: usize,
+    /// `logged` (rows' `behaviour_prob`) or `model` (the behaviour policy the job used).
+    pub behaviour: String,
+    /// The held-out episodes' mean discounted return: the behaviour policy's own value.
+    pub behaviour_return: f64,
+}
+
 /// A job's result.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct JobResult {
@@ -45,6 +67,8 @@ pub struct JobResult {
     pub iterations: usize,
     pub gamma: f64,
     pub initial_state: usize,
+    /// Null when a logged action has probability 0 under the behaviour policy used.
+    pub off_policy: Option<OffPolicyView>,
 }
 
 impl JobResult {
@@ -73,6 +97,17 @@ impl JobResult {
             iterations: r.iterations,
             gamma: r.gamma,
             initial_state: r.initial_state,
+            off_policy: r.off_policy.as_ref().map(|o| OffPolicyView {
+                pdis: o.estimate.pdis,
+                wpdis: o.estimate.wpdis,
+                wpdis_ci_low: o.estimate.wpdis_ci_low,
+                wpdis_ci_high: o.estimate.wpdis_ci_high,
+                wpdis_std_error: o.estimate.wpdis_std_error,
+                effective_sample_size: o.estimate.effective_sample_size,
+                episodes: o.estimate.episodes,
+                behaviour: o.behaviour.to_string(),
+                behaviour_return: o.behaviour_return,
+            }),
         }
     }
 }

@@ -8,10 +8,13 @@ use std::ops::ControlFlow;
 
 use crate::data::dataset::TabularDataset;
 use crate::data::params::{BehaviourSource, TabularJobSpec};
+use crate::rl::off_policy::{off_policy_estimate, LoggedDecision, OffPolicyEstimate};
 use crate::rl::tabular::algorithm::{solve, TabularAlgorithm};
 use crate::rl::tabular::bopah::{Canceled, CurvePoint, Progress};
-use crate::rl::tabular::model::Trajectory;
+use crate::rl::tabular::model::{fold_bounds, Trajectory};
 use crate::rl::tabular::{rho, TabularProblem, TransitionCounts, UnseenPairs};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 /// Everything a finished tabular job reports.
 #[derive(Debug, Clone)]
@@ -39,6 +42,74 @@ pub struct TabularReport {
     pub reward: Vec<f64>,
     /// The behaviour policy the algorithm used.
     pub behaviour_policy: Vec<f64>,
+    /// Importance-sampling estimates of the policy's value on fold 0's validation episodes;
+    /// `None` if a logged action has probability 0 under the behaviour policy used.
+    pub off_policy: Option<OffPolicyReport>,
+}
+
+/// Off-policy evaluation of the trained policy on held-out episodes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OffPolicyReport {
+    pub estimate: OffPolicyEstimate,
+    /// `logged` (every validation row carries `behaviour_prob`) or `model` (the behaviour
+    /// policy the algorithm used).
+    pub behaviour: &'static str,
+    /// The validation episodes' mean discounted return (the behaviour policy's own value).
+    pub behaviour_return: f64,
+}
+
+/// Bootstrap resamples of the off-policy interval.
+pub const OFF_POLICY_RESAMPLES: usize = 200;
+
+fn off_policy_report(
+    dataset: &TabularDataset,
+    validation: &[usize],
+    policy: &[f64],
+    behaviour_policy: &[f64],
+    gamma: f64,
+    seed: u64,
+) -> Option<OffPolicyReport> {
+    let a_n = dataset.actions;
+    let steps = || validation.iter().flat_map(|&i| &dataset.episodes[i].steps);
+    let logged = steps().all(|s| s.behaviour_prob.is_some());
+    let episodes: Vec<Vec<LoggedDecision>> = validation
+        .iter()
+        .map(|&i| {
+            dataset.episodes[i]
+                .steps
+                .iter()
+                .map(|s| LoggedDecision {
+                    reward: s.reward,
+                    target_prob: policy[s.state * a_n + s.action],
+                    behaviour_prob: if logged {
+                        s.behaviour_prob.unwrap_or(1.0)
+                    } else {
+                        behaviour_policy[s.state * a_n + s.action]
+                    },
+                })
+                .collect()
+        })
+        .collect();
+    if episodes.is_empty() || episodes.iter().flatten().any(|d| d.behaviour_prob <= 0.0) {
+        return None;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let estimate = off_policy_estimate(&episodes, gamma, OFF_POLICY_RESAMPLES, &mut rng);
+    let behaviour_return = episodes
+        .iter()
+        .map(|e| {
+            e.iter()
+                .enumerate()
+                .map(|(t, d)| gamma.powi(t as i32) * d.reward)
+                .sum::<f64>()
+        })
+        .sum::<f64>()
+        / episodes.len() as f64;
+    Some(OffPolicyReport {
+        estimate,
+        behaviour: if logged { "logged" } else { "model" },
+        behaviour_return,
+    })
 }
 
 /// The most frequent first state of the episodes (lowest id on ties).
@@ -65,10 +136,12 @@ fn folds_of(algorithm: &TabularAlgorithm) -> usize {
     }
 }
 
-/// Run the job. `progress` is called once per outer step (BOPAH) and may cancel by `Break`.
+/// Run the job. `progress` is called once per outer step (BOPAH) and may cancel by `Break`;
+/// `seed` drives the off-policy bootstrap (the tabular algorithms themselves are deterministic).
 pub fn run_tabular_job(
     dataset: &TabularDataset,
     spec: &TabularJobSpec,
+    seed: u64,
     progress: &mut dyn FnMut(Progress) -> ControlFlow<()>,
 ) -> Result<TabularReport, Canceled> {
     let trajectories: Vec<Trajectory> = dataset.trajectories();
@@ -97,14 +170,17 @@ pub fn run_tabular_job(
     let outcome = solve(&problem, &spec.algorithm, progress)?;
     let whole = problem.model(&trajectories);
     let train_return = rho(&whole, &outcome.policy);
+    let folds = folds_of(&spec.algorithm).min(trajectories.len());
     let validation_model = if trajectories.len() >= 2 {
-        problem
-            .fold_models(folds_of(&spec.algorithm).min(trajectories.len()))
-            .swap_remove(0)
-            .1
+        problem.fold_models(folds).swap_remove(0).1
     } else {
         whole
     };
+    // Fold 0's validation episodes: those outside its training range.
+    let (lo, hi) = fold_bounds(trajectories.len(), folds.max(1))[0];
+    let validation: Vec<usize> = (0..trajectories.len())
+        .filter(|i| trajectories.len() < 2 || *i < lo || *i >= hi)
+        .collect();
     let behaviour_validation_return = rho(&validation_model, &behaviour_policy);
     let validation_return = outcome
         .validation_return
@@ -113,7 +189,16 @@ pub fn run_tabular_job(
         (TabularAlgorithm::Bopah { parameterisation, .. }, Some(values)) => Some((parameterisation.name(), values)),
         _ => None,
     };
+    let off_policy = off_policy_report(
+        dataset,
+        &validation,
+        &outcome.policy,
+        &behaviour_policy,
+        spec.gamma,
+        seed,
+    );
     Ok(TabularReport {
+        off_policy,
         states: s_n,
         actions: a_n,
         policy: outcome.policy,

@@ -96,7 +96,7 @@ fn run_blocking(
     if control.should_stop() {
         return Err(RunError::Canceled);
     }
-    run_tabular_job(&dataset, &spec, &mut report).map_err(|_| RunError::Canceled)
+    run_tabular_job(&dataset, &spec, job.seed as u64, &mut report).map_err(|_| RunError::Canceled)
 }
 
 /// Claim and run the oldest queued job, if any.

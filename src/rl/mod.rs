@@ -4,5 +4,6 @@ pub mod continuous;
 pub mod envs;
 pub mod linalg;
 pub mod metrics;
+pub mod off_policy;
 pub mod sparse_lu;
 pub mod tabular;

@@ -146,7 +146,7 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
         episodes: data.episodes.len(),
     };
     let spec = tabular_job_spec("bopah", &params, shape).unwrap();
-    let direct = run_tabular_job(&data, &spec, &mut |_| std::ops::ControlFlow::Continue(())).unwrap();
+    let direct = run_tabular_job(&data, &spec, 1, &mut |_| std::ops::ControlFlow::Continue(())).unwrap();
     let alpha: Vec<f64> = result["alpha"]["values"]
         .as_array()
         .unwrap()

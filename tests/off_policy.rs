@@ -1,0 +1,85 @@
+//! Off-policy estimators against hand-computed values and a simulation with a known answer.
+
+use bopah::rl::off_policy::{off_policy_estimate, LoggedDecision};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn d(reward: f64, target_prob: f64, behaviour_prob: f64) -> LoggedDecision {
+    LoggedDecision {
+        reward,
+        target_prob,
+        behaviour_prob,
+    }
+}
+
+#[test]
+fn estimates_match_hand_computed_values() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    // One-step episodes: weights 2 and 1/3.
+    let e = off_policy_estimate(&[vec![d(1.0, 0.8, 0.4)], vec![d(0.0, 0.2, 0.6)]], 0.9, 50, &mut rng);
+    assert!((e.pdis - 1.0).abs() < 1e-12);
+    assert!((e.wpdis - 6.0 / 7.0).abs() < 1e-12);
+    assert!((e.effective_sample_size - 49.0 / 37.0).abs() < 1e-12);
+    // Unequal lengths: the ended episode keeps its weight and earns 0; gamma 0.5.
+    let e = off_policy_estimate(
+        &[vec![d(1.0, 0.8, 0.4), d(1.0, 0.25, 0.5)], vec![d(0.0, 0.5, 0.5)]],
+        0.5,
+        50,
+        &mut rng,
+    );
+    assert!((e.pdis - 1.25).abs() < 1e-12, "{}", e.pdis);
+    assert!((e.wpdis - (2.0 / 3.0 + 0.25)).abs() < 1e-12, "{}", e.wpdis);
+    assert!(e.wpdis_ci_low <= e.wpdis_ci_high);
+}
+
+#[test]
+fn on_policy_data_gives_the_average_discounted_return() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let episodes: Vec<Vec<LoggedDecision>> = (0..30)
+        .map(|i| {
+            (0..(i % 5 + 1))
+                .map(|t| d((i * 7 + t) as f64 % 3.0, 0.3, 0.3))
+                .collect()
+        })
+        .collect();
+    let mean: f64 = episodes
+        .iter()
+        .map(|e| {
+            e.iter()
+                .enumerate()
+                .map(|(t, s)| 0.9f64.powi(t as i32) * s.reward)
+                .sum::<f64>()
+        })
+        .sum::<f64>()
+        / 30.0;
+    let e = off_policy_estimate(&episodes, 0.9, 100, &mut rng);
+    assert!((e.pdis - mean).abs() < 1e-12 && (e.wpdis - mean).abs() < 1e-12);
+    assert!((e.effective_sample_size - 30.0).abs() < 1e-9);
+}
+
+#[test]
+fn pdis_is_unbiased_and_the_interval_covers_the_true_value() {
+    // A bandit played for 3 steps: reward 1 for action 1; mu = (0.7, 0.3), pi = (0.2, 0.8).
+    let (mu, pi, gamma) = ([0.7, 0.3], [0.2, 0.8], 0.9f64);
+    let truth = 0.8 * (1.0 + gamma + gamma * gamma);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let episodes: Vec<Vec<LoggedDecision>> = (0..20_000)
+        .map(|_| {
+            (0..3)
+                .map(|_| {
+                    let a = usize::from(rng.gen::<f64>() >= mu[0]);
+                    d(a as f64, pi[a], mu[a])
+                })
+                .collect()
+        })
+        .collect();
+    let e = off_policy_estimate(&episodes, gamma, 200, &mut rng);
+    assert!((e.pdis - truth).abs() < 0.05, "PDIS {} vs {truth}", e.pdis);
+    assert!(
+        e.wpdis_ci_low < truth && truth < e.wpdis_ci_high,
+        "[{}, {}] vs {truth}",
+        e.wpdis_ci_low,
+        e.wpdis_ci_high
+    );
+    assert!(e.effective_sample_size < 20_000.0 && e.effective_sample_size > 100.0);
+}
