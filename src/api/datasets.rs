@@ -19,8 +19,9 @@ use utoipa::ToSchema;
 use super::body::{media_type, parse_id};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
-use crate::data::dataset::{parse_csv, parse_jsonl, Dimensions};
-use crate::data::summary::DatasetSummary;
+use crate::data::dataset::Dimensions;
+use crate::data::summary::{ContinuousSummary, DatasetSummary};
+use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
 use crate::store::datasets::{DatasetRow, DeleteOutcome};
 use crate::store::{self, files};
 
@@ -29,14 +30,20 @@ use crate::store::{self, files};
 pub struct DatasetView {
     pub id: String,
     pub name: String,
-    /// `tabular`.
+    /// `tabular` (integer states and actions) or `continuous` (vectors).
     pub kind: String,
-    /// `jsonl` or `csv`: the uploaded file's format.
+    /// `jsonl`, `csv` or `npz`: the uploaded file's format.
     pub format: String,
     pub episodes: i64,
     pub transitions: i64,
-    pub states: i64,
-    pub actions: i64,
+    /// Tabular: S and A (null for continuous datasets).
+    pub states: Option<i64>,
+    pub actions: Option<i64>,
+    /// Continuous: the sizes of the state and action vectors (absent for tabular datasets).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub observation_dim: Option<i64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub action_dim: Option<i64>,
     /// Size of the uploaded file.
     pub bytes: i64,
     pub created_at: String,
@@ -44,16 +51,30 @@ pub struct DatasetView {
     pub sha256: String,
     /// Only in `GET /v1/datasets/{id}`.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub summary: Option<DatasetSummary>,
+    pub summary: Option<SummaryView>,
+}
+
+/// Summary statistics of either kind of dataset.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum SummaryView {
+    Tabular(DatasetSummary),
+    Continuous(ContinuousSummary),
 }
 
 impl DatasetView {
     fn of(row: DatasetRow, with_summary: bool) -> Result<DatasetView, ApiError> {
-        let summary = if with_summary {
-            Some(serde_json::from_str(&row.summary).map_err(|e| ApiError::Internal(e.into()))?)
-        } else {
-            None
+        let internal = |e: serde_json::Error| ApiError::Internal(e.into());
+        let summary = match (with_summary, row.kind.as_str()) {
+            (false, _) => None,
+            (true, "continuous") => Some(SummaryView::Continuous(
+                serde_json::from_str(&row.summary).map_err(internal)?,
+            )),
+            (true, _) => Some(SummaryView::Tabular(
+                serde_json::from_str(&row.summary).map_err(internal)?,
+            )),
         };
+        let tabular = row.kind == "tabular";
         Ok(DatasetView {
             id: row.id,
             name: row.name,
@@ -61,8 +82,10 @@ impl DatasetView {
             format: row.format,
             episodes: row.episodes,
             transitions: row.transitions,
-            states: row.states,
-            actions: row.actions,
+            states: tabular.then_some(row.states),
+            actions: tabular.then_some(row.actions),
+            observation_dim: row.observation_dim,
+            action_dim: row.action_dim,
             bytes: row.bytes,
             created_at: row.created_at,
             sha256: row.sha256,
@@ -80,7 +103,7 @@ pub struct DatasetList {
 /// Upload query parameters, checked by hand so every error names its parameter.
 struct UploadQuery {
     name: String,
-    format: String,
+    format: UploadFormat,
     dims: Dimensions,
 }
 
@@ -100,40 +123,40 @@ fn upload_query(q: &HashMap<String, String>, headers: &HeaderMap) -> Result<Uplo
     }
     let media = media_type(headers);
     let format = match q.get("format").map(String::as_str) {
-        Some(f @ ("jsonl" | "csv")) => f.to_string(),
-        Some(other) => {
-            return Err(ApiError::bad_query(
-                "format",
-                format!("expected jsonl or csv, got '{other}'"),
-            ))
-        }
+        Some(f) => UploadFormat::parse(f)
+            .ok_or_else(|| ApiError::bad_query("format", format!("expected jsonl, csv or npz, got '{f}'")))?,
         None => match media.as_deref() {
-            Some("text/csv") => "csv".into(),
-            Some("application/x-ndjson" | "application/jsonl" | "application/jsonlines") => "jsonl".into(),
+            Some("text/csv") => UploadFormat::Csv,
+            Some("application/x-ndjson" | "application/jsonl" | "application/jsonlines") => UploadFormat::Jsonl,
+            Some("application/x-npz" | "application/zip") => UploadFormat::Npz,
             _ => {
                 return Err(ApiError::bad_query(
                     "format",
-                    "required (jsonl or csv) unless the content type tells",
+                    "required (jsonl, csv or npz) unless the content type tells",
                 ))
             }
         },
     };
-    let accepted: &[&str] = if format == "csv" {
-        &["text/csv", "text/plain", "application/octet-stream"]
-    } else {
-        &[
+    let accepted: &[&str] = match format {
+        UploadFormat::Csv => &["text/csv", "text/plain", "application/octet-stream"],
+        UploadFormat::Npz => &["application/x-npz", "application/zip", "application/octet-stream"],
+        UploadFormat::Jsonl => &[
             "application/x-ndjson",
             "application/jsonl",
             "application/jsonlines",
             "application/json",
             "text/plain",
             "application/octet-stream",
-        ]
+        ],
     };
     if let Some(m) = &media {
         if !accepted.contains(&m.as_str()) {
             return Err(ApiError::UnsupportedMediaType {
-                message: format!("a {format} upload takes Content-Type {}; got {m}", accepted.join(", ")),
+                message: format!(
+                    "a {} upload takes Content-Type {}; got {m}",
+                    format.name(),
+                    accepted.join(", ")
+                ),
             });
         }
     }
@@ -172,17 +195,19 @@ impl Drop for RemoveOnDrop {
 
 /// Upload a dataset.
 ///
-/// The body is the file itself (JSON lines or CSV with a header). Rows: `episode` (int or
-/// string), `step` (optional int), `state`, `action`, `reward`, `next_state`, `terminal`,
-/// `timeout` (optional), `behaviour_prob` (optional, the logged mu(a|s)). S and A are inferred
-/// as max + 1 unless given.
+/// The body is the file itself: JSON lines, CSV with a header, or a D4RL-style NPZ. Rows:
+/// `episode` (int or string), `step` (optional int), `state`, `action`, `reward`,
+/// `next_state`, `terminal`, `timeout` (optional), `behaviour_prob` (optional, the logged
+/// mu(a|s)). Integer states and actions make a tabular dataset (S and A inferred as max + 1
+/// unless given); arrays (CSV: `state_0..` columns) make a continuous one. NPZ keys:
+/// observations, actions, rewards, next_observations, terminals, timeouts.
 #[utoipa::path(
     post,
     path = "/v1/datasets",
     tag = "datasets",
     params(
         ("name" = String, Query, description = "A name for the dataset"),
-        ("format" = Option<String>, Query, description = "jsonl or csv (or implied by Content-Type)"),
+        ("format" = Option<String>, Query, description = "jsonl, csv or npz (or implied by Content-Type)"),
         ("states" = Option<u32>, Query, description = "Number of states S (default: max id + 1)"),
         ("actions" = Option<u32>, Query, description = "Number of actions A (default: max id + 1)"),
     ),
@@ -245,43 +270,53 @@ pub async fn upload_dataset(
         });
     }
     let sha256 = files::hex(&hasher.finalize());
-    let (format, dims) = (query.format.clone(), query.dims);
+    let (format, dims) = (query.format, query.dims);
     let parse_path = part.clone();
     let (dataset, summary) = tokio::task::spawn_blocking(move || {
         let f = std::fs::File::open(&parse_path)?;
-        let reader = std::io::BufReader::with_capacity(1 << 20, f);
-        let parsed = match format.as_str() {
-            "csv" => parse_csv(reader, dims),
-            _ => parse_jsonl(reader, dims),
-        };
-        Ok::<_, std::io::Error>(parsed.map(|d| {
-            let s = DatasetSummary::of(&d);
+        Ok::<_, std::io::Error>(parse_upload(f, format, dims).map(|d| {
+            let s = match &d {
+                UploadedDataset::Tabular(t) => serde_json::to_string(&DatasetSummary::of(t)),
+                UploadedDataset::Continuous(c) => serde_json::to_string(&ContinuousSummary::of(c)),
+            };
             (d, s)
         }))
     })
     .await
     .map_err(|e| ApiError::Internal(e.into()))?
     .map_err(|e| ApiError::Internal(e.into()))??;
-    let relative = format!("datasets/{id}.{}", query.format);
+    let relative = format!("datasets/{id}.{}", query.format.name());
     let final_path = state.store.path_of(&relative);
     tokio::fs::rename(&part, &final_path)
         .await
         .map_err(|e| ApiError::Internal(e.into()))?;
     guard.0 = Some(final_path);
+    let (episodes, transitions, states, actions, dims) = match &dataset {
+        UploadedDataset::Tabular(t) => (t.episodes.len(), t.transitions(), t.states, t.actions, None),
+        UploadedDataset::Continuous(c) => (
+            c.episodes.len(),
+            c.transitions(),
+            0,
+            0,
+            Some((c.observation_dim as i64, c.action_dim as i64)),
+        ),
+    };
     let row = DatasetRow {
         id,
         name: query.name,
-        kind: "tabular".into(),
-        format: query.format,
-        episodes: dataset.episodes.len() as i64,
-        transitions: dataset.transitions() as i64,
-        states: dataset.states as i64,
-        actions: dataset.actions as i64,
+        kind: dataset.kind().into(),
+        format: query.format.name().into(),
+        episodes: episodes as i64,
+        transitions: transitions as i64,
+        states: states as i64,
+        actions: actions as i64,
         bytes: bytes as i64,
         sha256,
         path: relative,
-        summary: serde_json::to_string(&summary).map_err(|e| ApiError::Internal(e.into()))?,
+        summary: summary.map_err(|e| ApiError::Internal(e.into()))?,
         created_at: store::now(),
+        observation_dim: dims.map(|d| d.0),
+        action_dim: dims.map(|d| d.1),
     };
     store::datasets::insert(&state.store.pool, &row).await?;
     guard.0 = None;

@@ -165,18 +165,15 @@ impl From<DatasetError> for ApiError {
                 row,
                 message,
             },
-            DatasetErrorKind::Invalid | DatasetErrorKind::Empty | DatasetErrorKind::Unsupported => {
-                ApiError::Unprocessable {
-                    code: match e.kind {
-                        DatasetErrorKind::Empty => "empty_dataset",
-                        DatasetErrorKind::Unsupported => "unsupported_kind",
-                        _ => "invalid_dataset",
-                    },
-                    field: Some(e.field),
-                    row,
-                    message,
-                }
-            }
+            DatasetErrorKind::Invalid | DatasetErrorKind::Empty => ApiError::Unprocessable {
+                code: match e.kind {
+                    DatasetErrorKind::Empty => "empty_dataset",
+                    _ => "invalid_dataset",
+                },
+                field: Some(e.field),
+                row,
+                message,
+            },
         }
     }
 }

@@ -187,6 +187,17 @@ pub async fn submit_job(
     let dataset = store::datasets::get(&state.store.pool, &dataset_id)
         .await?
         .ok_or_else(dataset_missing)?;
+    if dataset.kind != "tabular" {
+        return Err(ApiError::Unprocessable {
+            code: "unsupported_kind",
+            field: Some("dataset_id".into()),
+            row: None,
+            message: format!(
+                "dataset {dataset_id} is {}: training on continuous datasets (AC-BOPAH, KLAC, BC, ...) is not available yet",
+                dataset.kind
+            ),
+        });
+    }
     let shape = DatasetShape {
         states: dataset.states as usize,
         actions: dataset.actions as usize,

@@ -14,6 +14,7 @@ use std::io::BufRead;
 
 use serde_json::Value;
 
+use super::episodes::{self, EpisodeGrouper, EpisodeStep};
 use super::json_kind;
 use crate::rl::tabular::model::{Trajectory, Transition};
 
@@ -26,8 +27,6 @@ pub enum DatasetErrorKind {
     Invalid,
     /// No rows.
     Empty,
-    /// Valid in shape but of a kind this build does not train on yet (vector states).
-    Unsupported,
 }
 
 /// The first bad row of an upload.
@@ -41,7 +40,7 @@ pub struct DatasetError {
     pub kind: DatasetErrorKind,
 }
 
-fn err(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
+pub(crate) fn err(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
     DatasetError {
         row,
         field: field.into(),
@@ -50,7 +49,7 @@ fn err(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
     }
 }
 
-fn malformed(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
+pub(crate) fn malformed(row: usize, field: &str, message: impl Into<String>) -> DatasetError {
     DatasetError {
         kind: DatasetErrorKind::Malformed,
         ..err(row, field, message)
@@ -70,12 +69,17 @@ pub struct LoggedStep {
     pub behaviour_prob: Option<f64>,
 }
 
-/// One episode: its id as uploaded and its steps in order.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Episode {
-    pub id: String,
-    pub steps: Vec<LoggedStep>,
+impl EpisodeStep for LoggedStep {
+    fn step(&self) -> Option<i64> {
+        self.step
+    }
+    fn ends(&self) -> bool {
+        self.terminal || self.timeout
+    }
 }
+
+/// One episode of tabular steps.
+pub type Episode = episodes::Episode<LoggedStep>;
 
 /// A validated tabular dataset.
 #[derive(Debug, Clone, PartialEq)]
@@ -125,8 +129,7 @@ struct RawRow {
 /// Accumulates rows into episodes, checking the per-episode rules as rows arrive.
 struct Builder {
     dims: Dimensions,
-    index: HashMap<String, usize>,
-    episodes: Vec<Episode>,
+    grouper: EpisodeGrouper<LoggedStep>,
     max_state: usize,
     max_action: usize,
 }
@@ -135,8 +138,7 @@ impl Builder {
     fn new(dims: Dimensions) -> Self {
         Builder {
             dims,
-            index: HashMap::new(),
-            episodes: Vec::new(),
+            grouper: EpisodeGrouper::default(),
             max_state: 0,
             max_action: 0,
         }
@@ -162,52 +164,12 @@ impl Builder {
         }
         self.max_state = self.max_state.max(s.state).max(s.next_state);
         self.max_action = self.max_action.max(s.action);
-        let i = match self.index.get(&raw.episode) {
-            Some(&i) => i,
-            None => {
-                self.index.insert(raw.episode.clone(), self.episodes.len());
-                self.episodes.push(Episode {
-                    id: raw.episode.clone(),
-                    steps: Vec::new(),
-                });
-                self.episodes.len() - 1
-            }
-        };
-        let ep = &mut self.episodes[i];
-        if let Some(last) = ep.steps.last() {
-            if last.terminal || last.timeout {
-                return Err(err(
-                    row,
-                    "episode",
-                    format!("episode {} already ended (terminal or timeout) before this row", ep.id),
-                ));
-            }
-            if let (Some(prev), Some(cur)) = (last.step, s.step) {
-                if cur <= prev {
-                    return Err(err(
-                        row,
-                        "step",
-                        format!(
-                            "step {cur} does not increase within episode {} (previous {prev})",
-                            ep.id
-                        ),
-                    ));
-                }
-            }
-            if last.step.is_some() != s.step.is_some() {
-                return Err(err(
-                    row,
-                    "step",
-                    format!("episode {} mixes rows with and without `step`", ep.id),
-                ));
-            }
-        }
-        ep.steps.push(raw.step);
-        Ok(())
+        self.grouper.push(row, raw.episode, raw.step)
     }
 
     fn finish(self) -> Result<TabularDataset, DatasetError> {
-        if self.episodes.is_empty() {
+        let episodes = self.grouper.episodes;
+        if episodes.is_empty() {
             return Err(DatasetError {
                 kind: DatasetErrorKind::Empty,
                 ..err(0, "body", "no rows: the dataset is empty")
@@ -216,7 +178,7 @@ impl Builder {
         Ok(TabularDataset {
             states: self.dims.states.unwrap_or(self.max_state + 1),
             actions: self.dims.actions.unwrap_or(self.max_action + 1),
-            episodes: self.episodes,
+            episodes,
         })
     }
 }
@@ -224,14 +186,11 @@ impl Builder {
 fn id_field(obj: &serde_json::Map<String, Value>, row: usize, field: &str) -> Result<usize, DatasetError> {
     let v = obj.get(field).ok_or_else(|| err(row, field, "missing"))?;
     if v.is_array() {
-        return Err(DatasetError {
-            kind: DatasetErrorKind::Unsupported,
-            ..err(
-                row,
-                field,
-                "vector states and actions (continuous datasets) are not supported yet: tabular datasets need integer ids",
-            )
-        });
+        return Err(err(
+            row,
+            field,
+            "a vector here, but the first row has integer ids (a tabular dataset): a dataset is either tabular or continuous",
+        ));
     }
     match v.as_u64() {
         Some(x) if x <= u32::MAX as u64 => Ok(x as usize),

@@ -2,12 +2,15 @@
 //! uploaded logged transitions (JSON lines, CSV) and their summary statistics, job parameters,
 //! and the policy file, each with validation that names the offending field.
 
+pub mod continuous;
 pub mod dataset;
+pub mod episodes;
 pub mod npz;
 pub mod params;
 pub mod policy_file;
 pub mod problem;
 pub mod summary;
+pub mod upload;
 
 pub use problem::{ProblemError, TabularProblemFile};
 

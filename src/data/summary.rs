@@ -116,3 +116,74 @@ mod tests {
         assert!((d.std - 1.25f64.sqrt()).abs() < 1e-15);
     }
 }
+
+/// Per-dimension statistics of a vector quantity.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct VectorStats {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+}
+
+impl VectorStats {
+    fn of<'a>(dim: usize, rows: impl Iterator<Item = &'a [f32]>) -> VectorStats {
+        let (mut n, mut sum, mut sq) = (0.0f64, vec![0.0; dim], vec![0.0; dim]);
+        let (mut min, mut max) = (vec![f64::INFINITY; dim], vec![f64::NEG_INFINITY; dim]);
+        for r in rows {
+            n += 1.0;
+            for (k, x) in r.iter().enumerate() {
+                let x = f64::from(*x);
+                sum[k] += x;
+                sq[k] += x * x;
+                min[k] = min[k].min(x);
+                max[k] = max[k].max(x);
+            }
+        }
+        let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+        let std = sq
+            .iter()
+            .zip(&mean)
+            .map(|(q, m)| (q / n - m * m).max(0.0).sqrt())
+            .collect();
+        VectorStats { mean, std, min, max }
+    }
+}
+
+/// What a continuous dataset looks like.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ContinuousSummary {
+    pub episode_lengths: Distribution,
+    pub returns: Distribution,
+    pub terminal_episodes: usize,
+    pub timeout_episodes: usize,
+    pub open_episodes: usize,
+    pub observations: VectorStats,
+    pub actions: VectorStats,
+}
+
+impl ContinuousSummary {
+    pub fn of(d: &super::continuous::ContinuousDataset) -> ContinuousSummary {
+        let lengths: Vec<f64> = d.episodes.iter().map(|e| e.steps.len() as f64).collect();
+        let returns: Vec<f64> = d
+            .episodes
+            .iter()
+            .map(|e| e.steps.iter().map(|s| s.reward).sum())
+            .collect();
+        let ends = |f: fn(&super::continuous::ContinuousStep) -> bool| {
+            d.episodes.iter().filter(|e| e.steps.last().is_some_and(f)).count()
+        };
+        let terminal_episodes = ends(|s| s.terminal);
+        let timeout_episodes = ends(|s| s.timeout && !s.terminal);
+        let steps = || d.episodes.iter().flat_map(|e| &e.steps);
+        ContinuousSummary {
+            episode_lengths: Distribution::of(&lengths),
+            returns: Distribution::of(&returns),
+            terminal_episodes,
+            timeout_episodes,
+            open_episodes: d.episodes.len() - terminal_episodes - timeout_episodes,
+            observations: VectorStats::of(d.observation_dim, steps().map(|s| s.state.as_slice())),
+            actions: VectorStats::of(d.action_dim, steps().map(|s| s.action.as_slice())),
+        }
+    }
+}

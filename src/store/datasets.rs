@@ -21,13 +21,16 @@ pub struct DatasetRow {
     /// JSON summary statistics.
     pub summary: String,
     pub created_at: String,
+    /// Continuous datasets: vector sizes (NULL for tabular ones).
+    pub observation_dim: Option<i64>,
+    pub action_dim: Option<i64>,
 }
 
 /// Register an uploaded dataset whose file is already in place.
 pub async fn insert(pool: &SqlitePool, row: &DatasetRow) -> Result<(), StoreError> {
     sqlx::query(
-        "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at, observation_dim, action_dim)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(&row.id)
     .bind(&row.name)
@@ -42,6 +45,8 @@ pub async fn insert(pool: &SqlitePool, row: &DatasetRow) -> Result<(), StoreErro
     .bind(&row.path)
     .bind(&row.summary)
     .bind(&row.created_at)
+    .bind(row.observation_dim)
+    .bind(row.action_dim)
     .execute(pool)
     .await?;
     Ok(())

@@ -2,6 +2,7 @@
 //! test, the real binary as a child process).
 
 mod bad_input;
+mod continuous;
 mod full_path;
 mod helpers;
 mod lifecycle;

@@ -1,0 +1,445 @@
+//! Continuous-control datasets (vector states and actions), uploaded as JSON lines or CSV rows
+//! (`state`, `action`, `next_state` as arrays in JSONL; `state_0..`, `action_0..`,
+//! `next_state_0..` columns in CSV) or as a D4RL-style `.npz` (`observations`, `actions`,
+//! `rewards`, `next_observations`, `terminals`, `timeouts`). Dimensions are fixed by the first
+//! row (or the arrays' shapes) and every row is checked against them; numbers must be finite;
+//! the episode rules are those of [`super::episodes`].
+
+use std::collections::HashMap;
+use std::io::{BufRead, Read, Seek};
+
+use serde_json::Value;
+
+use super::dataset::{err, malformed, DatasetError, DatasetErrorKind};
+use super::episodes::{Episode, EpisodeGrouper, EpisodeStep};
+use super::json_kind;
+
+/// One validated logged step with vector state and action.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ContinuousStep {
+    pub step: Option<i64>,
+    pub state: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: f64,
+    pub next_state: Vec<f32>,
+    pub terminal: bool,
+    pub timeout: bool,
+}
+
+impl EpisodeStep for ContinuousStep {
+    fn step(&self) -> Option<i64> {
+        self.step
+    }
+    fn ends(&self) -> bool {
+        self.terminal || self.timeout
+    }
+}
+
+/// A validated continuous dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ContinuousDataset {
+    pub observation_dim: usize,
+    pub action_dim: usize,
+    pub episodes: Vec<Episode<ContinuousStep>>,
+}
+
+impl ContinuousDataset {
+    pub fn transitions(&self) -> usize {
+        self.episodes.iter().map(|e| e.steps.len()).sum()
+    }
+}
+
+/// Fixed dimensions, learned from the first row.
+#[derive(Debug, Default)]
+struct Builder {
+    dims: Option<(usize, usize)>,
+    grouper: EpisodeGrouper<ContinuousStep>,
+}
+
+impl Builder {
+    fn push(&mut self, row: usize, episode: String, s: ContinuousStep) -> Result<(), DatasetError> {
+        let (od, ad) = *self.dims.get_or_insert((s.state.len(), s.action.len()));
+        for (field, len, want) in [
+            ("state", s.state.len(), od),
+            ("next_state", s.next_state.len(), od),
+            ("action", s.action.len(), ad),
+        ] {
+            if len != want {
+                return Err(err(
+                    row,
+                    field,
+                    format!("expected {want} numbers (as in the first row), got {len}"),
+                ));
+            }
+        }
+        if od == 0 || ad == 0 {
+            return Err(err(row, if od == 0 { "state" } else { "action" }, "must not be empty"));
+        }
+        self.grouper.push(row, episode, s)
+    }
+
+    fn finish(self) -> Result<ContinuousDataset, DatasetError> {
+        let (od, ad) = match self.dims {
+            Some(d) if !self.grouper.episodes.is_empty() => d,
+            _ => {
+                return Err(DatasetError {
+                    kind: DatasetErrorKind::Empty,
+                    ..err(0, "body", "no rows: the dataset is empty")
+                })
+            }
+        };
+        Ok(ContinuousDataset {
+            observation_dim: od,
+            action_dim: ad,
+            episodes: self.grouper.episodes,
+        })
+    }
+}
+
+fn vector(obj: &serde_json::Map<String, Value>, row: usize, field: &str) -> Result<Vec<f32>, DatasetError> {
+    match obj.get(field) {
+        Some(Value::Array(a)) => a
+            .iter()
+            .enumerate()
+            .map(|(i, v)| match v.as_f64() {
+                Some(x) if x.is_finite() && (x as f32).is_finite() => Ok(x as f32),
+                _ => Err(err(
+                    row,
+                    &format!("{field}[{i}]"),
+                    format!("expected a finite number, got {v}"),
+                )),
+            })
+            .collect(),
+        Some(v) => Err(err(
+            row,
+            field,
+            format!("expected an array of numbers, got {}", json_kind(v)),
+        )),
+        None => Err(err(row, field, "missing")),
+    }
+}
+
+fn flag(obj: &serde_json::Map<String, Value>, row: usize, field: &str, required: bool) -> Result<bool, DatasetError> {
+    match obj.get(field) {
+        None | Some(Value::Null) if !required => Ok(false),
+        None => Err(err(row, field, "missing")),
+        Some(Value::Bool(b)) => Ok(*b),
+        Some(v) => Err(err(row, field, format!("expected true or false, got {v}"))),
+    }
+}
+
+/// Does this first JSONL line hold a vector state (a continuous dataset)?
+pub fn is_continuous_row(line: &str) -> bool {
+    let cleaned = super::problem::non_finite_literals_to_null(line);
+    serde_json::from_str::<Value>(&cleaned).is_ok_and(|v| v.get("state").is_some_and(Value::is_array))
+}
+
+/// Parse JSON lines with vector `state`, `action`, `next_state`.
+pub fn parse_jsonl(reader: impl BufRead) -> Result<ContinuousDataset, DatasetError> {
+    let mut b = Builder::default();
+    for (i, line) in reader.lines().enumerate() {
+        let row = i + 1;
+        let line = line.map_err(|e| malformed(row, "body", format!("cannot read: {e}")))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cleaned = super::problem::non_finite_literals_to_null(&line);
+        let v: Value =
+            serde_json::from_str(&cleaned).map_err(|e| malformed(row, "row", format!("malformed JSON: {e}")))?;
+        let obj = v
+            .as_object()
+            .ok_or_else(|| err(row, "row", format!("expected a JSON object, got {}", json_kind(&v))))?;
+        let episode = match obj.get("episode") {
+            Some(Value::Number(n)) if n.is_i64() || n.is_u64() => n.to_string(),
+            Some(Value::String(s)) if !s.is_empty() => s.clone(),
+            Some(v) => {
+                return Err(err(
+                    row,
+                    "episode",
+                    format!("expected an integer or a non-empty string, got {v}"),
+                ))
+            }
+            None => return Err(err(row, "episode", "missing")),
+        };
+        let step = match obj.get("step") {
+            None | Some(Value::Null) => None,
+            Some(v) => Some(
+                v.as_i64()
+                    .filter(|x| *x >= 0)
+                    .ok_or_else(|| err(row, "step", format!("expected a non-negative integer, got {v}")))?,
+            ),
+        };
+        let reward = match obj.get("reward") {
+            Some(Value::Number(n)) if n.as_f64().is_some_and(f64::is_finite) => n.as_f64().unwrap_or(0.0),
+            Some(Value::Null) => return Err(err(row, "reward", "not a finite number")),
+            Some(v) => return Err(err(row, "reward", format!("expected a finite number, got {v}"))),
+            None => return Err(err(row, "reward", "missing")),
+        };
+        let s = ContinuousStep {
+            step,
+            state: vector(obj, row, "state")?,
+            action: vector(obj, row, "action")?,
+            reward,
+            next_state: vector(obj, row, "next_state")?,
+            terminal: flag(obj, row, "terminal", true)?,
+            timeout: flag(obj, row, "timeout", false)?,
+        };
+        b.push(row, episode, s)?;
+    }
+    b.finish()
+}
+
+/// Parse CSV with `episode`, optional `step`, `state_0..`, `action_0..`, `reward`,
+/// `next_state_0..`, `terminal`, optional `timeout` columns.
+pub fn parse_csv(reader: impl Read) -> Result<ContinuousDataset, DatasetError> {
+    let mut rdr = csv::ReaderBuilder::new().flexible(false).from_reader(reader);
+    let headers = rdr
+        .headers()
+        .map_err(|e| malformed(0, "header", format!("cannot read the header: {e}")))?
+        .clone();
+    let cols: HashMap<String, usize> = headers
+        .iter()
+        .enumerate()
+        .map(|(i, h)| (h.trim().to_string(), i))
+        .collect();
+    let indexed = |prefix: &str| -> Vec<usize> {
+        (0..)
+            .map_while(|i| cols.get(&format!("{prefix}_{i}")).copied())
+            .collect()
+    };
+    let (state, action, next) = (indexed("state"), indexed("action"), indexed("next_state"));
+    for (name, c) in [("state_0", &state), ("action_0", &action), ("next_state_0", &next)] {
+        if c.is_empty() {
+            return Err(err(0, name, "missing column in the header"));
+        }
+    }
+    for required in ["episode", "reward", "terminal"] {
+        if !cols.contains_key(required) {
+            return Err(err(0, required, "missing column in the header"));
+        }
+    }
+    let mut b = Builder::default();
+    for (i, rec) in rdr.records().enumerate() {
+        let row = i + 1;
+        let rec = rec.map_err(|e| malformed(row, "row", format!("malformed CSV: {e}")))?;
+        let cell = |f: &str| {
+            cols.get(f)
+                .and_then(|&i| rec.get(i))
+                .map(str::trim)
+                .filter(|s| !s.is_empty())
+        };
+        let number = |f: &str, i: usize| -> Result<f64, DatasetError> {
+            let t = rec.get(i).map(str::trim).unwrap_or("");
+            t.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && (*x as f32).is_finite())
+                .ok_or_else(|| err(row, f, format!("expected a finite number, got '{t}'")))
+        };
+        let vec_of = |prefix: &str, c: &[usize]| -> Result<Vec<f32>, DatasetError> {
+            c.iter()
+                .enumerate()
+                .map(|(k, &i)| number(&format!("{prefix}_{k}"), i).map(|x| x as f32))
+                .collect()
+        };
+        let boolean = |f: &str, required: bool| -> Result<bool, DatasetError> {
+            match cell(f) {
+                None if !required => Ok(false),
+                None => Err(err(row, f, "missing")),
+                Some(t) => match t.to_ascii_lowercase().as_str() {
+                    "true" | "1" => Ok(true),
+                    "false" | "0" => Ok(false),
+                    _ => Err(err(row, f, format!("expected true or false, got '{t}'"))),
+                },
+            }
+        };
+        let episode = cell("episode")
+            .ok_or_else(|| err(row, "episode", "missing"))?
+            .to_string();
+        let step = match cell("step") {
+            None => None,
+            Some(t) => Some(
+                t.parse::<i64>()
+                    .ok()
+                    .filter(|x| *x >= 0)
+                    .ok_or_else(|| err(row, "step", format!("expected a non-negative integer, got '{t}'")))?,
+            ),
+        };
+        let s = ContinuousStep {
+            step,
+            state: vec_of("state", &state)?,
+            action: vec_of("action", &action)?,
+            reward: number("reward", cols["reward"])?,
+            next_state: vec_of("next_state", &next)?,
+            terminal: boolean("terminal", true)?,
+            timeout: boolean("timeout", false)?,
+        };
+        b.push(row, episode, s)?;
+    }
+    b.finish()
+}
+
+/// A parsed `.npy` array: shape and values as f64 (bools as 0 / 1).
+struct Npy {
+    shape: Vec<usize>,
+    values: Vec<f64>,
+}
+
+fn parse_npy(name: &str, bytes: &[u8]) -> Result<Npy, DatasetError> {
+    let bad = |m: String| err(0, name, m);
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err(bad("not a .npy array".into()));
+    }
+    let (header_len, start) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
+        v => return Err(bad(format!("unsupported .npy version {v}"))),
+    };
+    let header = bytes
+        .get(start..start + header_len)
+        .and_then(|h| std::str::from_utf8(h).ok())
+        .ok_or_else(|| bad("truncated header".into()))?;
+    if header.contains("'fortran_order': True") {
+        return Err(bad("Fortran-ordered arrays are not supported; save with C order".into()));
+    }
+    let descr = header
+        .split("'descr':")
+        .nth(1)
+        .and_then(|r| r.split('\'').nth(1))
+        .ok_or_else(|| bad("no dtype in the header".into()))?;
+    let shape_text = header
+        .split("'shape':")
+        .nth(1)
+        .and_then(|r| r.split('(').nth(1))
+        .and_then(|r| r.split(')').next())
+        .ok_or_else(|| bad("no shape in the header".into()))?;
+    let shape: Vec<usize> = shape_text
+        .split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(|t| t.parse::<usize>().map_err(|_| bad(format!("bad shape ({shape_text})"))))
+        .collect::<Result<_, _>>()?;
+    let n: usize = shape.iter().product();
+    let data = &bytes[start + header_len..];
+    let width = match descr {
+        "<f4" | "<i4" | "<u4" => 4,
+        "<f8" | "<i8" | "<u8" => 8,
+        "|b1" | "|u1" | "|i1" => 1,
+        other => {
+            return Err(bad(format!(
+                "unsupported dtype {other} (use float32, float64, int or bool)"
+            )))
+        }
+    };
+    if data.len() < n * width {
+        return Err(bad(format!("data is shorter than shape {shape:?}")));
+    }
+    let values = (0..n)
+        .map(|i| {
+            let b = &data[i * width..(i + 1) * width];
+            match descr {
+                "<f4" => f64::from(f32::from_le_bytes(b.try_into().unwrap_or_default())),
+                "<f8" => f64::from_le_bytes(b.try_into().unwrap_or_default()),
+                "<i4" => f64::from(i32::from_le_bytes(b.try_into().unwrap_or_default())),
+                "<u4" => f64::from(u32::from_le_bytes(b.try_into().unwrap_or_default())),
+                "<i8" => i64::from_le_bytes(b.try_into().unwrap_or_default()) as f64,
+                "<u8" => u64::from_le_bytes(b.try_into().unwrap_or_default()) as f64,
+                "|i1" => f64::from(b[0] as i8),
+                _ => f64::from(b[0]),
+            }
+        })
+        .collect();
+    Ok(Npy { shape, values })
+}
+
+/// Parse a D4RL-style `.npz`: episodes end at each terminal or timeout (rows after the last end
+/// form a final open episode).
+pub fn parse_npz(reader: impl Read + Seek) -> Result<ContinuousDataset, DatasetError> {
+    let mut zip =
+        zip::ZipArchive::new(reader).map_err(|e| malformed(0, "body", format!("not an .npz (zip) archive: {e}")))?;
+    let mut read = |key: &str| -> Result<Npy, DatasetError> {
+        let mut f = zip.by_name(&format!("{key}.npy")).map_err(|_| {
+            err(
+                0,
+                key,
+                "missing array (D4RL keys: observations, actions, rewards, next_observations, terminals, timeouts)",
+            )
+        })?;
+        let mut bytes = Vec::new();
+        f.read_to_end(&mut bytes)
+            .map_err(|e| malformed(0, key, format!("cannot read: {e}")))?;
+        parse_npy(key, &bytes)
+    };
+    let obs = read("observations")?;
+    let act = read("actions")?;
+    let rew = read("rewards")?;
+    let next = read("next_observations")?;
+    let term = read("terminals")?;
+    let tout = read("timeouts")?;
+    let n = *obs.shape.first().unwrap_or(&0);
+    let width = |a: &Npy, key: &str| -> Result<usize, DatasetError> {
+        match a.shape.as_slice() {
+            [m] if *m == n => Ok(1),
+            [m, d] if *m == n && *d > 0 => Ok(*d),
+            s => Err(err(0, key, format!("shape {s:?} does not match {n} rows"))),
+        }
+    };
+    let (od, ad) = (width(&obs, "observations")?, width(&act, "actions")?);
+    if width(&next, "next_observations")? != od {
+        return Err(err(
+            0,
+            "next_observations",
+            format!("expected {od} columns like observations"),
+        ));
+    }
+    for (a, key) in [(&rew, "rewards"), (&term, "terminals"), (&tout, "timeouts")] {
+        if a.shape != [n] {
+            return Err(err(0, key, format!("shape {:?} is not ({n},)", a.shape)));
+        }
+    }
+    let finite = |a: &Npy, key: &str, w: usize, i: usize| -> Result<Vec<f32>, DatasetError> {
+        a.values[i * w..(i + 1) * w]
+            .iter()
+            .enumerate()
+            .map(|(k, x)| {
+                if x.is_finite() && (*x as f32).is_finite() {
+                    Ok(*x as f32)
+                } else {
+                    Err(err(
+                        i + 1,
+                        &format!("{key}[{i}][{k}]"),
+                        format!("not a finite number ({x})"),
+                    ))
+                }
+            })
+            .collect()
+    };
+    let mut b = Builder::default();
+    let mut episode = 0usize;
+    for i in 0..n {
+        if !rew.values[i].is_finite() {
+            return Err(err(
+                i + 1,
+                &format!("rewards[{i}]"),
+                format!("not a finite number ({})", rew.values[i]),
+            ));
+        }
+        let s = ContinuousStep {
+            step: None,
+            state: finite(&obs, "observations", od, i)?,
+            action: finite(&act, "actions", ad, i)?,
+            reward: rew.values[i],
+            next_state: finite(&next, "next_observations", od, i)?,
+            terminal: term.values[i] != 0.0,
+            timeout: tout.values[i] != 0.0,
+        };
+        let ends = s.terminal || s.timeout;
+        b.push(i + 1, episode.to_string(), s)?;
+        if ends {
+            episode += 1;
+        }
+    }
+    b.finish()
+}

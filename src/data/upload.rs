@@ -1,0 +1,105 @@
+//! One entry point for an uploaded file: JSON lines, CSV or NPZ, tabular (integer states) or
+//! continuous (vector states). JSON lines and CSV say which by their first row (`state` an
+//! array) or header (`state_0` columns); NPZ is always continuous.
+
+use std::io::{BufRead, BufReader, Cursor, Read};
+
+use super::continuous::{self, ContinuousDataset};
+use super::dataset::{self, err, malformed, DatasetError, Dimensions, TabularDataset};
+
+/// The file format of an upload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UploadFormat {
+    Jsonl,
+    Csv,
+    Npz,
+}
+
+impl UploadFormat {
+    pub fn name(self) -> &'static str {
+        match self {
+            UploadFormat::Jsonl => "jsonl",
+            UploadFormat::Csv => "csv",
+            UploadFormat::Npz => "npz",
+        }
+    }
+
+    pub fn parse(text: &str) -> Option<UploadFormat> {
+        match text {
+            "jsonl" => Some(UploadFormat::Jsonl),
+            "csv" => Some(UploadFormat::Csv),
+            "npz" => Some(UploadFormat::Npz),
+            _ => None,
+        }
+    }
+}
+
+/// A validated upload of either kind.
+#[derive(Debug, Clone, PartialEq)]
+pub enum UploadedDataset {
+    Tabular(TabularDataset),
+    Continuous(ContinuousDataset),
+}
+
+impl UploadedDataset {
+    pub fn kind(&self) -> &'static str {
+        match self {
+            UploadedDataset::Tabular(_) => "tabular",
+            UploadedDataset::Continuous(_) => "continuous",
+        }
+    }
+}
+
+/// Read lines up to and including the first non-blank one; returns them and that line.
+fn head(reader: &mut impl BufRead) -> Result<(String, String), DatasetError> {
+    let mut consumed = String::new();
+    loop {
+        let mut line = String::new();
+        let n = reader
+            .read_line(&mut line)
+            .map_err(|e| malformed(0, "body", format!("cannot read: {e}")))?;
+        consumed.push_str(&line);
+        if n == 0 || !line.trim().is_empty() {
+            return Ok((consumed, line));
+        }
+    }
+}
+
+fn continuous_only(dims: Dimensions) -> Result<(), DatasetError> {
+    if dims.states.is_some() || dims.actions.is_some() {
+        let field = if dims.states.is_some() { "states" } else { "actions" };
+        return Err(err(
+            0,
+            field,
+            "only tabular datasets take `states` and `actions`; this one has vector states",
+        ));
+    }
+    Ok(())
+}
+
+/// Parse and validate an uploaded file.
+pub fn parse_upload(
+    file: std::fs::File,
+    format: UploadFormat,
+    dims: Dimensions,
+) -> Result<UploadedDataset, DatasetError> {
+    if format == UploadFormat::Npz {
+        continuous_only(dims)?;
+        return continuous::parse_npz(file).map(UploadedDataset::Continuous);
+    }
+    let mut reader = BufReader::with_capacity(1 << 20, file);
+    let (consumed, first) = head(&mut reader)?;
+    let whole = Cursor::new(consumed.into_bytes()).chain(reader);
+    match format {
+        UploadFormat::Jsonl if continuous::is_continuous_row(&first) => {
+            continuous_only(dims)?;
+            continuous::parse_jsonl(whole).map(UploadedDataset::Continuous)
+        }
+        UploadFormat::Jsonl => dataset::parse_jsonl(whole, dims).map(UploadedDataset::Tabular),
+        UploadFormat::Csv if first.split(',').any(|h| h.trim() == "state_0") => {
+            continuous_only(dims)?;
+            continuous::parse_csv(whole).map(UploadedDataset::Continuous)
+        }
+        _ => dataset::parse_csv(whole, dims).map(UploadedDataset::Tabular),
+    }
+}
