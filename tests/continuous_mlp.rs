@@ -123,3 +123,45 @@ fn regression_steps_drive_the_loss_down() {
     }
     assert!(last < 0.05 * first, "loss {first} -> {last}");
 }
+
+#[test]
+fn the_gradient_penalty_and_its_gradient_match_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let batch = 6;
+    let mut net = Mlp::new(&[4, 7, 5, 1], &mut rng);
+    // Larger weights so that some input gradients exceed the threshold and some do not.
+    for p in &mut net.params {
+        *p *= 3.0;
+    }
+    let x = data(batch * 4, &mut rng);
+    let (coef, threshold) = (0.02f32, 1.5f32);
+    let mut tape = MlpTape::default();
+    let mut grad = vec![0.0; net.params.len()];
+    let p = net.gradient_penalty(&x, batch, coef, threshold, &mut tape, &mut grad);
+    // The penalty itself, from candle's input gradients.
+    let mut want = 0.0f32;
+    for b in 0..batch {
+        let row = &x[b * 4..(b + 1) * 4];
+        let (_, _, gx) = candle_reference(&net, row, &[0.0], 1);
+        // candle_reference's loss is (f - 0)^2, so its input gradient is 2 f grad f: divide out.
+        let mut t = MlpTape::default();
+        let f = net.forward(row, 1, &mut t)[0];
+        let norm = gx.iter().map(|g| (g / (2.0 * f)).powi(2)).sum::<f32>().sqrt();
+        want += coef * (norm - threshold).max(0.0).powi(2) / batch as f32;
+    }
+    assert!(p > 0.0 && (p - want).abs() < 1e-4 * (1.0 + want), "{p} vs {want}");
+    let mut probe = net.clone();
+    let mut worst: f32 = 0.0;
+    for i in 0..net.params.len() {
+        let mut at = |d: f32| {
+            probe.params[i] = net.params[i] + d;
+            let mut g = vec![0.0; net.params.len()];
+            probe.gradient_penalty(&x, batch, coef, threshold, &mut MlpTape::default(), &mut g)
+        };
+        // Step 5e-3: the penalty is about 1, so an f32 difference is quantised at ~2e-5.
+        let fd = (at(5e-3) - at(-5e-3)) / 1e-2;
+        probe.params[i] = net.params[i];
+        worst = worst.max((fd - grad[i]).abs() / (5e-3 + grad[i].abs()));
+    }
+    assert!(worst < 2e-2, "worst relative finite-difference error {worst}");
+}

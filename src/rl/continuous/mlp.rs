@@ -185,3 +185,83 @@ pub fn squared_error_gradient(
     net.backward(tape, d_output, grad, false);
     loss / n
 }
+
+impl Mlp {
+    /// The critics' gradient penalty (continuous.md) for a scalar-output network:
+    /// `P = coefficient * mean_b max(||d f(x_b) / d x_b|| - threshold, 0)^2`, returned, with
+    /// `dP / d params` written into `grad` (biases get 0: with ReLU the input gradient does not
+    /// depend on them).
+    ///
+    /// The input gradient of a ReLU network is a product of weights and fixed masks,
+    /// `v = W_0 (m_1 . (W_1 (m_2 . ... w_L)))`; its derivative is taken by running reverse mode
+    /// back along that chain (the "backward of the backward"), two matrix products per layer.
+    pub fn gradient_penalty(
+        &self,
+        x: &[f32],
+        batch: usize,
+        coefficient: f32,
+        threshold: f32,
+        tape: &mut MlpTape,
+        grad: &mut [f32],
+    ) -> f32 {
+        let layers = self.layers();
+        assert_eq!(self.sizes[layers], 1, "the gradient penalty is for scalar outputs");
+        self.forward(x, batch, tape);
+        let ones = vec![1.0f32; batch];
+        // Backward with d out = 1 leaves delta[l] = d f / d act_l (masked) and delta[0] = v.
+        self.backward(tape, &ones, grad, true);
+        grad.fill(0.0);
+        let d_in = self.sizes[0];
+        let mut penalty = 0.0;
+        let mut g = vec![0.0f32; batch * d_in];
+        for b in 0..batch {
+            let v = &tape.delta[0][b * d_in..(b + 1) * d_in];
+            let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            let excess = (norm - threshold).max(0.0);
+            penalty += coefficient * excess * excess / batch as f32;
+            if excess > 0.0 && norm > 0.0 {
+                let scale = coefficient * 2.0 * excess / norm / batch as f32;
+                for (gi, vi) in g[b * d_in..(b + 1) * d_in].iter_mut().zip(v) {
+                    *gi = scale * vi;
+                }
+            }
+        }
+        for l in 0..layers {
+            let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, b) = self.offsets(l);
+            // delta[l] (before its mask) = delta[l + 1] W_l^T, so dP/dW_l = g^T delta[l + 1].
+            matmul(
+                &mut grad[w..b],
+                &g,
+                true,
+                &tape.delta[l + 1],
+                false,
+                fan_in,
+                batch,
+                fan_out,
+                false,
+            );
+            if l + 1 < layers {
+                let mut next = vec![0.0f32; batch * fan_out];
+                matmul(
+                    &mut next,
+                    &g,
+                    false,
+                    &self.params[w..b],
+                    false,
+                    batch,
+                    fan_in,
+                    fan_out,
+                    false,
+                );
+                for (n, a) in next.iter_mut().zip(&tape.activations[l + 1]) {
+                    if *a <= 0.0 {
+                        *n = 0.0;
+                    }
+                }
+                g = next;
+            }
+        }
+        penalty
+    }
+}
