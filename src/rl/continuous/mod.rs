@@ -5,6 +5,7 @@
 pub mod adam;
 pub mod behaviour_model;
 pub mod collect;
+pub mod ensemble;
 pub mod features;
 pub mod matmul;
 pub mod mlp;

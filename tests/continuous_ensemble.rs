@@ -1,0 +1,75 @@
+//! Bootstrapped critic ensembles: resample counts, the lower confidence bound, and the weighted
+//! head loss against a plain regression step and finite differences.
+
+use bopah::rl::continuous::adam::AdamW;
+use bopah::rl::continuous::ensemble::{bootstrap_weights, lower_confidence_bound, Ensemble};
+use bopah::rl::continuous::mlp::{squared_error_gradient, MlpTape};
+use bopah::rl::continuous::standard_normal;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+#[test]
+fn bootstrap_counts_sum_to_the_batch_per_head_and_the_lcb_is_mean_minus_std() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let w = bootstrap_weights(64, 5, &mut rng);
+    for k in 0..5 {
+        let total: f32 = (0..64).map(|b| w[b * 5 + k]).sum();
+        assert_eq!(total, 64.0);
+    }
+    assert!(
+        w.iter().any(|c| *c == 0.0) && w.iter().any(|c| *c >= 2.0),
+        "a resample, not all ones"
+    );
+    // Values 1, 2, 3, 4, 5: mean 3, population std sqrt(2).
+    let lcb = lower_confidence_bound(&[1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 7.0, 7.0, 7.0, 7.0], 5, 1.0);
+    assert!((lcb[0] - (3.0 - 2f32.sqrt())).abs() < 1e-6);
+    assert_eq!(lcb[1], 7.0);
+}
+
+#[test]
+fn unit_weights_give_each_head_a_plain_regression_step_and_gradients_match_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let (batch, heads) = (8, 3);
+    let mut ens = Ensemble::new(heads, &[4, 6, 1], 1e-2, &mut rng);
+    let x: Vec<f32> = (0..batch * 4).map(|_| standard_normal(&mut rng)).collect();
+    let y: Vec<f32> = (0..batch).map(|_| standard_normal(&mut rng)).collect();
+    // Independent copies trained with the plain squared-error step.
+    let mut plain: Vec<_> = ens.heads.clone();
+    let mut opts: Vec<AdamW> = plain
+        .iter()
+        .map(|h| {
+            let mut o = AdamW::new(h.params.len(), 1e-2);
+            o.weight_decay = 0.0;
+            o
+        })
+        .collect();
+    let ones = vec![1.0f32; batch * heads];
+    let mut grad = Vec::new();
+    ens.regression_step(&x, &y, &ones, &mut grad);
+    for (h, o) in plain.iter_mut().zip(&mut opts) {
+        let (mut t, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; h.params.len()]);
+        squared_error_gradient(h, &x, &y, batch, &mut t, &mut d, &mut g);
+        o.update(&mut h.params, &g);
+    }
+    for (a, b) in ens.heads.iter().zip(&plain) {
+        for (p, q) in a.params.iter().zip(&b.params) {
+            assert!((p - q).abs() < 1e-6);
+        }
+    }
+    // Bootstrap weights: the weighted loss's gradient against central differences.
+    let w = bootstrap_weights(batch, heads, &mut rng);
+    let k = 1;
+    ens.head_loss_gradient(k, &x, &y, &w, &mut grad);
+    let base = ens.heads[k].params.clone();
+    let mut worst: f32 = 0.0;
+    for i in 0..base.len() {
+        let mut at = |d: f32| {
+            ens.heads[k].params[i] = base[i] + d;
+            ens.head_loss_gradient(k, &x, &y, &w, &mut Vec::new())
+        };
+        let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
+        ens.heads[k].params[i] = base[i];
+        worst = worst.max((fd - grad[i]).abs() / (5e-3 + grad[i].abs()));
+    }
+    assert!(worst < 2e-2, "worst relative error {worst}");
+}
