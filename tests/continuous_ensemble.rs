@@ -17,7 +17,7 @@ fn bootstrap_counts_sum_to_the_batch_per_head_and_the_lcb_is_mean_minus_std() {
         assert_eq!(total, 64.0);
     }
     assert!(
-        w.iter().any(|c| *c == 0.0) && w.iter().any(|c| *c >= 2.0),
+        w.contains(&0.0) && w.iter().any(|c| *c >= 2.0),
         "a resample, not all ones"
     );
     // Values 1, 2, 3, 4, 5: mean 3, population std sqrt(2).
