@@ -73,3 +73,40 @@ fn unit_weights_give_each_head_a_plain_regression_step_and_gradients_match_finit
     }
     assert!(worst < 2e-2, "worst relative error {worst}");
 }
+
+#[test]
+fn the_klac_actor_loss_gradient_matches_finite_differences() {
+    use bopah::rl::continuous::behaviour_model::BehaviourModel;
+    use bopah::rl::continuous::klac::klac_actor_loss_gradient;
+    use bopah::rl::continuous::mlp::Mlp;
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let (od, ad, b) = (3, 2, 5);
+    let mut actor = Mlp::new(&[od, 8, 2 * ad], &mut rng);
+    let behaviour = BehaviourModel::new(od, ad, 8, 1e-3, &mut rng);
+    let reward = Ensemble::new(3, &[od + ad, 8, 1], 1e-3, &mut rng);
+    let kl = Ensemble::new(3, &[od + ad, 8, 1], 1e-3, &mut rng);
+    let obs: Vec<f32> = (0..b * od).map(|_| standard_normal(&mut rng)).collect();
+    let eps: Vec<f32> = (0..b * ad).map(|_| standard_normal(&mut rng)).collect();
+    let alpha = 0.7;
+    let mut grad = Vec::new();
+    klac_actor_loss_gradient(&actor, &behaviour, &reward, &kl, alpha, &obs, &eps, &mut grad);
+    let base = actor.params.clone();
+    let mut errors = Vec::new();
+    for i in 0..base.len() {
+        let mut at = |d: f32| {
+            actor.params[i] = base[i] + d;
+            klac_actor_loss_gradient(&actor, &behaviour, &reward, &kl, alpha, &obs, &eps, &mut Vec::new())
+        };
+        let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
+        actor.params[i] = base[i];
+        errors.push((fd - grad[i]).abs() / (1e-2 + grad[i].abs()));
+    }
+    errors.sort_by(f32::total_cmp);
+    let p95 = errors[errors.len() * 95 / 100];
+    assert!(
+        p95 < 2e-2,
+        "95th percentile relative error {p95}; worst {}",
+        errors.last().unwrap()
+    );
+    assert!(grad.iter().any(|g| g.abs() > 1e-3), "a gradient that is not all zero");
+}

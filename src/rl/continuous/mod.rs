@@ -7,6 +7,7 @@ pub mod behaviour_model;
 pub mod collect;
 pub mod ensemble;
 pub mod features;
+pub mod klac;
 pub mod matmul;
 pub mod mlp;
 pub mod sac;
