@@ -8,6 +8,7 @@ pub mod collect;
 pub mod ensemble;
 pub mod features;
 pub mod klac;
+pub mod klac_trainer;
 pub mod matmul;
 pub mod mlp;
 pub mod sac;
