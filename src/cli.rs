@@ -112,6 +112,20 @@ enum BenchCommand {
     CriticStep(CriticStepArgs),
     /// Pendulum behaviour data: SAC trained online, then episodes of its stochastic policy.
     PendulumData(PendulumDataArgs),
+    /// One whole KLAC training step (behaviour model, critics, actor): steps per second.
+    KlacStep(KlacStepArgs),
+}
+
+#[derive(Args, Debug)]
+struct KlacStepArgs {
+    /// Steps per timing.
+    #[arg(long, default_value_t = 500)]
+    steps: usize,
+    /// Timings (median reported).
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -455,6 +469,13 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             Ok(Some(
                 json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings }),
             ))
+        }
+        Command::Bench(BenchCommand::KlacStep(a)) => {
+            if a.steps == 0 {
+                return Err(arg_err("--steps", "must be at least 1"));
+            }
+            let r = bench::klac_step::run(a.steps, a.repeats, a.seed);
+            Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
         }
         Command::Bench(BenchCommand::PendulumData(a)) => {
             let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;

@@ -3,6 +3,7 @@
 pub mod alpha_sweep;
 pub mod critic_step;
 pub mod http;
+pub mod klac_step;
 pub mod load;
 pub mod pendulum_data;
 pub mod plot;
