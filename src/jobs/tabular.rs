@@ -168,19 +168,16 @@ pub fn run_tabular_job(
             .map_or(UnseenPairs::Terminal, UnseenPairs::Absorbing),
     };
     let outcome = solve(&problem, &spec.algorithm, progress)?;
-    let whole = problem.model(&trajectories);
+    // The whole-data model from the counts already made; fold 0's validation model from its
+    // held-out episodes (those outside its training range), built once.
+    let whole = counts.mle_mdp(problem.gamma, initial_state, reward.clone(), problem.unseen);
     let train_return = rho(&whole, &outcome.policy);
-    let folds = folds_of(&spec.algorithm).min(trajectories.len());
-    let validation_model = if trajectories.len() >= 2 {
-        problem.fold_models(folds).swap_remove(0).1
-    } else {
-        whole
-    };
-    // Fold 0's validation episodes: those outside its training range.
-    let (lo, hi) = fold_bounds(trajectories.len(), folds.max(1))[0];
+    let folds = folds_of(&spec.algorithm).min(trajectories.len()).max(1);
+    let (lo, hi) = fold_bounds(trajectories.len(), folds)[0];
     let validation: Vec<usize> = (0..trajectories.len())
         .filter(|i| trajectories.len() < 2 || *i < lo || *i >= hi)
         .collect();
+    let validation_model = problem.model(validation.iter().map(|&i| &trajectories[i]));
     let behaviour_validation_return = rho(&validation_model, &behaviour_policy);
     let validation_return = outcome
         .validation_return
