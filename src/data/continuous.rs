@@ -5,12 +5,14 @@
 //! row (or the arrays' shapes) and every row is checked against them; numbers must be finite;
 //! the episode rules are those of [`super::episodes`].
 
-use std::collections::HashMap;
 use std::io::{BufRead, Read, Seek};
 
 use serde_json::Value;
 
-use super::dataset::{err, malformed, DatasetError, DatasetErrorKind};
+use super::dataset::{
+    bool_field, csv_bool, csv_columns, csv_step, err, json_episode, json_reward, json_step, malformed, DatasetError,
+    DatasetErrorKind,
+};
 use super::episodes::{Episode, EpisodeGrouper, EpisodeStep};
 use super::json_kind;
 
@@ -30,8 +32,14 @@ impl EpisodeStep for ContinuousStep {
     fn step(&self) -> Option<i64> {
         self.step
     }
-    fn ends(&self) -> bool {
-        self.terminal || self.timeout
+    fn reward(&self) -> f64 {
+        self.reward
+    }
+    fn terminal(&self) -> bool {
+        self.terminal
+    }
+    fn timeout(&self) -> bool {
+        self.timeout
     }
 }
 
@@ -119,15 +127,6 @@ fn vector(obj: &serde_json::Map<String, Value>, row: usize, field: &str) -> Resu
     }
 }
 
-fn flag(obj: &serde_json::Map<String, Value>, row: usize, field: &str, required: bool) -> Result<bool, DatasetError> {
-    match obj.get(field) {
-        None | Some(Value::Null) if !required => Ok(false),
-        None => Err(err(row, field, "missing")),
-        Some(Value::Bool(b)) => Ok(*b),
-        Some(v) => Err(err(row, field, format!("expected true or false, got {v}"))),
-    }
-}
-
 /// Does this first JSONL line hold a vector state (a continuous dataset)?
 pub fn is_continuous_row(line: &str) -> bool {
     let cleaned = super::problem::non_finite_literals_to_null(line);
@@ -149,40 +148,15 @@ pub fn parse_jsonl(reader: impl BufRead) -> Result<ContinuousDataset, DatasetErr
         let obj = v
             .as_object()
             .ok_or_else(|| err(row, "row", format!("expected a JSON object, got {}", json_kind(&v))))?;
-        let episode = match obj.get("episode") {
-            Some(Value::Number(n)) if n.is_i64() || n.is_u64() => n.to_string(),
-            Some(Value::String(s)) if !s.is_empty() => s.clone(),
-            Some(v) => {
-                return Err(err(
-                    row,
-                    "episode",
-                    format!("expected an integer or a non-empty string, got {v}"),
-                ))
-            }
-            None => return Err(err(row, "episode", "missing")),
-        };
-        let step = match obj.get("step") {
-            None | Some(Value::Null) => None,
-            Some(v) => Some(
-                v.as_i64()
-                    .filter(|x| *x >= 0)
-                    .ok_or_else(|| err(row, "step", format!("expected a non-negative integer, got {v}")))?,
-            ),
-        };
-        let reward = match obj.get("reward") {
-            Some(Value::Number(n)) if n.as_f64().is_some_and(f64::is_finite) => n.as_f64().unwrap_or(0.0),
-            Some(Value::Null) => return Err(err(row, "reward", "not a finite number")),
-            Some(v) => return Err(err(row, "reward", format!("expected a finite number, got {v}"))),
-            None => return Err(err(row, "reward", "missing")),
-        };
+        let (episode, step, reward) = (json_episode(obj, row)?, json_step(obj, row)?, json_reward(obj, row)?);
         let s = ContinuousStep {
             step,
             state: vector(obj, row, "state")?,
             action: vector(obj, row, "action")?,
             reward,
             next_state: vector(obj, row, "next_state")?,
-            terminal: flag(obj, row, "terminal", true)?,
-            timeout: flag(obj, row, "timeout", false)?,
+            terminal: bool_field(obj, row, "terminal", true)?,
+            timeout: bool_field(obj, row, "timeout", false)?,
         };
         b.push(row, episode, s)?;
     }
@@ -193,15 +167,7 @@ pub fn parse_jsonl(reader: impl BufRead) -> Result<ContinuousDataset, DatasetErr
 /// `next_state_0..`, `terminal`, optional `timeout` columns.
 pub fn parse_csv(reader: impl Read) -> Result<ContinuousDataset, DatasetError> {
     let mut rdr = csv::ReaderBuilder::new().flexible(false).from_reader(reader);
-    let headers = rdr
-        .headers()
-        .map_err(|e| malformed(0, "header", format!("cannot read the header: {e}")))?
-        .clone();
-    let cols: HashMap<String, usize> = headers
-        .iter()
-        .enumerate()
-        .map(|(i, h)| (h.trim().to_string(), i))
-        .collect();
+    let cols = csv_columns(&mut rdr)?;
     let indexed = |prefix: &str| -> Vec<usize> {
         (0..)
             .map_while(|i| cols.get(&format!("{prefix}_{i}")).copied())
@@ -241,29 +207,11 @@ pub fn parse_csv(reader: impl Read) -> Result<ContinuousDataset, DatasetError> {
                 .map(|(k, &i)| number(&format!("{prefix}_{k}"), i).map(|x| x as f32))
                 .collect()
         };
-        let boolean = |f: &str, required: bool| -> Result<bool, DatasetError> {
-            match cell(f) {
-                None if !required => Ok(false),
-                None => Err(err(row, f, "missing")),
-                Some(t) => match t.to_ascii_lowercase().as_str() {
-                    "true" | "1" => Ok(true),
-                    "false" | "0" => Ok(false),
-                    _ => Err(err(row, f, format!("expected true or false, got '{t}'"))),
-                },
-            }
-        };
+        let boolean = |f: &str, required: bool| csv_bool(cell(f), row, f, required);
         let episode = cell("episode")
             .ok_or_else(|| err(row, "episode", "missing"))?
             .to_string();
-        let step = match cell("step") {
-            None => None,
-            Some(t) => Some(
-                t.parse::<i64>()
-                    .ok()
-                    .filter(|x| *x >= 0)
-                    .ok_or_else(|| err(row, "step", format!("expected a non-negative integer, got '{t}'")))?,
-            ),
-        };
+        let step = csv_step(cell("step"), row)?;
         let s = ContinuousStep {
             step,
             state: vec_of("state", &state)?,

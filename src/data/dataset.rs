@@ -73,8 +73,14 @@ impl EpisodeStep for LoggedStep {
     fn step(&self) -> Option<i64> {
         self.step
     }
-    fn ends(&self) -> bool {
-        self.terminal || self.timeout
+    fn reward(&self) -> f64 {
+        self.reward
+    }
+    fn terminal(&self) -> bool {
+        self.terminal
+    }
+    fn timeout(&self) -> bool {
+        self.timeout
     }
 }
 
@@ -202,7 +208,7 @@ fn id_field(obj: &serde_json::Map<String, Value>, row: usize, field: &str) -> Re
     }
 }
 
-fn bool_field(
+pub(crate) fn bool_field(
     obj: &serde_json::Map<String, Value>,
     row: usize,
     field: &str,
@@ -232,42 +238,7 @@ fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
     let obj = v
         .as_object()
         .ok_or_else(|| err(row, "row", format!("expected a JSON object, got {}", json_kind(v))))?;
-    let episode = match obj.get("episode") {
-        Some(Value::Number(n)) if n.is_i64() || n.is_u64() => n.to_string(),
-        Some(Value::String(s)) if !s.is_empty() => s.clone(),
-        Some(v) => {
-            return Err(err(
-                row,
-                "episode",
-                format!("expected an integer or a non-empty string, got {} {v}", json_kind(v)),
-            ))
-        }
-        None => return Err(err(row, "episode", "missing")),
-    };
-    let step = match obj.get("step") {
-        None | Some(Value::Null) => None,
-        Some(v) => match v.as_i64() {
-            Some(x) if x >= 0 => Some(x),
-            _ => {
-                return Err(err(
-                    row,
-                    "step",
-                    format!("expected a non-negative integer, got {} {v}", json_kind(v)),
-                ))
-            }
-        },
-    };
-    let reward = match obj.get("reward") {
-        Some(Value::Number(n)) => finite(row, "reward", n.as_f64().unwrap_or(f64::NAN))?,
-        Some(v) => {
-            return Err(err(
-                row,
-                "reward",
-                format!("expected a finite number, got {} {v}", json_kind(v)),
-            ))
-        }
-        None => return Err(err(row, "reward", "missing")),
-    };
+    let (episode, step, reward) = (json_episode(obj, row)?, json_step(obj, row)?, json_reward(obj, row)?);
     let behaviour_prob = match obj.get("behaviour_prob") {
         None | Some(Value::Null) => None,
         Some(Value::Number(n)) => Some(probability(row, n.as_f64().unwrap_or(f64::NAN))?),
@@ -292,6 +263,85 @@ fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
             behaviour_prob,
         },
     })
+}
+
+/// The `episode` field: an integer or a non-empty string, as text.
+pub(crate) fn json_episode(obj: &serde_json::Map<String, Value>, row: usize) -> Result<String, DatasetError> {
+    match obj.get("episode") {
+        Some(Value::Number(n)) if n.is_i64() || n.is_u64() => Ok(n.to_string()),
+        Some(Value::String(s)) if !s.is_empty() => Ok(s.clone()),
+        Some(v) => Err(err(
+            row,
+            "episode",
+            format!("expected an integer or a non-empty string, got {} {v}", json_kind(v)),
+        )),
+        None => Err(err(row, "episode", "missing")),
+    }
+}
+
+/// The optional `step` field: a non-negative integer.
+pub(crate) fn json_step(obj: &serde_json::Map<String, Value>, row: usize) -> Result<Option<i64>, DatasetError> {
+    match obj.get("step") {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => match v.as_i64() {
+            Some(x) if x >= 0 => Ok(Some(x)),
+            _ => Err(err(
+                row,
+                "step",
+                format!("expected a non-negative integer, got {} {v}", json_kind(v)),
+            )),
+        },
+    }
+}
+
+/// The `reward` field: a finite number (a bare NaN / Infinity arrives as null).
+pub(crate) fn json_reward(obj: &serde_json::Map<String, Value>, row: usize) -> Result<f64, DatasetError> {
+    match obj.get("reward") {
+        Some(Value::Number(n)) => finite(row, "reward", n.as_f64().unwrap_or(f64::NAN)),
+        Some(Value::Null) => Err(err(row, "reward", "not a finite number")),
+        Some(v) => Err(err(
+            row,
+            "reward",
+            format!("expected a finite number, got {} {v}", json_kind(v)),
+        )),
+        None => Err(err(row, "reward", "missing")),
+    }
+}
+
+/// The column index of each header name of a CSV upload.
+pub(crate) fn csv_columns<R: std::io::Read>(rdr: &mut csv::Reader<R>) -> Result<HashMap<String, usize>, DatasetError> {
+    let headers = rdr
+        .headers()
+        .map_err(|e| malformed(0, "header", format!("cannot read the header: {e}")))?;
+    Ok(headers
+        .iter()
+        .enumerate()
+        .map(|(i, h)| (h.trim().to_string(), i))
+        .collect())
+}
+
+/// A CSV boolean cell (`true`/`false`/`1`/`0`); absent is false unless `required`.
+pub(crate) fn csv_bool(cell: Option<&str>, row: usize, field: &str, required: bool) -> Result<bool, DatasetError> {
+    match cell {
+        None if !required => Ok(false),
+        None => Err(err(row, field, "missing")),
+        Some(t) => match t.to_ascii_lowercase().as_str() {
+            "true" | "1" => Ok(true),
+            "false" | "0" => Ok(false),
+            _ => Err(err(row, field, format!("expected true or false, got '{t}'"))),
+        },
+    }
+}
+
+/// The optional CSV `step` cell.
+pub(crate) fn csv_step(cell: Option<&str>, row: usize) -> Result<Option<i64>, DatasetError> {
+    cell.map(|t| {
+        t.parse::<i64>()
+            .ok()
+            .filter(|x| *x >= 0)
+            .ok_or_else(|| err(row, "step", format!("expected a non-negative integer, got '{t}'")))
+    })
+    .transpose()
 }
 
 fn probability(row: usize, p: f64) -> Result<f64, DatasetError> {
@@ -337,15 +387,7 @@ fn csv_cell<'a>(rec: &'a csv::StringRecord, cols: &HashMap<String, usize>, field
 /// Parse CSV with a header row naming the columns (any order; optional columns may be absent).
 pub fn parse_csv(reader: impl std::io::Read, dims: Dimensions) -> Result<TabularDataset, DatasetError> {
     let mut rdr = csv::ReaderBuilder::new().flexible(false).from_reader(reader);
-    let headers = rdr
-        .headers()
-        .map_err(|e| malformed(0, "header", format!("cannot read the header: {e}")))?
-        .clone();
-    let cols: HashMap<String, usize> = headers
-        .iter()
-        .enumerate()
-        .map(|(i, h)| (h.trim().to_string(), i))
-        .collect();
+    let cols = csv_columns(&mut rdr)?;
     for required in ["episode", "state", "action", "reward", "next_state", "terminal"] {
         if !cols.contains_key(required) {
             return Err(err(0, required, "missing column in the header"));
@@ -363,27 +405,9 @@ pub fn parse_csv(reader: impl std::io::Read, dims: Dimensions) -> Result<Tabular
                 .map(|x| x as usize)
                 .map_err(|_| err(row, f, format!("expected a non-negative integer id, got '{t}'")))
         };
-        let boolean = |f: &str, required: bool| -> Result<bool, DatasetError> {
-            match get(f) {
-                None if !required => Ok(false),
-                None => Err(err(row, f, "missing")),
-                Some(t) => match t.to_ascii_lowercase().as_str() {
-                    "true" | "1" => Ok(true),
-                    "false" | "0" => Ok(false),
-                    _ => Err(err(row, f, format!("expected true or false, got '{t}'"))),
-                },
-            }
-        };
+        let boolean = |f: &str, required: bool| csv_bool(get(f), row, f, required);
         let episode = need("episode")?.to_string();
-        let step = match get("step") {
-            None => None,
-            Some(t) => Some(
-                t.parse::<i64>()
-                    .ok()
-                    .filter(|x| *x >= 0)
-                    .ok_or_else(|| err(row, "step", format!("expected a non-negative integer, got '{t}'")))?,
-            ),
-        };
+        let step = csv_step(get("step"), row)?;
         let rt = need("reward")?;
         let reward = finite(
             row,

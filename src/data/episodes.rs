@@ -10,8 +10,13 @@ use super::dataset::{err, DatasetError};
 /// What the rules need to know of a row.
 pub trait EpisodeStep {
     fn step(&self) -> Option<i64>;
+    fn reward(&self) -> f64;
+    fn terminal(&self) -> bool;
+    fn timeout(&self) -> bool;
     /// The row is terminal or a timeout.
-    fn ends(&self) -> bool;
+    fn ends(&self) -> bool {
+        self.terminal() || self.timeout()
+    }
 }
 
 /// One episode: its id as uploaded and its steps in order.

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::dataset::TabularDataset;
+use super::episodes::{Episode, EpisodeStep};
 
 /// Five-number-and-mean summary of a sample.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -44,9 +45,10 @@ impl Distribution {
     }
 }
 
-/// What the dataset looks like.
+/// How long episodes are, what they return (undiscounted) and how they end: the part of a
+/// summary both dataset kinds share.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
-pub struct DatasetSummary {
+pub struct EpisodeStats {
     pub episode_lengths: Distribution,
     /// Sum of rewards per episode.
     pub returns: Distribution,
@@ -54,6 +56,30 @@ pub struct DatasetSummary {
     pub terminal_episodes: usize,
     pub timeout_episodes: usize,
     pub open_episodes: usize,
+}
+
+impl EpisodeStats {
+    pub fn of<T: EpisodeStep>(episodes: &[Episode<T>]) -> EpisodeStats {
+        let lengths: Vec<f64> = episodes.iter().map(|e| e.steps.len() as f64).collect();
+        let returns: Vec<f64> = episodes.iter().map(|e| e.steps.iter().map(T::reward).sum()).collect();
+        let ending = |f: &dyn Fn(&T) -> bool| episodes.iter().filter(|e| e.steps.last().is_some_and(f)).count();
+        let terminal_episodes = ending(&|s| s.terminal());
+        let timeout_episodes = ending(&|s| s.timeout() && !s.terminal());
+        EpisodeStats {
+            episode_lengths: Distribution::of(&lengths),
+            returns: Distribution::of(&returns),
+            terminal_episodes,
+            timeout_episodes,
+            open_episodes: episodes.len() - terminal_episodes - timeout_episodes,
+        }
+    }
+}
+
+/// What the dataset looks like.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct DatasetSummary {
+    #[serde(flatten)]
+    pub episodes: EpisodeStats,
     /// Times each state appears as `state`.
     pub state_visits: Vec<u64>,
     /// Times each action was taken.
@@ -68,12 +94,6 @@ pub struct DatasetSummary {
 
 impl DatasetSummary {
     pub fn of(d: &TabularDataset) -> DatasetSummary {
-        let lengths: Vec<f64> = d.episodes.iter().map(|e| e.steps.len() as f64).collect();
-        let returns: Vec<f64> = d
-            .episodes
-            .iter()
-            .map(|e| e.steps.iter().map(|s| s.reward).sum())
-            .collect();
         let mut state_visits = vec![0u64; d.states];
         let mut action_visits = vec![0u64; d.actions];
         let mut pairs = vec![false; d.states * d.actions];
@@ -84,17 +104,8 @@ impl DatasetSummary {
             pairs[s.state * d.actions + s.action] = true;
             with_prob += usize::from(s.behaviour_prob.is_some());
         }
-        let last = |f: fn(&super::dataset::LoggedStep) -> bool| {
-            d.episodes.iter().filter(|e| e.steps.last().is_some_and(f)).count()
-        };
-        let terminal_episodes = last(|s| s.terminal);
-        let timeout_episodes = last(|s| s.timeout && !s.terminal);
         DatasetSummary {
-            episode_lengths: Distribution::of(&lengths),
-            returns: Distribution::of(&returns),
-            terminal_episodes,
-            timeout_episodes,
-            open_episodes: d.episodes.len() - terminal_episodes - timeout_episodes,
+            episodes: EpisodeStats::of(&d.episodes),
             unvisited_states: state_visits.iter().filter(|c| **c == 0).count(),
             state_visits,
             action_visits,
@@ -153,35 +164,17 @@ impl VectorStats {
 /// What a continuous dataset looks like.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct ContinuousSummary {
-    pub episode_lengths: Distribution,
-    pub returns: Distribution,
-    pub terminal_episodes: usize,
-    pub timeout_episodes: usize,
-    pub open_episodes: usize,
+    #[serde(flatten)]
+    pub episodes: EpisodeStats,
     pub observations: VectorStats,
     pub actions: VectorStats,
 }
 
 impl ContinuousSummary {
     pub fn of(d: &super::continuous::ContinuousDataset) -> ContinuousSummary {
-        let lengths: Vec<f64> = d.episodes.iter().map(|e| e.steps.len() as f64).collect();
-        let returns: Vec<f64> = d
-            .episodes
-            .iter()
-            .map(|e| e.steps.iter().map(|s| s.reward).sum())
-            .collect();
-        let ends = |f: fn(&super::continuous::ContinuousStep) -> bool| {
-            d.episodes.iter().filter(|e| e.steps.last().is_some_and(f)).count()
-        };
-        let terminal_episodes = ends(|s| s.terminal);
-        let timeout_episodes = ends(|s| s.timeout && !s.terminal);
         let steps = || d.episodes.iter().flat_map(|e| &e.steps);
         ContinuousSummary {
-            episode_lengths: Distribution::of(&lengths),
-            returns: Distribution::of(&returns),
-            terminal_episodes,
-            timeout_episodes,
-            open_episodes: d.episodes.len() - terminal_episodes - timeout_episodes,
+            episodes: EpisodeStats::of(&d.episodes),
             observations: VectorStats::of(d.observation_dim, steps().map(|s| s.state.as_slice())),
             actions: VectorStats::of(d.action_dim, steps().map(|s| s.action.as_slice())),
         }
