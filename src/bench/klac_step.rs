@@ -25,22 +25,20 @@ pub struct KlacStepReport {
 
 /// Random-policy Pendulum transitions (`episodes` x 200).
 pub fn random_pendulum(episodes: usize, rng: &mut ChaCha8Rng) -> Transitions {
-    let mut d = Transitions {
-        observation_dim: 3,
-        action_dim: 1,
-        ..Default::default()
-    };
+    let mut d = Transitions::new(3, 1);
     for _ in 0..episodes {
         let mut env = Pendulum::reset(PendulumVersion::V1, rng);
         loop {
             let obs = pendulum_observation(&env);
             let a: f32 = rng.gen_range(-0.99..0.99);
             let step = env.step(f64::from(a) * MAX_TORQUE);
-            d.observations.extend(obs);
-            d.actions.push(a);
-            d.rewards.push(step.reward as f32);
-            d.next_observations.extend(pendulum_observation(&env));
-            d.terminals.push(if step.terminal { 1.0 } else { 0.0 });
+            d.push(
+                &obs,
+                &[a],
+                step.reward as f32,
+                &pendulum_observation(&env),
+                step.terminal,
+            );
             if step.timeout {
                 break;
             }

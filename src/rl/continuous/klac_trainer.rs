@@ -19,30 +19,7 @@ use super::klac::klac_actor_loss_gradient;
 use super::mlp::{squared_error_gradient, Mlp, MlpTape};
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, sample};
-
-/// Flat transition arrays (`n` rows).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Transitions {
-    pub observation_dim: usize,
-    pub action_dim: usize,
-    pub observations: Vec<f32>,
-    /// In (-1, 1).
-    pub actions: Vec<f32>,
-    pub rewards: Vec<f32>,
-    pub next_observations: Vec<f32>,
-    /// 1 for a true terminal (not a timeout).
-    pub terminals: Vec<f32>,
-}
-
-impl Transitions {
-    pub fn len(&self) -> usize {
-        self.rewards.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.rewards.is_empty()
-    }
-}
+pub use super::transitions::Transitions;
 
 /// Hyperparameters (continuous.md's defaults; alpha as the paper's KLAC, 1e2... scaled by the
 /// caller).
@@ -186,16 +163,16 @@ impl Klac {
     pub fn step(&mut self, data: &Transitions, rng: &mut impl Rng) -> KlacLosses {
         let (od, ad, b) = (data.observation_dim, data.action_dim, self.config.batch);
         let c = self.config.clone();
-        let (mut obs, mut act, mut rew, mut next, mut done) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..b {
-            let i = rng.gen_range(0..data.len());
-            obs.extend_from_slice(&data.observations[i * od..(i + 1) * od]);
-            act.extend_from_slice(&data.actions[i * ad..(i + 1) * ad]);
-            rew.push(data.rewards[i]);
-            next.extend_from_slice(&data.next_observations[i * od..(i + 1) * od]);
-            done.push(data.terminals[i]);
-        }
+        let mut batch = Transitions::default();
+        data.sample_into(b, rng, &mut batch);
+        let Transitions {
+            observations: obs,
+            actions: act,
+            rewards: rew,
+            next_observations: next,
+            terminals: done,
+            ..
+        } = batch;
         let mut grad = Vec::new();
         let behaviour_nll = self.behaviour.train_step(&obs, &act, &mut grad);
 

@@ -13,6 +13,7 @@ pub mod matmul;
 pub mod mlp;
 pub mod sac;
 pub mod tanh_gaussian;
+pub mod transitions;
 
 /// A standard normal draw in f32 (every network and policy here samples its noise this way).
 pub fn standard_normal(rng: &mut impl rand::Rng) -> f32 {

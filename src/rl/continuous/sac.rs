@@ -11,6 +11,7 @@ use super::adam::AdamW;
 use super::mlp::{Mlp, MlpTape};
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, sample};
+use super::transitions::Transitions;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
 
 /// SAC's hyperparameters.
@@ -41,43 +42,8 @@ impl Default for SacConfig {
     }
 }
 
-/// Transitions seen so far (`done` is a true terminal, never a time-limit truncation).
-#[derive(Debug, Clone, Default)]
-pub struct ReplayBuffer {
-    pub observation_dim: usize,
-    pub action_dim: usize,
-    pub observations: Vec<f32>,
-    pub actions: Vec<f32>,
-    pub rewards: Vec<f32>,
-    pub next_observations: Vec<f32>,
-    pub terminals: Vec<f32>,
-}
-
-impl ReplayBuffer {
-    pub fn new(observation_dim: usize, action_dim: usize) -> Self {
-        ReplayBuffer {
-            observation_dim,
-            action_dim,
-            ..Default::default()
-        }
-    }
-
-    pub fn len(&self) -> usize {
-        self.rewards.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.rewards.is_empty()
-    }
-
-    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next: &[f32], terminal: bool) {
-        self.observations.extend_from_slice(obs);
-        self.actions.extend_from_slice(action);
-        self.rewards.push(reward);
-        self.next_observations.extend_from_slice(next);
-        self.terminals.push(if terminal { 1.0 } else { 0.0 });
-    }
-}
+/// SAC's replay buffer: every transition seen so far.
+pub type ReplayBuffer = Transitions;
 
 /// Losses of one update, for monitoring.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -110,11 +76,7 @@ pub struct Sac {
 struct Scratch {
     actor_tape: MlpTape,
     critic_tape: MlpTape,
-    obs: Vec<f32>,
-    next: Vec<f32>,
-    act: Vec<f32>,
-    rew: Vec<f32>,
-    done: Vec<f32>,
+    batch: Transitions,
     sa: Vec<f32>,
     y: Vec<f32>,
     d_out: Vec<f32>,
@@ -247,24 +209,16 @@ impl Sac {
     pub fn update(&mut self, buffer: &ReplayBuffer, rng: &mut impl Rng) -> SacLosses {
         let (od, ad, b) = (self.observation_dim, self.action_dim, self.config.batch);
         let s = &mut self.scratch;
-        for v in [&mut s.obs, &mut s.next, &mut s.act, &mut s.rew, &mut s.done] {
-            v.clear();
-        }
-        for _ in 0..b {
-            let i = rng.gen_range(0..buffer.len());
-            s.obs.extend_from_slice(&buffer.observations[i * od..(i + 1) * od]);
-            s.next
-                .extend_from_slice(&buffer.next_observations[i * od..(i + 1) * od]);
-            s.act.extend_from_slice(&buffer.actions[i * ad..(i + 1) * ad]);
-            s.rew.push(buffer.rewards[i]);
-            s.done.push(buffer.terminals[i]);
-        }
+        buffer.sample_into(b, rng, &mut s.batch);
         let alpha = self.log_alpha.exp();
 
         // Critic targets: y = r + gamma (1 - d) (min_k Q'_k(s', a') - alpha log pi(a'|s')).
         s.eps.clear();
         s.eps.extend((0..b * ad).map(|_| standard_normal(rng)));
-        let out = self.actor.forward(&s.next, b, &mut s.actor_tape).to_vec();
+        let out = self
+            .actor
+            .forward(&s.batch.next_observations, b, &mut s.actor_tape)
+            .to_vec();
         let mut next_act = Vec::with_capacity(b * ad);
         let mut next_logp = vec![0.0f32; b];
         for r in 0..b {
@@ -275,17 +229,17 @@ impl Sac {
                 next_logp[r] += smp.log_prob;
             }
         }
-        concat_rows(&mut s.sa, &s.next, od, &next_act, ad);
+        concat_rows(&mut s.sa, &s.batch.next_observations, od, &next_act, ad);
         let q0 = self.targets[0].forward(&s.sa, b, &mut s.critic_tape).to_vec();
         let q1 = self.targets[1].forward(&s.sa, b, &mut s.critic_tape);
         s.y.clear();
         for r in 0..b {
             let v = q0[r].min(q1[r]) - alpha * next_logp[r];
-            s.y.push(s.rew[r] + self.config.gamma * (1.0 - s.done[r]) * v);
+            s.y.push(s.batch.rewards[r] + self.config.gamma * (1.0 - s.batch.terminals[r]) * v);
         }
 
         // Critics: mean (Q(s, a) - y)^2.
-        concat_rows(&mut s.sa, &s.obs, od, &s.act, ad);
+        concat_rows(&mut s.sa, &s.batch.observations, od, &s.batch.actions, ad);
         let mut critic_loss = 0.0;
         for k in 0..2 {
             let q = self.critics[k].forward(&s.sa, b, &mut s.critic_tape);
@@ -302,11 +256,11 @@ impl Sac {
         // Actor: mean(alpha log pi(a|s) - min_k Q_k(s, a)), a reparameterised.
         s.eps.clear();
         s.eps.extend((0..b * ad).map(|_| standard_normal(rng)));
-        let (obs, eps) = (std::mem::take(&mut s.obs), std::mem::take(&mut s.eps));
+        let (obs, eps) = (std::mem::take(&mut s.batch.observations), std::mem::take(&mut s.eps));
         let mut grad = std::mem::take(&mut s.grad);
         let (actor_loss, mean_logp) = self.actor_loss_gradient(&obs, &eps, &mut grad);
         self.actor_opt.update(&mut self.actor.params, &grad);
-        (self.scratch.obs, self.scratch.eps, self.scratch.grad) = (obs, eps, grad);
+        (self.scratch.batch.observations, self.scratch.eps, self.scratch.grad) = (obs, eps, grad);
 
         // Entropy coefficient: loss -log_alpha * mean(log pi + target entropy).
         let g = -(mean_logp + self.target_entropy);
