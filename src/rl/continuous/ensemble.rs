@@ -22,27 +22,41 @@ pub fn bootstrap_weights(batch: usize, heads: usize, rng: &mut impl Rng) -> Vec<
 
 /// `mean - kappa * std` over heads (population std) of `values[b * heads + k]`, per sample.
 pub fn lower_confidence_bound(values: &[f32], heads: usize, kappa: f32) -> Vec<f32> {
-    values
-        .chunks(heads)
-        .map(|v| {
-            let mean = v.iter().sum::<f32>() / heads as f32;
-            let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / heads as f32;
-            mean - kappa * var.sqrt()
-        })
-        .collect()
+    vector_lower_confidence_bound(values, heads, 1, kappa)
 }
 
-/// K scalar-output heads on the same input.
+/// [`lower_confidence_bound`] per output of vector-valued heads:
+/// `values[(b * heads + k) * outputs + d]` in, `lcb[b * outputs + d]` out.
+pub fn vector_lower_confidence_bound(values: &[f32], heads: usize, outputs: usize, kappa: f32) -> Vec<f32> {
+    let mut lcb = Vec::with_capacity(values.len() / heads);
+    for sample in values.chunks(heads * outputs) {
+        for d in 0..outputs {
+            let v = |k: usize| sample[k * outputs + d];
+            let mean = (0..heads).map(v).sum::<f32>() / heads as f32;
+            let var = (0..heads).map(|k| (v(k) - mean) * (v(k) - mean)).sum::<f32>() / heads as f32;
+            lcb.push(mean - kappa * var.sqrt());
+        }
+    }
+    lcb
+}
+
+/// K heads on the same input, each with `outputs` outputs (1 for a reward critic, `|xi|` for
+/// the vector KL critic of eq. 14).
 #[derive(Debug, Clone)]
 pub struct Ensemble {
     pub heads: Vec<Mlp>,
+    pub outputs: usize,
+    /// `(coefficient, threshold)` of the gradient penalty on each head's input gradient
+    /// (continuous.md: 0.02 and `L sqrt(dim [s, a])`), or none.
+    pub gradient_penalty: Option<(f32, f32)>,
+    penalty_grad: Vec<f32>,
     opts: Vec<AdamW>,
     tapes: Vec<MlpTape>,
 }
 
 impl Ensemble {
     pub fn new(heads: usize, sizes: &[usize], learning_rate: f32, rng: &mut impl Rng) -> Ensemble {
-        assert_eq!(sizes.last(), Some(&1), "ensemble heads are scalar");
+        let outputs = *sizes.last().expect("layer sizes");
         let heads: Vec<Mlp> = (0..heads).map(|_| Mlp::new(sizes, rng)).collect();
         Ensemble {
             opts: heads
@@ -55,6 +69,9 @@ impl Ensemble {
                 .collect(),
             tapes: vec![MlpTape::default(); heads.len()],
             heads,
+            outputs,
+            gradient_penalty: None,
+            penalty_grad: Vec::new(),
         }
     }
 
@@ -66,23 +83,24 @@ impl Ensemble {
         self.heads.is_empty()
     }
 
-    /// Every head's value, `out[b * K + k]`.
+    /// Every head's value, `out[(b * K + k) * outputs + d]`.
     pub fn predict(&self, x: &[f32], batch: usize) -> Vec<f32> {
-        let k_n = self.heads.len();
-        let mut out = vec![0.0f32; batch * k_n];
+        let (k_n, d_n) = (self.heads.len(), self.outputs);
+        let mut out = vec![0.0f32; batch * k_n * d_n];
         let mut tape = MlpTape::default();
         for (k, h) in self.heads.iter().enumerate() {
-            for (b, v) in h.forward(x, batch, &mut tape).iter().enumerate() {
-                out[b * k_n + k] = *v;
+            for (b, v) in h.forward(x, batch, &mut tape).chunks(d_n).enumerate() {
+                out[(b * k_n + k) * d_n..(b * k_n + k + 1) * d_n].copy_from_slice(v);
             }
         }
         out
     }
 
-    /// Head `k`'s bootstrapped loss `sum_b w_bk (q_k(x_b) - y_b)^2 / sum_b w_bk` and its
-    /// gradient (into `grad`).
+    /// Head `k`'s bootstrapped loss `sum_b w_bk ||q_k(x_b) - y_b||^2 / sum_b w_bk` (`y` is
+    /// `batch x outputs`) and its gradient (into `grad`).
     pub fn head_loss_gradient(&mut self, k: usize, x: &[f32], y: &[f32], weights: &[f32], grad: &mut Vec<f32>) -> f32 {
-        let (k_n, batch) = (self.heads.len(), y.len());
+        let (k_n, d_n) = (self.heads.len(), self.outputs);
+        let batch = y.len() / d_n;
         let total: f32 = (0..batch).map(|b| weights[b * k_n + k]).sum::<f32>().max(1e-12);
         let q = self.heads[k].forward(x, batch, &mut self.tapes[k]);
         let mut loss = 0.0;
@@ -90,8 +108,8 @@ impl Ensemble {
             .iter()
             .zip(y)
             .enumerate()
-            .map(|(b, (qv, yv))| {
-                let w = weights[b * k_n + k] / total;
+            .map(|(i, (qv, yv))| {
+                let w = weights[(i / d_n) * k_n + k] / total;
                 loss += w * (qv - yv) * (qv - yv);
                 2.0 * w * (qv - yv)
             })
@@ -101,11 +119,27 @@ impl Ensemble {
         loss
     }
 
-    /// One Adam step of every head on its bootstrap weights; returns the mean head loss.
+    /// One Adam step of every head on its bootstrap weights (plus the gradient penalty, if
+    /// set); returns the mean head loss (without the penalty).
     pub fn regression_step(&mut self, x: &[f32], y: &[f32], weights: &[f32], grad: &mut Vec<f32>) -> f32 {
         let mut total = 0.0;
         for k in 0..self.heads.len() {
             total += self.head_loss_gradient(k, x, y, weights, grad);
+            if let Some((coefficient, threshold)) = self.gradient_penalty {
+                let batch = y.len() / self.outputs;
+                self.penalty_grad.resize(grad.len(), 0.0);
+                self.heads[k].gradient_penalty(
+                    x,
+                    batch,
+                    coefficient,
+                    threshold,
+                    &mut self.tapes[k],
+                    &mut self.penalty_grad,
+                );
+                for (g, p) in grad.iter_mut().zip(&self.penalty_grad) {
+                    *g += p;
+                }
+            }
             self.opts[k].update(&mut self.heads[k].params, grad);
         }
         total / self.heads.len() as f32

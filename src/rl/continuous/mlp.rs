@@ -187,10 +187,11 @@ pub fn squared_error_gradient(
 }
 
 impl Mlp {
-    /// The critics' gradient penalty (continuous.md) for a scalar-output network:
+    /// The critics' gradient penalty (continuous.md):
     /// `P = coefficient * mean_b max(||d f(x_b) / d x_b|| - threshold, 0)^2`, returned, with
     /// `dP / d params` written into `grad` (biases get 0: with ReLU the input gradient does not
-    /// depend on them).
+    /// depend on them). For a vector output `f` is the sum of the outputs (what TensorFlow's
+    /// `tf.gradients` of a vector differentiates, as the reference code does).
     ///
     /// The input gradient of a ReLU network is a product of weights and fixed masks,
     /// `v = W_0 (m_1 . (W_1 (m_2 . ... w_L)))`; its derivative is taken by running reverse mode
@@ -205,9 +206,8 @@ impl Mlp {
         grad: &mut [f32],
     ) -> f32 {
         let layers = self.layers();
-        assert_eq!(self.sizes[layers], 1, "the gradient penalty is for scalar outputs");
         self.forward(x, batch, tape);
-        let ones = vec![1.0f32; batch];
+        let ones = vec![1.0f32; batch * self.sizes[layers]];
         // Backward with d out = 1 leaves delta[l] = d f / d act_l (masked) and delta[0] = v.
         self.backward(tape, &ones, grad, true);
         grad.fill(0.0);

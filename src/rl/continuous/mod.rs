@@ -3,10 +3,12 @@
 //! actor of §6.2 (see README's status table for what is still to come).
 
 pub mod adam;
+pub mod alpha;
 pub mod behaviour_model;
 pub mod collect;
 pub mod ensemble;
 pub mod features;
+pub mod hypergradient;
 pub mod klac;
 pub mod klac_trainer;
 pub mod matmul;

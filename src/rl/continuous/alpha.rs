@@ -1,0 +1,155 @@
+//! The parameters `xi` of `alpha_xi(s) = xi . phi(s)` (paper eq. 13) and their ascent on the
+//! hypergradient (§6.3). The ascent runs on log-parameters, which keeps `xi > 0` and so
+//! `alpha(s) > 0` for features that are non-negative and sum to 1:
+//!
+//! - `Fixed`: KLAC, `xi` held constant (the paper's KLAC: `alpha = 1e2`);
+//! - `Log` (the paper's profile): `xi_k = exp(theta_k)`, each starting at `log 1e2`, with
+//!   optional bounds on `xi_k`; one parameter with `phi = 1` is AC-BOPAH (single alpha);
+//! - `Reference` (the authors' code): `xi_k = exp(dep_k) exp(ind)`, `dep_k` in `[-log 2, log 2]`
+//!   and `ind` in `[log 1.5, log 250]`, so each `xi_k` lies in `[0.75, 500]`; it starts at
+//!   `dep = 0`, `ind = 0` (alpha = 1, clipped to 1.5 by the first update).
+//!
+//! Chain rule: `d rho / d theta_k = xi_k d rho / d xi_k`; for the reference profile
+//! `d rho / d dep_k = xi_k d rho / d xi_k` and `d rho / d ind = sum_k xi_k d rho / d xi_k`.
+
+/// How `xi` is parameterised.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AlphaParameters {
+    Fixed {
+        xi: Vec<f64>,
+    },
+    Log {
+        log_xi: Vec<f64>,
+        bounds: Option<(f64, f64)>,
+    },
+    Reference {
+        log_dep: Vec<f64>,
+        log_ind: f64,
+    },
+}
+
+/// Bounds of the reference profile's log-parameters.
+pub const REFERENCE_DEP_BOUND: f64 = std::f64::consts::LN_2;
+pub const REFERENCE_IND_BOUNDS: (f64, f64) = (0.405_465_108_108_164_4, 5.521_460_917_862_246); // ln 1.5, ln 250
+
+impl AlphaParameters {
+    /// `xi`.
+    pub fn xi(&self) -> Vec<f64> {
+        match self {
+            AlphaParameters::Fixed { xi } => xi.clone(),
+            AlphaParameters::Log { log_xi, .. } => log_xi.iter().map(|t| t.exp()).collect(),
+            AlphaParameters::Reference { log_dep, log_ind } => log_dep.iter().map(|d| (d + log_ind).exp()).collect(),
+        }
+    }
+
+    /// Number of entries of `xi` (`|xi|`, the number of features).
+    pub fn len(&self) -> usize {
+        match self {
+            AlphaParameters::Fixed { xi } => xi.len(),
+            AlphaParameters::Log { log_xi, .. } => log_xi.len(),
+            AlphaParameters::Reference { log_dep, .. } => log_dep.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Whether the hypergradient moves these parameters.
+    pub fn is_learned(&self) -> bool {
+        !matches!(self, AlphaParameters::Fixed { .. })
+    }
+
+    /// The ascended log-parameters, flat (`theta`, or `[dep..., ind]`); empty when fixed.
+    pub fn log_parameters(&self) -> Vec<f64> {
+        match self {
+            AlphaParameters::Fixed { .. } => Vec::new(),
+            AlphaParameters::Log { log_xi, .. } => log_xi.clone(),
+            AlphaParameters::Reference { log_dep, log_ind } => {
+                let mut p = log_dep.clone();
+                p.push(*log_ind);
+                p
+            }
+        }
+    }
+
+    /// Set the log-parameters (the layout of [`Self::log_parameters`]) and clip them.
+    pub fn set_log_parameters(&mut self, p: &[f64]) {
+        match self {
+            AlphaParameters::Fixed { .. } => {}
+            AlphaParameters::Log { log_xi, bounds } => {
+                for (t, v) in log_xi.iter_mut().zip(p) {
+                    *t = match bounds {
+                        Some((lo, hi)) => v.clamp(lo.ln(), hi.ln()),
+                        None => *v,
+                    };
+                }
+            }
+            AlphaParameters::Reference { log_dep, log_ind } => {
+                let n = log_dep.len();
+                for (d, v) in log_dep.iter_mut().zip(&p[..n]) {
+                    *d = v.clamp(-REFERENCE_DEP_BOUND, REFERENCE_DEP_BOUND);
+                }
+                *log_ind = p[n].clamp(REFERENCE_IND_BOUNDS.0, REFERENCE_IND_BOUNDS.1);
+            }
+        }
+    }
+
+    /// `d rho / d log-parameters` from `d rho / d xi`.
+    pub fn log_gradient(&self, d_xi: &[f64]) -> Vec<f64> {
+        let scaled: Vec<f64> = self.xi().iter().zip(d_xi).map(|(x, g)| x * g).collect();
+        match self {
+            AlphaParameters::Fixed { .. } => Vec::new(),
+            AlphaParameters::Log { .. } => scaled,
+            AlphaParameters::Reference { .. } => {
+                let total = scaled.iter().sum();
+                let mut g = scaled;
+                g.push(total);
+                g
+            }
+        }
+    }
+}
+
+/// `alpha(s) = xi . phi(s)`.
+pub fn alpha_at(xi: &[f64], phi: &[f64]) -> f64 {
+    xi.iter().zip(phi).map(|(x, p)| x * p).sum()
+}
+
+/// Adam (in f64) ascending the log-parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AlphaAscent {
+    pub learning_rate: f64,
+    pub step: u64,
+    pub m: Vec<f64>,
+    pub v: Vec<f64>,
+}
+
+impl AlphaAscent {
+    pub fn new(parameters: usize, learning_rate: f64) -> Self {
+        AlphaAscent {
+            learning_rate,
+            step: 0,
+            m: vec![0.0; parameters],
+            v: vec![0.0; parameters],
+        }
+    }
+
+    /// One ascent step of `alpha` along the hypergradient `d rho / d xi`, then the clip.
+    pub fn ascend(&mut self, alpha: &mut AlphaParameters, d_xi: &[f64]) {
+        if !alpha.is_learned() {
+            return;
+        }
+        let g = alpha.log_gradient(d_xi);
+        let mut p = alpha.log_parameters();
+        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
+        self.step += 1;
+        let (c1, c2) = (1.0 - b1.powi(self.step as i32), 1.0 - b2.powi(self.step as i32));
+        for i in 0..p.len() {
+            self.m[i] = b1 * self.m[i] + (1.0 - b1) * g[i];
+            self.v[i] = b2 * self.v[i] + (1.0 - b2) * g[i] * g[i];
+            p[i] += self.learning_rate * (self.m[i] / c1) / ((self.v[i] / c2).sqrt() + eps);
+        }
+        alpha.set_log_parameters(&p);
+    }
+}
