@@ -1,32 +1,43 @@
-//! KLAC's actor objective (paper §6.2, eq. 11 with a fixed alpha): the policy maximises the
-//! reward critic plus alpha times the KL critic, minus alpha times the immediate KL to the
-//! behaviour model,
+//! The actor objective of KLAC and AC-BOPAH (paper §6.2, `J(omega)`): the policy maximises the
+//! reward critic plus `xi` dotted with the vector KL critic (eq. 14), minus `alpha(s)` times the
+//! immediate KL to the behaviour model,
 //!
-//! `L(theta) = mean_b [alpha KL(pi(s_b) || mu_hat(s_b)) - alpha mean_k Q_kl,k(s_b, a_b)
+//! `J = mean_b [alpha(s_b) KL(pi(s_b) || mu_hat(s_b)) - xi . mean_k Q_kl,k(s_b, a_b)
 //!             - mean_k Q_r,k(s_b, a_b)]`, `a_b = tanh(m + exp(ls) eps_b)`,
 //!
 //! with the ensembles' mean (the LCB is for value targets), and its exact gradient: the KL of
 //! the pre-tanh Gaussians in closed form and the critics' action gradients through the
-//! reparameterisation. The trainer around it (targets, schedules) is still to come.
+//! reparameterisation. KLAC is the case of one KL output, `xi = [alpha]`, `alpha(s) = alpha`.
 
 use super::behaviour_model::BehaviourModel;
 use super::ensemble::Ensemble;
 use super::mlp::{Mlp, MlpTape};
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, sample};
 
-/// Mean over heads of each head's value and action gradient at `[obs, act]` rows.
-fn ensemble_action_gradient(ens: &Ensemble, sa: &[f32], batch: usize, od: usize, ad: usize) -> (Vec<f32>, Vec<f32>) {
+/// Mean over heads of `direction . Q_k` and of its action gradient at `[obs, act]` rows
+/// (`direction` has one weight per critic output).
+fn ensemble_action_gradient(
+    ens: &Ensemble,
+    direction: &[f32],
+    sa: &[f32],
+    batch: usize,
+    od: usize,
+    ad: usize,
+) -> (Vec<f32>, Vec<f32>) {
     let mut value = vec![0.0f32; batch];
     let mut grad_a = vec![0.0f32; batch * ad];
-    let ones = vec![1.0f32; batch];
+    let d_out: Vec<f32> = (0..batch).flat_map(|_| direction.iter().copied()).collect();
     let mut tape = MlpTape::default();
     let k_n = ens.heads.len() as f32;
+    let mut unused = Vec::new();
     for head in &ens.heads {
-        let q = head.forward(sa, batch, &mut tape).to_vec();
-        let mut unused = vec![0.0; head.params.len()];
-        head.backward(&mut tape, &ones, &mut unused, true);
+        let q = head.forward(sa, batch, &mut tape);
+        for (b, row) in q.chunks(direction.len()).enumerate() {
+            value[b] += row.iter().zip(direction).map(|(q, w)| q * w).sum::<f32>() / k_n;
+        }
+        unused.resize(head.params.len(), 0.0);
+        head.backward(&mut tape, &d_out, &mut unused, true);
         for b in 0..batch {
-            value[b] += q[b] / k_n;
             for j in 0..ad {
                 grad_a[b * ad + j] += tape.input_grad[b * (od + ad) + od + j] / k_n;
             }
@@ -35,8 +46,7 @@ fn ensemble_action_gradient(ens: &Ensemble, sa: &[f32], batch: usize, od: usize,
     (value, grad_a)
 }
 
-/// The actor loss for noise `eps` (`batch x A`) and its gradient with respect to the actor's
-/// parameters (into `grad`). `actor` outputs `[means (A), raw log stds (A)]`.
+/// KLAC's loss: [`kl_regularised_actor_loss_gradient`] with one KL output and a global alpha.
 #[allow(clippy::too_many_arguments)]
 pub fn klac_actor_loss_gradient(
     actor: &Mlp,
@@ -48,8 +58,29 @@ pub fn klac_actor_loss_gradient(
     eps: &[f32],
     grad: &mut Vec<f32>,
 ) -> f32 {
+    let alphas = vec![alpha; obs.len() / behaviour.observation_dim];
+    kl_regularised_actor_loss_gradient(actor, behaviour, reward_critic, kl_critic, &[alpha], &alphas, obs, eps, grad)
+}
+
+/// The actor loss for noise `eps` (`batch x A`), `xi` (one weight per KL-critic output) and
+/// `alpha[b] = xi . phi(s_b)`, and its gradient with respect to the actor's parameters (into
+/// `grad`). `actor` outputs `[means (A), raw log stds (A)]`.
+#[allow(clippy::too_many_arguments)]
+pub fn kl_regularised_actor_loss_gradient(
+    actor: &Mlp,
+    behaviour: &BehaviourModel,
+    reward_critic: &Ensemble,
+    kl_critic: &Ensemble,
+    xi: &[f32],
+    alpha: &[f32],
+    obs: &[f32],
+    eps: &[f32],
+    grad: &mut Vec<f32>,
+) -> f32 {
     let (od, ad) = (behaviour.observation_dim, behaviour.action_dim);
     let batch = obs.len() / od;
+    assert_eq!(alpha.len(), batch, "one alpha per state");
+    assert_eq!(xi.len(), kl_critic.outputs, "one xi per KL-critic output");
     let mut tape = MlpTape::default();
     let out = actor.forward(obs, batch, &mut tape).to_vec();
     let mut btape = MlpTape::default();
@@ -65,13 +96,14 @@ pub fn klac_actor_loss_gradient(
             samples.push((s, ls, passes));
         }
     }
-    let (qr, dqr) = ensemble_action_gradient(reward_critic, &sa, batch, od, ad);
-    let (qkl, dqkl) = ensemble_action_gradient(kl_critic, &sa, batch, od, ad);
+    let (qr, dqr) = ensemble_action_gradient(reward_critic, &[1.0], &sa, batch, od, ad);
+    let (qkl, dqkl) = ensemble_action_gradient(kl_critic, xi, &sa, batch, od, ad);
     let n = batch as f32;
     let mut loss = 0.0f32;
     let mut d_out = vec![0.0f32; batch * 2 * ad];
     for b in 0..batch {
         let mut kl = 0.0f64;
+        let a_b = alpha[b];
         for j in 0..ad {
             let (s, ls, passes) = samples[b * ad + j];
             let m = out[b * 2 * ad + j];
@@ -80,13 +112,13 @@ pub fn klac_actor_loss_gradient(
             let (v1, v2) = ((2.0 * ls).exp(), (2.0 * lsb).exp());
             // d KL / d m = (m - m_b) / v_b; d KL / d ls = -1 + v / v_b.
             let (dkl_dm, dkl_dls) = ((m - mb) / v2, -1.0 + v1 / v2);
-            let dq_da = alpha * dqkl[b * ad + j] + dqr[b * ad + j];
-            d_out[b * 2 * ad + j] = (alpha * dkl_dm - dq_da * s.da_dmean) / n;
+            let dq_da = dqkl[b * ad + j] + dqr[b * ad + j];
+            d_out[b * 2 * ad + j] = (a_b * dkl_dm - dq_da * s.da_dmean) / n;
             if passes {
-                d_out[b * 2 * ad + ad + j] = (alpha * dkl_dls - dq_da * s.da_dlogstd) / n;
+                d_out[b * 2 * ad + ad + j] = (a_b * dkl_dls - dq_da * s.da_dlogstd) / n;
             }
         }
-        loss += (alpha * kl as f32 - alpha * qkl[b] - qr[b]) / n;
+        loss += (a_b * kl as f32 - qkl[b] - qr[b]) / n;
     }
     grad.resize(actor.params.len(), 0.0);
     actor.backward(&mut tape, &d_out, grad, false);
