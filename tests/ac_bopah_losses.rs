@@ -89,7 +89,12 @@ fn the_gradient_penalty_of_a_vector_output_network_matches_finite_differences() 
                 let mut xm = xp.clone();
                 xp[i] += 1e-2;
                 xm[i] -= 1e-2;
-                let sum = |v: &[f32]| net.forward(v, 1, &mut MlpTape::default()).iter().map(|&o| f64::from(o)).sum::<f64>();
+                let sum = |v: &[f32]| {
+                    net.forward(v, 1, &mut MlpTape::default())
+                        .iter()
+                        .map(|&o| f64::from(o))
+                        .sum::<f64>()
+                };
                 let g = (sum(&xp) - sum(&xm)) / 2e-2;
                 norm2 += g * g;
             }
@@ -99,13 +104,24 @@ fn the_gradient_penalty_of_a_vector_output_network_matches_finite_differences() 
         total
     };
     assert!(value > 0.0);
-    assert!((value - penalty_of(&net)).abs() < 1e-3 * (1.0 + value), "{value} vs {}", penalty_of(&net));
+    assert!(
+        (value - penalty_of(&net)).abs() < 1e-3 * (1.0 + value),
+        "{value} vs {}",
+        penalty_of(&net)
+    );
     let base = net.params.clone();
     let mut errors = Vec::new();
     for i in 0..base.len() {
         let mut at = |d: f32| {
             net.params[i] = base[i] + d;
-            net.gradient_penalty(&x, batch, coefficient, threshold, &mut MlpTape::default(), &mut vec![0.0; base.len()])
+            net.gradient_penalty(
+                &x,
+                batch,
+                coefficient,
+                threshold,
+                &mut MlpTape::default(),
+                &mut vec![0.0; base.len()],
+            )
         };
         let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
         net.params[i] = base[i];
@@ -150,13 +166,20 @@ fn the_state_dependent_actor_loss_gradient_matches_finite_differences() {
         .map(|i| {
             let r = (0..3).map(|h| qr[i * 3 + h]).sum::<f32>() / 3.0;
             let k: f32 = (0..3)
-                .map(|h| (0..features).map(|d| xi[d] * qk[(i * 3 + h) * features + d]).sum::<f32>())
+                .map(|h| {
+                    (0..features)
+                        .map(|d| xi[d] * qk[(i * 3 + h) * features + d])
+                        .sum::<f32>()
+                })
                 .sum::<f32>()
                 / 3.0;
             (alpha[i] * kls[i] - k - r) / b as f32
         })
         .sum();
-    assert!((loss - direct).abs() < 1e-4 * (1.0 + direct.abs()), "{loss} vs {direct}");
+    assert!(
+        (loss - direct).abs() < 1e-4 * (1.0 + direct.abs()),
+        "{loss} vs {direct}"
+    );
     let base = actor.params.clone();
     let mut errors = Vec::new();
     for i in 0..base.len() {

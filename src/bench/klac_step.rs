@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::rl::continuous::klac_trainer::{Klac, KlacConfig, Transitions};
+use crate::rl::continuous::ac_bopah::{AcBopah, AcBopahConfig, Transitions};
 use crate::rl::continuous::sac::pendulum_observation;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
 
@@ -50,16 +50,17 @@ pub fn random_pendulum(episodes: usize, rng: &mut ChaCha8Rng) -> Transitions {
 pub fn run(steps: usize, repeats: usize, seed: u64) -> KlacStepReport {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let data = random_pendulum(50, &mut rng);
-    let config = KlacConfig::default();
-    let mut agent = Klac::new(3, 1, config.clone(), &mut rng);
+    let config = AcBopahConfig::default();
+    let mut agent = AcBopah::klac(3, 1, 1.0, config.clone(), &mut rng);
+    let none = Transitions::default();
     for _ in 0..10 {
-        agent.step(&data, &mut rng);
+        agent.step(&data, &none, &[], &mut rng);
     }
     let mut rates: Vec<f64> = (0..repeats.max(1))
         .map(|_| {
             let t = Instant::now();
             for _ in 0..steps {
-                agent.step(&data, &mut rng);
+                agent.step(&data, &none, &[], &mut rng);
             }
             steps as f64 / t.elapsed().as_secs_f64()
         })

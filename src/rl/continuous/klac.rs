@@ -59,7 +59,17 @@ pub fn klac_actor_loss_gradient(
     grad: &mut Vec<f32>,
 ) -> f32 {
     let alphas = vec![alpha; obs.len() / behaviour.observation_dim];
-    kl_regularised_actor_loss_gradient(actor, behaviour, reward_critic, kl_critic, &[alpha], &alphas, obs, eps, grad)
+    kl_regularised_actor_loss_gradient(
+        actor,
+        behaviour,
+        reward_critic,
+        kl_critic,
+        &[alpha],
+        &alphas,
+        obs,
+        eps,
+        grad,
+    )
 }
 
 /// The actor loss for noise `eps` (`batch x A`), `xi` (one weight per KL-critic output) and

@@ -2,6 +2,7 @@
 //! explicit forward and backward passes and Adam(W), the building block of every critic and
 //! actor of §6.2 (see README's status table for what is still to come).
 
+pub mod ac_bopah;
 pub mod adam;
 pub mod alpha;
 pub mod behaviour_model;
@@ -10,7 +11,6 @@ pub mod ensemble;
 pub mod features;
 pub mod hypergradient;
 pub mod klac;
-pub mod klac_trainer;
 pub mod matmul;
 pub mod mlp;
 pub mod sac;

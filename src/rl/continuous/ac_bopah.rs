@@ -1,0 +1,588 @@
+//! The AC-BOPAH trainer (paper §6, Algorithm "AC-BOPAH"; continuous.md's recipe), of which KLAC
+//! is the case with fixed `xi`.
+//!
+//! Inner problem, every step (§6.2): a behaviour model fitted by maximum likelihood; three
+//! critics, each a V net with a Polyak target and a bootstrapped ensemble of Q heads with
+//! pessimistic (LCB) value targets and the gradient penalty on V and on the Q heads:
+//!
+//! - the reward critic on train data: `Q_r <- r + gamma (1 - d) V_r'(s')`,
+//!   `V_r <- LCB_k Q_r,k(s, a_pi)`;
+//! - the vector KL critic on train data (eq. 14; `|xi|` outputs, hidden `100 sqrt |xi|`):
+//!   `Q_kl <- gamma (1 - d) V_kl'(s')`, `V_kl <- LCB_k Q_kl,k(s, a_pi) - phi(s) KL(s)`;
+//! - the valid critic on validation data (eq. 16), as the reward critic (only when `xi` is
+//!   learned: it exists for the hypergradient);
+//!
+//! and the actor of [`super::klac`] with `alpha(s) = xi . phi(s)` (eq. 13).
+//!
+//! Outer problem, every `H_f` steps after a warm-up (§6.3): the hypergradient of
+//! [`super::hypergradient`] over validation trajectories, with the LCB of each critic at
+//! actions sampled from the policy, and one Adam ascent step on the log-parameters of
+//! [`super::alpha`]. Observations are used as given (standardise them first); actions are in
+//! (-1, 1).
+
+use rand::seq::index::sample as sample_indices;
+use rand::Rng;
+
+use super::adam::AdamW;
+use super::alpha::{alpha_at, AlphaAscent, AlphaParameters};
+use super::behaviour_model::BehaviourModel;
+use super::ensemble::{bootstrap_weights, vector_lower_confidence_bound, Ensemble};
+use super::features::RbfFeatures;
+use super::hypergradient::{clipped_is_return, state_hypergradient, trajectory_hypergradient};
+use super::klac::kl_regularised_actor_loss_gradient;
+use super::mlp::{squared_error_gradient, Mlp, MlpTape};
+use super::standard_normal;
+use super::tanh_gaussian::{clamp_log_std, gaussian_kl, log_prob_of, sample};
+pub use super::transitions::Transitions;
+
+/// When and how the hypergradient is taken (continuous.md's defaults).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HypergradientConfig {
+    /// `H_f`: actor-critic steps between two hypergradient steps.
+    pub interval: u64,
+    /// Steps before the first hypergradient step.
+    pub warmup: u64,
+    /// Policy actions per state for the covariances.
+    pub actions: usize,
+    /// Validation trajectories per hypergradient step (drawn without replacement); `None`
+    /// takes all of them.
+    pub trajectories: Option<usize>,
+    pub learning_rate: f64,
+    /// `c` of the clip `[-c, c]` on the log importance weights.
+    pub log_clip: f64,
+}
+
+impl Default for HypergradientConfig {
+    fn default() -> Self {
+        HypergradientConfig {
+            interval: 500,
+            warmup: 100_000,
+            actions: 20,
+            trajectories: None,
+            learning_rate: 1e-2,
+            log_clip: 7.0,
+        }
+    }
+}
+
+/// Hyperparameters of the inner actor-critic (continuous.md's defaults).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AcBopahConfig {
+    pub hidden: usize,
+    /// Hidden width of the KL critic; `None`: `int(hidden sqrt |xi|)` (458 for 21 features).
+    pub kl_hidden: Option<usize>,
+    pub gamma: f32,
+    pub tau: f32,
+    pub learning_rate: f32,
+    pub batch: usize,
+    pub heads: usize,
+    pub lcb_kappa: f32,
+    pub penalty_coefficient: f32,
+    /// `L` of the penalty threshold `L sqrt(input dim)`.
+    pub lipschitz: f32,
+    pub hypergradient: HypergradientConfig,
+}
+
+impl Default for AcBopahConfig {
+    fn default() -> Self {
+        AcBopahConfig {
+            hidden: 100,
+            kl_hidden: None,
+            gamma: 0.99,
+            tau: 0.005,
+            learning_rate: 3e-4,
+            batch: 64,
+            heads: 5,
+            lcb_kappa: 1.0,
+            penalty_coefficient: 0.02,
+            lipschitz: 30.0,
+            hypergradient: HypergradientConfig::default(),
+        }
+    }
+}
+
+/// The state features `phi(s)` of eq. 13.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AlphaFeatures {
+    /// `phi(s) = [1]`: one global alpha (KLAC, AC-BOPAH single alpha).
+    Constant,
+    /// Normalised RBFs with the remainder feature.
+    Rbf(RbfFeatures),
+}
+
+impl AlphaFeatures {
+    pub fn len(&self) -> usize {
+        match self {
+            AlphaFeatures::Constant => 1,
+            AlphaFeatures::Rbf(f) => f.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    pub fn features(&self, obs: &[f32]) -> Vec<f64> {
+        match self {
+            AlphaFeatures::Constant => vec![1.0],
+            AlphaFeatures::Rbf(f) => f.features(&obs.iter().map(|&x| f64::from(x)).collect::<Vec<_>>()),
+        }
+    }
+}
+
+/// One logged validation trajectory (observations standardised like the training data).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ValidationTrajectory {
+    pub observations: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+}
+
+/// Losses of one step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepLosses {
+    pub behaviour_nll: f32,
+    pub reward_q: f32,
+    pub kl_q: f32,
+    pub valid_q: f32,
+    pub reward_v: f32,
+    pub kl_v: f32,
+    pub valid_v: f32,
+    pub actor: f32,
+}
+
+/// What one hypergradient step saw and did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HypergradientStep {
+    pub step: u64,
+    /// `d rho_valid / d xi` (eq. 18).
+    pub gradient: Vec<f64>,
+    /// `xi` after the ascent step.
+    pub xi: Vec<f64>,
+}
+
+/// A V net with its target and optimiser.
+#[derive(Debug, Clone)]
+pub(crate) struct ValueNet {
+    pub(crate) net: Mlp,
+    pub(crate) target: Mlp,
+    pub(crate) opt: AdamW,
+}
+
+impl ValueNet {
+    fn new(sizes: &[usize], lr: f32, rng: &mut impl Rng) -> ValueNet {
+        let net = Mlp::new(sizes, rng);
+        let mut opt = AdamW::new(net.params.len(), lr);
+        opt.weight_decay = 0.0;
+        ValueNet {
+            target: net.clone(),
+            net,
+            opt,
+        }
+    }
+
+    /// Regression to `y` (`batch x outputs`) plus the gradient penalty; returns the squared error.
+    fn step(&mut self, x: &[f32], y: &[f32], coefficient: f32, threshold: f32) -> f32 {
+        let b = x.len() / self.net.sizes[0];
+        let (mut tape, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; self.net.params.len()]);
+        let loss = squared_error_gradient(&self.net, x, y, b, &mut tape, &mut d, &mut g);
+        let mut gp = vec![0.0; self.net.params.len()];
+        self.net
+            .gradient_penalty(x, b, coefficient, threshold, &mut tape, &mut gp);
+        for (a, p) in g.iter_mut().zip(&gp) {
+            *a += p;
+        }
+        self.opt.update(&mut self.net.params, &g);
+        loss
+    }
+
+    fn polyak(&mut self, tau: f32) {
+        for (t, s) in self.target.params.iter_mut().zip(&self.net.params) {
+            *t = (1.0 - tau) * *t + tau * s;
+        }
+    }
+
+    fn target_values(&self, x: &[f32], b: usize) -> Vec<f32> {
+        self.target.forward(x, b, &mut MlpTape::default()).to_vec()
+    }
+}
+
+/// A critic: Q ensemble plus V net (eq. 14-16's pairs `theta`, `psi`).
+#[derive(Debug, Clone)]
+pub struct Critic {
+    pub q: Ensemble,
+    pub(crate) v: ValueNet,
+}
+
+impl Critic {
+    #[allow(clippy::too_many_arguments)]
+    fn new(od: usize, ad: usize, hidden: usize, outputs: usize, config: &AcBopahConfig, rng: &mut impl Rng) -> Critic {
+        let mut q = Ensemble::new(
+            config.heads,
+            &[od + ad, hidden, hidden, outputs],
+            config.learning_rate,
+            rng,
+        );
+        q.gradient_penalty = Some((config.penalty_coefficient, config.lipschitz * ((od + ad) as f32).sqrt()));
+        Critic {
+            q,
+            v: ValueNet::new(&[od, hidden, hidden, outputs], config.learning_rate, rng),
+        }
+    }
+
+    /// The V net's value at observations (`batch x outputs`).
+    pub fn value(&self, obs: &[f32], batch: usize) -> Vec<f32> {
+        self.v.net.forward(obs, batch, &mut MlpTape::default()).to_vec()
+    }
+
+    /// The LCB over heads at `[s, a]` rows (`batch x outputs`).
+    pub fn lcb(&self, sa: &[f32], batch: usize, kappa: f32) -> Vec<f32> {
+        vector_lower_confidence_bound(&self.q.predict(sa, batch), self.q.len(), self.q.outputs, kappa)
+    }
+}
+
+/// The agent.
+#[derive(Debug, Clone)]
+pub struct AcBopah {
+    pub config: AcBopahConfig,
+    pub observation_dim: usize,
+    pub action_dim: usize,
+    pub features: AlphaFeatures,
+    pub alpha: AlphaParameters,
+    pub ascent: AlphaAscent,
+    pub actor: Mlp,
+    pub(crate) actor_opt: AdamW,
+    pub behaviour: BehaviourModel,
+    pub reward: Critic,
+    pub kl: Critic,
+    pub valid: Critic,
+    /// Actor-critic steps taken.
+    pub steps: u64,
+}
+
+pub(crate) fn rows_with(obs: &[f32], od: usize, act: &[f32], ad: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(obs.len() + act.len());
+    for (o, a) in obs.chunks(od).zip(act.chunks(ad)) {
+        out.extend_from_slice(o);
+        out.extend_from_slice(a);
+    }
+    out
+}
+
+impl AcBopah {
+    pub fn new(
+        observation_dim: usize,
+        action_dim: usize,
+        features: AlphaFeatures,
+        alpha: AlphaParameters,
+        config: AcBopahConfig,
+        rng: &mut impl Rng,
+    ) -> AcBopah {
+        assert_eq!(features.len(), alpha.len(), "one xi per feature");
+        let (od, ad, h, lr) = (observation_dim, action_dim, config.hidden, config.learning_rate);
+        let d = features.len();
+        let kl_hidden = config
+            .kl_hidden
+            .unwrap_or_else(|| (h as f64 * (d as f64).sqrt()) as usize);
+        let actor = Mlp::new(&[od, h, h, 2 * ad], rng);
+        let mut actor_opt = AdamW::new(actor.params.len(), lr);
+        actor_opt.weight_decay = 0.0;
+        AcBopah {
+            behaviour: BehaviourModel::new(od, ad, h, lr, rng),
+            reward: Critic::new(od, ad, h, 1, &config, rng),
+            kl: Critic::new(od, ad, kl_hidden, d, &config, rng),
+            valid: Critic::new(od, ad, h, 1, &config, rng),
+            actor,
+            actor_opt,
+            ascent: AlphaAscent::new(alpha.log_parameters().len(), config.hypergradient.learning_rate),
+            observation_dim,
+            action_dim,
+            features,
+            alpha,
+            config,
+            steps: 0,
+        }
+    }
+
+    /// KLAC: one KL output, `xi = [alpha]` held fixed.
+    pub fn klac(
+        observation_dim: usize,
+        action_dim: usize,
+        alpha: f64,
+        config: AcBopahConfig,
+        rng: &mut impl Rng,
+    ) -> AcBopah {
+        AcBopah::new(
+            observation_dim,
+            action_dim,
+            AlphaFeatures::Constant,
+            AlphaParameters::Fixed { xi: vec![alpha] },
+            config,
+            rng,
+        )
+    }
+
+    /// `alpha(s)` at one observation.
+    pub fn alpha_at(&self, obs: &[f32]) -> f64 {
+        alpha_at(&self.alpha.xi(), &self.features.features(obs))
+    }
+
+    /// The policy's pre-tanh Gaussian at one observation: (means, log stds).
+    pub fn policy_gaussian(&self, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let ad = self.action_dim;
+        let out = self.actor.forward(obs, 1, &mut MlpTape::default()).to_vec();
+        (
+            out[..ad].to_vec(),
+            out[ad..].iter().map(|&r| clamp_log_std(r).0).collect(),
+        )
+    }
+
+    /// The policy's mean action in (-1, 1).
+    pub fn mean_action(&self, obs: &[f32]) -> Vec<f32> {
+        self.policy_gaussian(obs).0.iter().map(|m| m.tanh()).collect()
+    }
+
+    /// Reparameterised policy actions at `obs` (`batch x O`) for noise `eps`, and each state's
+    /// `KL(pi || mu_hat)`.
+    fn policy_actions(&self, obs: &[f32], eps: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let (od, ad) = (self.observation_dim, self.action_dim);
+        let b = obs.len() / od;
+        let out = self.actor.forward(obs, b, &mut MlpTape::default()).to_vec();
+        let mu = self.behaviour.net.forward(obs, b, &mut MlpTape::default()).to_vec();
+        let mut a_pi = Vec::with_capacity(b * ad);
+        let mut kl = vec![0.0f32; b];
+        for i in 0..b {
+            for j in 0..ad {
+                let (m, ls) = (out[i * 2 * ad + j], clamp_log_std(out[i * 2 * ad + ad + j]).0);
+                a_pi.push(sample(m, ls, eps[i * ad + j]).action);
+                let (mb, lsb) = (mu[i * 2 * ad + j], clamp_log_std(mu[i * 2 * ad + ad + j]).0);
+                kl[i] += gaussian_kl(f64::from(m), f64::from(ls), f64::from(mb), f64::from(lsb)) as f32;
+            }
+        }
+        (a_pi, kl)
+    }
+
+    /// Update one reward-type critic (reward or valid) on a batch; returns (Q loss, V loss).
+    fn reward_critic_step(&mut self, valid: bool, batch: &Transitions, a_pi: &[f32], rng: &mut impl Rng) -> (f32, f32) {
+        let (od, ad, b) = (self.observation_dim, self.action_dim, batch.len());
+        let c = self.config.clone();
+        let critic = if valid { &mut self.valid } else { &mut self.reward };
+        let v_next = critic.v.target_values(&batch.next_observations, b);
+        let y: Vec<f32> = (0..b)
+            .map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminals[i]) * v_next[i])
+            .collect();
+        let w = bootstrap_weights(b, c.heads, rng);
+        let mut grad = Vec::new();
+        let q_loss = critic.q.regression_step(
+            &rows_with(&batch.observations, od, &batch.actions, ad),
+            &y,
+            &w,
+            &mut grad,
+        );
+        let lcb = critic.lcb(&rows_with(&batch.observations, od, a_pi, ad), b, c.lcb_kappa);
+        let threshold = c.lipschitz * (od as f32).sqrt();
+        let v_loss = critic
+            .v
+            .step(&batch.observations, &lcb, c.penalty_coefficient, threshold);
+        (q_loss, v_loss)
+    }
+
+    /// One actor-critic step on uniformly drawn batches of `train` (and of `valid`, for the
+    /// valid critic when `xi` is learned), then a hypergradient step if one is due.
+    pub fn step(
+        &mut self,
+        train: &Transitions,
+        valid: &Transitions,
+        trajectories: &[ValidationTrajectory],
+        rng: &mut impl Rng,
+    ) -> (StepLosses, Option<HypergradientStep>) {
+        let (od, ad, b) = (self.observation_dim, self.action_dim, self.config.batch);
+        let c = self.config.clone();
+        let d = self.features.len();
+        let mut batch = Transitions::default();
+        train.sample_into(b, rng, &mut batch);
+        let mut grad = Vec::new();
+        let mut losses = StepLosses {
+            behaviour_nll: self
+                .behaviour
+                .train_step(&batch.observations, &batch.actions, &mut grad),
+            ..StepLosses::default()
+        };
+
+        let eps: Vec<f32> = (0..b * ad).map(|_| standard_normal(rng)).collect();
+        let (a_pi, kl) = self.policy_actions(&batch.observations, &eps);
+        (losses.reward_q, losses.reward_v) = self.reward_critic_step(false, &batch, &a_pi, rng);
+
+        // The vector KL critic.
+        let vkl_next = self.kl.v.target_values(&batch.next_observations, b);
+        let y_kl: Vec<f32> = (0..b * d)
+            .map(|i| c.gamma * (1.0 - batch.terminals[i / d]) * vkl_next[i])
+            .collect();
+        let w_kl = bootstrap_weights(b, c.heads, rng);
+        let sa = rows_with(&batch.observations, od, &batch.actions, ad);
+        losses.kl_q = self.kl.q.regression_step(&sa, &y_kl, &w_kl, &mut grad);
+        let phi: Vec<Vec<f64>> = batch
+            .observations
+            .chunks(od)
+            .map(|s| self.features.features(s))
+            .collect();
+        let lcb_kl = self
+            .kl
+            .lcb(&rows_with(&batch.observations, od, &a_pi, ad), b, c.lcb_kappa);
+        let y_vkl: Vec<f32> = (0..b * d)
+            .map(|i| lcb_kl[i] - (phi[i / d][i % d] as f32) * kl[i / d])
+            .collect();
+        let threshold = c.lipschitz * (od as f32).sqrt();
+        losses.kl_v = self
+            .kl
+            .v
+            .step(&batch.observations, &y_vkl, c.penalty_coefficient, threshold);
+
+        if self.alpha.is_learned() && !valid.is_empty() {
+            let mut vbatch = Transitions::default();
+            valid.sample_into(b, rng, &mut vbatch);
+            let eps: Vec<f32> = (0..b * ad).map(|_| standard_normal(rng)).collect();
+            let (va_pi, _) = self.policy_actions(&vbatch.observations, &eps);
+            (losses.valid_q, losses.valid_v) = self.reward_critic_step(true, &vbatch, &va_pi, rng);
+        }
+
+        // Actor with alpha(s) = xi . phi(s).
+        let xi = self.alpha.xi();
+        let xi32: Vec<f32> = xi.iter().map(|&x| x as f32).collect();
+        let alphas: Vec<f32> = phi.iter().map(|p| alpha_at(&xi, p) as f32).collect();
+        let eps: Vec<f32> = (0..b * ad).map(|_| standard_normal(rng)).collect();
+        losses.actor = kl_regularised_actor_loss_gradient(
+            &self.actor,
+            &self.behaviour,
+            &self.reward.q,
+            &self.kl.q,
+            &xi32,
+            &alphas,
+            &batch.observations,
+            &eps,
+            &mut grad,
+        );
+        self.actor_opt.update(&mut self.actor.params, &grad);
+        for critic in [&mut self.reward, &mut self.kl, &mut self.valid] {
+            critic.v.polyak(c.tau);
+        }
+        self.steps += 1;
+
+        let h = &c.hypergradient;
+        let due = self.alpha.is_learned()
+            && !trajectories.is_empty()
+            && self.steps >= h.warmup
+            && (self.steps - h.warmup) % h.interval.max(1) == 0;
+        let hyper = due.then(|| {
+            let gradient = self.hypergradient(trajectories, rng);
+            self.ascent.ascend(&mut self.alpha, &gradient);
+            HypergradientStep {
+                step: self.steps,
+                gradient,
+                xi: self.alpha.xi(),
+            }
+        });
+        (losses, hyper)
+    }
+
+    /// `log pi(a_t|s_t) - log mu_hat(a_t|s_t)` along a trajectory.
+    pub fn log_ratios(&self, t: &ValidationTrajectory) -> Vec<f64> {
+        let ad = self.action_dim;
+        let n = t.rewards.len();
+        let pi = self.actor.forward(&t.observations, n, &mut MlpTape::default()).to_vec();
+        let mu = self
+            .behaviour
+            .net
+            .forward(&t.observations, n, &mut MlpTape::default())
+            .to_vec();
+        (0..n)
+            .map(|i| {
+                (0..ad)
+                    .map(|j| {
+                        let a = t.actions[i * ad + j];
+                        let lp = log_prob_of(pi[i * 2 * ad + j], clamp_log_std(pi[i * 2 * ad + ad + j]).0, a);
+                        let lm = log_prob_of(mu[i * 2 * ad + j], clamp_log_std(mu[i * 2 * ad + ad + j]).0, a);
+                        f64::from(lp - lm)
+                    })
+                    .sum()
+            })
+            .collect()
+    }
+
+    /// Eq. 18's `d rho_valid / d xi` over (a draw of) the validation trajectories.
+    pub fn hypergradient(&self, trajectories: &[ValidationTrajectory], rng: &mut impl Rng) -> Vec<f64> {
+        let (od, ad) = (self.observation_dim, self.action_dim);
+        let h = &self.config.hypergradient;
+        let picked: Vec<usize> = match h.trajectories {
+            Some(m) if m < trajectories.len() => sample_indices(rng, trajectories.len(), m).into_vec(),
+            _ => (0..trajectories.len()).collect(),
+        };
+        let xi = self.alpha.xi();
+        let (n_a, d, kappa) = (h.actions.max(2), self.features.len(), self.config.lcb_kappa);
+        let mut chi = Vec::with_capacity(picked.len());
+        let mut ratios = Vec::with_capacity(picked.len());
+        for &i in &picked {
+            let t = &trajectories[i];
+            let len = t.rewards.len();
+            // n_a policy actions per state, as rows [s_t, a].
+            let obs: Vec<f32> = t
+                .observations
+                .chunks(od)
+                .flat_map(|s| std::iter::repeat_n(s, n_a).flatten().copied())
+                .collect();
+            let eps: Vec<f32> = (0..len * n_a * ad).map(|_| standard_normal(rng)).collect();
+            let (a_pi, _) = self.policy_actions(&obs, &eps);
+            let sa = rows_with(&obs, od, &a_pi, ad);
+            let rows = len * n_a;
+            let (qr, qkl, qv) = (
+                self.reward.lcb(&sa, rows, kappa),
+                self.kl.lcb(&sa, rows, kappa),
+                self.valid.lcb(&sa, rows, kappa),
+            );
+            chi.push(
+                (0..len)
+                    .map(|s| {
+                        let phi = self.features.features(&t.observations[s * od..(s + 1) * od]);
+                        state_hypergradient(
+                            &phi,
+                            &xi,
+                            &qr[s * n_a..(s + 1) * n_a],
+                            &qkl[s * n_a * d..(s + 1) * n_a * d],
+                            &qv[s * n_a..(s + 1) * n_a],
+                        )
+                    })
+                    .collect::<Vec<_>>(),
+            );
+            ratios.push(self.log_ratios(t));
+        }
+        trajectory_hypergradient(&chi, &ratios, f64::from(self.config.gamma), h.log_clip)
+    }
+
+    /// The two validation-return estimates: the valid critic's mean `V_valid(s_0)` over the
+    /// trajectories' first states, and the clipped per-decision IS estimate.
+    pub fn validation_returns(&self, trajectories: &[ValidationTrajectory]) -> (f64, f64) {
+        let od = self.observation_dim;
+        let starts: Vec<f32> = trajectories
+            .iter()
+            .flat_map(|t| t.observations[..od].iter().copied())
+            .collect();
+        let n = trajectories.len();
+        let critic = if n == 0 {
+            0.0
+        } else {
+            self.valid.value(&starts, n).iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64
+        };
+        let rewards: Vec<Vec<f64>> = trajectories
+            .iter()
+            .map(|t| t.rewards.iter().map(|&r| f64::from(r)).collect())
+            .collect();
+        let ratios: Vec<Vec<f64>> = trajectories.iter().map(|t| self.log_ratios(t)).collect();
+        let is = clipped_is_return(
+            &rewards,
+            &ratios,
+            f64::from(self.config.gamma),
+            self.config.hypergradient.log_clip,
+        );
+        (critic, is)
+    }
+}

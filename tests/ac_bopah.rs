@@ -1,0 +1,142 @@
+//! The AC-BOPAH trainer: the hypergradient schedule (warm-up, then every H_f steps), the
+//! reference profile's clips, the paper's network sizes, and determinism by seed.
+
+use bopah::rl::continuous::ac_bopah::{
+    AcBopah, AcBopahConfig, AlphaFeatures, HypergradientConfig, Transitions, ValidationTrajectory,
+};
+use bopah::rl::continuous::alpha::AlphaParameters;
+use bopah::rl::continuous::features::RbfFeatures;
+use bopah::rl::continuous::standard_normal;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// Short random-walk episodes in 2-D with a reward for staying near the origin.
+fn episodes(n: usize, len: usize, rng: &mut ChaCha8Rng) -> (Transitions, Vec<ValidationTrajectory>) {
+    let mut d = Transitions::new(2, 1);
+    let mut trajectories = Vec::new();
+    for _ in 0..n {
+        let mut s = [standard_normal(rng), standard_normal(rng)];
+        let mut t = ValidationTrajectory::default();
+        for step in 0..len {
+            let a = (0.5 * standard_normal(rng)).tanh();
+            let next = [0.9 * s[0] + 0.3 * a, 0.9 * s[1] - 0.1 * a];
+            let r = -(s[0] * s[0] + s[1] * s[1]) - 0.1 * a * a;
+            d.push(&s, &[a], r, &next, step + 1 == len);
+            t.observations.extend(s);
+            t.actions.push(a);
+            t.rewards.push(r);
+            s = next;
+        }
+        trajectories.push(t);
+    }
+    (d, trajectories)
+}
+
+fn config() -> AcBopahConfig {
+    AcBopahConfig {
+        hidden: 12,
+        heads: 3,
+        batch: 16,
+        hypergradient: HypergradientConfig {
+            interval: 5,
+            warmup: 10,
+            actions: 4,
+            trajectories: Some(3),
+            learning_rate: 0.1,
+            log_clip: 7.0,
+        },
+        ..AcBopahConfig::default()
+    }
+}
+
+fn rbf(train: &Transitions, k: usize) -> AlphaFeatures {
+    let points: Vec<f64> = train.observations.iter().map(|&x| f64::from(x)).collect();
+    AlphaFeatures::Rbf(RbfFeatures::fit(&points, 2, k))
+}
+
+#[test]
+fn xi_moves_only_at_hypergradient_steps_and_the_reference_profile_stays_in_its_clips() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (train, _) = episodes(20, 10, &mut rng);
+    let (valid, trajectories) = episodes(6, 10, &mut rng);
+    let features = rbf(&train, 4);
+    let d = features.len();
+    assert_eq!(d, 5, "four centres plus the remainder");
+    let alpha = AlphaParameters::Reference {
+        log_dep: vec![0.0; d],
+        log_ind: 0.0,
+    };
+    let mut agent = AcBopah::new(2, 1, features, alpha, config(), &mut rng);
+    // The KL critic has one output per feature and hidden int(12 sqrt 5) = 26.
+    assert_eq!(agent.kl.q.outputs, d);
+    assert_eq!(agent.kl.q.heads[0].sizes, vec![3, 26, 26, d]);
+    let mut updates = Vec::new();
+    let mut xi = agent.alpha.xi();
+    for _ in 0..30 {
+        let (_, hyper) = agent.step(&train, &valid, &trajectories, &mut rng);
+        let now = agent.alpha.xi();
+        match hyper {
+            Some(h) => {
+                updates.push(h.step);
+                assert_eq!(h.xi, now);
+                assert!(h.gradient.iter().all(|g| g.is_finite()));
+                assert!(now.iter().all(|x| (0.75 - 1e-9..=500.0 + 1e-9).contains(x)), "{now:?}");
+            }
+            None => assert_eq!(now, xi, "xi changed outside a hypergradient step"),
+        }
+        xi = now;
+    }
+    assert_eq!(updates, vec![10, 15, 20, 25, 30]);
+    // The first update clipped the independent part from 0 up to log 1.5.
+    if let AlphaParameters::Reference { log_ind, .. } = agent.alpha {
+        assert!(log_ind >= 1.5f64.ln() - 1e-12);
+    }
+}
+
+#[test]
+fn an_ascent_step_follows_the_sign_of_the_hypergradient() {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let (train, _) = episodes(20, 10, &mut rng);
+    let (valid, trajectories) = episodes(6, 10, &mut rng);
+    let alpha = AlphaParameters::Log {
+        log_xi: vec![100f64.ln()],
+        bounds: None,
+    };
+    let mut agent = AcBopah::new(2, 1, AlphaFeatures::Constant, alpha, config(), &mut rng);
+    for _ in 0..30 {
+        if let (_, Some(h)) = agent.step(&train, &valid, &trajectories, &mut rng) {
+            // Adam's first step moves each log-parameter by the learning rate along the sign.
+            if h.step == 10 {
+                let expected = 100.0 * (0.1 * h.gradient[0].signum()).exp();
+                assert!((h.xi[0] - expected).abs() < 1e-6 * expected, "{:?} vs {expected}", h.xi);
+            }
+        }
+    }
+    assert_ne!(agent.alpha.xi()[0], 100.0);
+}
+
+#[test]
+fn the_same_seed_gives_the_same_alpha_and_actor() {
+    let run = || {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let (train, _) = episodes(20, 10, &mut rng);
+        let (valid, trajectories) = episodes(6, 10, &mut rng);
+        let features = rbf(&train, 3);
+        let alpha = AlphaParameters::Log {
+            log_xi: vec![100f64.ln(); features.len()],
+            bounds: None,
+        };
+        let mut agent = AcBopah::new(2, 1, features, alpha, config(), &mut rng);
+        for _ in 0..25 {
+            agent.step(&train, &valid, &trajectories, &mut rng);
+        }
+        (
+            agent.alpha.xi(),
+            agent.actor.params.clone(),
+            agent.validation_returns(&trajectories),
+        )
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a, b);
+    assert!(a.0.iter().all(|x| *x != 100.0), "xi was trained");
+}
