@@ -472,7 +472,7 @@ impl AcBopah {
         let due = self.alpha.is_learned()
             && !trajectories.is_empty()
             && self.steps >= h.warmup
-            && (self.steps - h.warmup) % h.interval.max(1) == 0;
+            && (self.steps - h.warmup).is_multiple_of(h.interval.max(1));
         let hyper = due.then(|| {
             let gradient = self.hypergradient(trajectories, rng);
             self.ascent.ascend(&mut self.alpha, &gradient);
