@@ -114,6 +114,42 @@ enum BenchCommand {
     PendulumData(PendulumDataArgs),
     /// One whole KLAC training step (behaviour model, critics, actor): steps per second.
     KlacStep(KlacStepArgs),
+    /// Figure 2: AC-BOPAH beside the baselines on Pendulum behaviour data, learning curves and
+    /// the alpha(s) heat map.
+    Pendulum(PendulumArgs),
+}
+
+#[derive(Args, Debug)]
+struct PendulumArgs {
+    /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
+    #[arg(long, default_value = "pendulum-v1")]
+    env: String,
+    #[arg(long, default_value_t = 1000)]
+    episodes: usize,
+    /// SAC steps of the behaviour policy (the paper: 10^4).
+    #[arg(long, default_value_t = 10_000)]
+    behaviour_steps: usize,
+    /// Comma-separated job algorithms.
+    #[arg(long, default_value = "ac-bopah,ac-bopah-single,klac,bc")]
+    algorithms: String,
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    /// Training steps per run (the paper: 10^6).
+    #[arg(long, default_value_t = 1_000_000)]
+    steps: u64,
+    #[arg(long, default_value_t = 10_000)]
+    eval_interval: u64,
+    #[arg(long, default_value_t = 30)]
+    eval_episodes: usize,
+    /// Extra job params as a JSON object (e.g. '{"hypergradient_warmup": 5000}'), given to
+    /// each algorithm that takes them.
+    #[arg(long, default_value = "{}")]
+    params: String,
+    /// Runs in parallel (one thread each).
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -476,6 +512,44 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             }
             let r = bench::klac_step::run(a.steps, a.repeats, a.seed);
             Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
+        }
+        Command::Bench(BenchCommand::Pendulum(a)) => {
+            let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+            let params: serde_json::Value =
+                serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
+            if !params.is_object() {
+                return Err(arg_err("--params", "must be a JSON object"));
+            }
+            let algorithms: Vec<String> = a.algorithms.split(',').map(|s| s.trim().to_string()).collect();
+            for alg in &algorithms {
+                let own: serde_json::Map<String, serde_json::Value> = params
+                    .as_object()
+                    .into_iter()
+                    .flatten()
+                    .filter(|(k, _)| crate::data::continuous_params::takes_parameter(alg, k))
+                    .map(|(k, v)| (k.clone(), v.clone()))
+                    .collect();
+                crate::data::continuous_params::continuous_job_spec(alg, &serde_json::Value::Object(own), a.episodes)
+                    .map_err(|e| arg_err("--algorithms", e.to_string()))?;
+            }
+            if a.seeds == 0 || a.steps == 0 || a.episodes < 2 {
+                return Err(arg_err("--seeds", "seeds and steps must be positive, episodes at least 2"));
+            }
+            let cfg = bench::pendulum::PendulumBench {
+                version,
+                episodes: a.episodes,
+                behaviour_steps: a.behaviour_steps,
+                algorithms,
+                seeds: a.seeds,
+                steps: a.steps,
+                eval_interval: a.eval_interval,
+                eval_episodes: a.eval_episodes,
+                params,
+                jobs: a.jobs,
+                out: a.out,
+            };
+            let r = bench::pendulum::run(&cfg)?;
+            Ok(Some(r))
         }
         Command::Bench(BenchCommand::PendulumData(a)) => {
             let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;

@@ -5,6 +5,7 @@ pub mod critic_step;
 pub mod http;
 pub mod klac_step;
 pub mod load;
+pub mod pendulum;
 pub mod pendulum_data;
 pub mod plot;
 pub mod random_mdp;

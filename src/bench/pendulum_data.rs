@@ -113,28 +113,42 @@ fn write_d4rl_npz(path: &Path, episodes: &[Vec<ContinuousStep>]) -> Result<()> {
     Ok(())
 }
 
-pub fn run(cfg: &PendulumData) -> Result<PendulumDataReport> {
-    let extension = cfg.out.extension().and_then(|e| e.to_str()).unwrap_or("");
-    if extension != "jsonl" && extension != "npz" {
-        bail!("--out must end in .jsonl or .npz, got {}", cfg.out.display());
-    }
-    let t = Instant::now();
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+/// The behaviour data: SAC trained for `behaviour_steps`, then `episodes` episodes of its
+/// stochastic policy; with the episodes' mean and std of undiscounted return and SAC's
+/// training-episode returns.
+pub fn behaviour_episodes(
+    version: PendulumVersion,
+    behaviour_steps: usize,
+    episodes: usize,
+    seed: u64,
+) -> (Vec<Vec<ContinuousStep>>, f64, f64, Vec<f64>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut training_returns = Vec::new();
     let agent = train_on_pendulum(
-        cfg.version,
-        cfg.behaviour_steps,
+        version,
+        behaviour_steps,
         SacConfig::default(),
         &mut rng,
         &mut |_, r| training_returns.push(r),
     );
-    let episodes = collect_pendulum(&agent, cfg.version, cfg.episodes, &mut rng);
+    let episodes = collect_pendulum(&agent, version, episodes, &mut rng);
     let returns: Vec<f64> = episodes
         .iter()
         .map(|e| e.iter().map(|s| f64::from(s.reward)).sum())
         .collect();
     let mean = returns.iter().sum::<f64>() / returns.len() as f64;
     let std = (returns.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / returns.len() as f64).sqrt();
+    (episodes, mean, std, training_returns)
+}
+
+pub fn run(cfg: &PendulumData) -> Result<PendulumDataReport> {
+    let extension = cfg.out.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if extension != "jsonl" && extension != "npz" {
+        bail!("--out must end in .jsonl or .npz, got {}", cfg.out.display());
+    }
+    let t = Instant::now();
+    let (episodes, mean, std, training_returns) =
+        behaviour_episodes(cfg.version, cfg.behaviour_steps, cfg.episodes, cfg.seed);
     if let Some(dir) = cfg.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }

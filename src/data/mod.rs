@@ -3,6 +3,7 @@
 //! and the policy file, each with validation that names the offending field.
 
 pub mod continuous;
+pub mod continuous_params;
 pub mod dataset;
 pub mod episodes;
 pub mod npz;

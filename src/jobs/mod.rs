@@ -9,6 +9,7 @@
 //! leaves its jobs `running`; [`crate::store::jobs::recover_interrupted`] requeues them at the
 //! next start (or fails them with code `interrupted` after `max_attempts`).
 
+pub mod continuous;
 pub mod result;
 pub mod tabular;
 pub mod worker;

@@ -13,6 +13,7 @@ pub mod hypergradient;
 pub mod klac;
 pub mod matmul;
 pub mod mlp;
+pub mod policy;
 pub mod sac;
 pub mod tanh_gaussian;
 pub mod transitions;

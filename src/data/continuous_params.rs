@@ -1,0 +1,336 @@
+//! A continuous-control job's algorithm and parameters as clients send them (`POST /v1/jobs`
+//! on a continuous dataset; `bopah bench pendulum` builds the same spec), validated into a
+//! [`ContinuousJobSpec`] with the paper's defaults (§7.2 and continuous.md): 10^6 steps, batch
+//! 64, hidden 100, Adam 3e-4, gamma 0.99, H_f 500 after a 10^5-step warm-up, 20 RBF centres,
+//! 20% of the trajectories held out for validation, alpha starting at 1e2 (`paper` profile) or
+//! at 1 with clips [0.75, 500] (`reference`).
+//!
+//! A parameter the algorithm does not take is an error naming it; numbers are checked for
+//! range and finiteness.
+
+use serde_json::{Map, Value};
+
+use super::params::{ParamError, ParamErrorKind};
+use crate::rl::envs::pendulum::PendulumVersion;
+
+/// Continuous-control algorithms this build runs.
+pub const RUNNABLE: [&str; 4] = ["ac-bopah", "ac-bopah-single", "klac", "bc"];
+/// Named by the paper, not implemented yet.
+pub const NOT_YET: [&str; 3] = ["vae-bc", "bcq", "bear"];
+
+/// Where alpha starts and how it is bounded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AlphaProfile {
+    /// `xi = exp(theta)`, starting at 1e2 (the paper).
+    Paper,
+    /// `xi_k = exp(dep_k + ind)` clipped to [0.75, 500], starting at 1 (the authors' code).
+    Reference,
+}
+
+/// Which algorithm.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ContinuousAlgorithm {
+    /// State-dependent alpha over `centres` RBFs plus the remainder feature.
+    AcBopah { profile: AlphaProfile, centres: usize },
+    AcBopahSingle { profile: AlphaProfile },
+    Klac { alpha: f64 },
+    /// Gaussian (tanh) behaviour cloning on all the data.
+    Bc,
+}
+
+/// A validated continuous job.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ContinuousJobSpec {
+    pub algorithm: ContinuousAlgorithm,
+    pub steps: u64,
+    pub batch_size: usize,
+    pub hidden: usize,
+    pub kl_hidden: Option<usize>,
+    pub heads: usize,
+    pub gamma: f64,
+    pub learning_rate: f64,
+    /// Alpha's starting value; `None`: the profile's (1e2 paper, 1 reference).
+    pub alpha_init: Option<f64>,
+    pub alpha_learning_rate: f64,
+    /// `H_f`.
+    pub hypergradient_interval: u64,
+    pub hypergradient_warmup: u64,
+    pub hypergradient_actions: usize,
+    /// Validation trajectories per hypergradient step; `None`: all.
+    pub hypergradient_trajectories: Option<usize>,
+    pub lipschitz: f64,
+    pub validation_fraction: f64,
+    /// Known environment for true evaluation returns.
+    pub environment: Option<PendulumVersion>,
+    pub eval_interval: u64,
+    pub eval_episodes: usize,
+    /// Actions are divided by this; `None`: the largest |action| in the dataset.
+    pub max_action: Option<f64>,
+    /// Steps between checkpoints (0: none).
+    pub checkpoint_interval: u64,
+}
+
+fn invalid(field: &str, message: impl Into<String>) -> ParamError {
+    ParamError {
+        field: field.into(),
+        message: message.into(),
+        kind: ParamErrorKind::InvalidParams,
+    }
+}
+
+const COMMON: [&str; 12] = [
+    "steps",
+    "batch_size",
+    "hidden",
+    "gamma",
+    "learning_rate",
+    "validation_fraction",
+    "environment",
+    "eval_interval",
+    "eval_episodes",
+    "max_action",
+    "checkpoint_interval",
+    "heads",
+];
+
+/// Parameters of AC-BOPAH beyond the common ones (the single-alpha variant takes all but
+/// `centres`).
+const AC_BOPAH: [&str; 10] = [
+    "profile",
+    "alpha_init",
+    "alpha_learning_rate",
+    "h_f",
+    "hypergradient_warmup",
+    "hypergradient_actions",
+    "hypergradient_trajectories",
+    "lipschitz",
+    "kl_hidden",
+    "centres",
+];
+
+fn allowed(algorithm: &str) -> &'static [&'static str] {
+    match algorithm {
+        "ac-bopah" => &AC_BOPAH,
+        "ac-bopah-single" => &AC_BOPAH[..9],
+        "klac" => &["alpha", "lipschitz", "kl_hidden"],
+        _ => &[],
+    }
+}
+
+/// Whether `algorithm` takes the parameter `key`.
+pub fn takes_parameter(algorithm: &str, key: &str) -> bool {
+    COMMON.contains(&key) || allowed(algorithm).contains(&key)
+}
+
+fn number(p: &Map<String, Value>, field: &str, default: f64, ok: impl Fn(f64) -> bool, range: &str) -> Result<f64, ParamError> {
+    match p.get(field) {
+        None | Some(Value::Null) => Ok(default),
+        Some(v) => match v.as_f64() {
+            Some(x) if x.is_finite() && ok(x) => Ok(x),
+            _ => Err(invalid(field, format!("must be {range}, got {v}"))),
+        },
+    }
+}
+
+fn integer(p: &Map<String, Value>, field: &str, default: u64, lo: u64, hi: u64) -> Result<u64, ParamError> {
+    match p.get(field) {
+        None | Some(Value::Null) => Ok(default),
+        Some(v) => match v.as_u64() {
+            Some(x) if (lo..=hi).contains(&x) => Ok(x),
+            _ => Err(invalid(field, format!("must be an integer in [{lo}, {hi}], got {v}"))),
+        },
+    }
+}
+
+fn profile(p: &Map<String, Value>) -> Result<AlphaProfile, ParamError> {
+    match p.get("profile") {
+        None | Some(Value::Null) => Ok(AlphaProfile::Paper),
+        Some(Value::String(s)) if s == "paper" => Ok(AlphaProfile::Paper),
+        Some(Value::String(s)) if s == "reference" => Ok(AlphaProfile::Reference),
+        Some(v) => Err(invalid(
+            "profile",
+            format!("expected \"paper\" or \"reference\", got {v}"),
+        )),
+    }
+}
+
+/// Validate `algorithm` and `params` for a continuous dataset with `episodes` episodes.
+pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> Result<ContinuousJobSpec, ParamError> {
+    if NOT_YET.contains(&algorithm) {
+        return Err(ParamError {
+            field: "algorithm".into(),
+            message: format!(
+                "'{algorithm}' is not implemented yet (continuous algorithms available: {})",
+                RUNNABLE.join(", ")
+            ),
+            kind: ParamErrorKind::UnsupportedAlgorithm,
+        });
+    }
+    if !RUNNABLE.contains(&algorithm) {
+        return Err(ParamError {
+            field: "algorithm".into(),
+            message: format!(
+                "unknown continuous algorithm '{algorithm}' (expected one of {})",
+                RUNNABLE.join(", ")
+            ),
+            kind: ParamErrorKind::UnknownAlgorithm,
+        });
+    }
+    let empty = Map::new();
+    let p = match params {
+        Value::Null => &empty,
+        Value::Object(m) => m,
+        v => return Err(invalid("params", format!("expected an object, got {v}"))),
+    };
+    if let Some(key) = p
+        .keys()
+        .find(|k| !COMMON.contains(&k.as_str()) && !allowed(algorithm).contains(&k.as_str()))
+    {
+        let mut known: Vec<&str> = allowed(algorithm).to_vec();
+        known.extend(COMMON);
+        return Err(invalid(
+            key,
+            format!("'{algorithm}' takes no parameter '{key}' (it takes {})", known.join(", ")),
+        ));
+    }
+    let learned = algorithm.starts_with("ac-bopah");
+    let profile = profile(p)?;
+    let alpha_algorithm = match algorithm {
+        "ac-bopah" => ContinuousAlgorithm::AcBopah {
+            profile,
+            centres: integer(p, "centres", 20, 1, 1000)? as usize,
+        },
+        "ac-bopah-single" => ContinuousAlgorithm::AcBopahSingle { profile },
+        "klac" => ContinuousAlgorithm::Klac {
+            alpha: number(p, "alpha", 1e2, |x| x > 0.0, "a positive number")?,
+        },
+        _ => ContinuousAlgorithm::Bc,
+    };
+    let validation_fraction = number(
+        p,
+        "validation_fraction",
+        0.2,
+        |x| x > 0.0 && x < 1.0,
+        "a number in (0, 1)",
+    )?;
+    if learned || algorithm == "klac" {
+        let held_out = (episodes as f64 * validation_fraction).round() as usize;
+        if held_out == 0 || held_out >= episodes {
+            return Err(invalid(
+                "validation_fraction",
+                format!("{validation_fraction} of {episodes} episodes leaves no train or no validation episode"),
+            ));
+        }
+    }
+    let environment = match p.get("environment") {
+        None | Some(Value::Null) => None,
+        Some(Value::String(s)) => Some(s.parse::<PendulumVersion>().map_err(|e| invalid("environment", e))?),
+        Some(v) => return Err(invalid("environment", format!("expected a string, got {v}"))),
+    };
+    let trajectories = match p.get("hypergradient_trajectories") {
+        None | Some(Value::Null) => Some(20),
+        Some(Value::String(s)) if s == "all" => None,
+        Some(v) => match v.as_u64() {
+            Some(x) if x >= 1 => Some(x as usize),
+            _ => {
+                return Err(invalid(
+                    "hypergradient_trajectories",
+                    format!("must be a positive integer or \"all\", got {v}"),
+                ))
+            }
+        },
+    };
+    let default_lr = if algorithm == "bc" { 1e-3 } else { 3e-4 };
+    Ok(ContinuousJobSpec {
+        algorithm: alpha_algorithm,
+        steps: integer(p, "steps", 1_000_000, 1, 100_000_000)?,
+        batch_size: integer(p, "batch_size", 64, 2, 65_536)? as usize,
+        hidden: integer(p, "hidden", 100, 1, 4096)? as usize,
+        kl_hidden: p
+            .get("kl_hidden")
+            .filter(|v| !v.is_null())
+            .map(|_| integer(p, "kl_hidden", 0, 1, 8192).map(|x| x as usize))
+            .transpose()?,
+        heads: integer(p, "heads", 5, 1, 64)? as usize,
+        gamma: number(p, "gamma", 0.99, |x| x > 0.0 && x < 1.0, "a number in (0, 1)")?,
+        learning_rate: number(p, "learning_rate", default_lr, |x| x > 0.0 && x <= 1.0, "in (0, 1]")?,
+        alpha_init: p
+            .get("alpha_init")
+            .filter(|v| !v.is_null())
+            .map(|_| number(p, "alpha_init", 1.0, |x| x > 0.0, "a positive number"))
+            .transpose()?,
+        alpha_learning_rate: number(p, "alpha_learning_rate", 1e-2, |x| x > 0.0 && x <= 10.0, "in (0, 10]")?,
+        hypergradient_interval: integer(p, "h_f", 500, 1, 10_000_000)?,
+        hypergradient_warmup: integer(p, "hypergradient_warmup", 100_000, 0, 100_000_000)?,
+        hypergradient_actions: integer(p, "hypergradient_actions", 20, 2, 10_000)? as usize,
+        hypergradient_trajectories: trajectories,
+        lipschitz: number(p, "lipschitz", 30.0, |x| x > 0.0, "a positive number")?,
+        validation_fraction,
+        environment,
+        eval_interval: integer(p, "eval_interval", 10_000, 1, 100_000_000)?,
+        eval_episodes: integer(p, "eval_episodes", 30, 1, 10_000)? as usize,
+        max_action: p
+            .get("max_action")
+            .filter(|v| !v.is_null())
+            .map(|_| number(p, "max_action", 1.0, |x| x > 0.0, "a positive number"))
+            .transpose()?,
+        checkpoint_interval: integer(p, "checkpoint_interval", 10_000, 0, 100_000_000)?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn defaults_are_the_papers() {
+        let s = continuous_job_spec("ac-bopah", &Value::Null, 1000).unwrap();
+        assert_eq!(
+            s.algorithm,
+            ContinuousAlgorithm::AcBopah {
+                profile: AlphaProfile::Paper,
+                centres: 20
+            }
+        );
+        assert_eq!((s.steps, s.batch_size, s.hidden, s.hypergradient_interval), (1_000_000, 64, 100, 500));
+        assert_eq!(s.validation_fraction, 0.2);
+        assert_eq!(
+            continuous_job_spec("klac", &Value::Null, 10).unwrap().algorithm,
+            ContinuousAlgorithm::Klac { alpha: 100.0 }
+        );
+    }
+
+    #[test]
+    fn bad_parameters_are_named() {
+        let cases = [
+            ("ac-bopah", json!({"steps": 0}), "steps"),
+            ("ac-bopah", json!({"profile": "fast"}), "profile"),
+            ("ac-bopah", json!({"alpha": 3}), "alpha"),
+            ("klac", json!({"alpha": -1}), "alpha"),
+            ("klac", json!({"centres": 3}), "centres"),
+            ("bc", json!({"environment": "cartpole"}), "environment"),
+            ("ac-bopah", json!({"validation_fraction": 1.0}), "validation_fraction"),
+            ("ac-bopah", json!({"gamma": "x"}), "gamma"),
+            ("ac-bopah-single", json!({"hypergradient_trajectories": 0}), "hypergradient_trajectories"),
+            ("bc", json!([1]), "params"),
+        ];
+        for (alg, params, field) in cases {
+            let e = continuous_job_spec(alg, &params, 10).unwrap_err();
+            assert_eq!(e.field, field, "{alg} {params}: {e}");
+        }
+        assert_eq!(
+            continuous_job_spec("bear", &Value::Null, 10).unwrap_err().kind,
+            ParamErrorKind::UnsupportedAlgorithm
+        );
+        assert_eq!(
+            continuous_job_spec("bopah", &Value::Null, 10).unwrap_err().kind,
+            ParamErrorKind::UnknownAlgorithm
+        );
+        // One episode cannot be split.
+        assert_eq!(
+            continuous_job_spec("ac-bopah", &Value::Null, 1).unwrap_err().field,
+            "validation_fraction"
+        );
+    }
+}
