@@ -533,7 +533,10 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                     .map_err(|e| arg_err("--algorithms", e.to_string()))?;
             }
             if a.seeds == 0 || a.steps == 0 || a.episodes < 2 {
-                return Err(arg_err("--seeds", "seeds and steps must be positive, episodes at least 2"));
+                return Err(arg_err(
+                    "--seeds",
+                    "seeds and steps must be positive, episodes at least 2",
+                ));
             }
             let cfg = bench::pendulum::PendulumBench {
                 version,

@@ -18,8 +18,10 @@ use utoipa::ToSchema;
 use super::body::{json_kind, only_fields, parse_id, JsonObject};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
+use crate::data::continuous_params::{continuous_job_spec, RUNNABLE};
 use crate::data::params::{tabular_job_spec, DatasetShape};
-use crate::jobs::result::JobResult;
+use crate::jobs::result::JobResultView;
+use crate::rl::tabular::algorithm::ALGORITHM_NAMES;
 use crate::store::jobs::{CancelOutcome, JobFilter, JobRow, STATUSES};
 use crate::store::{self, StoreError};
 
@@ -187,23 +189,27 @@ pub async fn submit_job(
     let dataset = store::datasets::get(&state.store.pool, &dataset_id)
         .await?
         .ok_or_else(dataset_missing)?;
-    if dataset.kind != "tabular" {
-        return Err(ApiError::Unprocessable {
-            code: "unsupported_kind",
-            field: Some("dataset_id".into()),
-            row: None,
-            message: format!(
-                "dataset {dataset_id} is {}: training on continuous datasets (AC-BOPAH, KLAC, BC, ...) is not available yet",
-                dataset.kind
-            ),
-        });
+    if dataset.kind == "continuous" {
+        if ALGORITHM_NAMES.contains(&algorithm.as_str()) {
+            return Err(ApiError::Unprocessable {
+                code: "unsupported_kind",
+                field: Some("algorithm".into()),
+                row: None,
+                message: format!(
+                    "'{algorithm}' is a tabular algorithm and dataset {dataset_id} is continuous (continuous algorithms: {})",
+                    RUNNABLE.join(", ")
+                ),
+            });
+        }
+        continuous_job_spec(&algorithm, &params, dataset.episodes as usize)?;
+    } else {
+        let shape = DatasetShape {
+            states: dataset.states as usize,
+            actions: dataset.actions as usize,
+            episodes: dataset.episodes as usize,
+        };
+        tabular_job_spec(&algorithm, &params, shape)?;
     }
-    let shape = DatasetShape {
-        states: dataset.states as usize,
-        actions: dataset.actions as usize,
-        episodes: dataset.episodes as usize,
-    };
-    tabular_job_spec(&algorithm, &params, shape)?;
     if state.queue.is_stopping() {
         return Err(ApiError::ShuttingDown);
     }
@@ -329,11 +335,14 @@ pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -
 #[utoipa::path(get, path = "/v1/jobs/{id}/result", tag = "jobs",
     params(("id" = String, Path, description = "Job id (uuid)")),
     responses(
-        (status = 200, body = JobResult),
+        (status = 200, body = JobResultView),
         (status = 404, body = ErrorBody),
         (status = 409, description = "The job has not succeeded", body = ErrorBody),
     ))]
-pub async fn get_result(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<JobResult>, ApiError> {
+pub async fn get_result(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobResultView>, ApiError> {
     let id = parse_id("id", &id)?;
     let job = job_or_404(&state, &id).await?;
     let text = store::policies::result_of(&state.store.pool, &id).await?;

@@ -19,7 +19,9 @@ use utoipa::ToSchema;
 use super::body::{json_kind, only_fields, parse_id, JsonBytes, JsonObject};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
+use crate::data::continuous_policy_file::ContinuousPolicyFile;
 use crate::data::policy_file::PolicyFile;
+use crate::rl::continuous::policy::ContinuousPolicy;
 use crate::rl::tabular::{ActMode, TabularPolicy};
 
 use crate::store::{self, policies::PolicyRow};
@@ -33,12 +35,15 @@ pub struct PolicyCache {
     loaded: RwLock<HashMap<String, Arc<LoadedPolicy>>>,
 }
 
-/// A policy in memory, with `log pi(a|s)` already rendered as JSON numbers (formatting 256
-/// floats per query was a third of a batch-256 query's handler time).
+/// A policy in memory. A tabular one has `log pi(a|s)` already rendered as JSON numbers
+/// (formatting 256 floats per query was a third of a batch-256 query's handler time).
 #[derive(Debug)]
-pub struct LoadedPolicy {
-    pub policy: TabularPolicy,
-    log_prob_json: Vec<String>,
+pub enum LoadedPolicy {
+    Tabular {
+        policy: TabularPolicy,
+        log_prob_json: Vec<String>,
+    },
+    Continuous(ContinuousPolicy),
 }
 
 impl PolicyCache {
@@ -51,16 +56,22 @@ impl PolicyCache {
         let bytes = tokio::fs::read(state.store.path_of(&row.path))
             .await
             .map_err(|e| ApiError::Internal(e.into()))?;
-        let file: PolicyFile = serde_json::from_slice(&bytes).map_err(|e| ApiError::Internal(e.into()))?;
-        let policy = file
-            .policy()
-            .ok_or_else(|| ApiError::Internal(anyhow::anyhow!("policy file {} has a bad shape", row.path)))?;
-        let log_prob_json = policy
-            .log_probabilities
-            .iter()
-            .map(|l| serde_json::to_string(l).unwrap_or_else(|_| "null".into()))
-            .collect();
-        let policy = Arc::new(LoadedPolicy { policy, log_prob_json });
+        let bad_shape = || ApiError::Internal(anyhow::anyhow!("policy file {} has a bad shape", row.path));
+        let policy = if row.kind == "continuous" {
+            let file: ContinuousPolicyFile =
+                serde_json::from_slice(&bytes).map_err(|e| ApiError::Internal(e.into()))?;
+            LoadedPolicy::Continuous(file.policy().ok_or_else(bad_shape)?)
+        } else {
+            let file: PolicyFile = serde_json::from_slice(&bytes).map_err(|e| ApiError::Internal(e.into()))?;
+            let policy = file.policy().ok_or_else(bad_shape)?;
+            let log_prob_json = policy
+                .log_probabilities
+                .iter()
+                .map(|l| serde_json::to_string(l).unwrap_or_else(|_| "null".into()))
+                .collect();
+            LoadedPolicy::Tabular { policy, log_prob_json }
+        };
+        let policy = Arc::new(policy);
         self.loaded.write().unwrap().insert(id.to_string(), policy.clone());
         Ok((policy, Some(row)))
     }
@@ -93,6 +104,52 @@ pub struct ActRequest {
     pub mode: Option<String>,
     /// Seed of the sampler (sample mode); random if absent, and returned either way.
     pub seed: Option<u64>,
+}
+
+/// An action query to a continuous policy (documentation schema; validated by hand).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ContinuousActRequest {
+    /// Raw observations, each of the policy's `observation_dim` finite numbers.
+    pub observations: Vec<Vec<f64>>,
+    /// sample (default) | mean | distribution.
+    pub mode: Option<String>,
+    /// Seed of the sampler (sample mode); random if absent, and returned either way.
+    pub seed: Option<u64>,
+}
+
+/// Either kind of act query.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum AnyActRequest {
+    Tabular(ActRequest),
+    Continuous(ContinuousActRequest),
+}
+
+/// Answers of a continuous policy, one per observation.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ContinuousActResponse {
+    /// In environment units: `max_action * tanh(u)`; `u` sampled (sample) or the mean (mean,
+    /// distribution).
+    pub actions: Vec<Vec<f32>>,
+    /// `log pi(a|s)` of each returned action (tanh-Gaussian density in the policy's (-1, 1)
+    /// action units).
+    pub log_probs: Vec<f32>,
+    /// Mean and standard deviation of the pre-tanh Gaussian (distribution mode only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean: Option<Vec<Vec<f32>>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub std: Option<Vec<Vec<f32>>>,
+    /// The sampler's seed (sample mode only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+}
+
+/// Either kind of act answer.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum AnyActResponse {
+    Tabular(ActResponse),
+    Continuous(ContinuousActResponse),
 }
 
 /// Answers, one per queried state.
@@ -236,13 +293,13 @@ pub async fn download_policy(
 /// Query actions for a batch of states.
 #[utoipa::path(post, path = "/v1/policies/{id}/act", tag = "policies",
     params(("id" = String, Path, description = "Policy id (uuid)")),
-    request_body = ActRequest,
+    request_body = AnyActRequest,
     responses(
-        (status = 200, body = ActResponse),
+        (status = 200, body = AnyActResponse),
         (status = 400, body = ErrorBody),
         (status = 404, body = ErrorBody),
         (status = 415, body = ErrorBody),
-        (status = 422, description = "A state out of range (named by index) or a bad mode", body = ErrorBody),
+        (status = 422, description = "A state out of range or an observation of the wrong length (named by index)", body = ErrorBody),
     ))]
 pub async fn act(
     State(state): State<AppState>,
@@ -250,6 +307,14 @@ pub async fn act(
     JsonBytes(bytes): JsonBytes,
 ) -> Result<impl IntoResponse, ApiError> {
     let id = parse_id("id", &id)?;
+    let (loaded, _) = state.policies.get(&state, &id).await?;
+    let (policy, log_prob_json) = match &*loaded {
+        LoadedPolicy::Tabular { policy, log_prob_json } => (policy, log_prob_json),
+        LoadedPolicy::Continuous(policy) => {
+            let body = act_continuous(policy, &bytes)?;
+            return Ok(([(header::CONTENT_TYPE, "application/json")], body));
+        }
+    };
     let query = match serde_json::from_slice::<ActBody>(&bytes) {
         Ok(typed) => typed,
         // The typed parse failed: find the exact field and reason on the slow path.
@@ -263,8 +328,6 @@ pub async fn act(
         ));
     }
     let (seed, states) = (query.seed, query.states);
-    let (loaded, _) = state.policies.get(&state, &id).await?;
-    let policy = &loaded.policy;
     if let Some(i) = states.iter().position(|s| *s as usize >= policy.states) {
         return Err(ApiError::Unprocessable {
             code: "state_out_of_range",
@@ -295,7 +358,7 @@ pub async fn act(
         if i > 0 {
             out.push(',');
         }
-        out.push_str(&loaded.log_prob_json[s * policy.actions + a]);
+        out.push_str(&log_prob_json[s * policy.actions + a]);
     }
     out.push(']');
     if mode == ActMode::Distribution {
@@ -308,4 +371,88 @@ pub async fn act(
     }
     out.push('}');
     Ok(([(header::CONTENT_TYPE, "application/json")], out))
+}
+
+/// Validate a continuous act body field by field and answer it.
+fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, ApiError> {
+    let JsonObject(body) = JsonObject::parse(bytes)?;
+    only_fields(&body, &["observations", "mode", "seed"])?;
+    let (sample, distribution) = match body.get("mode") {
+        None | Some(Value::Null) => (true, false),
+        Some(Value::String(m)) if m == "sample" => (true, false),
+        Some(Value::String(m)) if m == "mean" => (false, false),
+        Some(Value::String(m)) if m == "distribution" => (false, true),
+        Some(v) => {
+            return Err(ApiError::invalid_request(
+                "mode",
+                format!("expected sample, mean or distribution, got {v}"),
+            ))
+        }
+    };
+    let seed =
+        match body.get("seed") {
+            None | Some(Value::Null) => None,
+            Some(v) => Some(v.as_u64().ok_or_else(|| {
+                ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}"))
+            })?),
+        };
+    let rows = match body.get("observations") {
+        Some(Value::Array(a)) if !a.is_empty() && a.len() <= MAX_ACT_BATCH => a,
+        Some(Value::Array(a)) => {
+            return Err(ApiError::invalid_request(
+                "observations",
+                format!("expected 1 to {MAX_ACT_BATCH} observations, got {}", a.len()),
+            ))
+        }
+        None => return Err(ApiError::invalid_request("observations", "missing")),
+        Some(v) => {
+            return Err(ApiError::invalid_request(
+                "observations",
+                format!("expected an array of observations, got {}", json_kind(v)),
+            ))
+        }
+    };
+    let od = policy.observation_dim();
+    let mut observations = Vec::with_capacity(rows.len());
+    for (i, row) in rows.iter().enumerate() {
+        let field = format!("observations[{i}]");
+        let values = row
+            .as_array()
+            .ok_or_else(|| ApiError::invalid_request(&field, format!("expected an array, got {}", json_kind(row))))?;
+        if values.len() != od {
+            return Err(ApiError::Unprocessable {
+                code: "observation_shape",
+                field: Some(field),
+                row: None,
+                message: format!(
+                    "expected {od} numbers (the policy's observation_dim), got {}",
+                    values.len()
+                ),
+            });
+        }
+        let mut obs = Vec::with_capacity(od);
+        for (j, v) in values.iter().enumerate() {
+            match v.as_f64().map(|x| x as f32) {
+                Some(x) if x.is_finite() => obs.push(x),
+                _ => {
+                    return Err(ApiError::invalid_request(
+                        &format!("observations[{i}][{j}]"),
+                        format!("expected a finite number, got {v}"),
+                    ))
+                }
+            }
+        }
+        observations.push(obs);
+    }
+    let seed = sample.then(|| seed.unwrap_or_else(rand::random));
+    let mut rng = ChaCha8Rng::seed_from_u64(seed.unwrap_or(0));
+    let answers: Vec<_> = observations.iter().map(|o| policy.act(o, sample, &mut rng)).collect();
+    let response = ContinuousActResponse {
+        log_probs: answers.iter().map(|a| a.log_prob).collect(),
+        mean: distribution.then(|| answers.iter().map(|a| a.mean.clone()).collect()),
+        std: distribution.then(|| answers.iter().map(|a| a.std.clone()).collect()),
+        actions: answers.into_iter().map(|a| a.action).collect(),
+        seed,
+    };
+    serde_json::to_string(&response).map_err(|e| ApiError::Internal(e.into()))
 }

@@ -97,7 +97,9 @@ fn alpha_heat_map(report: &ContinuousReport, path: &std::path::Path, title: &str
     let thetas: Vec<f64> = (0..n_theta)
         .map(|i| -std::f64::consts::PI + 2.0 * std::f64::consts::PI * i as f64 / (n_theta - 1) as f64)
         .collect();
-    let dots: Vec<f64> = (0..n_dot).map(|j| -8.0 + 16.0 * j as f64 / (n_dot - 1) as f64).collect();
+    let dots: Vec<f64> = (0..n_dot)
+        .map(|j| -8.0 + 16.0 * j as f64 / (n_dot - 1) as f64)
+        .collect();
     let standardiser = &report.policy.observations;
     let values: Vec<Vec<f64>> = dots
         .iter()
@@ -168,7 +170,10 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
                 let report = run_continuous_job(&dataset, &spec, *seed, &mut |_| ControlFlow::Continue(()))
                     .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;
                 let seconds = started.elapsed().as_secs_f64();
-                eprintln!("{algorithm} seed {seed}: {seconds:.0} s, final return {:?}", report.evaluations.last().map(|e| e.mean_return));
+                eprintln!(
+                    "{algorithm} seed {seed}: {seconds:.0} s, final return {:?}",
+                    report.evaluations.last().map(|e| e.mean_return)
+                );
                 Ok((
                     RunSummary {
                         algorithm: algorithm.clone(),
@@ -202,7 +207,11 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         let steps: Vec<u64> = runs[0].evaluations.iter().map(|e| e.step).collect();
         let mut points = Vec::new();
         for (i, step) in steps.iter().enumerate() {
-            let values: Vec<f64> = runs.iter().filter_map(|r| r.evaluations.get(i)).map(|e| e.mean_return).collect();
+            let values: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.evaluations.get(i))
+                .map(|e| e.mean_return)
+                .collect();
             let n = values.len() as f64;
             let mean = values.iter().sum::<f64>() / n;
             let se = if n > 1.0 {
@@ -224,7 +233,10 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
     }
     series.push(Series {
         label: "behaviour".into(),
-        points: vec![(cfg.eval_interval as f64, behaviour_mean, 0.0), (cfg.steps as f64, behaviour_mean, 0.0)],
+        points: vec![
+            (cfg.eval_interval as f64, behaviour_mean, 0.0),
+            (cfg.steps as f64, behaviour_mean, 0.0),
+        ],
     });
     std::fs::write(cfg.out.join("curves.csv"), csv)?;
     line_panels(

@@ -124,13 +124,9 @@ pub fn behaviour_episodes(
 ) -> (Vec<Vec<ContinuousStep>>, f64, f64, Vec<f64>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut training_returns = Vec::new();
-    let agent = train_on_pendulum(
-        version,
-        behaviour_steps,
-        SacConfig::default(),
-        &mut rng,
-        &mut |_, r| training_returns.push(r),
-    );
+    let agent = train_on_pendulum(version, behaviour_steps, SacConfig::default(), &mut rng, &mut |_, r| {
+        training_returns.push(r)
+    });
     let episodes = collect_pendulum(&agent, version, episodes, &mut rng);
     let returns: Vec<f64> = episodes
         .iter()

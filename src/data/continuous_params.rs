@@ -31,9 +31,16 @@ pub enum AlphaProfile {
 #[derive(Debug, Clone, PartialEq)]
 pub enum ContinuousAlgorithm {
     /// State-dependent alpha over `centres` RBFs plus the remainder feature.
-    AcBopah { profile: AlphaProfile, centres: usize },
-    AcBopahSingle { profile: AlphaProfile },
-    Klac { alpha: f64 },
+    AcBopah {
+        profile: AlphaProfile,
+        centres: usize,
+    },
+    AcBopahSingle {
+        profile: AlphaProfile,
+    },
+    Klac {
+        alpha: f64,
+    },
     /// Gaussian (tanh) behaviour cloning on all the data.
     Bc,
 }
@@ -122,7 +129,13 @@ pub fn takes_parameter(algorithm: &str, key: &str) -> bool {
     COMMON.contains(&key) || allowed(algorithm).contains(&key)
 }
 
-fn number(p: &Map<String, Value>, field: &str, default: f64, ok: impl Fn(f64) -> bool, range: &str) -> Result<f64, ParamError> {
+fn number(
+    p: &Map<String, Value>,
+    field: &str,
+    default: f64,
+    ok: impl Fn(f64) -> bool,
+    range: &str,
+) -> Result<f64, ParamError> {
     match p.get(field) {
         None | Some(Value::Null) => Ok(default),
         Some(v) => match v.as_f64() {
@@ -190,7 +203,10 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
         known.extend(COMMON);
         return Err(invalid(
             key,
-            format!("'{algorithm}' takes no parameter '{key}' (it takes {})", known.join(", ")),
+            format!(
+                "'{algorithm}' takes no parameter '{key}' (it takes {})",
+                known.join(", ")
+            ),
         ));
     }
     let learned = algorithm.starts_with("ac-bopah");
@@ -293,7 +309,10 @@ mod tests {
                 centres: 20
             }
         );
-        assert_eq!((s.steps, s.batch_size, s.hidden, s.hypergradient_interval), (1_000_000, 64, 100, 500));
+        assert_eq!(
+            (s.steps, s.batch_size, s.hidden, s.hypergradient_interval),
+            (1_000_000, 64, 100, 500)
+        );
         assert_eq!(s.validation_fraction, 0.2);
         assert_eq!(
             continuous_job_spec("klac", &Value::Null, 10).unwrap().algorithm,
@@ -312,7 +331,11 @@ mod tests {
             ("bc", json!({"environment": "cartpole"}), "environment"),
             ("ac-bopah", json!({"validation_fraction": 1.0}), "validation_fraction"),
             ("ac-bopah", json!({"gamma": "x"}), "gamma"),
-            ("ac-bopah-single", json!({"hypergradient_trajectories": 0}), "hypergradient_trajectories"),
+            (
+                "ac-bopah-single",
+                json!({"hypergradient_trajectories": 0}),
+                "hypergradient_trajectories",
+            ),
             ("bc", json!([1]), "params"),
         ];
         for (alg, params, field) in cases {

@@ -4,6 +4,7 @@
 
 pub mod continuous;
 pub mod continuous_params;
+pub mod continuous_policy_file;
 pub mod dataset;
 pub mod episodes;
 pub mod npz;

@@ -14,7 +14,7 @@ use crate::rl::tabular::{AlphaParameterisation, BopahConfig, Profile};
 
 use super::problem::ROW_SUM_TOLERANCE;
 
-/// Continuous-control algorithms the paper has and this build does not run yet (AC-BOPAH issue).
+/// Continuous-control algorithms (refused on tabular datasets).
 pub const CONTINUOUS_ALGORITHM_NAMES: [&str; 7] =
     ["ac-bopah", "ac-bopah-single", "klac", "bc", "vae-bc", "bcq", "bear"];
 
@@ -177,7 +177,7 @@ pub fn tabular_job_spec(algorithm: &str, params: &Value, shape: DatasetShape) ->
         return Err(ParamError {
             field: "algorithm".into(),
             message: format!(
-                "'{algorithm}' is a continuous-control algorithm, which this build does not run yet (tabular algorithms: {})",
+                "'{algorithm}' is a continuous-control algorithm and needs a continuous dataset (tabular algorithms: {})",
                 ALGORITHM_NAMES.join(", ")
             ),
             kind: ParamErrorKind::UnsupportedAlgorithm,

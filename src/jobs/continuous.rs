@@ -25,6 +25,7 @@ use crate::rl::continuous::behaviour_model::BehaviourModel;
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::policy::{ContinuousPolicy, Standardiser};
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
+use crate::rl::tabular::bopah::Canceled;
 
 /// Observations the cover tree sees at most.
 pub const COVER_TREE_POINTS: usize = 10_000;
@@ -222,7 +223,14 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
             let points: Vec<f64> = rows.concat();
             let features = RbfFeatures::fit(&points, od, centres);
             let d = features.len();
-            AcBopah::new(od, ad, AlphaFeatures::Rbf(features), parameters(profile, d), config, rng)
+            AcBopah::new(
+                od,
+                ad,
+                AlphaFeatures::Rbf(features),
+                parameters(profile, d),
+                config,
+                rng,
+            )
         }
         ContinuousAlgorithm::AcBopahSingle { profile } => {
             let alpha = match parameters(profile, 1) {
@@ -241,19 +249,16 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
 }
 
 fn discounted_return(rewards: &[f32], gamma: f64) -> f64 {
-    rewards
-        .iter()
-        .rev()
-        .fold(0.0, |acc, &r| f64::from(r) + gamma * acc)
+    rewards.iter().rev().fold(0.0, |acc, &r| f64::from(r) + gamma * acc)
 }
 
-/// Run the job to the end, or until `progress` breaks (`Err(())`).
+/// Run the job to the end, or until `progress` breaks.
 pub fn run_continuous_job(
     dataset: &ContinuousDataset,
     spec: &ContinuousJobSpec,
     seed: u64,
     progress: &mut dyn FnMut(ContinuousProgress) -> ControlFlow<()>,
-) -> Result<ContinuousReport, ()> {
+) -> Result<ContinuousReport, Canceled> {
     let prepared = prepare(dataset, spec);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut eval_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_e7a1);
@@ -317,9 +322,7 @@ pub fn run_continuous_job(
             last_return = record(step, &agent, &bc, &mut eval_rng).or(last_return);
         }
         if step % report_every == 0 || step == spec.steps {
-            let last_eval = last_return
-                .map(|r: f64| format!(", return {r:.1}"))
-                .unwrap_or_default();
+            let last_eval = last_return.map(|r: f64| format!(", return {r:.1}")).unwrap_or_default();
             let xi = agent
                 .as_ref()
                 .map(|a| {
@@ -335,7 +338,7 @@ pub fn run_continuous_job(
             })
             .is_break()
             {
-                return Err(());
+                return Err(Canceled);
             }
         }
     }

@@ -111,3 +111,53 @@ impl JobResult {
         }
     }
 }
+
+/// A continuous job's learned alpha, summarised (the full map is in the policy file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ContinuousAlphaView {
+    /// `rbf` (eq. 13: RBFs at cover-tree centres plus the remainder feature), `global`
+    /// (single alpha) or `fixed` (KLAC).
+    pub parameterisation: String,
+    pub xi: Vec<f64>,
+    /// RBF centres in raw observation units (`rbf` only; the remainder feature has none).
+    pub centres: Vec<Vec<f64>>,
+    /// The RBF bandwidth in standardised units (`rbf` only).
+    pub bandwidth: Option<f64>,
+    /// `alpha(s)` over the dataset's distinct states.
+    pub min: f64,
+    pub mean: f64,
+    pub max: f64,
+    pub distinct_states: usize,
+    /// Where `alpha(s)` at every distinct state is: the policy file's `alpha.at_states`.
+    pub download: String,
+    pub hypergradient_steps: usize,
+}
+
+/// A continuous-control job's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ContinuousJobResult {
+    pub job_id: String,
+    /// Always `continuous`.
+    pub kind: String,
+    pub algorithm: String,
+    pub policy_id: String,
+    pub seconds: f64,
+    pub steps: u64,
+    pub train_episodes: usize,
+    pub validation_episodes: usize,
+    /// Mean discounted return of the validation trajectories (the behaviour policy's value).
+    pub behaviour_validation_return: f64,
+    pub alpha: Option<ContinuousAlphaView>,
+    /// Every `eval_interval` steps: the valid critic's and the clipped-IS estimates.
+    pub validation_curve: Vec<super::continuous::ContinuousCurvePoint>,
+    /// True returns in the environment (datasets with `environment` given).
+    pub evaluations: Vec<super::continuous::EvaluationPoint>,
+}
+
+/// What `GET /v1/jobs/{id}/result` returns: a tabular or a continuous result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum JobResultView {
+    Tabular(JobResult),
+    Continuous(ContinuousJobResult),
+}

@@ -9,12 +9,19 @@ use std::time::Instant;
 
 use tracing::Instrument;
 
-use super::result::JobResult;
+use super::continuous::{run_continuous_job, ContinuousReport};
+use super::result::{ContinuousAlphaView, ContinuousJobResult, JobResult};
 use super::tabular::{run_tabular_job, TabularReport};
 use super::{JobControl, JobQueue, PROGRESS_INTERVAL};
-use crate::data::dataset::{parse_csv, parse_jsonl, Dimensions, TabularDataset};
+use crate::data::continuous::ContinuousDataset;
+use crate::data::continuous_params::continuous_job_spec;
+use crate::data::continuous_policy_file::{
+    ActorNetwork, AlphaAtStates, ContinuousPolicyFile, LearnedAlphaFile, CONTINUOUS_POLICY_FORMAT,
+};
+use crate::data::dataset::{Dimensions, TabularDataset};
 use crate::data::params::{tabular_job_spec, DatasetShape};
 use crate::data::policy_file::{PolicyFile, POLICY_FORMAT};
+use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
 use crate::store::jobs::JobRow;
 use crate::store::policies::PolicyRow;
 use crate::store::{self, files, StoreError};
@@ -47,6 +54,12 @@ enum RunError {
     Failed { code: &'static str, message: String },
 }
 
+/// What a finished run produced.
+enum Outcome {
+    Tabular(TabularReport),
+    Continuous(Box<ContinuousReport>, Option<LearnedAlphaFile>),
+}
+
 /// Read and validate the job's dataset file, and run the job.
 fn run_blocking(
     path: &Path,
@@ -55,16 +68,12 @@ fn run_blocking(
     job: &JobRow,
     control: &JobControl,
     progress: &Mutex<Option<(i64, i64, String)>>,
-) -> Result<TabularReport, RunError> {
+) -> Result<Outcome, RunError> {
     let fail = |code, message: String| RunError::Failed { code, message };
     let file =
         std::fs::File::open(path).map_err(|e| fail("dataset_missing", format!("cannot open the dataset file: {e}")))?;
-    let reader = std::io::BufReader::with_capacity(1 << 20, file);
-    let dataset: TabularDataset = match format {
-        "csv" => parse_csv(reader, dims),
-        _ => parse_jsonl(reader, dims),
-    }
-    .map_err(|e| {
+    let format = UploadFormat::parse(format).unwrap_or(UploadFormat::Jsonl);
+    let dataset = parse_upload(file, format, dims).map_err(|e| {
         fail(
             "invalid_dataset",
             format!("the stored dataset no longer validates: {e}"),
@@ -72,12 +81,92 @@ fn run_blocking(
     })?;
     let params: serde_json::Value =
         serde_json::from_str(&job.params).map_err(|e| fail("invalid_params", format!("stored params: {e}")))?;
+    let dataset = match dataset {
+        UploadedDataset::Tabular(d) => d,
+        UploadedDataset::Continuous(d) => return run_continuous(&d, &params, job, control, progress),
+    };
+    run_tabular(&dataset, &params, job, control, progress).map(Outcome::Tabular)
+}
+
+/// `alpha(s)` at the dataset's distinct states, with the features and `xi`.
+fn alpha_file(dataset: &ContinuousDataset, report: &ContinuousReport) -> Option<LearnedAlphaFile> {
+    let alpha = report.alpha.as_ref()?;
+    let mut seen = std::collections::HashSet::new();
+    let (mut observations, mut values) = (Vec::new(), Vec::new());
+    let standardiser = &report.policy.observations;
+    for s in dataset.episodes.iter().flat_map(|e| &e.steps) {
+        if seen.insert(s.state.iter().map(|x| x.to_bits()).collect::<Vec<u32>>()) {
+            let phi = match &alpha.features {
+                Some(f) => f.features(
+                    &standardiser
+                        .apply(&s.state)
+                        .iter()
+                        .map(|&x| f64::from(x))
+                        .collect::<Vec<_>>(),
+                ),
+                None => vec![1.0],
+            };
+            values.push(crate::rl::continuous::alpha::alpha_at(&alpha.xi, &phi));
+            observations.push(s.state.clone());
+        }
+    }
+    Some(LearnedAlphaFile {
+        parameterisation: if alpha.features.is_some() { "rbf" } else { "global" }.into(),
+        xi: alpha.xi.clone(),
+        centres: alpha
+            .features
+            .as_ref()
+            .map(|f| f.centres.chunks(f.dim).map(<[f64]>::to_vec).collect())
+            .unwrap_or_default(),
+        bandwidth: alpha.features.as_ref().map(|f| f.bandwidth),
+        at_states: AlphaAtStates {
+            observations,
+            alpha: values,
+        },
+    })
+}
+
+fn run_continuous(
+    dataset: &ContinuousDataset,
+    params: &serde_json::Value,
+    job: &JobRow,
+    control: &JobControl,
+    progress: &Mutex<Option<(i64, i64, String)>>,
+) -> Result<Outcome, RunError> {
+    let spec = continuous_job_spec(&job.algorithm, params, dataset.episodes.len()).map_err(|e| RunError::Failed {
+        code: "invalid_params",
+        message: e.to_string(),
+    })?;
+    let mut report = |p: super::continuous::ContinuousProgress| {
+        *progress.lock().unwrap() = Some((p.step as i64, p.steps as i64, p.message));
+        if control.should_stop() {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    };
+    if control.should_stop() {
+        return Err(RunError::Canceled);
+    }
+    let report = run_continuous_job(dataset, &spec, job.seed as u64, &mut report).map_err(|_| RunError::Canceled)?;
+    let alpha = alpha_file(dataset, &report);
+    Ok(Outcome::Continuous(Box::new(report), alpha))
+}
+
+fn run_tabular(
+    dataset: &TabularDataset,
+    params: &serde_json::Value,
+    job: &JobRow,
+    control: &JobControl,
+    progress: &Mutex<Option<(i64, i64, String)>>,
+) -> Result<TabularReport, RunError> {
+    let fail = |code, message: String| RunError::Failed { code, message };
     let shape = DatasetShape {
         states: dataset.states,
         actions: dataset.actions,
         episodes: dataset.episodes.len(),
     };
-    let spec = tabular_job_spec(&job.algorithm, &params, shape).map_err(|e| fail("invalid_params", e.to_string()))?;
+    let spec = tabular_job_spec(&job.algorithm, params, shape).map_err(|e| fail("invalid_params", e.to_string()))?;
     let mut report = |p: crate::rl::tabular::bopah::Progress| {
         *progress.lock().unwrap() = Some((
             p.iteration as i64,
@@ -96,7 +185,7 @@ fn run_blocking(
     if control.should_stop() {
         return Err(RunError::Canceled);
     }
-    run_tabular_job(&dataset, &spec, job.seed as u64, &mut report).map_err(|_| RunError::Canceled)
+    run_tabular_job(dataset, &spec, job.seed as u64, &mut report).map_err(|_| RunError::Canceled)
 }
 
 /// Claim and run the oldest queued job, if any.
@@ -129,9 +218,10 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     let started = Instant::now();
     let task = {
         let (path, format) = (queue.store.path_of(&dataset.path), dataset.format.clone());
+        let tabular = dataset.kind == "tabular";
         let dims = Dimensions {
-            states: Some(dataset.states as usize),
-            actions: Some(dataset.actions as usize),
+            states: tabular.then_some(dataset.states as usize),
+            actions: tabular.then_some(dataset.actions as usize),
         };
         let (job, control, progress) = (job.clone(), control.clone(), progress.clone());
         let span = tracing::Span::current();
@@ -169,7 +259,7 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     };
     let seconds = started.elapsed().as_secs_f64();
     match joined {
-        Ok(Ok(report)) => store_success(queue, &job, &report, seconds).await,
+        Ok(Ok(outcome)) => store_success(queue, &job, &outcome, seconds).await,
         Ok(Err(RunError::Canceled)) if control.cancel.load(std::sync::atomic::Ordering::Relaxed) => {
             tracing::info!("job canceled");
             let msg = "canceled while running";
@@ -191,19 +281,20 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     }
 }
 
-/// Write the policy file, then the policy row, result row and final status in one transaction.
-async fn store_success(
-    queue: &Arc<JobQueue>,
+/// The policy file's bytes, the result JSON and the policy row's (kind, states, actions).
+type Stored = (Vec<u8>, String, (&'static str, i64, i64));
+
+fn tabular_files(
     job: &JobRow,
     report: &TabularReport,
+    policy_id: &str,
+    created_at: &str,
     seconds: f64,
-) -> Result<(), StoreError> {
-    let policy_id = uuid::Uuid::new_v4().to_string();
-    let created_at = store::now();
+) -> Result<Stored, StoreError> {
     let file = PolicyFile {
         format: POLICY_FORMAT.into(),
         version: 1,
-        id: policy_id.clone(),
+        id: policy_id.into(),
         job_id: job.id.clone(),
         dataset_id: job.dataset_id.clone(),
         algorithm: job.algorithm.clone(),
@@ -215,33 +306,128 @@ async fn store_success(
         initial_state: report.initial_state,
         probabilities: report.policy.chunks(report.actions).map(<[f64]>::to_vec).collect(),
         alpha: report.alpha.as_ref().map(|(_, v)| v.clone()),
-        created_at: created_at.clone(),
+        created_at: created_at.into(),
+    };
+    let bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    let result = JobResult::new(&job.id, &job.algorithm, policy_id, report, seconds);
+    let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    Ok((
+        bytes,
+        result_json,
+        ("tabular", report.states as i64, report.actions as i64),
+    ))
+}
+
+fn continuous_files(
+    job: &JobRow,
+    report: &ContinuousReport,
+    alpha: &Option<LearnedAlphaFile>,
+    policy_id: &str,
+    created_at: &str,
+    seconds: f64,
+) -> Result<Stored, StoreError> {
+    let policy = &report.policy;
+    let (od, ad) = (policy.observation_dim(), policy.action_dim());
+    let file = ContinuousPolicyFile {
+        format: CONTINUOUS_POLICY_FORMAT.into(),
+        version: 1,
+        id: policy_id.into(),
+        job_id: job.id.clone(),
+        dataset_id: job.dataset_id.clone(),
+        algorithm: job.algorithm.clone(),
+        params: serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null),
+        seed: job.seed as u64,
+        observation_dim: od,
+        action_dim: ad,
+        max_action: policy.max_action,
+        observation_mean: policy.observations.mean.clone(),
+        observation_std: policy.observations.std.clone(),
+        actor: ActorNetwork {
+            sizes: policy.actor.sizes.clone(),
+            params: policy.actor.params.clone(),
+        },
+        alpha: alpha.clone(),
+        created_at: created_at.into(),
+    };
+    let bytes = serde_json::to_vec(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    let standardiser = &policy.observations;
+    let alpha_view = alpha.as_ref().map(|a| {
+        let values = &a.at_states.alpha;
+        let fixed = job.algorithm == "klac";
+        ContinuousAlphaView {
+            parameterisation: if fixed {
+                "fixed".into()
+            } else {
+                a.parameterisation.clone()
+            },
+            xi: a.xi.clone(),
+            centres: a
+                .centres
+                .iter()
+                .map(|c| {
+                    c.iter()
+                        .zip(standardiser.mean.iter().zip(&standardiser.std))
+                        .map(|(x, (m, s))| x * f64::from(*s) + f64::from(*m))
+                        .collect()
+                })
+                .collect(),
+            bandwidth: a.bandwidth,
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            mean: values.iter().sum::<f64>() / values.len().max(1) as f64,
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            distinct_states: values.len(),
+            download: format!("/v1/policies/{policy_id}/download"),
+            hypergradient_steps: report.alpha.as_ref().map_or(0, |l| l.hypergradient_steps),
+        }
+    });
+    let result = ContinuousJobResult {
+        job_id: job.id.clone(),
+        kind: "continuous".into(),
+        algorithm: job.algorithm.clone(),
+        policy_id: policy_id.into(),
+        seconds,
+        steps: report.steps,
+        train_episodes: report.train_episodes,
+        validation_episodes: report.validation_episodes,
+        behaviour_validation_return: report.behaviour_validation_return,
+        alpha: alpha_view,
+        validation_curve: report.validation_curve.clone(),
+        evaluations: report.evaluations.clone(),
+    };
+    let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    Ok((bytes, result_json, ("continuous", od as i64, ad as i64)))
+}
+
+/// Write the policy file, then the policy row, result row and final status in one transaction.
+async fn store_success(queue: &Arc<JobQueue>, job: &JobRow, outcome: &Outcome, seconds: f64) -> Result<(), StoreError> {
+    let policy_id = uuid::Uuid::new_v4().to_string();
+    let created_at = store::now();
+    let (bytes, result_json, (kind, states, actions)) = match outcome {
+        Outcome::Tabular(r) => tabular_files(job, r, &policy_id, &created_at, seconds)?,
+        Outcome::Continuous(r, alpha) => continuous_files(job, r, alpha, &policy_id, &created_at, seconds)?,
     };
     let relative = format!("policies/{policy_id}.json");
     let path = queue.store.path_of(&relative);
-    let bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let sha256 = {
         let path = path.clone();
         tokio::task::spawn_blocking(move || files::write_atomically(&path, &bytes))
             .await
             .map_err(|e| StoreError::Corrupt(e.to_string()))??
     };
-    let result = JobResult::new(&job.id, &job.algorithm, &policy_id, report, seconds);
     let row = PolicyRow {
         id: policy_id,
         job_id: job.id.clone(),
         dataset_id: job.dataset_id.clone(),
-        kind: "tabular".into(),
+        kind: kind.into(),
         algorithm: job.algorithm.clone(),
-        states: report.states as i64,
-        actions: report.actions as i64,
+        states,
+        actions,
         path: relative,
         sha256,
         created_at,
     };
-    let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     if store::policies::finish_succeeded(&queue.store.pool, &row, &result_json).await? {
-        tracing::info!(seconds, validation_return = result.validation_return, "job succeeded");
+        tracing::info!(seconds, kind, "job succeeded");
     } else {
         // The job stopped being ours (it cannot, short of a second process on this directory).
         let _ = std::fs::remove_file(&path);

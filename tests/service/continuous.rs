@@ -1,6 +1,6 @@
 //! Continuous datasets: the same episodes uploaded as JSON lines, CSV and NPZ give the same
-//! dataset and summary; bad vectors and arrays are refused naming the field; jobs on them are
-//! refused until the continuous trainers exist.
+//! dataset and summary; bad vectors and arrays are refused naming the field; tabular
+//! algorithms and bad continuous params are refused (continuous_jobs.rs trains on them).
 
 use bopah::data::npz::{write_npz, NpyArray};
 use serde_json::{json, Value};
@@ -170,7 +170,7 @@ async fn jsonl_csv_and_npz_uploads_of_the_same_episodes_agree() {
             }
         }
     }
-    // Training on it waits for the continuous trainers: refused, nothing queued.
+    // A tabular algorithm, or bad params: refused, nothing queued.
     let id = a.json()["id"].as_str().unwrap().to_string();
     let r = app.submit(&id, "basic-rl", json!({})).await;
     assert_eq!(
@@ -179,8 +179,8 @@ async fn jsonl_csv_and_npz_uploads_of_the_same_episodes_agree() {
         "{}",
         r.text()
     );
-    let r = app.submit(&id, "ac-bopah", json!({})).await;
-    assert_eq!(r.status, 422);
+    let r = app.submit(&id, "ac-bopah", json!({"steps": 0})).await;
+    assert_eq!((r.status, r.error_code().as_str()), (422, "invalid_params"));
     assert_eq!(app.stored().await.1, 0);
     app.stop().await;
 }

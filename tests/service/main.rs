@@ -3,6 +3,7 @@
 
 mod bad_input;
 mod continuous;
+mod continuous_jobs;
 mod full_path;
 mod helpers;
 mod lifecycle;

@@ -107,7 +107,11 @@ impl ContinuousPolicy {
             .iter()
             .zip(&log_std)
             .map(|(m, ls)| {
-                let u = if sample { m + ls.exp() * standard_normal(rng) } else { *m };
+                let u = if sample {
+                    m + ls.exp() * standard_normal(rng)
+                } else {
+                    *m
+                };
                 u.tanh()
             })
             .collect();

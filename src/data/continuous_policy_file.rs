@@ -1,0 +1,93 @@
+//! The policy file of a continuous-control job (`GET /v1/policies/{id}/download`): one
+//! self-describing JSON document with the actor network (layer sizes and flat parameters, the
+//! layout of [`crate::rl::continuous::mlp::Mlp`]), the observation standardisation and action
+//! scale it expects, where it came from, and for AC-BOPAH the learned alpha: `xi`, the RBF
+//! centres and bandwidth, and `alpha(s)` at every distinct state of the dataset.
+
+use serde::{Deserialize, Serialize};
+
+use crate::rl::continuous::mlp::Mlp;
+use crate::rl::continuous::policy::{ContinuousPolicy, Standardiser};
+
+/// The `format` field of a continuous policy file.
+pub const CONTINUOUS_POLICY_FORMAT: &str = "bopah.continuous-policy";
+
+/// The actor network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ActorNetwork {
+    /// `[observation_dim, hidden..., 2 * action_dim]`; ReLU hidden layers; outputs the pre-tanh
+    /// means, then the raw log standard deviations (clamped to [-20, 2]).
+    pub sizes: Vec<usize>,
+    /// Per layer: `W` (`in x out`, row-major), then `b`.
+    pub params: Vec<f32>,
+}
+
+/// `alpha(s)` at the dataset's states.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct AlphaAtStates {
+    /// Distinct observations (raw units), in dataset order.
+    pub observations: Vec<Vec<f32>>,
+    pub alpha: Vec<f64>,
+}
+
+/// The learned alpha of an AC-BOPAH or KLAC policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct LearnedAlphaFile {
+    /// `rbf` (eq. 13 over the centres plus the remainder feature) or `global`.
+    pub parameterisation: String,
+    pub xi: Vec<f64>,
+    /// RBF centres in standardised observation units (`rbf` only).
+    pub centres: Vec<Vec<f64>>,
+    pub bandwidth: Option<f64>,
+    pub at_states: AlphaAtStates,
+}
+
+/// A continuous policy file (version 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ContinuousPolicyFile {
+    /// Always `bopah.continuous-policy`.
+    pub format: String,
+    pub version: u32,
+    pub id: String,
+    pub job_id: String,
+    pub dataset_id: String,
+    pub algorithm: String,
+    #[schema(value_type = Object)]
+    pub params: serde_json::Value,
+    pub seed: u64,
+    pub observation_dim: usize,
+    pub action_dim: usize,
+    /// Actions are `max_action * tanh(u)`.
+    pub max_action: f32,
+    pub observation_mean: Vec<f32>,
+    pub observation_std: Vec<f32>,
+    pub actor: ActorNetwork,
+    pub alpha: Option<LearnedAlphaFile>,
+    pub created_at: String,
+}
+
+impl ContinuousPolicyFile {
+    /// The servable policy; `None` if the shapes disagree.
+    pub fn policy(&self) -> Option<ContinuousPolicy> {
+        let sizes = &self.actor.sizes;
+        let expected: usize = sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum();
+        let ok = self.format == CONTINUOUS_POLICY_FORMAT
+            && sizes.len() >= 2
+            && sizes[0] == self.observation_dim
+            && sizes[sizes.len() - 1] == 2 * self.action_dim
+            && self.actor.params.len() == expected
+            && self.observation_mean.len() == self.observation_dim
+            && self.observation_std.len() == self.observation_dim;
+        ok.then(|| ContinuousPolicy {
+            actor: Mlp {
+                sizes: sizes.clone(),
+                params: self.actor.params.clone(),
+            },
+            observations: Standardiser {
+                mean: self.observation_mean.clone(),
+                std: self.observation_std.clone(),
+            },
+            max_action: self.max_action,
+        })
+    }
+}
