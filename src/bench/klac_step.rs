@@ -1,6 +1,7 @@
-//! `bopah bench klac-step`: the speed of one whole KLAC training step (behaviour model, both
-//! critics' Q ensembles and V nets with the gradient penalty, actor) on Pendulum transitions
-//! from a uniformly random policy, one thread.
+//! `bopah bench klac-step`: the speed of one whole training step (behaviour model, the
+//! critics' Q ensembles and V nets with the gradient penalty, actor) of KLAC and of AC-BOPAH
+//! (21-output KL critic, valid critic), and of one hypergradient per validation trajectory, on
+//! Pendulum transitions from a uniformly random policy, one thread.
 
 use std::time::Instant;
 
@@ -8,7 +9,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::rl::continuous::ac_bopah::{AcBopah, AcBopahConfig, Transitions};
+use crate::rl::continuous::ac_bopah::{AcBopah, AcBopahConfig, AlphaFeatures, Transitions, ValidationTrajectory};
+use crate::rl::continuous::alpha::AlphaParameters;
+use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::sac::pendulum_observation;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
 
@@ -19,8 +22,14 @@ pub struct KlacStepReport {
     pub heads: usize,
     pub batch: usize,
     /// Median over repeats.
+    /// KLAC (one KL output).
     pub steps_per_second: f64,
     pub milliseconds_per_step: f64,
+    /// AC-BOPAH's actor-critic step (21 features, KL critic 458 wide, valid critic).
+    pub ac_bopah_steps_per_second: f64,
+    pub ac_bopah_milliseconds_per_step: f64,
+    /// One hypergradient (eq. 18, 20 actions per state) per 200-step validation trajectory.
+    pub hypergradient_seconds_per_trajectory: f64,
 }
 
 /// Random-policy Pendulum transitions (`episodes` x 200).
@@ -47,32 +56,70 @@ pub fn random_pendulum(episodes: usize, rng: &mut ChaCha8Rng) -> Transitions {
     d
 }
 
+/// Median steps per second of `agent` on `data` over `repeats` timings of `steps` steps.
+fn rate(agent: &mut AcBopah, data: &Transitions, valid: &Transitions, steps: usize, repeats: usize, rng: &mut ChaCha8Rng) -> f64 {
+    for _ in 0..10 {
+        agent.step(data, valid, &[], rng);
+    }
+    let mut rates: Vec<f64> = (0..repeats.max(1))
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..steps {
+                agent.step(data, valid, &[], rng);
+            }
+            steps as f64 / t.elapsed().as_secs_f64()
+        })
+        .collect();
+    rates.sort_by(f64::total_cmp);
+    rates[rates.len() / 2]
+}
+
 pub fn run(steps: usize, repeats: usize, seed: u64) -> KlacStepReport {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let data = random_pendulum(50, &mut rng);
     let config = AcBopahConfig::default();
     let mut agent = AcBopah::klac(3, 1, 1.0, config.clone(), &mut rng);
     let none = Transitions::default();
-    for _ in 0..10 {
-        agent.step(&data, &none, &[], &mut rng);
-    }
-    let mut rates: Vec<f64> = (0..repeats.max(1))
-        .map(|_| {
-            let t = Instant::now();
-            for _ in 0..steps {
-                agent.step(&data, &none, &[], &mut rng);
-            }
-            steps as f64 / t.elapsed().as_secs_f64()
+    let klac = rate(&mut agent, &data, &none, steps, repeats, &mut rng);
+    // AC-BOPAH's inner step: 21 features (20 cover-tree centres + remainder), the 458-wide
+    // 21-output KL critic and the valid critic (its own batch); the hypergradient is timed apart.
+    let valid = random_pendulum(10, &mut rng);
+    let points: Vec<f64> = data.observations.iter().map(|&x| f64::from(x)).collect();
+    let features = AlphaFeatures::Rbf(RbfFeatures::fit(&points, 3, 20));
+    let alpha = AlphaParameters::Log {
+        log_xi: vec![100f64.ln(); features.len()],
+        bounds: None,
+    };
+    let mut bopah = AcBopah::new(3, 1, features, alpha, config.clone(), &mut rng);
+    let ac_bopah = rate(&mut bopah, &data, &valid, steps, repeats, &mut rng);
+    let trajectories: Vec<ValidationTrajectory> = valid
+        .observations
+        .chunks(200 * 3)
+        .zip(valid.actions.chunks(200))
+        .zip(valid.rewards.chunks(200))
+        .map(|((o, a), r)| ValidationTrajectory {
+            observations: o.to_vec(),
+            actions: a.to_vec(),
+            rewards: r.to_vec(),
         })
         .collect();
-    rates.sort_by(f64::total_cmp);
-    let rate = rates[rates.len() / 2];
+    let mut times: Vec<f64> = (0..repeats.max(1))
+        .map(|_| {
+            let t = Instant::now();
+            std::hint::black_box(bopah.hypergradient(&trajectories, &mut rng));
+            t.elapsed().as_secs_f64() / trajectories.len() as f64
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
     KlacStepReport {
         steps,
         hidden: config.hidden,
         heads: config.heads,
         batch: config.batch,
-        steps_per_second: rate,
-        milliseconds_per_step: 1e3 / rate,
+        steps_per_second: klac,
+        milliseconds_per_step: 1e3 / klac,
+        ac_bopah_steps_per_second: ac_bopah,
+        ac_bopah_milliseconds_per_step: 1e3 / ac_bopah,
+        hypergradient_seconds_per_trajectory: times[times.len() / 2],
     }
 }
