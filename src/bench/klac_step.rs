@@ -57,7 +57,14 @@ pub fn random_pendulum(episodes: usize, rng: &mut ChaCha8Rng) -> Transitions {
 }
 
 /// Median steps per second of `agent` on `data` over `repeats` timings of `steps` steps.
-fn rate(agent: &mut AcBopah, data: &Transitions, valid: &Transitions, steps: usize, repeats: usize, rng: &mut ChaCha8Rng) -> f64 {
+fn rate(
+    agent: &mut AcBopah,
+    data: &Transitions,
+    valid: &Transitions,
+    steps: usize,
+    repeats: usize,
+    rng: &mut ChaCha8Rng,
+) -> f64 {
     for _ in 0..10 {
         agent.step(data, valid, &[], rng);
     }

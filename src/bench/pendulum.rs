@@ -167,8 +167,14 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
                 let spec = continuous_job_spec(algorithm, &params, dataset.episodes.len())
                     .map_err(|e| anyhow::anyhow!("{algorithm}: {e}"))?;
                 let started = Instant::now();
-                let report = run_continuous_job(&dataset, &spec, *seed, &mut |_| ControlFlow::Continue(()))
-                    .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;
+                let report = run_continuous_job(
+                    &dataset,
+                    &spec,
+                    *seed,
+                    &mut |_| ControlFlow::Continue(()),
+                    Default::default(),
+                )
+                .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;
                 let seconds = started.elapsed().as_secs_f64();
                 eprintln!(
                     "{algorithm} seed {seed}: {seconds:.0} s, final return {:?}",

@@ -9,6 +9,7 @@
 //! clipped IS) and, for a known environment, the mean true return of `eval_episodes` episodes
 //! with the policy's mean action.
 
+use std::collections::HashMap;
 use std::ops::ControlFlow;
 
 use rand::seq::SliceRandom;
@@ -22,6 +23,7 @@ use crate::rl::continuous::ac_bopah::{
 };
 use crate::rl::continuous::alpha::AlphaParameters;
 use crate::rl::continuous::behaviour_model::BehaviourModel;
+use crate::rl::continuous::checkpoint::{self, CheckpointError, Checkpointed, StateViews};
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::policy::{ContinuousPolicy, Standardiser};
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
@@ -74,6 +76,8 @@ pub struct ContinuousReport {
     /// Mean discounted return of the validation trajectories (the behaviour policy's value).
     pub behaviour_validation_return: f64,
     pub steps: u64,
+    /// The checkpoint step this run resumed from.
+    pub resumed_from: Option<u64>,
 }
 
 /// Progress of a running job.
@@ -252,79 +256,218 @@ fn discounted_return(rewards: &[f32], gamma: f64) -> f64 {
     rewards.iter().rev().fold(0.0, |acc, &r| f64::from(r) + gamma * acc)
 }
 
-/// Run the job to the end, or until `progress` breaks.
+/// What is being trained.
+enum Trainee {
+    Agent(Box<AcBopah>),
+    Bc(BehaviourModel),
+}
+
+impl Checkpointed for Trainee {
+    fn views<'a>(&'a mut self, prefix: &str, out: &mut StateViews<'a>) {
+        match self {
+            Trainee::Agent(a) => a.views(prefix, out),
+            Trainee::Bc(b) => b.views(&format!("{prefix}bc"), out),
+        }
+    }
+}
+
+impl Trainee {
+    fn agent(&self) -> Option<&AcBopah> {
+        match self {
+            Trainee::Agent(a) => Some(a),
+            Trainee::Bc(_) => None,
+        }
+    }
+
+    fn actor(&self) -> &crate::rl::continuous::mlp::Mlp {
+        match self {
+            Trainee::Agent(a) => &a.actor,
+            Trainee::Bc(b) => &b.net,
+        }
+    }
+}
+
+/// The training loop's own state (checkpointed as JSON).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+struct LoopState {
+    step: u64,
+    curve: Vec<ContinuousCurvePoint>,
+    evaluations: Vec<EvaluationPoint>,
+    hypergradient_steps: usize,
+    last_return: Option<f64>,
+}
+
+/// The `format` metadata of a job checkpoint.
+pub const CHECKPOINT_FORMAT: &str = "bopah.continuous-checkpoint.v1";
+
+fn metadata_json<T: serde::de::DeserializeOwned>(m: &HashMap<String, String>, key: &str) -> Result<T, CheckpointError> {
+    m.get(key)
+        .and_then(|v| serde_json::from_str(v).ok())
+        .ok_or_else(|| CheckpointError::Metadata(key.into()))
+}
+
+fn to_json<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_default()
+}
+
+/// The checkpoint of a running job.
+fn save_checkpoint(
+    trainee: &mut Trainee,
+    state: &LoopState,
+    rngs: (&ChaCha8Rng, &ChaCha8Rng),
+    fingerprint: &str,
+) -> Result<Vec<u8>, CheckpointError> {
+    let mut m = HashMap::new();
+    m.insert("format".into(), CHECKPOINT_FORMAT.into());
+    m.insert("job.spec".into(), fingerprint.into());
+    m.insert("job.loop".into(), to_json(state));
+    m.insert("job.rng".into(), rngs.0.get_word_pos().to_string());
+    m.insert("job.eval_rng".into(), rngs.1.get_word_pos().to_string());
+    if let Trainee::Agent(a) = trainee {
+        m.insert("job.alpha".into(), to_json(&a.alpha));
+        m.insert("job.ascent".into(), to_json(&a.ascent));
+    }
+    checkpoint::save(trainee, m)
+}
+
+/// Restore a job from its checkpoint; the trainee is left as built if it does not fit.
+fn restore_checkpoint(
+    trainee: &mut Trainee,
+    bytes: &[u8],
+    rngs: (&mut ChaCha8Rng, &mut ChaCha8Rng),
+    fingerprint: &str,
+) -> Result<LoopState, CheckpointError> {
+    let (_, header) =
+        safetensors::SafeTensors::read_metadata(bytes).map_err(|e| CheckpointError::Format(e.to_string()))?;
+    let m = header.metadata().clone().unwrap_or_default();
+    if m.get("format").map(String::as_str) != Some(CHECKPOINT_FORMAT)
+        || m.get("job.spec").map(String::as_str) != Some(fingerprint)
+    {
+        return Err(CheckpointError::Metadata("job.spec".into()));
+    }
+    let state: LoopState = metadata_json(&m, "job.loop")?;
+    let word = |k: &str| -> Result<u128, CheckpointError> {
+        m.get(k)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| CheckpointError::Metadata(k.into()))
+    };
+    let (rng, eval_rng) = (word("job.rng")?, word("job.eval_rng")?);
+    let alpha = match trainee {
+        Trainee::Agent(_) => Some((metadata_json(&m, "job.alpha")?, metadata_json(&m, "job.ascent")?)),
+        Trainee::Bc(_) => None,
+    };
+    checkpoint::restore(trainee, bytes)?;
+    if let (Trainee::Agent(a), Some((alpha, ascent))) = (trainee, alpha) {
+        a.alpha = alpha;
+        a.ascent = ascent;
+    }
+    rngs.0.set_word_pos(rng);
+    rngs.1.set_word_pos(eval_rng);
+    Ok(state)
+}
+
+/// How a run starts and where its checkpoints go.
+#[derive(Default)]
+pub struct Checkpointing<'a> {
+    /// A checkpoint of this very job to resume from.
+    pub resume: Option<Vec<u8>>,
+    /// Receives `(step, checkpoint)` every `checkpoint_interval` steps.
+    pub sink: Option<&'a mut dyn FnMut(u64, Vec<u8>)>,
+}
+
+/// Run the job to the end (from its checkpoint, if one is given and fits), or until
+/// `progress` breaks.
 pub fn run_continuous_job(
     dataset: &ContinuousDataset,
     spec: &ContinuousJobSpec,
     seed: u64,
     progress: &mut dyn FnMut(ContinuousProgress) -> ControlFlow<()>,
+    mut checkpoints: Checkpointing,
 ) -> Result<ContinuousReport, Canceled> {
     let prepared = prepare(dataset, spec);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut eval_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_e7a1);
     let (od, ad) = (dataset.observation_dim, dataset.action_dim);
-    let is_bc = spec.algorithm == ContinuousAlgorithm::Bc;
-    let mut agent = (!is_bc).then(|| agent_for(spec, &prepared, &mut rng));
-    let mut bc = is_bc.then(|| BehaviourModel::new(od, ad, spec.hidden, spec.learning_rate as f32, &mut rng));
-    let policy_of = |agent: &Option<AcBopah>, bc: &Option<BehaviourModel>| ContinuousPolicy {
-        actor: match (agent, bc) {
-            (Some(a), _) => a.actor.clone(),
-            (None, Some(b)) => b.net.clone(),
-            _ => unreachable!("one of the two"),
-        },
+    let mut trainee = match spec.algorithm {
+        ContinuousAlgorithm::Bc => Trainee::Bc(BehaviourModel::new(
+            od,
+            ad,
+            spec.hidden,
+            spec.learning_rate as f32,
+            &mut rng,
+        )),
+        _ => Trainee::Agent(Box::new(agent_for(spec, &prepared, &mut rng))),
+    };
+    let fingerprint = format!("{spec:?} seed {seed}");
+    let mut state = LoopState::default();
+    let mut resumed_from = None;
+    if let Some(bytes) = &checkpoints.resume {
+        match restore_checkpoint(&mut trainee, bytes, (&mut rng, &mut eval_rng), &fingerprint) {
+            Ok(s) => {
+                resumed_from = Some(s.step);
+                state = s;
+            }
+            Err(e) => tracing::warn!(error = %e, "ignoring a checkpoint that does not fit this job; starting over"),
+        }
+    }
+    let policy_of = |t: &Trainee| ContinuousPolicy {
+        actor: t.actor().clone(),
         observations: prepared.observations.clone(),
         max_action: prepared.max_action,
     };
-    let mut curve = Vec::new();
-    let mut evaluations = Vec::new();
-    let mut hypergradient_steps = 0;
     let mut batch = Transitions::default();
     let mut grad = Vec::new();
     let report_every = (spec.steps / 200).clamp(1, 1000);
-    let mut last_return = None;
-    // Records a curve point (and an evaluation, returning its mean return).
-    let mut record = |step: u64, agent: &Option<AcBopah>, bc: &Option<BehaviourModel>, rng: &mut ChaCha8Rng| {
-        if let Some(a) = agent {
-            let (critic, is) = a.validation_returns(&prepared.trajectories);
-            let xi = a.alpha.xi();
-            curve.push(ContinuousCurvePoint {
-                step,
-                critic_estimate: a.alpha.is_learned().then_some(critic),
-                is_estimate: Some(is),
-                xi_mean: Some(xi.iter().sum::<f64>() / xi.len() as f64),
-            });
-        }
-        if let Some(version) = spec.environment {
-            let (mean, se) = evaluate_on_pendulum(&policy_of(agent, bc), version, spec.eval_episodes, rng);
-            evaluations.push(EvaluationPoint {
-                step,
-                mean_return: mean,
-                std_error: se,
-                episodes: spec.eval_episodes,
-            });
-            return Some(mean);
-        }
-        None
-    };
-    for step in 1..=spec.steps {
-        match (&mut agent, &mut bc) {
-            (Some(a), _) => {
+    while state.step < spec.steps {
+        state.step += 1;
+        let step = state.step;
+        match &mut trainee {
+            Trainee::Agent(a) => {
                 let (_, hyper) = a.step(&prepared.train, &prepared.valid, &prepared.trajectories, &mut rng);
-                hypergradient_steps += usize::from(hyper.is_some());
+                state.hypergradient_steps += usize::from(hyper.is_some());
             }
-            (None, Some(b)) => {
+            Trainee::Bc(b) => {
                 prepared.train.sample_into(spec.batch_size, &mut rng, &mut batch);
                 b.train_step(&batch.observations, &batch.actions, &mut grad);
             }
-            _ => unreachable!("one of the two"),
         }
         if step % spec.eval_interval == 0 || step == spec.steps {
-            last_return = record(step, &agent, &bc, &mut eval_rng).or(last_return);
+            if let Some(a) = trainee.agent() {
+                let (critic, is) = a.validation_returns(&prepared.trajectories);
+                let xi = a.alpha.xi();
+                state.curve.push(ContinuousCurvePoint {
+                    step,
+                    critic_estimate: a.alpha.is_learned().then_some(critic),
+                    is_estimate: Some(is),
+                    xi_mean: Some(xi.iter().sum::<f64>() / xi.len() as f64),
+                });
+            }
+            if let Some(version) = spec.environment {
+                let (mean, se) = evaluate_on_pendulum(&policy_of(&trainee), version, spec.eval_episodes, &mut eval_rng);
+                state.evaluations.push(EvaluationPoint {
+                    step,
+                    mean_return: mean,
+                    std_error: se,
+                    episodes: spec.eval_episodes,
+                });
+                state.last_return = Some(mean);
+            }
+        }
+        if let Some(sink) = checkpoints.sink.as_mut() {
+            if spec.checkpoint_interval > 0 && step % spec.checkpoint_interval == 0 && step < spec.steps {
+                match save_checkpoint(&mut trainee, &state, (&rng, &eval_rng), &fingerprint) {
+                    Ok(bytes) => sink(step, bytes),
+                    Err(e) => tracing::warn!(error = %e, "could not write a checkpoint"),
+                }
+            }
         }
         if step % report_every == 0 || step == spec.steps {
-            let last_eval = last_return.map(|r: f64| format!(", return {r:.1}")).unwrap_or_default();
-            let xi = agent
-                .as_ref()
+            let last_eval = state
+                .last_return
+                .map(|r| format!(", return {r:.1}"))
+                .unwrap_or_default();
+            let xi = trainee
+                .agent()
                 .map(|a| {
                     let xi = a.alpha.xi();
                     format!(", mean xi {:.3}", xi.iter().sum::<f64>() / xi.len() as f64)
@@ -342,19 +485,19 @@ pub fn run_continuous_job(
             }
         }
     }
-    let alpha = agent.as_ref().map(|a| LearnedAlpha {
+    let alpha = trainee.agent().map(|a| LearnedAlpha {
         xi: a.alpha.xi(),
         features: match &a.features {
             AlphaFeatures::Rbf(f) => Some(f.clone()),
             AlphaFeatures::Constant => None,
         },
-        hypergradient_steps,
+        hypergradient_steps: state.hypergradient_steps,
     });
     Ok(ContinuousReport {
-        policy: policy_of(&agent, &bc),
+        policy: policy_of(&trainee),
         alpha,
-        validation_curve: curve,
-        evaluations,
+        validation_curve: state.curve,
+        evaluations: state.evaluations,
         train_episodes: prepared.train_episodes,
         validation_episodes: prepared.trajectories.len(),
         behaviour_validation_return: if prepared.trajectories.is_empty() {
@@ -368,5 +511,6 @@ pub fn run_continuous_job(
                 / prepared.trajectories.len() as f64
         },
         steps: spec.steps,
+        resumed_from,
     })
 }

@@ -152,6 +152,8 @@ pub struct ContinuousJobResult {
     pub validation_curve: Vec<super::continuous::ContinuousCurvePoint>,
     /// True returns in the environment (datasets with `environment` given).
     pub evaluations: Vec<super::continuous::EvaluationPoint>,
+    /// The checkpoint step the last attempt resumed from (null: it ran from step 0).
+    pub resumed_from_step: Option<u64>,
 }
 
 /// What `GET /v1/jobs/{id}/result` returns: a tabular or a continuous result.

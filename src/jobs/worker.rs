@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use tracing::Instrument;
 
-use super::continuous::{run_continuous_job, ContinuousReport};
+use super::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
 use super::result::{ContinuousAlphaView, ContinuousJobResult, JobResult};
 use super::tabular::{run_tabular_job, TabularReport};
 use super::{JobControl, JobQueue, PROGRESS_INTERVAL};
@@ -68,6 +68,7 @@ fn run_blocking(
     job: &JobRow,
     control: &JobControl,
     progress: &Mutex<Option<(i64, i64, String)>>,
+    checkpoint: &Path,
 ) -> Result<Outcome, RunError> {
     let fail = |code, message: String| RunError::Failed { code, message };
     let file =
@@ -83,7 +84,7 @@ fn run_blocking(
         serde_json::from_str(&job.params).map_err(|e| fail("invalid_params", format!("stored params: {e}")))?;
     let dataset = match dataset {
         UploadedDataset::Tabular(d) => d,
-        UploadedDataset::Continuous(d) => return run_continuous(&d, &params, job, control, progress),
+        UploadedDataset::Continuous(d) => return run_continuous(&d, &params, job, control, progress, checkpoint),
     };
     run_tabular(&dataset, &params, job, control, progress).map(Outcome::Tabular)
 }
@@ -132,6 +133,7 @@ fn run_continuous(
     job: &JobRow,
     control: &JobControl,
     progress: &Mutex<Option<(i64, i64, String)>>,
+    checkpoint: &Path,
 ) -> Result<Outcome, RunError> {
     let spec = continuous_job_spec(&job.algorithm, params, dataset.episodes.len()).map_err(|e| RunError::Failed {
         code: "invalid_params",
@@ -148,7 +150,20 @@ fn run_continuous(
     if control.should_stop() {
         return Err(RunError::Canceled);
     }
-    let report = run_continuous_job(dataset, &spec, job.seed as u64, &mut report).map_err(|_| RunError::Canceled)?;
+    let mut sink = |step: u64, bytes: Vec<u8>| match store::files::write_atomically(checkpoint, &bytes) {
+        Ok(_) => tracing::debug!(step, "checkpoint written"),
+        Err(e) => tracing::warn!(step, error = %e, "could not write a checkpoint"),
+    };
+    let resume = std::fs::read(checkpoint).ok();
+    if resume.is_some() {
+        tracing::info!(path = %checkpoint.display(), "resuming from a checkpoint");
+    }
+    let checkpoints = Checkpointing {
+        resume,
+        sink: Some(&mut sink),
+    };
+    let report = run_continuous_job(dataset, &spec, job.seed as u64, &mut report, checkpoints)
+        .map_err(|_| RunError::Canceled)?;
     let alpha = alpha_file(dataset, &report);
     Ok(Outcome::Continuous(Box::new(report), alpha))
 }
@@ -216,6 +231,7 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     };
     let progress = Arc::new(Mutex::new(None));
     let started = Instant::now();
+    let checkpoint = queue.store.path_of(&format!("checkpoints/{}.safetensors", job.id));
     let task = {
         let (path, format) = (queue.store.path_of(&dataset.path), dataset.format.clone());
         let tabular = dataset.kind == "tabular";
@@ -223,10 +239,10 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
             states: tabular.then_some(dataset.states as usize),
             actions: tabular.then_some(dataset.actions as usize),
         };
-        let (job, control, progress) = (job.clone(), control.clone(), progress.clone());
+        let (job, control, progress, checkpoint) = (job.clone(), control.clone(), progress.clone(), checkpoint.clone());
         let span = tracing::Span::current();
         tokio::task::spawn_blocking(move || {
-            span.in_scope(|| run_blocking(&path, &format, dims, &job, &control, &progress))
+            span.in_scope(|| run_blocking(&path, &format, dims, &job, &control, &progress, &checkpoint))
         })
     };
     tokio::pin!(task);
@@ -258,7 +274,10 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
         }
     };
     let seconds = started.elapsed().as_secs_f64();
-    match joined {
+    // A job interrupted by shutdown keeps its checkpoint to resume from; any other end drops it.
+    let interrupted =
+        matches!(joined, Ok(Err(RunError::Canceled))) && !control.cancel.load(std::sync::atomic::Ordering::Relaxed);
+    let stored = match joined {
         Ok(Ok(outcome)) => store_success(queue, &job, &outcome, seconds).await,
         Ok(Err(RunError::Canceled)) if control.cancel.load(std::sync::atomic::Ordering::Relaxed) => {
             tracing::info!("job canceled");
@@ -278,7 +297,11 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
             let msg = "the algorithm stopped on an internal error";
             store::jobs::finish_unsuccessfully(pool, &job.id, "failed", "internal", msg).await
         }
+    };
+    if !interrupted && stored.is_ok() {
+        let _ = std::fs::remove_file(&checkpoint);
     }
+    stored
 }
 
 /// The policy file's bytes, the result JSON and the policy row's (kind, states, actions).
@@ -393,6 +416,7 @@ fn continuous_files(
         alpha: alpha_view,
         validation_curve: report.validation_curve.clone(),
         evaluations: report.evaluations.clone(),
+        resumed_from_step: report.resumed_from,
     };
     let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     Ok((bytes, result_json, ("continuous", od as i64, ad as i64)))

@@ -8,6 +8,7 @@
 //! uploads/                  uploads in flight (uuid.part), removed on any failure
 //! datasets/                 accepted uploads, as sent (uuid.jsonl | uuid.csv)
 //! policies/                 trained policies (uuid.json, self-describing)
+//! checkpoints/              the latest checkpoint of each running continuous job (job-uuid.safetensors)
 //! ```
 
 pub mod datasets;
@@ -64,7 +65,7 @@ impl Store {
     /// with foreign keys and a busy timeout, apply the migrations, and clear files left by a
     /// crash.
     pub async fn open(data_dir: &Path) -> Result<Store, StoreError> {
-        for sub in ["", "uploads", "datasets", "policies"] {
+        for sub in ["", "uploads", "datasets", "policies", "checkpoints"] {
             let dir = data_dir.join(sub);
             std::fs::create_dir_all(&dir).map_err(file_error(&dir))?;
         }
@@ -104,6 +105,18 @@ impl Store {
     /// row (an upload being registered, a job's success) leaves one behind. Nothing
     /// acknowledged is touched: a file is only acknowledged once its row is committed.
     async fn remove_unreferenced_files(&self) -> Result<(), StoreError> {
+        // Checkpoints of jobs that will not run again.
+        let live: Vec<String> = sqlx::query_scalar("SELECT id FROM jobs WHERE status IN ('queued', 'running')")
+            .fetch_all(&self.pool)
+            .await?;
+        let full = self.data_dir.join("checkpoints");
+        for entry in std::fs::read_dir(&full).map_err(file_error(&full))? {
+            let path = entry.map_err(file_error(&full))?.path();
+            let stem = path.file_stem().and_then(|n| n.to_str()).unwrap_or_default();
+            if path.is_file() && !live.iter().any(|id| id == stem) {
+                std::fs::remove_file(&path).map_err(file_error(&path))?;
+            }
+        }
         for (dir, table) in [("datasets", "datasets"), ("policies", "policies")] {
             let referenced: Vec<String> = sqlx::query_scalar(&format!("SELECT path FROM {table}"))
                 .fetch_all(&self.pool)

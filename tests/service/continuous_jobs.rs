@@ -126,7 +126,14 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
 
         // The library run of the same job gives the same network and alpha, bit for bit.
         let spec = continuous_job_spec(alg, params, dataset.episodes.len()).unwrap();
-        let report = run_continuous_job(&dataset, &spec, 7, &mut |_| std::ops::ControlFlow::Continue(())).unwrap();
+        let report = run_continuous_job(
+            &dataset,
+            &spec,
+            7,
+            &mut |_| std::ops::ControlFlow::Continue(()),
+            Default::default(),
+        )
+        .unwrap();
         let served: Vec<f32> = floats(&file["actor"]["params"]).iter().map(|&x| x as f32).collect();
         assert_eq!(served, report.policy.actor.params, "{alg}: actor parameters");
         let evals: Vec<u64> = result["evaluations"]

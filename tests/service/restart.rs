@@ -156,3 +156,122 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
     assert_eq!(alpha, direct.alpha.unwrap().1);
     assert_eq!(result["validation_return"].as_f64().unwrap(), direct.validation_return);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
+    use bopah::bench::pendulum_data::behaviour_episodes;
+    use bopah::data::continuous_params::continuous_job_spec;
+    use bopah::jobs::continuous::run_continuous_job;
+    use bopah::rl::envs::pendulum::PendulumVersion;
+
+    let dir = tempfile::tempdir().unwrap();
+    let (episodes, ..) = behaviour_episodes(PendulumVersion::V1, 300, 5, 2);
+    let mut rows = Vec::new();
+    for (e, steps) in episodes.iter().enumerate() {
+        for (t, s) in steps.iter().enumerate() {
+            rows.push(json!({
+                "episode": e, "step": t, "state": s.state, "action": s.action, "reward": s.reward,
+                "next_state": s.next_state, "terminal": s.terminal, "timeout": s.timeout,
+            }));
+        }
+    }
+    let body = jsonl(&rows);
+    let params = json!({
+        "steps": 12000, "batch_size": 16, "hidden": 16, "kl_hidden": 16, "heads": 2, "centres": 3,
+        "h_f": 100, "hypergradient_warmup": 500, "hypergradient_actions": 3, "hypergradient_trajectories": 1,
+        "checkpoint_interval": 500, "eval_interval": 4000, "eval_episodes": 1, "environment": "pendulum-v1",
+    });
+    let mut a = start(dir.path()).await;
+    let r = a
+        .client
+        .send(
+            hyper::http::Method::POST,
+            "/v1/datasets?name=pendulum&format=jsonl",
+            Some("application/x-ndjson"),
+            body.clone(),
+        )
+        .await
+        .unwrap();
+    assert_eq!(r.status, 201, "{}", r.text());
+    let ds = r.json()["id"].as_str().unwrap().to_string();
+    let r = a
+        .client
+        .post_json(
+            "/v1/jobs",
+            &json!({"dataset_id": ds, "algorithm": "ac-bopah", "params": params, "seed": 3}),
+        )
+        .await
+        .unwrap();
+    assert_eq!(r.status, 202, "{}", r.text());
+    let job = r.json()["id"].as_str().unwrap().to_string();
+    // Kill -9 once a checkpoint is on disk and the job has gone past it.
+    let checkpoint = dir.path().join("checkpoints").join(format!("{job}.safetensors"));
+    let start_wait = Instant::now();
+    loop {
+        let j = a.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
+        let step = j["progress"]["step"].as_i64().unwrap_or(0);
+        if checkpoint.exists() && step >= 1200 {
+            assert_ne!(
+                j["status"], "succeeded",
+                "the job must still be running when killed: {j}"
+            );
+            break;
+        }
+        assert!(start_wait.elapsed() < Duration::from_secs(120), "no checkpoint: {j}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    a.child.kill().unwrap();
+    a.child.wait().unwrap();
+
+    let mut b = start(dir.path()).await;
+    let start_wait = Instant::now();
+    let done = loop {
+        let j = b.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
+        if j["status"] != "queued" && j["status"] != "running" {
+            break j;
+        }
+        assert!(start_wait.elapsed() < Duration::from_secs(180));
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["attempts"], 2);
+    let result = b.client.get(&format!("/v1/jobs/{job}/result")).await.unwrap().json();
+    let resumed = result["resumed_from_step"].as_u64().expect("resumed from a checkpoint");
+    assert!(resumed >= 500 && resumed % 500 == 0, "{resumed}");
+    let policy = result["policy_id"].as_str().unwrap();
+    let file = b
+        .client
+        .get(&format!("/v1/policies/{policy}/download"))
+        .await
+        .unwrap()
+        .json();
+    assert!(!checkpoint.exists(), "the checkpoint is removed once the job succeeded");
+    b.child.kill().unwrap();
+    b.child.wait().unwrap();
+
+    // The same job straight through the library, never interrupted.
+    let data = bopah::data::continuous::parse_jsonl(body.as_bytes()).unwrap();
+    let spec = continuous_job_spec("ac-bopah", &params, data.episodes.len()).unwrap();
+    let direct = run_continuous_job(
+        &data,
+        &spec,
+        3,
+        &mut |_| std::ops::ControlFlow::Continue(()),
+        Default::default(),
+    )
+    .unwrap();
+    let served: Vec<f32> = file["actor"]["params"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    assert_eq!(served, direct.policy.actor.params);
+    let xi: Vec<f64> = result["alpha"]["xi"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(xi, direct.alpha.unwrap().xi);
+}

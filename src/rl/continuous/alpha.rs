@@ -13,7 +13,7 @@
 //! `d rho / d dep_k = xi_k d rho / d xi_k` and `d rho / d ind = sum_k xi_k d rho / d xi_k`.
 
 /// How `xi` is parameterised.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum AlphaParameters {
     Fixed {
         xi: Vec<f64>,
@@ -117,7 +117,7 @@ pub fn alpha_at(xi: &[f64], phi: &[f64]) -> f64 {
 }
 
 /// Adam (in f64) ascending the log-parameters.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AlphaAscent {
     pub learning_rate: f64,
     pub step: u64,

@@ -16,7 +16,7 @@ pub struct BehaviourModel {
     pub action_dim: usize,
     /// Outputs `[means (A), raw log stds (A)]`.
     pub net: Mlp,
-    opt: AdamW,
+    pub(crate) opt: AdamW,
     tape: MlpTape,
 }
 

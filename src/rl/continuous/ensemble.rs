@@ -50,7 +50,7 @@ pub struct Ensemble {
     /// (continuous.md: 0.02 and `L sqrt(dim [s, a])`), or none.
     pub gradient_penalty: Option<(f32, f32)>,
     penalty_grad: Vec<f32>,
-    opts: Vec<AdamW>,
+    pub(crate) opts: Vec<AdamW>,
     tapes: Vec<MlpTape>,
 }
 

@@ -6,6 +6,7 @@ pub mod ac_bopah;
 pub mod adam;
 pub mod alpha;
 pub mod behaviour_model;
+pub mod checkpoint;
 pub mod collect;
 pub mod ensemble;
 pub mod features;

@@ -1,0 +1,124 @@
+//! Checkpoints of continuous jobs: resuming from one gives bit for bit the result of the
+//! uninterrupted run, for AC-BOPAH (networks, Adam moments, targets, alpha and its ascent, both
+//! RNGs, the curves) and for BC; a checkpoint of another job is ignored; a damaged one is refused
+//! without touching the trainer.
+
+use std::ops::ControlFlow;
+
+use bopah::bench::pendulum::as_dataset;
+use bopah::bench::pendulum_data::behaviour_episodes;
+use bopah::data::continuous::ContinuousDataset;
+use bopah::data::continuous_params::continuous_job_spec;
+use bopah::jobs::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
+use bopah::rl::continuous::checkpoint::{restore, save, CheckpointError};
+use bopah::rl::continuous::mlp::Mlp;
+use bopah::rl::envs::pendulum::PendulumVersion;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde_json::{json, Value};
+
+fn dataset() -> ContinuousDataset {
+    let (episodes, ..) = behaviour_episodes(PendulumVersion::V1, 200, 5, 3);
+    as_dataset(&episodes)
+}
+
+fn params(alg: &str) -> Value {
+    let mut p = json!({"steps": 200, "batch_size": 16, "hidden": 12, "heads": 2, "checkpoint_interval": 50,
+        "eval_interval": 60, "eval_episodes": 1, "environment": "pendulum-v0"});
+    if alg == "ac-bopah" {
+        for (k, v) in [
+            ("kl_hidden", json!(16)),
+            ("h_f", json!(20)),
+            ("hypergradient_warmup", json!(40)),
+            ("hypergradient_actions", json!(3)),
+            ("hypergradient_trajectories", json!(1)),
+            ("centres", json!(3)),
+        ] {
+            p[k] = v;
+        }
+    }
+    p
+}
+
+/// Run, keeping every checkpoint.
+fn run(
+    data: &ContinuousDataset,
+    alg: &str,
+    seed: u64,
+    resume: Option<Vec<u8>>,
+) -> (ContinuousReport, Vec<(u64, Vec<u8>)>) {
+    let spec = continuous_job_spec(alg, &params(alg), data.episodes.len()).unwrap();
+    let mut kept = Vec::new();
+    let mut sink = |step: u64, bytes: Vec<u8>| kept.push((step, bytes));
+    let report = run_continuous_job(
+        data,
+        &spec,
+        seed,
+        &mut |_| ControlFlow::Continue(()),
+        Checkpointing {
+            resume,
+            sink: Some(&mut sink),
+        },
+    )
+    .unwrap();
+    (report, kept)
+}
+
+fn same(a: &ContinuousReport, b: &ContinuousReport) {
+    assert_eq!(a.policy, b.policy, "actor and standardisation");
+    assert_eq!(a.alpha, b.alpha, "xi and features");
+    assert_eq!(a.validation_curve, b.validation_curve);
+    assert_eq!(a.evaluations, b.evaluations);
+}
+
+#[test]
+fn resuming_from_a_checkpoint_gives_the_uninterrupted_result() {
+    let data = dataset();
+    for alg in ["ac-bopah", "bc"] {
+        let (whole, kept) = run(&data, alg, 9, None);
+        assert_eq!(
+            kept.iter().map(|k| k.0).collect::<Vec<_>>(),
+            vec![50, 100, 150],
+            "{alg}"
+        );
+        assert_eq!(whole.resumed_from, None);
+        let (resumed, _) = run(&data, alg, 9, Some(kept[1].1.clone()));
+        assert_eq!(resumed.resumed_from, Some(100), "{alg}");
+        same(&whole, &resumed);
+        if alg == "ac-bopah" {
+            let a = whole.alpha.as_ref().unwrap();
+            assert!(
+                a.hypergradient_steps > 0 && a.xi.iter().any(|x| *x != 100.0),
+                "alpha was trained"
+            );
+        }
+        // A checkpoint of another job (another seed) is ignored: the run starts over.
+        let (other, _) = run(&data, alg, 10, Some(kept[1].1.clone()));
+        assert_eq!(other.resumed_from, None);
+        let (fresh, _) = run(&data, alg, 10, None);
+        same(&other, &fresh);
+    }
+}
+
+#[test]
+fn a_damaged_or_mismatched_checkpoint_is_refused_and_changes_nothing() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut net = Mlp::new(&[3, 4, 2], &mut rng);
+    let bytes = save(&mut net, Default::default()).unwrap();
+    let mut other = Mlp::new(&[3, 4, 2], &mut rng);
+    let before = other.clone();
+    assert!(matches!(
+        restore(&mut other, &bytes[..bytes.len() - 4]),
+        Err(CheckpointError::Format(_))
+    ));
+    let mut wider = Mlp::new(&[3, 5, 2], &mut rng);
+    let wider_before = wider.clone();
+    assert!(matches!(
+        restore(&mut wider, &bytes),
+        Err(CheckpointError::Shape { .. })
+    ));
+    assert_eq!(wider, wider_before);
+    assert_eq!(other, before);
+    restore(&mut other, &bytes).unwrap();
+    assert_eq!(other, net);
+}
