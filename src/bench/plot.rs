@@ -57,7 +57,10 @@ fn bounds(panel: &Panel) -> (f64, f64, f64, f64) {
 
 /// A tick label with three significant digits (`0.001`, `0.0316`, `10`, `2000`).
 fn tick(v: f64) -> String {
-    if v == 0.0 || !v.is_finite() {
+    if v.abs() < 1e-12 {
+        return "0".into();
+    }
+    if !v.is_finite() {
         return format!("{v}");
     }
     let digits = (2 - v.abs().log10().floor() as i32).max(0) as usize;

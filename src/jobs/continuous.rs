@@ -259,7 +259,7 @@ fn discounted_return(rewards: &[f32], gamma: f64) -> f64 {
 /// What is being trained.
 enum Trainee {
     Agent(Box<AcBopah>),
-    Bc(BehaviourModel),
+    Bc(Box<BehaviourModel>),
 }
 
 impl Checkpointed for Trainee {
@@ -389,13 +389,13 @@ pub fn run_continuous_job(
     let mut eval_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_e7a1);
     let (od, ad) = (dataset.observation_dim, dataset.action_dim);
     let mut trainee = match spec.algorithm {
-        ContinuousAlgorithm::Bc => Trainee::Bc(BehaviourModel::new(
+        ContinuousAlgorithm::Bc => Trainee::Bc(Box::new(BehaviourModel::new(
             od,
             ad,
             spec.hidden,
             spec.learning_rate as f32,
             &mut rng,
-        )),
+        ))),
         _ => Trainee::Agent(Box::new(agent_for(spec, &prepared, &mut rng))),
     };
     let fingerprint = format!("{spec:?} seed {seed}");
