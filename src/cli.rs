@@ -119,16 +119,24 @@ enum BenchCommand {
     Pendulum(PendulumArgs),
 }
 
+/// The Pendulum behaviour data both Pendulum benches start from.
 #[derive(Args, Debug)]
-struct PendulumArgs {
+struct BehaviourDataArgs {
     /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
     #[arg(long, default_value = "pendulum-v1")]
     env: String,
     #[arg(long, default_value_t = 1000)]
     episodes: usize,
-    /// SAC steps of the behaviour policy (the paper: 10^4).
+    /// SAC steps before collecting (the behaviour checkpoint; the paper: 10^4; fewer give a
+    /// worse behaviour).
     #[arg(long, default_value_t = 10_000)]
     behaviour_steps: usize,
+}
+
+#[derive(Args, Debug)]
+struct PendulumArgs {
+    #[command(flatten)]
+    data: BehaviourDataArgs,
     /// Comma-separated job algorithms.
     #[arg(long, default_value = "ac-bopah,ac-bopah-single,klac,bc")]
     algorithms: String,
@@ -166,14 +174,8 @@ struct KlacStepArgs {
 
 #[derive(Args, Debug)]
 struct PendulumDataArgs {
-    /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
-    #[arg(long, default_value = "pendulum-v1")]
-    env: String,
-    #[arg(long, default_value_t = 1000)]
-    episodes: usize,
-    /// SAC steps before collecting (the behaviour checkpoint; fewer give a worse behaviour).
-    #[arg(long, default_value_t = 10_000)]
-    behaviour_steps: usize,
+    #[command(flatten)]
+    data: BehaviourDataArgs,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// FILE.jsonl (upload rows) or FILE.npz (D4RL keys).
@@ -514,7 +516,7 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
         }
         Command::Bench(BenchCommand::Pendulum(a)) => {
-            let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+            let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
             let params: serde_json::Value =
                 serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
             if !params.is_object() {
@@ -529,10 +531,14 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                     .filter(|(k, _)| crate::data::continuous_params::takes_parameter(alg, k))
                     .map(|(k, v)| (k.clone(), v.clone()))
                     .collect();
-                crate::data::continuous_params::continuous_job_spec(alg, &serde_json::Value::Object(own), a.episodes)
-                    .map_err(|e| arg_err("--algorithms", e.to_string()))?;
+                crate::data::continuous_params::continuous_job_spec(
+                    alg,
+                    &serde_json::Value::Object(own),
+                    a.data.episodes,
+                )
+                .map_err(|e| arg_err("--algorithms", e.to_string()))?;
             }
-            if a.seeds == 0 || a.steps == 0 || a.episodes < 2 {
+            if a.seeds == 0 || a.steps == 0 || a.data.episodes < 2 {
                 return Err(arg_err(
                     "--seeds",
                     "seeds and steps must be positive, episodes at least 2",
@@ -540,8 +546,8 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             }
             let cfg = bench::pendulum::PendulumBench {
                 version,
-                episodes: a.episodes,
-                behaviour_steps: a.behaviour_steps,
+                episodes: a.data.episodes,
+                behaviour_steps: a.data.behaviour_steps,
                 algorithms,
                 seeds: a.seeds,
                 steps: a.steps,
@@ -555,8 +561,8 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             Ok(Some(r))
         }
         Command::Bench(BenchCommand::PendulumData(a)) => {
-            let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
-            if a.episodes == 0 {
+            let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
+            if a.data.episodes == 0 {
                 return Err(arg_err("--episodes", "must be at least 1"));
             }
             let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
@@ -565,8 +571,8 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             }
             let cfg = bench::pendulum_data::PendulumData {
                 version,
-                episodes: a.episodes,
-                behaviour_steps: a.behaviour_steps,
+                episodes: a.data.episodes,
+                behaviour_steps: a.data.behaviour_steps,
                 seed: a.seed,
                 out: a.out,
             };

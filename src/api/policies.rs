@@ -189,6 +189,17 @@ fn parse_mode(mode: Option<&str>) -> Result<ActMode, ApiError> {
     }
 }
 
+/// The optional `seed` of an act body.
+fn optional_seed(body: &serde_json::Map<String, Value>) -> Result<Option<u64>, ApiError> {
+    match body.get("seed") {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => v
+            .as_u64()
+            .map(Some)
+            .ok_or_else(|| ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}"))),
+    }
+}
+
 /// Validate an act body field by field, naming the first bad one.
 fn act_body_slowly(bytes: &[u8]) -> Result<ActBody, ApiError> {
     let JsonObject(body) = JsonObject::parse(bytes)?;
@@ -203,13 +214,7 @@ fn act_body_slowly(bytes: &[u8]) -> Result<ActBody, ApiError> {
             ))
         }
     };
-    let seed =
-        match body.get("seed") {
-            None | Some(Value::Null) => None,
-            Some(v) => Some(v.as_u64().ok_or_else(|| {
-                ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}"))
-            })?),
-        };
+    let seed = optional_seed(&body)?;
     let states = match body.get("states") {
         Some(Value::Array(a)) => a
             .iter()
@@ -389,13 +394,7 @@ fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, Api
             ))
         }
     };
-    let seed =
-        match body.get("seed") {
-            None | Some(Value::Null) => None,
-            Some(v) => Some(v.as_u64().ok_or_else(|| {
-                ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}"))
-            })?),
-        };
+    let seed = optional_seed(&body)?;
     let rows = match body.get("observations") {
         Some(Value::Array(a)) if !a.is_empty() && a.len() <= MAX_ACT_BATCH => a,
         Some(Value::Array(a)) => {

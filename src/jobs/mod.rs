@@ -39,6 +39,15 @@ impl JobControl {
     pub fn should_stop(&self) -> bool {
         self.cancel.load(Ordering::Relaxed) || self.shutdown.load(Ordering::Relaxed)
     }
+
+    /// What a progress callback answers the algorithm: stop on cancel or shutdown.
+    pub fn flow(&self) -> std::ops::ControlFlow<()> {
+        if self.should_stop() {
+            std::ops::ControlFlow::Break(())
+        } else {
+            std::ops::ControlFlow::Continue(())
+        }
+    }
 }
 
 /// Shared state of the queue: the store, the wake-up signal for idle workers, the running

@@ -2,7 +2,6 @@
 //! store, then store the outcome. [`try_execute_job`] does one job (tests drive it directly);
 //! [`work`] loops until shutdown.
 
-use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -141,11 +140,7 @@ fn run_continuous(
     })?;
     let mut report = |p: super::continuous::ContinuousProgress| {
         *progress.lock().unwrap() = Some((p.step as i64, p.steps as i64, p.message));
-        if control.should_stop() {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
+        control.flow()
     };
     if control.should_stop() {
         return Err(RunError::Canceled);
@@ -191,11 +186,7 @@ fn run_tabular(
                 p.iteration, p.max_iterations, p.point.validation_return, p.point.alpha_mean
             ),
         ));
-        if control.should_stop() {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
+        control.flow()
     };
     if control.should_stop() {
         return Err(RunError::Canceled);

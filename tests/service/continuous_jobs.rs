@@ -3,29 +3,12 @@
 //! library run of the same job; act in sample, mean and distribution modes against a forward
 //! pass of the downloaded network computed here; and refusals that store nothing.
 
-use bopah::bench::pendulum_data::behaviour_episodes;
 use bopah::data::continuous::parse_jsonl;
 use bopah::data::continuous_params::continuous_job_spec;
 use bopah::jobs::continuous::run_continuous_job;
-use bopah::rl::envs::pendulum::PendulumVersion;
 use serde_json::{json, Value};
 
-use crate::helpers::{jsonl, spawn_app_with};
-
-/// Six episodes of a briefly trained SAC on Pendulum-v1, as upload rows.
-fn pendulum_rows() -> Vec<Value> {
-    let (episodes, ..) = behaviour_episodes(PendulumVersion::V1, 300, 6, 1);
-    let mut rows = Vec::new();
-    for (e, steps) in episodes.iter().enumerate() {
-        for (t, s) in steps.iter().enumerate() {
-            rows.push(json!({
-                "episode": e, "step": t, "state": s.state, "action": s.action, "reward": s.reward,
-                "next_state": s.next_state, "terminal": s.terminal, "timeout": s.timeout,
-            }));
-        }
-    }
-    rows
-}
+use crate::helpers::{jsonl, pendulum_rows, spawn_app_with};
 
 fn small(extra: Value) -> Value {
     let mut p = json!({
@@ -86,7 +69,8 @@ fn tanh_gaussian_log_prob(m: f64, ls: f64, a: f64) -> f64 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_modes() {
     let app = spawn_app_with(2, |_| {}).await;
-    let rows = pendulum_rows();
+    // Six episodes of a briefly trained SAC on Pendulum-v1.
+    let rows = pendulum_rows(300, 6, 1);
     let body = jsonl(&rows);
     let r = app
         .upload("name=pendulum&format=jsonl", Some("application/x-ndjson"), body.clone())

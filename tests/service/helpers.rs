@@ -36,6 +36,26 @@ pub fn fixture_rows(key: &str) -> Vec<Value> {
     rows
 }
 
+/// Upload rows of `episodes` Pendulum-v1 episodes of a SAC trained for `behaviour_steps`.
+pub fn pendulum_rows(behaviour_steps: usize, episodes: usize, seed: u64) -> Vec<Value> {
+    let (episodes, ..) = bopah::bench::pendulum_data::behaviour_episodes(
+        bopah::rl::envs::pendulum::PendulumVersion::V1,
+        behaviour_steps,
+        episodes,
+        seed,
+    );
+    let mut rows = Vec::new();
+    for (e, steps) in episodes.iter().enumerate() {
+        for (t, s) in steps.iter().enumerate() {
+            rows.push(json!({
+                "episode": e, "step": t, "state": s.state, "action": s.action, "reward": s.reward,
+                "next_state": s.next_state, "terminal": s.terminal, "timeout": s.timeout,
+            }));
+        }
+    }
+    rows
+}
+
 pub fn jsonl(rows: &[Value]) -> String {
     rows.iter().map(|r| r.to_string() + "\n").collect()
 }

@@ -11,7 +11,7 @@ use bopah::data::params::{tabular_job_spec, DatasetShape};
 use bopah::jobs::tabular::run_tabular_job;
 use serde_json::json;
 
-use crate::helpers::{fixture_rows, jsonl};
+use crate::helpers::{fixture_rows, jsonl, pendulum_rows};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -65,6 +65,19 @@ async fn wait_running_with_progress(client: &Client, job: &str) {
     }
 }
 
+/// Poll until the job is neither queued nor running (at most 3 minutes).
+async fn wait_finished(client: &Client, job: &str) -> serde_json::Value {
+    let start = Instant::now();
+    loop {
+        let j = client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
+        if j["status"] != "queued" && j["status"] != "running" {
+            return j;
+        }
+        assert!(start.elapsed() < Duration::from_secs(180), "not finished: {j}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
     let dir = tempfile::tempdir().unwrap();
@@ -114,15 +127,7 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
 
     // Third process: recovery requeues it (attempts + 1) and it finishes.
     let mut c = start(dir.path()).await;
-    let start_wait = Instant::now();
-    let done = loop {
-        let j = c.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
-        if j["status"] != "queued" && j["status"] != "running" {
-            break j;
-        }
-        assert!(start_wait.elapsed() < Duration::from_secs(120));
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let done = wait_finished(&c.client, &job).await;
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 2);
     let kept = c.client.get(&format!("/v1/datasets/{ds}")).await.unwrap().json();
@@ -159,22 +164,11 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
-    use bopah::bench::pendulum_data::behaviour_episodes;
     use bopah::data::continuous_params::continuous_job_spec;
     use bopah::jobs::continuous::run_continuous_job;
-    use bopah::rl::envs::pendulum::PendulumVersion;
 
     let dir = tempfile::tempdir().unwrap();
-    let (episodes, ..) = behaviour_episodes(PendulumVersion::V1, 300, 5, 2);
-    let mut rows = Vec::new();
-    for (e, steps) in episodes.iter().enumerate() {
-        for (t, s) in steps.iter().enumerate() {
-            rows.push(json!({
-                "episode": e, "step": t, "state": s.state, "action": s.action, "reward": s.reward,
-                "next_state": s.next_state, "terminal": s.terminal, "timeout": s.timeout,
-            }));
-        }
-    }
+    let rows = pendulum_rows(300, 5, 2);
     let body = jsonl(&rows);
     let params = json!({
         "steps": 12000, "batch_size": 16, "hidden": 16, "kl_hidden": 16, "heads": 2, "centres": 3,
@@ -224,15 +218,7 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
     a.child.wait().unwrap();
 
     let mut b = start(dir.path()).await;
-    let start_wait = Instant::now();
-    let done = loop {
-        let j = b.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
-        if j["status"] != "queued" && j["status"] != "running" {
-            break j;
-        }
-        assert!(start_wait.elapsed() < Duration::from_secs(180));
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let done = wait_finished(&b.client, &job).await;
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 2);
     let result = b.client.get(&format!("/v1/jobs/{job}/result")).await.unwrap().json();
