@@ -1,6 +1,6 @@
 //! Checkpoints of continuous jobs: resuming from one gives bit for bit the result of the
 //! uninterrupted run, for AC-BOPAH (networks, Adam moments, targets, alpha and its ascent, both
-//! RNGs, the curves) and for BC; a checkpoint of another job is ignored; a damaged one is refused
+//! RNGs, the curves), for BC and for VAE-BC; a checkpoint of another job is ignored; a damaged one is refused
 //! without touching the trainer.
 
 use std::ops::ControlFlow;
@@ -74,7 +74,7 @@ fn same(a: &ContinuousReport, b: &ContinuousReport) {
 #[test]
 fn resuming_from_a_checkpoint_gives_the_uninterrupted_result() {
     let data = dataset();
-    for alg in ["ac-bopah", "bc"] {
+    for alg in ["ac-bopah", "bc", "vae-bc"] {
         let (whole, kept) = run(&data, alg, 9, None);
         assert_eq!(
             kept.iter().map(|k| k.0).collect::<Vec<_>>(),

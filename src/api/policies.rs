@@ -21,7 +21,7 @@ use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::data::continuous_policy_file::ContinuousPolicyFile;
 use crate::data::policy_file::PolicyFile;
-use crate::rl::continuous::policy::ContinuousPolicy;
+use crate::rl::continuous::policy::{ContinuousPolicy, PolicyHead};
 use crate::rl::tabular::{ActMode, TabularPolicy};
 
 use crate::store::{self, policies::PolicyRow};
@@ -132,8 +132,8 @@ pub struct ContinuousActResponse {
     /// distribution).
     pub actions: Vec<Vec<f32>>,
     /// `log pi(a|s)` of each returned action (tanh-Gaussian density in the policy's (-1, 1)
-    /// action units).
-    pub log_probs: Vec<f32>,
+    /// action units); null for a VAE-BC policy, which has no density.
+    pub log_probs: Vec<Option<f32>>,
     /// Mean and standard deviation of the pre-tanh Gaussian (distribution mode only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mean: Option<Vec<Vec<f32>>>,
@@ -443,13 +443,19 @@ fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, Api
         }
         observations.push(obs);
     }
+    if distribution && policy.head != PolicyHead::TanhGaussian {
+        return Err(ApiError::invalid_request(
+            "mode",
+            "a VAE-BC policy has no Gaussian to report: use sample or mean",
+        ));
+    }
     let seed = sample.then(|| seed.unwrap_or_else(rand::random));
     let mut rng = ChaCha8Rng::seed_from_u64(seed.unwrap_or(0));
     let answers: Vec<_> = observations.iter().map(|o| policy.act(o, sample, &mut rng)).collect();
     let response = ContinuousActResponse {
         log_probs: answers.iter().map(|a| a.log_prob).collect(),
-        mean: distribution.then(|| answers.iter().map(|a| a.mean.clone()).collect()),
-        std: distribution.then(|| answers.iter().map(|a| a.std.clone()).collect()),
+        mean: distribution.then(|| answers.iter().map(|a| a.mean.clone().unwrap_or_default()).collect()),
+        std: distribution.then(|| answers.iter().map(|a| a.std.clone().unwrap_or_default()).collect()),
         actions: answers.into_iter().map(|a| a.action).collect(),
         seed,
     };

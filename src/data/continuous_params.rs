@@ -14,9 +14,9 @@ use super::params::{ParamError, ParamErrorKind};
 use crate::rl::envs::pendulum::PendulumVersion;
 
 /// Continuous-control algorithms this build runs.
-pub const RUNNABLE: [&str; 4] = ["ac-bopah", "ac-bopah-single", "klac", "bc"];
+pub const RUNNABLE: [&str; 5] = ["ac-bopah", "ac-bopah-single", "klac", "bc", "vae-bc"];
 /// Named by the paper, not implemented yet.
-pub const NOT_YET: [&str; 3] = ["vae-bc", "bcq", "bear"];
+pub const NOT_YET: [&str; 2] = ["bcq", "bear"];
 
 /// Where alpha starts and how it is bounded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -43,6 +43,8 @@ pub enum ContinuousAlgorithm {
     },
     /// Gaussian (tanh) behaviour cloning on all the data.
     Bc,
+    /// VAE behaviour cloning on all the data.
+    VaeBc,
 }
 
 /// A validated continuous job.
@@ -220,6 +222,7 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
         "klac" => ContinuousAlgorithm::Klac {
             alpha: number(p, "alpha", 1e2, |x| x > 0.0, "a positive number")?,
         },
+        "vae-bc" => ContinuousAlgorithm::VaeBc,
         _ => ContinuousAlgorithm::Bc,
     };
     let validation_fraction = number(
@@ -256,12 +259,15 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
             }
         },
     };
-    let default_lr = if algorithm == "bc" { 1e-3 } else { 3e-4 };
+    let cloning = algorithm == "bc" || algorithm == "vae-bc";
+    let default_lr = if cloning { 1e-3 } else { 3e-4 };
+    // BCQ's VAE has 750-unit layers.
+    let default_hidden = if algorithm == "vae-bc" { 750 } else { 100 };
     Ok(ContinuousJobSpec {
         algorithm: alpha_algorithm,
         steps: integer(p, "steps", 1_000_000, 1, 100_000_000)?,
         batch_size: integer(p, "batch_size", 64, 2, 65_536)? as usize,
-        hidden: integer(p, "hidden", 100, 1, 4096)? as usize,
+        hidden: integer(p, "hidden", default_hidden, 1, 4096)? as usize,
         kl_hidden: p
             .get("kl_hidden")
             .filter(|v| !v.is_null())

@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::rl::continuous::mlp::Mlp;
-use crate::rl::continuous::policy::{ContinuousPolicy, Standardiser};
+use crate::rl::continuous::policy::{ContinuousPolicy, PolicyHead, Standardiser};
 
 /// The `format` field of a continuous policy file.
 pub const CONTINUOUS_POLICY_FORMAT: &str = "bopah.continuous-policy";
@@ -15,8 +15,15 @@ pub const CONTINUOUS_POLICY_FORMAT: &str = "bopah.continuous-policy";
 /// The actor network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ActorNetwork {
-    /// `[observation_dim, hidden..., 2 * action_dim]`; ReLU hidden layers; outputs the pre-tanh
-    /// means, then the raw log standard deviations (clamped to [-20, 2]).
+    /// `tanh-gaussian`: sizes `[observation_dim, hidden..., 2 * action_dim]`, outputs the
+    /// pre-tanh means, then the raw log standard deviations (clamped to [-20, 2]).
+    /// `vae-decoder` (VAE-BC): sizes `[observation_dim + latent_dim, hidden..., action_dim]`,
+    /// input `[s, z]`, output the pre-tanh action. ReLU hidden layers either way.
+    #[serde(default = "tanh_gaussian")]
+    pub head: String,
+    /// `vae-decoder` only.
+    #[serde(default)]
+    pub latent_dim: Option<usize>,
     pub sizes: Vec<usize>,
     /// Per layer: `W` (`in x out`, row-major), then `b`.
     pub params: Vec<f32>,
@@ -66,15 +73,44 @@ pub struct ContinuousPolicyFile {
     pub created_at: String,
 }
 
+fn tanh_gaussian() -> String {
+    "tanh-gaussian".into()
+}
+
+impl ActorNetwork {
+    /// The file form of a policy's network.
+    pub fn of(policy: &ContinuousPolicy) -> ActorNetwork {
+        let (head, latent_dim) = match policy.head {
+            PolicyHead::TanhGaussian => ("tanh-gaussian", None),
+            PolicyHead::VaeDecoder { latent_dim } => ("vae-decoder", Some(latent_dim)),
+        };
+        ActorNetwork {
+            head: head.into(),
+            latent_dim,
+            sizes: policy.actor.sizes.clone(),
+            params: policy.actor.params.clone(),
+        }
+    }
+}
+
 impl ContinuousPolicyFile {
     /// The servable policy; `None` if the shapes disagree.
     pub fn policy(&self) -> Option<ContinuousPolicy> {
         let sizes = &self.actor.sizes;
         let expected: usize = sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum();
+        let (head, inputs, outputs) = match (self.actor.head.as_str(), self.actor.latent_dim) {
+            ("tanh-gaussian", _) => (PolicyHead::TanhGaussian, self.observation_dim, 2 * self.action_dim),
+            ("vae-decoder", Some(l)) => (
+                PolicyHead::VaeDecoder { latent_dim: l },
+                self.observation_dim + l,
+                self.action_dim,
+            ),
+            _ => return None,
+        };
         let ok = self.format == CONTINUOUS_POLICY_FORMAT
             && sizes.len() >= 2
-            && sizes[0] == self.observation_dim
-            && sizes[sizes.len() - 1] == 2 * self.action_dim
+            && sizes[0] == inputs
+            && sizes[sizes.len() - 1] == outputs
             && self.actor.params.len() == expected
             && self.observation_mean.len() == self.observation_dim
             && self.observation_std.len() == self.observation_dim;
@@ -83,6 +119,7 @@ impl ContinuousPolicyFile {
                 sizes: sizes.clone(),
                 params: self.actor.params.clone(),
             },
+            head,
             observations: Standardiser {
                 mean: self.observation_mean.clone(),
                 std: self.observation_std.clone(),

@@ -25,7 +25,8 @@ use crate::rl::continuous::alpha::AlphaParameters;
 use crate::rl::continuous::behaviour_model::BehaviourModel;
 use crate::rl::continuous::checkpoint::{self, CheckpointError, Checkpointed, StateViews};
 use crate::rl::continuous::features::RbfFeatures;
-use crate::rl::continuous::policy::{ContinuousPolicy, Standardiser};
+use crate::rl::continuous::policy::{ContinuousPolicy, PolicyHead, Standardiser};
+use crate::rl::continuous::vae::VaeBc;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 use crate::rl::tabular::bopah::Canceled;
 
@@ -101,7 +102,7 @@ fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec) -> Prepared {
     let (od, ad) = (dataset.observation_dim, dataset.action_dim);
     let n = dataset.episodes.len();
     let n_train = match spec.algorithm {
-        ContinuousAlgorithm::Bc => n,
+        ContinuousAlgorithm::Bc | ContinuousAlgorithm::VaeBc => n,
         _ => n - ((n as f64 * spec.validation_fraction).round() as usize).clamp(1, n - 1),
     };
     let max_action = spec.max_action.map(|m| m as f32).unwrap_or_else(|| {
@@ -248,7 +249,7 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
             AcBopah::new(od, ad, AlphaFeatures::Constant, alpha, config, rng)
         }
         ContinuousAlgorithm::Klac { alpha } => AcBopah::klac(od, ad, alpha, config, rng),
-        ContinuousAlgorithm::Bc => unreachable!("BC has no critics"),
+        ContinuousAlgorithm::Bc | ContinuousAlgorithm::VaeBc => unreachable!("behaviour cloning has no critics"),
     }
 }
 
@@ -260,6 +261,7 @@ fn discounted_return(rewards: &[f32], gamma: f64) -> f64 {
 enum Trainee {
     Agent(Box<AcBopah>),
     Bc(Box<BehaviourModel>),
+    Vae(Box<VaeBc>),
 }
 
 impl Checkpointed for Trainee {
@@ -267,6 +269,7 @@ impl Checkpointed for Trainee {
         match self {
             Trainee::Agent(a) => a.views(prefix, out),
             Trainee::Bc(b) => b.views(&format!("{prefix}bc"), out),
+            Trainee::Vae(v) => v.views(&format!("{prefix}vae"), out),
         }
     }
 }
@@ -275,14 +278,21 @@ impl Trainee {
     fn agent(&self) -> Option<&AcBopah> {
         match self {
             Trainee::Agent(a) => Some(a),
-            Trainee::Bc(_) => None,
+            _ => None,
         }
     }
 
-    fn actor(&self) -> &crate::rl::continuous::mlp::Mlp {
+    /// The served network and what it computes.
+    fn policy_network(&self) -> (&crate::rl::continuous::mlp::Mlp, PolicyHead) {
         match self {
-            Trainee::Agent(a) => &a.actor,
-            Trainee::Bc(b) => &b.net,
+            Trainee::Agent(a) => (&a.actor, PolicyHead::TanhGaussian),
+            Trainee::Bc(b) => (&b.net, PolicyHead::TanhGaussian),
+            Trainee::Vae(v) => (
+                &v.decoder,
+                PolicyHead::VaeDecoder {
+                    latent_dim: v.latent_dim,
+                },
+            ),
         }
     }
 }
@@ -354,7 +364,7 @@ fn restore_checkpoint(
     let (rng, eval_rng) = (word("job.rng")?, word("job.eval_rng")?);
     let alpha = match trainee {
         Trainee::Agent(_) => Some((metadata_json(&m, "job.alpha")?, metadata_json(&m, "job.ascent")?)),
-        Trainee::Bc(_) => None,
+        _ => None,
     };
     checkpoint::restore(trainee, bytes)?;
     if let (Trainee::Agent(a), Some((alpha, ascent))) = (trainee, alpha) {
@@ -396,6 +406,13 @@ pub fn run_continuous_job(
             spec.learning_rate as f32,
             &mut rng,
         ))),
+        ContinuousAlgorithm::VaeBc => Trainee::Vae(Box::new(VaeBc::new(
+            od,
+            ad,
+            spec.hidden,
+            spec.learning_rate as f32,
+            &mut rng,
+        ))),
         _ => Trainee::Agent(Box::new(agent_for(spec, &prepared, &mut rng))),
     };
     let fingerprint = format!("{spec:?} seed {seed}");
@@ -410,10 +427,14 @@ pub fn run_continuous_job(
             Err(e) => tracing::warn!(error = %e, "ignoring a checkpoint that does not fit this job; starting over"),
         }
     }
-    let policy_of = |t: &Trainee| ContinuousPolicy {
-        actor: t.actor().clone(),
-        observations: prepared.observations.clone(),
-        max_action: prepared.max_action,
+    let policy_of = |t: &Trainee| {
+        let (actor, head) = t.policy_network();
+        ContinuousPolicy {
+            actor: actor.clone(),
+            head,
+            observations: prepared.observations.clone(),
+            max_action: prepared.max_action,
+        }
     };
     let mut batch = Transitions::default();
     let mut grad = Vec::new();
@@ -429,6 +450,10 @@ pub fn run_continuous_job(
             Trainee::Bc(b) => {
                 prepared.train.sample_into(spec.batch_size, &mut rng, &mut batch);
                 b.train_step(&batch.observations, &batch.actions, &mut grad);
+            }
+            Trainee::Vae(v) => {
+                prepared.train.sample_into(spec.batch_size, &mut rng, &mut batch);
+                v.train_step(&batch.observations, &batch.actions, &mut rng);
             }
         }
         if step % spec.eval_interval == 0 || step == spec.steps {

@@ -356,10 +356,7 @@ fn continuous_files(
         max_action: policy.max_action,
         observation_mean: policy.observations.mean.clone(),
         observation_std: policy.observations.std.clone(),
-        actor: ActorNetwork {
-            sizes: policy.actor.sizes.clone(),
-            params: policy.actor.params.clone(),
-        },
+        actor: ActorNetwork::of(policy),
         alpha: alpha.clone(),
         created_at: created_at.into(),
     };

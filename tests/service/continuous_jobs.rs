@@ -1,5 +1,5 @@
-//! Continuous-control jobs through the service: AC-BOPAH, its single-alpha variant, KLAC and
-//! BC trained on uploaded Pendulum behaviour data; each result and policy file against the
+//! Continuous-control jobs through the service: AC-BOPAH, its single-alpha variant, KLAC, BC
+//! and VAE-BC trained on uploaded Pendulum behaviour data; each result and policy file against the
 //! library run of the same job; act in sample, mean and distribution modes against a forward
 //! pass of the downloaded network computed here; and refusals that store nothing.
 
@@ -26,13 +26,15 @@ fn floats(v: &Value) -> Vec<f64> {
 }
 
 /// The actor's outputs at a raw observation, from the policy file alone (f64).
-fn forward(file: &Value, obs: &[f64]) -> Vec<f64> {
+fn forward(file: &Value, obs: &[f64], extra: &[f64]) -> Vec<f64> {
     let (mean, std) = (floats(&file["observation_mean"]), floats(&file["observation_std"]));
     let mut x: Vec<f64> = obs
         .iter()
         .zip(mean.iter().zip(&std))
         .map(|(o, (m, s))| (o - m) / s)
         .collect();
+    // A VAE decoder's latent follows the observation.
+    x.extend_from_slice(extra);
     let sizes: Vec<usize> = file["actor"]["sizes"]
         .as_array()
         .unwrap()
@@ -90,6 +92,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         ),
         ("klac", small(json!({"alpha": 3.0}))),
         ("bc", small(json!({}))),
+        ("vae-bc", small(json!({"hidden": 24}))),
     ];
     let mut ids = Vec::new();
     for (alg, params) in &jobs {
@@ -136,9 +139,11 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
             assert_eq!(e["mean_return"].as_f64().unwrap(), l.mean_return, "{alg}");
         }
         match *alg {
-            "bc" => {
+            "bc" | "vae-bc" => {
                 assert!(result["alpha"].is_null());
-                assert_eq!(result["train_episodes"], 6, "BC trains on all the data");
+                assert_eq!(result["train_episodes"], 6, "behaviour cloning trains on all the data");
+                let head = if *alg == "bc" { "tanh-gaussian" } else { "vae-decoder" };
+                assert_eq!(file["actor"]["head"], head);
             }
             _ => {
                 assert_eq!(result["train_episodes"], 5);
@@ -216,7 +221,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     assert_eq!(mean.status, 200, "{}", mean.text());
     let dist = act("distribution", None).await.json();
     for (i, o) in observations.iter().enumerate() {
-        let out = forward(&file, o);
+        let out = forward(&file, o, &[]);
         let (m, ls) = (out[0], out[1].clamp(-20.0, 2.0));
         let a = mean.json()["actions"][i][0].as_f64().unwrap();
         assert!(
@@ -237,7 +242,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     assert_eq!(s1["seed"], 42);
     assert_ne!(s1["actions"], mean.json()["actions"]);
     for (i, o) in observations.iter().enumerate() {
-        let out = forward(&file, o);
+        let out = forward(&file, o, &[]);
         let a = s1["actions"][i][0].as_f64().unwrap();
         assert!(a.abs() <= max_action);
         let lp = tanh_gaussian_log_prob(out[0], out[1].clamp(-20.0, 2.0), a / max_action);
@@ -246,6 +251,26 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
             "sample log-prob"
         );
     }
+
+    // The VAE-BC policy: its mean action decodes z = 0; it has no density and no Gaussian.
+    let vae = app.get(&format!("/v1/jobs/{}/result", ids[4])).await.json();
+    let vae_policy = vae["policy_id"].as_str().unwrap();
+    let vae_file = app.get(&format!("/v1/policies/{vae_policy}/download")).await.json();
+    let vae_path = format!("/v1/policies/{vae_policy}/act");
+    let body = json!({"observations": observations, "mode": "mean"});
+    let r = app.client.post_json(&vae_path, &body).await.unwrap().json();
+    for (i, o) in observations.iter().enumerate() {
+        let u = forward(&vae_file, o, &[0.0, 0.0])[0];
+        let a = r["actions"][i][0].as_f64().unwrap();
+        assert!(
+            (a - vae_file["max_action"].as_f64().unwrap() * u.tanh()).abs() < 1e-4,
+            "{a} vs {u}"
+        );
+        assert!(r["log_probs"][i].is_null());
+    }
+    let body = json!({"observations": observations, "mode": "distribution"});
+    let r = app.client.post_json(&vae_path, &body).await.unwrap();
+    assert_eq!((r.status, r.json()["error"]["field"].as_str()), (422, Some("mode")));
 
     // Bad act bodies name the field.
     let path = format!("/v1/policies/{policy_id}/act");
@@ -286,7 +311,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     let before = app.stored().await.1;
     let refusals = [
         ("basic-rl", json!({}), "unsupported_kind", "algorithm"),
-        ("vae-bc", json!({}), "unsupported_algorithm", "algorithm"),
+        ("bcq", json!({}), "unsupported_algorithm", "algorithm"),
         ("ac-bopah", json!({"h_f": 0}), "invalid_params", "params.h_f"),
         ("klac", json!({"centres": 3}), "invalid_params", "params.centres"),
         (

@@ -14,6 +14,7 @@ use super::adam::AdamW;
 use super::behaviour_model::BehaviourModel;
 use super::ensemble::Ensemble;
 use super::mlp::Mlp;
+use super::vae::VaeBc;
 
 /// A checkpoint that does not fit the trainer it is restored into.
 #[derive(Debug, thiserror::Error)]
@@ -71,6 +72,15 @@ impl Checkpointed for BehaviourModel {
     fn views<'a>(&'a mut self, prefix: &str, out: &mut StateViews<'a>) {
         self.net.views(prefix, out);
         self.opt.views(&format!("{prefix}.adam"), out);
+    }
+}
+
+impl Checkpointed for VaeBc {
+    fn views<'a>(&'a mut self, prefix: &str, out: &mut StateViews<'a>) {
+        self.encoder.views(&format!("{prefix}.encoder"), out);
+        self.encoder_opt.views(&format!("{prefix}.encoder.adam"), out);
+        self.decoder.views(&format!("{prefix}.decoder"), out);
+        self.decoder_opt.views(&format!("{prefix}.decoder.adam"), out);
     }
 }
 

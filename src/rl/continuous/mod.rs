@@ -18,6 +18,7 @@ pub mod policy;
 pub mod sac;
 pub mod tanh_gaussian;
 pub mod transitions;
+pub mod vae;
 
 /// A standard normal draw in f32 (every network and policy here samples its noise this way).
 pub fn standard_normal(rng: &mut impl rand::Rng) -> f32 {

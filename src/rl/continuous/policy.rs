@@ -1,12 +1,14 @@
-//! A trained continuous policy as it is served: the actor's tanh-Gaussian head (§6.2) with the
-//! observation standardisation and action scale it was trained with. `act` answers in
-//! environment units: `a = max_action * tanh(u)`, `u ~ N(m(s), exp(ls(s)))`.
+//! A trained continuous policy as it is served, with the observation standardisation and action
+//! scale it was trained with: the actor's tanh-Gaussian head (§6.2; `a = max_action * tanh(u)`,
+//! `u ~ N(m(s), exp(ls(s)))`), or VAE-BC's decoder (`a = max_action * tanh(D(s, z))`, `z` a
+//! clipped standard normal, 0 for the mean; no density).
 
 use rand::Rng;
 
 use super::mlp::{Mlp, MlpTape};
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, log_prob_of};
+use super::vae::{decode, latent_sample};
 
 /// Observation standardisation `(s - mean) / std` (continuous.md: train mean, std + 1e-3).
 #[derive(Debug, Clone, PartialEq)]
@@ -62,28 +64,45 @@ pub struct ContinuousAction {
     /// In environment units.
     pub action: Vec<f32>,
     /// `log pi(a|s)` of the returned action, in the policy's (-1, 1) units: the tanh-Gaussian
-    /// density with its squashing correction.
-    pub log_prob: f32,
-    /// The pre-tanh Gaussian.
-    pub mean: Vec<f32>,
-    pub std: Vec<f32>,
+    /// density with its squashing correction (none for a VAE decoder).
+    pub log_prob: Option<f32>,
+    /// The pre-tanh Gaussian (none for a VAE decoder).
+    pub mean: Option<Vec<f32>>,
+    pub std: Option<Vec<f32>>,
+}
+
+/// What the network computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PolicyHead {
+    /// Outputs `[means (A), raw log stds (A)]`.
+    TanhGaussian,
+    /// Takes `[s, z]`, outputs the pre-tanh action.
+    VaeDecoder { latent_dim: usize },
 }
 
 /// A servable policy.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ContinuousPolicy {
     pub actor: Mlp,
+    pub head: PolicyHead,
     pub observations: Standardiser,
     pub max_action: f32,
 }
 
 impl ContinuousPolicy {
     pub fn observation_dim(&self) -> usize {
-        self.actor.sizes[0]
+        match self.head {
+            PolicyHead::TanhGaussian => self.actor.sizes[0],
+            PolicyHead::VaeDecoder { latent_dim } => self.actor.sizes[0] - latent_dim,
+        }
     }
 
     pub fn action_dim(&self) -> usize {
-        self.actor.sizes[self.actor.sizes.len() - 1] / 2
+        let out = self.actor.sizes[self.actor.sizes.len() - 1];
+        match self.head {
+            PolicyHead::TanhGaussian => out / 2,
+            PolicyHead::VaeDecoder { .. } => out,
+        }
     }
 
     /// The pre-tanh Gaussian at a raw observation: (means, log stds).
@@ -102,6 +121,20 @@ impl ContinuousPolicy {
     /// The mean action `max_action * tanh(m)` (`sample = false`) or a sample, with its
     /// log-probability and the Gaussian.
     pub fn act(&self, observation: &[f32], sample: bool, rng: &mut impl Rng) -> ContinuousAction {
+        if let PolicyHead::VaeDecoder { latent_dim } = self.head {
+            let z = if sample {
+                latent_sample(latent_dim, rng)
+            } else {
+                vec![0.0; latent_dim]
+            };
+            let a = decode(&self.actor, &self.observations.apply(observation), &z);
+            return ContinuousAction {
+                action: a.iter().map(|x| x * self.max_action).collect(),
+                log_prob: None,
+                mean: None,
+                std: None,
+            };
+        }
         let (mean, log_std) = self.gaussian(observation);
         let squashed: Vec<f32> = mean
             .iter()
@@ -122,9 +155,9 @@ impl ContinuousPolicy {
             .sum();
         ContinuousAction {
             action: squashed.iter().map(|a| a * self.max_action).collect(),
-            log_prob,
-            std: log_std.iter().map(|l| l.exp()).collect(),
-            mean,
+            log_prob: Some(log_prob),
+            std: Some(log_std.iter().map(|l| l.exp()).collect()),
+            mean: Some(mean),
         }
     }
 }
