@@ -1,6 +1,9 @@
-//! Continuous control (paper §6): networks and their training steps. So far: a fused MLP with
-//! explicit forward and backward passes and Adam(W), the building block of every critic and
-//! actor of §6.2 (see README's status table for what is still to come).
+//! Continuous control (paper §6): the networks, trainers and estimators of AC-BOPAH and its
+//! baselines. A fused MLP with explicit forward and backward passes and Adam(W) is the building
+//! block of every critic and actor; `ac_bopah` is the trainer (eq. 14-16 critics, the actor of
+//! `klac`, the hypergradient of `hypergradient`, alpha of `alpha` over `features`), KLAC its
+//! fixed-alpha case; `behaviour_model` is BC, `vae` VAE-BC, `sac` the online behaviour policy;
+//! `policy` is what is served and `checkpoint` what is saved.
 
 pub mod ac_bopah;
 pub mod adam;
