@@ -201,7 +201,21 @@ pub async fn submit_job(
                 ),
             });
         }
-        continuous_job_spec(&algorithm, &params, dataset.episodes as usize)?;
+        let spec = continuous_job_spec(&algorithm, &params, dataset.episodes as usize)?;
+        // Pendulum's observations are [cos, sin, theta-dot] and its action a torque.
+        let dims = (dataset.observation_dim, dataset.action_dim);
+        if spec.environment.is_some() && dims != (Some(3), Some(1)) {
+            return Err(ApiError::Unprocessable {
+                code: "invalid_params",
+                field: Some("params.environment".into()),
+                row: None,
+                message: format!(
+                    "Pendulum evaluates policies with 3-dimensional observations and 1-dimensional actions; dataset {dataset_id} has {} and {}",
+                    dims.0.unwrap_or(0),
+                    dims.1.unwrap_or(0)
+                ),
+            });
+        }
     } else {
         let shape = DatasetShape {
             states: dataset.states as usize,

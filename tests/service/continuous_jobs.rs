@@ -331,6 +331,29 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         );
         assert_eq!(r.json()["error"]["field"], field);
     }
+    // Pendulum evaluation needs Pendulum's shapes: a dataset with 2-D states is refused.
+    let flat: Vec<Value> = rows
+        .iter()
+        .map(|r| {
+            let mut r = r.clone();
+            r["state"] = json!([r["state"][0], r["state"][1]]);
+            r["next_state"] = json!([r["next_state"][0], r["next_state"][1]]);
+            r
+        })
+        .collect();
+    let r = app
+        .upload("name=flat&format=jsonl", Some("application/x-ndjson"), jsonl(&flat))
+        .await;
+    assert_eq!(r.status, 201, "{}", r.text());
+    let flat_id = r.json()["id"].as_str().unwrap().to_string();
+    let r = app.submit(&flat_id, "bc", json!({"environment": "pendulum-v1"})).await;
+    assert_eq!(
+        (r.status, r.error_code().as_str()),
+        (422, "invalid_params"),
+        "{}",
+        r.text()
+    );
+    assert_eq!(r.json()["error"]["field"], "params.environment");
     assert_eq!(app.stored().await.1, before);
     app.stop().await;
 }
