@@ -172,8 +172,7 @@ pub(crate) struct ValueNet {
 impl ValueNet {
     fn new(sizes: &[usize], lr: f32, rng: &mut impl Rng) -> ValueNet {
         let net = Mlp::new(sizes, rng);
-        let mut opt = AdamW::new(net.params.len(), lr);
-        opt.weight_decay = 0.0;
+        let opt = AdamW::adam(net.params.len(), lr);
         ValueNet {
             target: net.clone(),
             net,
@@ -285,8 +284,7 @@ impl AcBopah {
             .kl_hidden
             .unwrap_or_else(|| (h as f64 * (d as f64).sqrt()) as usize);
         let actor = Mlp::new(&[od, h, h, 2 * ad], rng);
-        let mut actor_opt = AdamW::new(actor.params.len(), lr);
-        actor_opt.weight_decay = 0.0;
+        let actor_opt = AdamW::adam(actor.params.len(), lr);
         AcBopah {
             behaviour: BehaviourModel::new(od, ad, h, lr, rng),
             reward: Critic::new(od, ad, h, 1, &config, rng),

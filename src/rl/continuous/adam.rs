@@ -28,6 +28,14 @@ impl AdamW {
         }
     }
 
+    /// Plain Adam (no weight decay), what every network of SAC, KLAC and AC-BOPAH uses.
+    pub fn adam(parameters: usize, learning_rate: f32) -> AdamW {
+        AdamW {
+            weight_decay: 0.0,
+            ..AdamW::new(parameters, learning_rate)
+        }
+    }
+
     /// One update of `params` from `grad` (bias-corrected moments, then decay).
     pub fn update(&mut self, params: &mut [f32], grad: &[f32]) {
         self.step += 1;

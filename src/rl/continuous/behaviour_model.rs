@@ -29,8 +29,7 @@ impl BehaviourModel {
         rng: &mut impl Rng,
     ) -> Self {
         let net = Mlp::new(&[observation_dim, hidden, hidden, 2 * action_dim], rng);
-        let mut opt = AdamW::new(net.params.len(), learning_rate);
-        opt.weight_decay = 0.0;
+        let opt = AdamW::adam(net.params.len(), learning_rate);
         BehaviourModel {
             observation_dim,
             action_dim,

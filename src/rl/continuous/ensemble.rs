@@ -61,11 +61,7 @@ impl Ensemble {
         Ensemble {
             opts: heads
                 .iter()
-                .map(|h| {
-                    let mut o = AdamW::new(h.params.len(), learning_rate);
-                    o.weight_decay = 0.0;
-                    o
-                })
+                .map(|h| AdamW::adam(h.params.len(), learning_rate))
                 .collect(),
             tapes: vec![MlpTape::default(); heads.len()],
             heads,

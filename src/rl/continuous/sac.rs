@@ -106,11 +106,7 @@ impl Sac {
         let sizes = [observation_dim + action_dim, h, h, 1];
         let critics = [Mlp::new(&sizes, rng), Mlp::new(&sizes, rng)];
         let lr = config.learning_rate;
-        let opt = |n| {
-            let mut o = AdamW::new(n, lr);
-            o.weight_decay = 0.0;
-            o
-        };
+        let opt = |n| AdamW::adam(n, lr);
         Sac {
             actor_opt: opt(actor.params.len()),
             critic_opts: [opt(critics[0].params.len()), opt(critics[1].params.len())],

@@ -50,11 +50,7 @@ impl VaeBc {
         let latent = 2 * ad;
         let encoder = Mlp::new(&[od + ad, hidden, hidden, 2 * latent], rng);
         let decoder = Mlp::new(&[od + latent, hidden, hidden, ad], rng);
-        let opt = |n: usize| {
-            let mut o = AdamW::new(n, learning_rate);
-            o.weight_decay = 0.0;
-            o
-        };
+        let opt = |n: usize| AdamW::adam(n, learning_rate);
         VaeBc {
             observation_dim: od,
             action_dim: ad,
