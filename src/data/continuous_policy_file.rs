@@ -6,6 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::policy_file::Provenance;
 use crate::rl::continuous::mlp::Mlp;
 use crate::rl::continuous::policy::{ContinuousPolicy, PolicyHead, Standardiser};
 
@@ -55,13 +56,8 @@ pub struct ContinuousPolicyFile {
     /// Always `bopah.continuous-policy`.
     pub format: String,
     pub version: u32,
-    pub id: String,
-    pub job_id: String,
-    pub dataset_id: String,
-    pub algorithm: String,
-    #[schema(value_type = Object)]
-    pub params: serde_json::Value,
-    pub seed: u64,
+    #[serde(flatten)]
+    pub provenance: Provenance,
     pub observation_dim: usize,
     pub action_dim: usize,
     /// Actions are `max_action * tanh(u)`.
@@ -70,7 +66,6 @@ pub struct ContinuousPolicyFile {
     pub observation_std: Vec<f32>,
     pub actor: ActorNetwork,
     pub alpha: Option<LearnedAlphaFile>,
-    pub created_at: String,
 }
 
 fn tanh_gaussian() -> String {

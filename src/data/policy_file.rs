@@ -9,12 +9,10 @@ use crate::rl::tabular::TabularPolicy;
 /// The `format` field of every policy file.
 pub const POLICY_FORMAT: &str = "bopah.tabular-policy";
 
-/// A tabular policy file (version 1).
+/// Where a policy came from: its id, the job, dataset, algorithm, params and seed that trained
+/// it, and when (every policy file carries these at its top level).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct PolicyFile {
-    /// Always `bopah.tabular-policy`.
-    pub format: String,
-    pub version: u32,
+pub struct Provenance {
     pub id: String,
     pub job_id: String,
     pub dataset_id: String,
@@ -22,6 +20,17 @@ pub struct PolicyFile {
     #[schema(value_type = Object)]
     pub params: serde_json::Value,
     pub seed: u64,
+    pub created_at: String,
+}
+
+/// A tabular policy file (version 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct PolicyFile {
+    /// Always `bopah.tabular-policy`.
+    pub format: String,
+    pub version: u32,
+    #[serde(flatten)]
+    pub provenance: Provenance,
     pub states: usize,
     pub actions: usize,
     pub gamma: f64,
@@ -30,7 +39,6 @@ pub struct PolicyFile {
     pub probabilities: Vec<Vec<f64>>,
     /// `alpha(s)` per state for BOPAH, null for the baselines.
     pub alpha: Option<Vec<f64>>,
-    pub created_at: String,
 }
 
 impl PolicyFile {

@@ -19,7 +19,7 @@ use crate::data::continuous_policy_file::{
 };
 use crate::data::dataset::{Dimensions, TabularDataset};
 use crate::data::params::{tabular_job_spec, DatasetShape};
-use crate::data::policy_file::{PolicyFile, POLICY_FORMAT};
+use crate::data::policy_file::{PolicyFile, Provenance, POLICY_FORMAT};
 use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
 use crate::store::jobs::JobRow;
 use crate::store::policies::PolicyRow;
@@ -298,6 +298,18 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
 /// The policy file's bytes, the result JSON and the policy row's (kind, states, actions).
 type Stored = (Vec<u8>, String, (&'static str, i64, i64));
 
+fn provenance(job: &JobRow, policy_id: &str, created_at: &str) -> Provenance {
+    Provenance {
+        id: policy_id.into(),
+        job_id: job.id.clone(),
+        dataset_id: job.dataset_id.clone(),
+        algorithm: job.algorithm.clone(),
+        params: serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null),
+        seed: job.seed as u64,
+        created_at: created_at.into(),
+    }
+}
+
 fn tabular_files(
     job: &JobRow,
     report: &TabularReport,
@@ -308,19 +320,13 @@ fn tabular_files(
     let file = PolicyFile {
         format: POLICY_FORMAT.into(),
         version: 1,
-        id: policy_id.into(),
-        job_id: job.id.clone(),
-        dataset_id: job.dataset_id.clone(),
-        algorithm: job.algorithm.clone(),
-        params: serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null),
-        seed: job.seed as u64,
+        provenance: provenance(job, policy_id, created_at),
         states: report.states,
         actions: report.actions,
         gamma: report.gamma,
         initial_state: report.initial_state,
         probabilities: report.policy.chunks(report.actions).map(<[f64]>::to_vec).collect(),
         alpha: report.alpha.as_ref().map(|(_, v)| v.clone()),
-        created_at: created_at.into(),
     };
     let bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let result = JobResult::new(&job.id, &job.algorithm, policy_id, report, seconds);
@@ -345,12 +351,7 @@ fn continuous_files(
     let file = ContinuousPolicyFile {
         format: CONTINUOUS_POLICY_FORMAT.into(),
         version: 1,
-        id: policy_id.into(),
-        job_id: job.id.clone(),
-        dataset_id: job.dataset_id.clone(),
-        algorithm: job.algorithm.clone(),
-        params: serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null),
-        seed: job.seed as u64,
+        provenance: provenance(job, policy_id, created_at),
         observation_dim: od,
         action_dim: ad,
         max_action: policy.max_action,
@@ -358,7 +359,6 @@ fn continuous_files(
         observation_std: policy.observations.std.clone(),
         actor: ActorNetwork::of(policy),
         alpha: alpha.clone(),
-        created_at: created_at.into(),
     };
     let bytes = serde_json::to_vec(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let standardiser = &policy.observations;
