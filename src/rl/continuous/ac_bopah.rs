@@ -30,7 +30,7 @@ use super::ensemble::{bootstrap_weights, vector_lower_confidence_bound, Ensemble
 use super::features::RbfFeatures;
 use super::hypergradient::{clipped_is_return, state_hypergradient, trajectory_hypergradient};
 use super::klac::kl_regularised_actor_loss_gradient;
-use super::mlp::{squared_error_gradient, Mlp, MlpTape};
+use super::mlp::{polyak, squared_error_gradient, Mlp, MlpTape};
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, log_prob_of, sample};
 pub use super::transitions::Transitions;
@@ -196,9 +196,7 @@ impl ValueNet {
     }
 
     fn polyak(&mut self, tau: f32) {
-        for (t, s) in self.target.params.iter_mut().zip(&self.net.params) {
-            *t = (1.0 - tau) * *t + tau * s;
-        }
+        polyak(&mut self.target, &self.net, tau);
     }
 
     fn target_values(&self, x: &[f32], b: usize) -> Vec<f32> {

@@ -11,9 +11,12 @@ use safetensors::SafeTensors;
 
 use super::ac_bopah::{AcBopah, Critic, ValueNet};
 use super::adam::AdamW;
+use super::bcq::Bcq;
+use super::bear::Bear;
 use super::behaviour_model::BehaviourModel;
 use super::ensemble::Ensemble;
 use super::mlp::Mlp;
+use super::q_critics::QCritics;
 use super::vae::VaeBc;
 
 /// A checkpoint that does not fit the trainer it is restored into.
@@ -108,6 +111,40 @@ impl Checkpointed for AcBopah {
         self.reward.views(&format!("{prefix}reward"), out);
         self.kl.views(&format!("{prefix}kl"), out);
         self.valid.views(&format!("{prefix}valid"), out);
+        out.counters.push((format!("{prefix}steps"), &mut self.steps));
+    }
+}
+
+impl Checkpointed for QCritics {
+    fn views<'a>(&'a mut self, prefix: &str, out: &mut StateViews<'a>) {
+        self.q.views(prefix, out);
+        for (k, t) in self.targets.iter_mut().enumerate() {
+            t.views(&format!("{prefix}.target{k}"), out);
+        }
+    }
+}
+
+impl Checkpointed for Bcq {
+    fn views<'a>(&'a mut self, prefix: &str, out: &mut StateViews<'a>) {
+        self.vae.views(&format!("{prefix}vae"), out);
+        self.perturbation.views(&format!("{prefix}perturbation"), out);
+        self.perturbation_target
+            .views(&format!("{prefix}perturbation.target"), out);
+        self.perturbation_opt.views(&format!("{prefix}perturbation.adam"), out);
+        self.critics.views(&format!("{prefix}critics"), out);
+    }
+}
+
+impl Checkpointed for Bear {
+    fn views<'a>(&'a mut self, prefix: &str, out: &mut StateViews<'a>) {
+        self.actor.views(&format!("{prefix}actor"), out);
+        self.actor_target.views(&format!("{prefix}actor.target"), out);
+        self.actor_opt.views(&format!("{prefix}actor.adam"), out);
+        self.vae.views(&format!("{prefix}vae"), out);
+        self.critics.views(&format!("{prefix}critics"), out);
+        out.tensors
+            .push((format!("{prefix}log_lagrange"), &mut self.log_lagrange));
+        self.lagrange_opt.views(&format!("{prefix}log_lagrange.adam"), out);
         out.counters.push((format!("{prefix}steps"), &mut self.steps));
     }
 }

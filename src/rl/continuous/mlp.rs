@@ -162,6 +162,13 @@ impl Mlp {
     }
 }
 
+/// Polyak averaging of a target network: `target <- (1 - tau) target + tau source`.
+pub fn polyak(target: &mut Mlp, source: &Mlp, tau: f32) {
+    for (t, s) in target.params.iter_mut().zip(&source.params) {
+        *t = (1.0 - tau) * *t + tau * s;
+    }
+}
+
 /// One squared-error regression step's loss and gradient: `mean((f(x) - y)^2)`; returns the
 /// loss and leaves d loss / d params in `grad`.
 pub fn squared_error_gradient(

@@ -2,12 +2,15 @@
 //! baselines. A fused MLP with explicit forward and backward passes and Adam(W) is the building
 //! block of every critic and actor; `ac_bopah` is the trainer (eq. 14-16 critics, the actor of
 //! `klac`, the hypergradient of `hypergradient`, alpha of `alpha` over `features`), KLAC its
-//! fixed-alpha case; `behaviour_model` is BC, `vae` VAE-BC, `sac` the online behaviour policy;
+//! fixed-alpha case; `behaviour_model` is BC, `vae` VAE-BC, `bcq` and `bear` the
+//! support-constrained baselines (on the critics of `q_critics`), `sac` the online behaviour policy;
 //! `policy` is what is served and `checkpoint` what is saved.
 
 pub mod ac_bopah;
 pub mod adam;
 pub mod alpha;
+pub mod bcq;
+pub mod bear;
 pub mod behaviour_model;
 pub mod checkpoint;
 pub mod collect;
@@ -18,6 +21,7 @@ pub mod klac;
 pub mod matmul;
 pub mod mlp;
 pub mod policy;
+pub mod q_critics;
 pub mod sac;
 pub mod tanh_gaussian;
 pub mod transitions;
@@ -27,4 +31,13 @@ pub mod vae;
 pub fn standard_normal(rng: &mut impl rand::Rng) -> f32 {
     let z: f64 = rand_distr::Distribution::sample(&rand_distr::StandardNormal, rng);
     z as f32
+}
+
+/// Rows `[obs, act]` of a batch (`od` and `ad` numbers each), into `out` (cleared first).
+pub fn concat_rows(out: &mut Vec<f32>, obs: &[f32], od: usize, act: &[f32], ad: usize) {
+    out.clear();
+    for (o, a) in obs.chunks(od).zip(act.chunks(ad)) {
+        out.extend_from_slice(o);
+        out.extend_from_slice(a);
+    }
 }

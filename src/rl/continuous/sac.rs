@@ -8,10 +8,10 @@
 use rand::Rng;
 
 use super::adam::AdamW;
-use super::mlp::{Mlp, MlpTape};
-use super::standard_normal;
+use super::mlp::{polyak, Mlp, MlpTape};
 use super::tanh_gaussian::{clamp_log_std, sample};
 use super::transitions::Transitions;
+use super::{concat_rows, standard_normal};
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
 
 /// SAC's hyperparameters.
@@ -82,21 +82,6 @@ struct Scratch {
     d_out: Vec<f32>,
     grad: Vec<f32>,
     eps: Vec<f32>,
-}
-
-fn polyak(target: &mut Mlp, source: &Mlp, tau: f32) {
-    for (t, s) in target.params.iter_mut().zip(&source.params) {
-        *t = (1.0 - tau) * *t + tau * s;
-    }
-}
-
-/// Rows `[obs, act]` of a batch.
-fn concat_rows(out: &mut Vec<f32>, obs: &[f32], od: usize, act: &[f32], ad: usize) {
-    out.clear();
-    for (o, a) in obs.chunks(od).zip(act.chunks(ad)) {
-        out.extend_from_slice(o);
-        out.extend_from_slice(a);
-    }
 }
 
 impl Sac {

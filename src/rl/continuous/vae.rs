@@ -141,18 +141,22 @@ impl VaeBc {
     }
 }
 
-/// The decoder as a policy: `a = tanh(D(s, z))` with `z` given.
-pub fn decode(decoder: &Mlp, obs: &[f32], z: &[f32]) -> Vec<f32> {
-    let mut x = obs.to_vec();
-    x.extend_from_slice(z);
-    decoder
-        .forward(&x, 1, &mut MlpTape::default())
-        .iter()
-        .map(|u| u.tanh())
-        .collect()
+/// The decoder's pre-tanh outputs (`rows x A`) at `[s, z]` for observation rows `obs` and
+/// latent rows `z`.
+pub fn decode_pre_tanh(decoder: &Mlp, obs: &[f32], z: &[f32], rows: usize) -> Vec<f32> {
+    let (od, l) = (obs.len() / rows, z.len() / rows);
+    let mut x = Vec::with_capacity(rows * (od + l));
+    super::concat_rows(&mut x, obs, od, z, l);
+    decoder.forward(&x, rows, &mut MlpTape::default()).to_vec()
 }
 
-/// A latent draw for acting: `N(0, I)` clipped to [-0.5, 0.5].
+/// The decoder as a policy: `a = tanh(D(s, z))` with `z` given.
+pub fn decode(decoder: &Mlp, obs: &[f32], z: &[f32]) -> Vec<f32> {
+    decode_pre_tanh(decoder, obs, z, 1).iter().map(|u| u.tanh()).collect()
+}
+
+/// A latent draw for acting: `N(0, I)` clipped to [-0.5, 0.5] (`latent_dim` numbers per row;
+/// pass `rows * latent_dim` for several rows).
 pub fn latent_sample(latent_dim: usize, rng: &mut impl Rng) -> Vec<f32> {
     (0..latent_dim)
         .map(|_| standard_normal(rng).clamp(-VAE_LATENT_CLIP, VAE_LATENT_CLIP))

@@ -1,0 +1,281 @@
+//! The BCQ and BEAR-QL baselines: their losses against finite differences (the perturbation
+//! network's, BEAR's actor loss with and without the Q term, the Laplacian MMD), the soft
+//! clipped double-Q target against its definition, BEAR's Lagrange multiplier moving the way
+//! the constraint says, and determinism by seed. Finite differences in f32 arithmetic are
+//! compared on the bulk of parameters (95th percentile), as the other loss tests do.
+
+use bopah::rl::continuous::bcq::{perturbation_loss_gradient, perturbed_actions, Bcq, BcqConfig};
+use bopah::rl::continuous::bear::{bear_actor_loss_gradient, laplacian_mmd, Bear, BearConfig};
+use bopah::rl::continuous::mlp::{Mlp, MlpTape};
+use bopah::rl::continuous::q_critics::{argmax_over_candidates, max_over_candidates, QCritics};
+use bopah::rl::continuous::standard_normal;
+use bopah::rl::continuous::transitions::Transitions;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn p95(mut errors: Vec<f32>) -> f32 {
+    errors.sort_by(f32::total_cmp);
+    errors[errors.len() * 95 / 100]
+}
+
+fn gaussian(n: usize, scale: f32, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    (0..n).map(|_| scale * standard_normal(rng)).collect()
+}
+
+/// Relative errors of `grad` against central differences of `loss` over `params`.
+fn finite_difference_errors(params: &mut Vec<f32>, grad: &[f32], h: f32, loss: impl Fn(&[f32]) -> f32) -> Vec<f32> {
+    let base = params.clone();
+    (0..base.len())
+        .map(|i| {
+            params[i] = base[i] + h;
+            let up = loss(params);
+            params[i] = base[i] - h;
+            let down = loss(params);
+            params[i] = base[i];
+            let fd = (up - down) / (2.0 * h);
+            (fd - grad[i]).abs() / (5e-3 + grad[i].abs())
+        })
+        .collect()
+}
+
+#[test]
+fn the_laplacian_mmd_and_its_gradient_match_a_direct_computation_and_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let (dim, sigma) = (2, 0.7);
+    let x = gaussian(4 * dim, 1.0, &mut rng);
+    let mut y = gaussian(5 * dim, 1.0, &mut rng);
+    let (mmd, grad) = laplacian_mmd(&x, &y, dim, sigma);
+    // Direct: the three kernel means written out in f64.
+    let k = |a: &[f32], b: &[f32]| {
+        (-a.iter().zip(b).map(|(p, q)| f64::from((p - q).abs())).sum::<f64>() / (2.0 * f64::from(sigma))).exp()
+    };
+    let mean = |a: &[f32], b: &[f32]| {
+        let (na, nb) = (a.len() / dim, b.len() / dim);
+        let mut t = 0.0;
+        for i in 0..na {
+            for j in 0..nb {
+                t += k(&a[i * dim..(i + 1) * dim], &b[j * dim..(j + 1) * dim]);
+            }
+        }
+        t / (na * nb) as f64
+    };
+    let direct = (mean(&x, &x) + mean(&y, &y) - 2.0 * mean(&x, &y) + 1e-6).sqrt();
+    assert!((f64::from(mmd) - direct).abs() < 1e-5, "{mmd} vs {direct}");
+    let errors = finite_difference_errors(&mut y, &grad, 1e-3, |y| laplacian_mmd(&x, y, dim, sigma).0);
+    assert!(p95(errors) < 1e-2);
+    // Identical sets have (almost) no discrepancy; moving y away raises it.
+    assert!(laplacian_mmd(&x, &x, dim, sigma).0 < 2e-3);
+    let far: Vec<f32> = x.iter().map(|v| v + 3.0).collect();
+    assert!(laplacian_mmd(&x, &far, dim, sigma).0 > mmd.min(0.5));
+}
+
+#[test]
+fn the_perturbation_loss_and_its_gradient_match_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let (od, ad, rows, phi) = (3, 2, 6, 0.4);
+    let mut net = Mlp::new(&[od + ad, 8, 8, ad], &mut rng);
+    let critic = Mlp::new(&[od + ad, 8, 8, 1], &mut rng);
+    let obs = gaussian(rows * od, 1.0, &mut rng);
+    // Generated actions well inside (-1, 1), so no perturbed action sits on the clip.
+    let generated: Vec<f32> = gaussian(rows * ad, 0.2, &mut rng)
+        .iter()
+        .map(|a| a.clamp(-0.5, 0.5))
+        .collect();
+    let mut grad = Vec::new();
+    let loss = perturbation_loss_gradient(&net, &critic, &obs, &generated, phi, &mut grad);
+    // The loss against -mean Q_1 at the perturbed actions computed separately.
+    let mut sa = Vec::new();
+    for b in 0..rows {
+        sa.extend_from_slice(&obs[b * od..(b + 1) * od]);
+        sa.extend_from_slice(&generated[b * ad..(b + 1) * ad]);
+    }
+    let (moved, raw) = perturbed_actions(&net, &sa, rows, ad, phi);
+    for (i, m) in moved.iter().enumerate() {
+        assert!((m - generated[i] - phi * raw[i].tanh()).abs() < 1e-6);
+        assert!(
+            (m - generated[i]).abs() <= phi + 1e-6,
+            "the perturbation is bounded by Phi"
+        );
+    }
+    let mut q_in = Vec::new();
+    for b in 0..rows {
+        q_in.extend_from_slice(&obs[b * od..(b + 1) * od]);
+        q_in.extend_from_slice(&moved[b * ad..(b + 1) * ad]);
+    }
+    let q = critic.forward(&q_in, rows, &mut MlpTape::default()).to_vec();
+    let direct = -q.iter().sum::<f32>() / rows as f32;
+    assert!((loss - direct).abs() < 1e-5, "{loss} vs {direct}");
+    let sizes = net.sizes.clone();
+    let errors = finite_difference_errors(&mut net.params, &grad, 1e-3, |p| {
+        let n = Mlp {
+            sizes: sizes.clone(),
+            params: p.to_vec(),
+        };
+        perturbation_loss_gradient(&n, &critic, &obs, &generated, phi, &mut Vec::new())
+    });
+    let e = p95(errors);
+    assert!(e < 2e-2, "{e}");
+}
+
+#[test]
+fn bears_actor_loss_and_its_gradient_match_finite_differences_with_and_without_the_q_term() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (od, ad, rows, n, n_b) = (3, 2, 5, 4, 3);
+    let mut actor = Mlp::new(&[od, 8, 8, 2 * ad], &mut rng);
+    let critics = [
+        Mlp::new(&[od + ad, 8, 8, 1], &mut rng),
+        Mlp::new(&[od + ad, 8, 8, 1], &mut rng),
+    ];
+    let obs = gaussian(rows * od, 1.0, &mut rng);
+    let eps = gaussian(rows * n * ad, 1.0, &mut rng);
+    let behaviour = gaussian(rows * n_b * ad, 0.5, &mut rng);
+    let (lagrange, sigma) = (1.7, 0.5);
+    for with_q in [false, true] {
+        let mut grad = Vec::new();
+        let (loss, mmd) = bear_actor_loss_gradient(
+            &actor, &critics, &obs, &eps, &behaviour, lagrange, sigma, with_q, &mut grad,
+        );
+        // The loss from its parts: the MMD per state and min_k Q_k at the first sample.
+        let out = actor.forward(&obs, rows, &mut MlpTape::default()).to_vec();
+        let mut direct_mmd = 0.0;
+        let mut direct_q = 0.0;
+        for b in 0..rows {
+            let y: Vec<f32> = (0..n * ad)
+                .map(|i| {
+                    let j = i % ad;
+                    let ls = out[b * 2 * ad + ad + j].clamp(-20.0, 2.0);
+                    out[b * 2 * ad + j] + ls.exp() * eps[b * n * ad + i]
+                })
+                .collect();
+            direct_mmd += laplacian_mmd(&behaviour[b * n_b * ad..(b + 1) * n_b * ad], &y, ad, sigma).0 / rows as f32;
+            let mut sa = obs[b * od..(b + 1) * od].to_vec();
+            sa.extend(y[..ad].iter().map(|u| u.tanh()));
+            let q = critics
+                .iter()
+                .map(|c| c.forward(&sa, 1, &mut MlpTape::default())[0])
+                .fold(f32::INFINITY, f32::min);
+            direct_q += q / rows as f32;
+        }
+        assert!((mmd - direct_mmd).abs() < 1e-5);
+        let direct = lagrange * direct_mmd - if with_q { direct_q } else { 0.0 };
+        assert!((loss - direct).abs() < 1e-5, "{loss} vs {direct}");
+        let sizes = actor.sizes.clone();
+        let errors = finite_difference_errors(&mut actor.params, &grad, 1e-3, |p| {
+            let a = Mlp {
+                sizes: sizes.clone(),
+                params: p.to_vec(),
+            };
+            bear_actor_loss_gradient(
+                &a,
+                &critics,
+                &obs,
+                &eps,
+                &behaviour,
+                lagrange,
+                sigma,
+                with_q,
+                &mut Vec::new(),
+            )
+            .0
+        });
+        let e = p95(errors);
+        assert!(e < 2e-2, "with_q {with_q}: {e}");
+    }
+}
+
+#[test]
+fn the_soft_clipped_double_q_target_is_lambda_min_plus_one_minus_lambda_max() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let (od, ad, rows) = (2, 1, 6);
+    let critics = QCritics::new(2, od, ad, 6, 1e-3, &mut rng);
+    let sa = gaussian(rows * (od + ad), 1.0, &mut rng);
+    let lambda = 0.75;
+    let v = critics.soft_clipped_target(&sa, rows, lambda);
+    let q: Vec<Vec<f32>> = critics
+        .targets
+        .iter()
+        .map(|t| t.forward(&sa, rows, &mut MlpTape::default()).to_vec())
+        .collect();
+    for i in 0..rows {
+        let (lo, hi) = (q[0][i].min(q[1][i]), q[0][i].max(q[1][i]));
+        assert!((v[i] - (lambda * lo + (1.0 - lambda) * hi)).abs() < 1e-6);
+    }
+    assert_eq!(
+        max_over_candidates(&[1.0, 3.0, 2.0, -1.0, -4.0, -2.0], 3),
+        vec![3.0, -1.0]
+    );
+    assert_eq!(
+        argmax_over_candidates(&[1.0, 3.0, 2.0, -1.0, -4.0, -2.0], 3),
+        vec![1, 0]
+    );
+}
+
+/// A one-step bandit: `s` in [-1, 1], logged actions near `0.3 s`, reward `-(a - 0.8)^2`.
+fn bandit(rng: &mut ChaCha8Rng) -> Transitions {
+    let mut t = Transitions::new(1, 1);
+    for _ in 0..512 {
+        let s = rand::Rng::gen_range(rng, -1.0f32..1.0);
+        let a = (0.3 * s + 0.05 * standard_normal(rng)).clamp(-0.99, 0.99);
+        t.push(&[s], &[a], -(a - 0.8) * (a - 0.8), &[s], true);
+    }
+    t
+}
+
+#[test]
+fn bears_multiplier_rises_while_the_mmd_exceeds_epsilon_and_stays_in_its_bounds() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let data = bandit(&mut rng);
+    let config = BearConfig {
+        hidden: 16,
+        vae_hidden: 16,
+        batch: 16,
+        warm_start: 5,
+        mmd_threshold: 1e-4,
+        lagrange_learning_rate: 0.5,
+        ..BearConfig::default()
+    };
+    let mut bear = Bear::new(1, 1, config, &mut rng);
+    let mut last = bear.log_lagrange[0];
+    for _ in 0..40 {
+        let losses = bear.step(&data, &mut rng);
+        assert!(losses.mmd > 1e-4, "a fresh actor is far from the data");
+        assert!(losses.log_lagrange >= last, "{} after {last}", losses.log_lagrange);
+        last = losses.log_lagrange;
+    }
+    assert_eq!(last, 10.0, "clipped at the upper bound");
+    assert_eq!(bear.steps, 40);
+}
+
+#[test]
+fn bcq_and_bear_are_deterministic_by_seed() {
+    let data = bandit(&mut ChaCha8Rng::seed_from_u64(6));
+    let run_bcq = |seed: u64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let config = BcqConfig {
+            hidden: 16,
+            vae_hidden: 16,
+            batch: 16,
+            ..BcqConfig::default()
+        };
+        let mut bcq = Bcq::new(1, 1, config, &mut rng);
+        let losses: Vec<_> = (0..20).map(|_| bcq.step(&data, &mut rng)).collect();
+        (bcq.perturbation.params, bcq.critics.q.heads[1].params.clone(), losses)
+    };
+    let run_bear = |seed: u64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let config = BearConfig {
+            hidden: 16,
+            vae_hidden: 16,
+            batch: 16,
+            warm_start: 10,
+            ..BearConfig::default()
+        };
+        let mut bear = Bear::new(1, 1, config, &mut rng);
+        let losses: Vec<_> = (0..20).map(|_| bear.step(&data, &mut rng)).collect();
+        (bear.actor.params, losses)
+    };
+    assert_eq!(run_bcq(7), run_bcq(7));
+    assert_ne!(run_bcq(7).0, run_bcq(8).0);
+    assert_eq!(run_bear(7), run_bear(7));
+    assert_ne!(run_bear(7).0, run_bear(8).0);
+}
