@@ -24,7 +24,7 @@ fn gaussian(n: usize, scale: f32, rng: &mut ChaCha8Rng) -> Vec<f32> {
 
 /// Relative errors of `grad` against central differences of `loss` over `params`.
 fn finite_difference_errors(params: &mut [f32], grad: &[f32], h: f32, loss: impl Fn(&[f32]) -> f32) -> Vec<f32> {
-    let base = params.clone();
+    let base = params.to_vec();
     (0..base.len())
         .map(|i| {
             params[i] = base[i] + h;
