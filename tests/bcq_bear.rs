@@ -279,3 +279,47 @@ fn bcq_and_bear_are_deterministic_by_seed() {
     assert_eq!(run_bear(7), run_bear(7));
     assert_ne!(run_bear(7).0, run_bear(8).0);
 }
+
+#[test]
+fn a_ranked_policy_returns_the_candidate_its_critic_values_highest() {
+    use bopah::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let actor = Mlp::new(&[2, 6, 6, 4], &mut rng);
+    let plain = ContinuousPolicy {
+        actor,
+        head: PolicyHead::TanhGaussian,
+        observations: Standardiser {
+            mean: vec![0.1, -0.2],
+            std: vec![1.5, 0.5],
+        },
+        max_action: 2.0,
+        ranking: None,
+    };
+    // A linear critic Q(s, a) = a_0 - a_1: the best candidate has the largest a_0 - a_1.
+    let critic = Mlp {
+        sizes: vec![4, 1],
+        params: vec![0.0, 0.0, 1.0, -1.0, 0.0],
+    };
+    let ranked = ContinuousPolicy {
+        ranking: Some(CandidateRanking {
+            critic,
+            candidates: 7,
+            perturbation: None,
+        }),
+        ..plain.clone()
+    };
+    let obs = [0.4, -1.1];
+    for seed in 0..5 {
+        let chosen = ranked.act(&obs, true, &mut ChaCha8Rng::seed_from_u64(seed)).action;
+        // The same draws from the plain policy, ranked here.
+        let mut draws = ChaCha8Rng::seed_from_u64(seed);
+        let best = (0..7)
+            .map(|_| plain.act(&obs, true, &mut draws).action)
+            .max_by(|a, b| (a[0] - a[1]).total_cmp(&(b[0] - b[1])))
+            .unwrap();
+        assert_eq!(chosen, best, "seed {seed}");
+    }
+    // Its mean mode is the plain mean action, with the plain density.
+    let mut r = ChaCha8Rng::seed_from_u64(0);
+    assert_eq!(ranked.act(&obs, false, &mut r), plain.act(&obs, false, &mut r));
+}

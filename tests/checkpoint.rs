@@ -1,7 +1,7 @@
 //! Checkpoints of continuous jobs: resuming from one gives bit for bit the result of the
 //! uninterrupted run, for AC-BOPAH (networks, Adam moments, targets, alpha and its ascent, both
-//! RNGs, the curves), for BC and for VAE-BC; a checkpoint of another job is ignored; a damaged one is refused
-//! without touching the trainer.
+//! RNGs, the curves), for BC, VAE-BC, BCQ and BEAR (across the end of its warm start); a
+//! checkpoint of another job is ignored; a damaged one is refused without touching the trainer.
 
 use std::ops::ControlFlow;
 
@@ -36,6 +36,13 @@ fn params(alg: &str) -> Value {
         ] {
             p[k] = v;
         }
+    }
+    if alg == "bcq" || alg == "bear" {
+        p["vae_hidden"] = json!(16);
+    }
+    if alg == "bear" {
+        // The resume at step 100 is inside the MMD-only warm start, which ends at 120.
+        p["warm_start"] = json!(120);
     }
     p
 }
@@ -74,7 +81,7 @@ fn same(a: &ContinuousReport, b: &ContinuousReport) {
 #[test]
 fn resuming_from_a_checkpoint_gives_the_uninterrupted_result() {
     let data = dataset();
-    for alg in ["ac-bopah", "bc", "vae-bc"] {
+    for alg in ["ac-bopah", "bc", "vae-bc", "bcq", "bear"] {
         let (whole, kept) = run(&data, alg, 9, None);
         assert_eq!(
             kept.iter().map(|k| k.0).collect::<Vec<_>>(),

@@ -446,7 +446,7 @@ fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, Api
     if distribution && policy.head != PolicyHead::TanhGaussian {
         return Err(ApiError::invalid_request(
             "mode",
-            "a VAE-BC policy has no Gaussian to report: use sample or mean",
+            "a VAE-decoder policy (VAE-BC, BCQ) has no Gaussian to report: use sample or mean",
         ));
     }
     let seed = sample.then(|| seed.unwrap_or_else(rand::random));

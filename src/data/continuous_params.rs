@@ -3,7 +3,8 @@
 //! [`ContinuousJobSpec`] with the paper's defaults (§7.2 and continuous.md): 10^6 steps, batch
 //! 64, hidden 100, Adam 3e-4, gamma 0.99, H_f 500 after a 10^5-step warm-up, 20 RBF centres,
 //! 20% of the trajectories held out for validation, alpha starting at 1e2 (`paper` profile) or
-//! at 1 with clips [0.75, 500] (`reference`).
+//! at 1 with clips [0.75, 500] (`reference`); BCQ with Phi 0.05 and BEAR-QL with the MMD
+//! settings of continuous.md, each with two Q heads, 10 candidates and a 750-unit VAE.
 //!
 //! A parameter the algorithm does not take is an error naming it; numbers are checked for
 //! range and finiteness.
@@ -14,9 +15,7 @@ use super::params::{ParamError, ParamErrorKind};
 use crate::rl::envs::pendulum::PendulumVersion;
 
 /// Continuous-control algorithms this build runs.
-pub const RUNNABLE: [&str; 5] = ["ac-bopah", "ac-bopah-single", "klac", "bc", "vae-bc"];
-/// Named by the paper, not implemented yet.
-pub const NOT_YET: [&str; 2] = ["bcq", "bear"];
+pub const RUNNABLE: [&str; 7] = ["ac-bopah", "ac-bopah-single", "klac", "bc", "vae-bc", "bcq", "bear"];
 
 /// Where alpha starts and how it is bounded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,6 +44,36 @@ pub enum ContinuousAlgorithm {
     Bc,
     /// VAE behaviour cloning on all the data.
     VaeBc,
+    /// BCQ on all the data: perturbation bound `phi` (units of `max_action`).
+    Bcq {
+        phi: f64,
+        vae_hidden: usize,
+        candidates: usize,
+    },
+    /// BEAR-QL on all the data.
+    Bear {
+        vae_hidden: usize,
+        candidates: usize,
+        mmd_samples: usize,
+        mmd_sigma: f64,
+        mmd_threshold: f64,
+        warm_start: u64,
+        lagrange_learning_rate: f64,
+    },
+}
+
+impl ContinuousAlgorithm {
+    /// Trained on every trajectory (no validation split): the cloning and support-constrained
+    /// baselines (continuous.md).
+    pub fn uses_all_data(&self) -> bool {
+        matches!(
+            self,
+            ContinuousAlgorithm::Bc
+                | ContinuousAlgorithm::VaeBc
+                | ContinuousAlgorithm::Bcq { .. }
+                | ContinuousAlgorithm::Bear { .. }
+        )
+    }
 }
 
 /// A validated continuous job.
@@ -122,6 +151,16 @@ fn allowed(algorithm: &str) -> &'static [&'static str] {
         "ac-bopah" => &AC_BOPAH,
         "ac-bopah-single" => &AC_BOPAH[..9],
         "klac" => &["alpha", "lipschitz", "kl_hidden"],
+        "bcq" => &["phi", "vae_hidden", "candidates"],
+        "bear" => &[
+            "vae_hidden",
+            "candidates",
+            "mmd_samples",
+            "mmd_sigma",
+            "mmd_threshold",
+            "warm_start",
+            "lagrange_learning_rate",
+        ],
         _ => &[],
     }
 }
@@ -171,16 +210,6 @@ fn profile(p: &Map<String, Value>) -> Result<AlphaProfile, ParamError> {
 
 /// Validate `algorithm` and `params` for a continuous dataset with `episodes` episodes.
 pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> Result<ContinuousJobSpec, ParamError> {
-    if NOT_YET.contains(&algorithm) {
-        return Err(ParamError {
-            field: "algorithm".into(),
-            message: format!(
-                "'{algorithm}' is not implemented yet (continuous algorithms available: {})",
-                RUNNABLE.join(", ")
-            ),
-            kind: ParamErrorKind::UnsupportedAlgorithm,
-        });
-    }
     if !RUNNABLE.contains(&algorithm) {
         return Err(ParamError {
             field: "algorithm".into(),
@@ -223,6 +252,26 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
             alpha: number(p, "alpha", 1e2, |x| x > 0.0, "a positive number")?,
         },
         "vae-bc" => ContinuousAlgorithm::VaeBc,
+        "bcq" => ContinuousAlgorithm::Bcq {
+            phi: number(p, "phi", 0.05, |x| x > 0.0 && x <= 2.0, "a number in (0, 2]")?,
+            vae_hidden: integer(p, "vae_hidden", 750, 1, 4096)? as usize,
+            candidates: integer(p, "candidates", 10, 1, 1000)? as usize,
+        },
+        "bear" => ContinuousAlgorithm::Bear {
+            vae_hidden: integer(p, "vae_hidden", 750, 1, 4096)? as usize,
+            candidates: integer(p, "candidates", 10, 1, 1000)? as usize,
+            mmd_samples: integer(p, "mmd_samples", 5, 1, 100)? as usize,
+            mmd_sigma: number(p, "mmd_sigma", 10.0, |x| x > 0.0, "a positive number")?,
+            mmd_threshold: number(p, "mmd_threshold", 0.05, |x| x > 0.0, "a positive number")?,
+            warm_start: integer(p, "warm_start", 20_000, 0, 100_000_000)?,
+            lagrange_learning_rate: number(
+                p,
+                "lagrange_learning_rate",
+                1e-3,
+                |x| x > 0.0 && x <= 10.0,
+                "in (0, 10]",
+            )?,
+        },
         _ => ContinuousAlgorithm::Bc,
     };
     let validation_fraction = number(
@@ -259,8 +308,12 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
             }
         },
     };
-    let cloning = algorithm == "bc" || algorithm == "vae-bc";
-    let default_lr = if cloning { 1e-3 } else { 3e-4 };
+    // BC, VAE-BC and BCQ train with Adam 1e-3 (BCQ's own setting), the rest with 3e-4.
+    let default_lr = if matches!(algorithm, "bc" | "vae-bc" | "bcq") {
+        1e-3
+    } else {
+        3e-4
+    };
     // BCQ's VAE has 750-unit layers.
     let default_hidden = if algorithm == "vae-bc" { 750 } else { 100 };
     Ok(ContinuousJobSpec {
@@ -273,7 +326,14 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
             .filter(|v| !v.is_null())
             .map(|_| integer(p, "kl_hidden", 0, 1, 8192).map(|x| x as usize))
             .transpose()?,
-        heads: integer(p, "heads", 5, 1, 64)? as usize,
+        // BCQ's and BEAR's two Q heads; AC-BOPAH's and KLAC's five.
+        heads: integer(
+            p,
+            "heads",
+            if matches!(algorithm, "bcq" | "bear") { 2 } else { 5 },
+            1,
+            64,
+        )? as usize,
         gamma: number(p, "gamma", 0.99, |x| x > 0.0 && x < 1.0, "a number in (0, 1)")?,
         learning_rate: number(p, "learning_rate", default_lr, |x| x > 0.0 && x <= 1.0, "in (0, 1]")?,
         alpha_init: p
@@ -348,10 +408,14 @@ mod tests {
             let e = continuous_job_spec(alg, &params, 10).unwrap_err();
             assert_eq!(e.field, field, "{alg} {params}: {e}");
         }
-        assert_eq!(
-            continuous_job_spec("bear", &Value::Null, 10).unwrap_err().kind,
-            ParamErrorKind::UnsupportedAlgorithm
-        );
+        for (alg, params, field) in [
+            ("bcq", json!({"phi": 0}), "phi"),
+            ("bcq", json!({"mmd_sigma": 1}), "mmd_sigma"),
+            ("bear", json!({"mmd_threshold": -0.1}), "mmd_threshold"),
+            ("bear", json!({"phi": 0.1}), "phi"),
+        ] {
+            assert_eq!(continuous_job_spec(alg, &params, 10).unwrap_err().field, field);
+        }
         assert_eq!(
             continuous_job_spec("bopah", &Value::Null, 10).unwrap_err().kind,
             ParamErrorKind::UnknownAlgorithm

@@ -2,13 +2,14 @@
 //! self-describing JSON document with the actor network (layer sizes and flat parameters, the
 //! layout of [`crate::rl::continuous::mlp::Mlp`]), the observation standardisation and action
 //! scale it expects, where it came from, and for AC-BOPAH the learned alpha: `xi`, the RBF
-//! centres and bandwidth, and `alpha(s)` at every distinct state of the dataset.
+//! centres and bandwidth, and `alpha(s)` at every distinct state of the dataset; for BCQ and
+//! BEAR the candidate ranking (their first Q head, BCQ's perturbation network).
 
 use serde::{Deserialize, Serialize};
 
 use super::policy_file::Provenance;
 use crate::rl::continuous::mlp::Mlp;
-use crate::rl::continuous::policy::{ContinuousPolicy, PolicyHead, Standardiser};
+use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
 
 /// The `format` field of a continuous policy file.
 pub const CONTINUOUS_POLICY_FORMAT: &str = "bopah.continuous-policy";
@@ -28,6 +29,73 @@ pub struct ActorNetwork {
     pub sizes: Vec<usize>,
     /// Per layer: `W` (`in x out`, row-major), then `b`.
     pub params: Vec<f32>,
+}
+
+/// A ReLU MLP in the layout of the actor's `sizes` and `params`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct NetworkFile {
+    pub sizes: Vec<usize>,
+    pub params: Vec<f32>,
+}
+
+/// How BCQ and BEAR pick an action: draw `candidates` actions from the actor (BCQ: the VAE
+/// decoder with clipped latents, each then moved to `clip(a + phi tanh(f(s, a)), -1, 1)` by
+/// `perturbation`), return the one `critic` values highest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct RankingFile {
+    /// `Q(s, a)`: sizes `[observation_dim + action_dim, hidden..., 1]`, input
+    /// `[standardised s, a / max_action]`.
+    pub critic: NetworkFile,
+    pub candidates: usize,
+    /// BCQ's `f`: sizes `[observation_dim + action_dim, hidden..., action_dim]`.
+    pub perturbation: Option<NetworkFile>,
+    /// BCQ's `Phi`, in units of `max_action`.
+    pub phi: Option<f32>,
+}
+
+impl NetworkFile {
+    fn of(net: &Mlp) -> NetworkFile {
+        NetworkFile {
+            sizes: net.sizes.clone(),
+            params: net.params.clone(),
+        }
+    }
+
+    /// The network, if it has `inputs` inputs, `outputs` outputs and the parameters its sizes
+    /// need.
+    fn network(&self, inputs: usize, outputs: usize) -> Option<Mlp> {
+        let s = &self.sizes;
+        let expected: usize = s.windows(2).map(|w| w[0] * w[1] + w[1]).sum();
+        (s.len() >= 2 && s[0] == inputs && s[s.len() - 1] == outputs && self.params.len() == expected).then(|| Mlp {
+            sizes: s.clone(),
+            params: self.params.clone(),
+        })
+    }
+}
+
+impl RankingFile {
+    pub fn of(ranking: &CandidateRanking) -> RankingFile {
+        RankingFile {
+            critic: NetworkFile::of(&ranking.critic),
+            candidates: ranking.candidates,
+            perturbation: ranking.perturbation.as_ref().map(|(n, _)| NetworkFile::of(n)),
+            phi: ranking.perturbation.as_ref().map(|(_, phi)| *phi),
+        }
+    }
+
+    fn ranking(&self, od: usize, ad: usize) -> Option<CandidateRanking> {
+        let perturbation = match (&self.perturbation, self.phi) {
+            (None, None) => None,
+            (Some(n), Some(phi)) if phi.is_finite() => Some((n.network(od + ad, ad)?, phi)),
+            _ => return None,
+        };
+        (self.candidates >= 1).then_some(())?;
+        Some(CandidateRanking {
+            critic: self.critic.network(od + ad, 1)?,
+            candidates: self.candidates,
+            perturbation,
+        })
+    }
 }
 
 /// `alpha(s)` at the dataset's states.
@@ -66,6 +134,9 @@ pub struct ContinuousPolicyFile {
     pub observation_std: Vec<f32>,
     pub actor: ActorNetwork,
     pub alpha: Option<LearnedAlphaFile>,
+    /// BCQ and BEAR only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ranking: Option<RankingFile>,
 }
 
 fn tanh_gaussian() -> String {
@@ -109,6 +180,10 @@ impl ContinuousPolicyFile {
             && self.actor.params.len() == expected
             && self.observation_mean.len() == self.observation_dim
             && self.observation_std.len() == self.observation_dim;
+        let ranking = match &self.ranking {
+            None => None,
+            Some(r) => Some(r.ranking(self.observation_dim, self.action_dim)?),
+        };
         ok.then(|| ContinuousPolicy {
             actor: Mlp {
                 sizes: sizes.clone(),
@@ -120,6 +195,7 @@ impl ContinuousPolicyFile {
                 std: self.observation_std.clone(),
             },
             max_action: self.max_action,
+            ranking,
         })
     }
 }

@@ -22,10 +22,13 @@ use crate::rl::continuous::ac_bopah::{
     AcBopah, AcBopahConfig, AlphaFeatures, HypergradientConfig, Transitions, ValidationTrajectory,
 };
 use crate::rl::continuous::alpha::AlphaParameters;
+use crate::rl::continuous::bcq::{Bcq, BcqConfig};
+use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::behaviour_model::BehaviourModel;
 use crate::rl::continuous::checkpoint::{self, CheckpointError, Checkpointed, StateViews};
 use crate::rl::continuous::features::RbfFeatures;
-use crate::rl::continuous::policy::{ContinuousPolicy, PolicyHead, Standardiser};
+use crate::rl::continuous::mlp::Mlp;
+use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
 use crate::rl::continuous::vae::VaeBc;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 use crate::rl::tabular::bopah::Canceled;
@@ -101,9 +104,10 @@ struct Prepared {
 fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec) -> Prepared {
     let (od, ad) = (dataset.observation_dim, dataset.action_dim);
     let n = dataset.episodes.len();
-    let n_train = match spec.algorithm {
-        ContinuousAlgorithm::Bc | ContinuousAlgorithm::VaeBc => n,
-        _ => n - ((n as f64 * spec.validation_fraction).round() as usize).clamp(1, n - 1),
+    let n_train = if spec.algorithm.uses_all_data() {
+        n
+    } else {
+        n - ((n as f64 * spec.validation_fraction).round() as usize).clamp(1, n - 1)
     };
     let max_action = spec.max_action.map(|m| m as f32).unwrap_or_else(|| {
         dataset
@@ -157,7 +161,7 @@ fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec) -> Prepared {
 }
 
 /// Mean and standard error of the true return over `episodes` Pendulum episodes with the
-/// policy's mean action.
+/// policy's mean action (BCQ and BEAR: their best-of-candidates rule).
 pub fn evaluate_on_pendulum(
     policy: &ContinuousPolicy,
     version: PendulumVersion,
@@ -170,7 +174,7 @@ pub fn evaluate_on_pendulum(
             let mut total = 0.0;
             loop {
                 let obs = env.observation().map(|x| x as f32);
-                let a = policy.act(&obs, false, rng).action[0];
+                let a = policy.evaluation_action(&obs, rng)[0];
                 let step = env.step(f64::from(a));
                 total += step.reward;
                 if step.terminal || step.timeout {
@@ -249,7 +253,7 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
             AcBopah::new(od, ad, AlphaFeatures::Constant, alpha, config, rng)
         }
         ContinuousAlgorithm::Klac { alpha } => AcBopah::klac(od, ad, alpha, config, rng),
-        ContinuousAlgorithm::Bc | ContinuousAlgorithm::VaeBc => unreachable!("behaviour cloning has no critics"),
+        _ => unreachable!("the baselines without alpha are built by run_continuous_job"),
     }
 }
 
@@ -262,6 +266,8 @@ enum Trainee {
     Agent(Box<AcBopah>),
     Bc(Box<BehaviourModel>),
     Vae(Box<VaeBc>),
+    Bcq(Box<Bcq>),
+    Bear(Box<Bear>),
 }
 
 impl Checkpointed for Trainee {
@@ -270,6 +276,8 @@ impl Checkpointed for Trainee {
             Trainee::Agent(a) => a.views(prefix, out),
             Trainee::Bc(b) => b.views(&format!("{prefix}bc"), out),
             Trainee::Vae(v) => v.views(&format!("{prefix}vae"), out),
+            Trainee::Bcq(b) => b.views(&format!("{prefix}bcq."), out),
+            Trainee::Bear(b) => b.views(&format!("{prefix}bear."), out),
         }
     }
 }
@@ -282,16 +290,32 @@ impl Trainee {
         }
     }
 
-    /// The served network and what it computes.
-    fn policy_network(&self) -> (&crate::rl::continuous::mlp::Mlp, PolicyHead) {
+    /// The served network, what it computes, and how candidates are ranked (BCQ, BEAR).
+    fn policy_parts(&self) -> (&Mlp, PolicyHead, Option<CandidateRanking>) {
+        let decoder = |v: &VaeBc| PolicyHead::VaeDecoder {
+            latent_dim: v.latent_dim,
+        };
         match self {
-            Trainee::Agent(a) => (&a.actor, PolicyHead::TanhGaussian),
-            Trainee::Bc(b) => (&b.net, PolicyHead::TanhGaussian),
-            Trainee::Vae(v) => (
-                &v.decoder,
-                PolicyHead::VaeDecoder {
-                    latent_dim: v.latent_dim,
-                },
+            Trainee::Agent(a) => (&a.actor, PolicyHead::TanhGaussian, None),
+            Trainee::Bc(b) => (&b.net, PolicyHead::TanhGaussian, None),
+            Trainee::Vae(v) => (&v.decoder, decoder(v), None),
+            Trainee::Bcq(b) => (
+                &b.vae.decoder,
+                decoder(&b.vae),
+                Some(CandidateRanking {
+                    critic: b.critics.q.heads[0].clone(),
+                    candidates: b.config.candidates,
+                    perturbation: Some((b.perturbation.clone(), b.config.phi)),
+                }),
+            ),
+            Trainee::Bear(b) => (
+                &b.actor,
+                PolicyHead::TanhGaussian,
+                Some(CandidateRanking {
+                    critic: b.critics.q.heads[0].clone(),
+                    candidates: b.config.candidates,
+                    perturbation: None,
+                }),
             ),
         }
     }
@@ -413,6 +437,54 @@ pub fn run_continuous_job(
             spec.learning_rate as f32,
             &mut rng,
         ))),
+        ContinuousAlgorithm::Bcq {
+            phi,
+            vae_hidden,
+            candidates,
+        } => Trainee::Bcq(Box::new(Bcq::new(
+            od,
+            ad,
+            BcqConfig {
+                hidden: spec.hidden,
+                vae_hidden,
+                gamma: spec.gamma as f32,
+                learning_rate: spec.learning_rate as f32,
+                batch: spec.batch_size,
+                phi: phi as f32,
+                candidates,
+                heads: spec.heads,
+                ..BcqConfig::default()
+            },
+            &mut rng,
+        ))),
+        ContinuousAlgorithm::Bear {
+            vae_hidden,
+            candidates,
+            mmd_samples,
+            mmd_sigma,
+            mmd_threshold,
+            warm_start,
+            lagrange_learning_rate,
+        } => Trainee::Bear(Box::new(Bear::new(
+            od,
+            ad,
+            BearConfig {
+                hidden: spec.hidden,
+                vae_hidden,
+                gamma: spec.gamma as f32,
+                learning_rate: spec.learning_rate as f32,
+                batch: spec.batch_size,
+                heads: spec.heads,
+                candidates,
+                mmd_samples,
+                mmd_sigma: mmd_sigma as f32,
+                mmd_threshold: mmd_threshold as f32,
+                warm_start,
+                lagrange_learning_rate: lagrange_learning_rate as f32,
+                ..BearConfig::default()
+            },
+            &mut rng,
+        ))),
         _ => Trainee::Agent(Box::new(agent_for(spec, &prepared, &mut rng))),
     };
     let fingerprint = format!("{spec:?} seed {seed}");
@@ -428,12 +500,13 @@ pub fn run_continuous_job(
         }
     }
     let policy_of = |t: &Trainee| {
-        let (actor, head) = t.policy_network();
+        let (actor, head, ranking) = t.policy_parts();
         ContinuousPolicy {
             actor: actor.clone(),
             head,
             observations: prepared.observations.clone(),
             max_action: prepared.max_action,
+            ranking,
         }
     };
     let mut batch = Transitions::default();
@@ -454,6 +527,12 @@ pub fn run_continuous_job(
             Trainee::Vae(v) => {
                 prepared.train.sample_into(spec.batch_size, &mut rng, &mut batch);
                 v.train_step(&batch.observations, &batch.actions, &mut rng);
+            }
+            Trainee::Bcq(b) => {
+                b.step(&prepared.train, &mut rng);
+            }
+            Trainee::Bear(b) => {
+                b.step(&prepared.train, &mut rng);
             }
         }
         if step % spec.eval_interval == 0 || step == spec.steps {

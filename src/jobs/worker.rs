@@ -15,7 +15,7 @@ use super::{JobControl, JobQueue, PROGRESS_INTERVAL};
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::continuous_job_spec;
 use crate::data::continuous_policy_file::{
-    ActorNetwork, AlphaAtStates, ContinuousPolicyFile, LearnedAlphaFile, CONTINUOUS_POLICY_FORMAT,
+    ActorNetwork, AlphaAtStates, ContinuousPolicyFile, LearnedAlphaFile, RankingFile, CONTINUOUS_POLICY_FORMAT,
 };
 use crate::data::dataset::{Dimensions, TabularDataset};
 use crate::data::params::{tabular_job_spec, DatasetShape};
@@ -359,6 +359,7 @@ fn continuous_files(
         observation_std: policy.observations.std.clone(),
         actor: ActorNetwork::of(policy),
         alpha: alpha.clone(),
+        ranking: policy.ranking.as_ref().map(RankingFile::of),
     };
     let bytes = serde_json::to_vec(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let standardiser = &policy.observations;

@@ -1,7 +1,8 @@
-//! Continuous-control jobs through the service: AC-BOPAH, its single-alpha variant, KLAC, BC
-//! and VAE-BC trained on uploaded Pendulum behaviour data; each result and policy file against the
-//! library run of the same job; act in sample, mean and distribution modes against a forward
-//! pass of the downloaded network computed here; and refusals that store nothing.
+//! Continuous-control jobs through the service: AC-BOPAH, its single-alpha variant, KLAC, BC,
+//! VAE-BC, BCQ and BEAR trained on uploaded Pendulum behaviour data; each result and policy
+//! file against the library run of the same job; act in sample, mean and distribution modes
+//! against a forward pass of the downloaded networks computed here; and refusals that store
+//! nothing.
 
 use bopah::data::continuous::parse_jsonl;
 use bopah::data::continuous_params::continuous_job_spec;
@@ -25,23 +26,32 @@ fn floats(v: &Value) -> Vec<f64> {
     v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
 }
 
-/// The actor's outputs at a raw observation, from the policy file alone (f64).
-fn forward(file: &Value, obs: &[f64], extra: &[f64]) -> Vec<f64> {
+/// The observation standardised as the policy file says.
+fn standardised(file: &Value, obs: &[f64]) -> Vec<f64> {
     let (mean, std) = (floats(&file["observation_mean"]), floats(&file["observation_std"]));
-    let mut x: Vec<f64> = obs
-        .iter()
+    obs.iter()
         .zip(mean.iter().zip(&std))
         .map(|(o, (m, s))| (o - m) / s)
-        .collect();
+        .collect()
+}
+
+/// The actor's outputs at a raw observation, from the policy file alone (f64).
+fn forward(file: &Value, obs: &[f64], extra: &[f64]) -> Vec<f64> {
+    let mut x = standardised(file, obs);
     // A VAE decoder's latent follows the observation.
     x.extend_from_slice(extra);
-    let sizes: Vec<usize> = file["actor"]["sizes"]
+    network(&file["actor"], x)
+}
+
+/// A ReLU MLP of a policy file (`sizes`, `params`) at `x`, in f64.
+fn network(net: &Value, mut x: Vec<f64>) -> Vec<f64> {
+    let sizes: Vec<usize> = net["sizes"]
         .as_array()
         .unwrap()
         .iter()
         .map(|v| v.as_u64().unwrap() as usize)
         .collect();
-    let params = floats(&file["actor"]["params"]);
+    let params = floats(&net["params"]);
     let mut off = 0;
     for (l, w) in sizes.windows(2).enumerate() {
         let (fan_in, fan_out) = (w[0], w[1]);
@@ -93,6 +103,8 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         ("klac", small(json!({"alpha": 3.0}))),
         ("bc", small(json!({}))),
         ("vae-bc", small(json!({"hidden": 24}))),
+        ("bcq", small(json!({"vae_hidden": 24, "phi": 0.2}))),
+        ("bear", small(json!({"vae_hidden": 24, "warm_start": 100}))),
     ];
     let mut ids = Vec::new();
     for (alg, params) in &jobs {
@@ -139,11 +151,25 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
             assert_eq!(e["mean_return"].as_f64().unwrap(), l.mean_return, "{alg}");
         }
         match *alg {
-            "bc" | "vae-bc" => {
+            "bc" | "vae-bc" | "bcq" | "bear" => {
                 assert!(result["alpha"].is_null());
-                assert_eq!(result["train_episodes"], 6, "behaviour cloning trains on all the data");
-                let head = if *alg == "bc" { "tanh-gaussian" } else { "vae-decoder" };
+                assert_eq!(result["train_episodes"], 6, "the baselines train on all the data");
+                let head = if matches!(*alg, "bc" | "bear") {
+                    "tanh-gaussian"
+                } else {
+                    "vae-decoder"
+                };
                 assert_eq!(file["actor"]["head"], head);
+                let ranking = &file["ranking"];
+                match report.policy.ranking.as_ref() {
+                    None => assert!(ranking.is_null(), "{alg}: no ranking"),
+                    Some(r) => {
+                        let critic: Vec<f32> = floats(&ranking["critic"]["params"]).iter().map(|&x| x as f32).collect();
+                        assert_eq!(critic, r.critic.params, "{alg}: ranking critic");
+                        assert_eq!(ranking["candidates"], 10);
+                        assert_eq!(ranking["perturbation"].is_null(), *alg == "bear");
+                    }
+                }
             }
             _ => {
                 assert_eq!(result["train_episodes"], 5);
@@ -272,6 +298,34 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     let r = app.client.post_json(&vae_path, &body).await.unwrap();
     assert_eq!((r.status, r.json()["error"]["field"].as_str()), (422, Some("mode")));
 
+    // BCQ: the mean action decodes z = 0 and moves it by Phi tanh(f(s, a)), clipped.
+    let bcq = app.get(&format!("/v1/jobs/{}/result", ids[5])).await.json();
+    let bcq_policy = bcq["policy_id"].as_str().unwrap();
+    let bcq_file = app.get(&format!("/v1/policies/{bcq_policy}/download")).await.json();
+    let bcq_path = format!("/v1/policies/{bcq_policy}/act");
+    let bcq_max = bcq_file["max_action"].as_f64().unwrap();
+    let body = json!({"observations": observations, "mode": "mean"});
+    let r = app.client.post_json(&bcq_path, &body).await.unwrap().json();
+    for (i, o) in observations.iter().enumerate() {
+        let generated = forward(&bcq_file, o, &[0.0, 0.0])[0].tanh();
+        let mut x = standardised(&bcq_file, o);
+        x.push(generated);
+        let f = network(&bcq_file["ranking"]["perturbation"], x)[0];
+        let expected = bcq_max * (generated + 0.2 * f.tanh()).clamp(-1.0, 1.0);
+        let a = r["actions"][i][0].as_f64().unwrap();
+        assert!((a - expected).abs() < 1e-4, "BCQ mean action {a} vs {expected}");
+    }
+    // Its sample (the best of 10 candidates) is reproducible by seed, inside the action range,
+    // and has no density.
+    let body = json!({"observations": observations, "mode": "sample", "seed": 5});
+    let (r1, r2) = (
+        app.client.post_json(&bcq_path, &body).await.unwrap().json(),
+        app.client.post_json(&bcq_path, &body).await.unwrap().json(),
+    );
+    assert_eq!(r1, r2);
+    assert!(floats(&r1["actions"][0]).iter().all(|a| a.abs() <= bcq_max));
+    assert!(r1["log_probs"][0].is_null(), "a ranked action has no density");
+
     // Bad act bodies name the field.
     let path = format!("/v1/policies/{policy_id}/act");
     let cases = [
@@ -311,7 +365,8 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     let before = app.stored().await.1;
     let refusals = [
         ("basic-rl", json!({}), "unsupported_kind", "algorithm"),
-        ("bcq", json!({}), "unsupported_algorithm", "algorithm"),
+        ("bcq", json!({"phi": 0}), "invalid_params", "params.phi"),
+        ("bear", json!({"alpha": 1}), "invalid_params", "params.alpha"),
         ("ac-bopah", json!({"h_f": 0}), "invalid_params", "params.h_f"),
         ("klac", json!({"centres": 3}), "invalid_params", "params.centres"),
         (

@@ -29,6 +29,8 @@ pub struct BcqConfig {
     pub tau: f32,
     pub learning_rate: f32,
     pub batch: usize,
+    /// Q heads (2: clipped double Q).
+    pub heads: usize,
     /// The perturbation's bound `Phi`, in units of `max_action`.
     pub phi: f32,
     /// Candidate actions per state, in the target and when acting.
@@ -44,6 +46,7 @@ impl Default for BcqConfig {
             tau: 0.005,
             learning_rate: 1e-3,
             batch: 64,
+            heads: 2,
             phi: 0.05,
             candidates: 10,
         }
@@ -131,7 +134,7 @@ impl Bcq {
         let (od, ad, h) = (observation_dim, action_dim, config.hidden);
         let vae = VaeBc::new(od, ad, config.vae_hidden, config.learning_rate, rng);
         let perturbation = Mlp::new(&[od + ad, h, h, ad], rng);
-        let critics = QCritics::new(2, od, ad, h, config.learning_rate, rng);
+        let critics = QCritics::new(config.heads, od, ad, h, config.learning_rate, rng);
         Bcq {
             perturbation_opt: AdamW::adam(perturbation.params.len(), config.learning_rate),
             perturbation_target: perturbation.clone(),

@@ -1,14 +1,18 @@
 //! A trained continuous policy as it is served, with the observation standardisation and action
 //! scale it was trained with: the actor's tanh-Gaussian head (§6.2; `a = max_action * tanh(u)`,
 //! `u ~ N(m(s), exp(ls(s)))`), or VAE-BC's decoder (`a = max_action * tanh(D(s, z))`, `z` a
-//! clipped standard normal, 0 for the mean; no density).
+//! clipped standard normal, 0 for the mean; no density). BCQ and BEAR add a candidate ranking:
+//! their policy draws 10 actions from that sampler (BCQ moves each by its perturbation
+//! network), and returns the one their first Q head values highest.
 
 use rand::Rng;
 
+use super::bcq::perturbed_actions;
 use super::mlp::{Mlp, MlpTape};
-use super::standard_normal;
+use super::q_critics::argmax_over_candidates;
 use super::tanh_gaussian::{clamp_log_std, log_prob_of};
 use super::vae::{decode, latent_sample};
+use super::{concat_rows, standard_normal};
 
 /// Observation standardisation `(s - mean) / std` (continuous.md: train mean, std + 1e-3).
 #[derive(Debug, Clone, PartialEq)]
@@ -80,6 +84,16 @@ pub enum PolicyHead {
     VaeDecoder { latent_dim: usize },
 }
 
+/// Best-of-N action selection (BCQ, BEAR).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CandidateRanking {
+    /// `Q(s, a)` on `[standardised s, a in (-1, 1)]`.
+    pub critic: Mlp,
+    pub candidates: usize,
+    /// BCQ's `(f, Phi)`: each candidate becomes `clip(a + Phi tanh(f(s, a)), -1, 1)`.
+    pub perturbation: Option<(Mlp, f32)>,
+}
+
 /// A servable policy.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ContinuousPolicy {
@@ -87,6 +101,7 @@ pub struct ContinuousPolicy {
     pub head: PolicyHead,
     pub observations: Standardiser,
     pub max_action: f32,
+    pub ranking: Option<CandidateRanking>,
 }
 
 impl ContinuousPolicy {
@@ -118,24 +133,87 @@ impl ContinuousPolicy {
         )
     }
 
-    /// The mean action `max_action * tanh(m)` (`sample = false`) or a sample, with its
-    /// log-probability and the Gaussian.
+    /// An action with its log-probability and the Gaussian: without a ranking, the mean action
+    /// `max_action * tanh(m)` (`sample = false`) or a sample; with one (BCQ, BEAR), `sample`
+    /// is the algorithm's own rule (the best of its candidates) and `mean` the sampler's
+    /// deterministic action (BCQ: perturbed). Ranked and perturbed actions have no density.
     pub fn act(&self, observation: &[f32], sample: bool, rng: &mut impl Rng) -> ContinuousAction {
+        let obs = self.observations.apply(observation);
+        let mut answer = match &self.ranking {
+            Some(ranking) if sample => {
+                let best = self.best_candidate(ranking, &obs, rng);
+                ContinuousAction {
+                    action: best,
+                    log_prob: None,
+                    ..self.own_action(&obs, false, rng)
+                }
+            }
+            Some(CandidateRanking {
+                perturbation: Some((net, phi)),
+                ..
+            }) => {
+                let a = self.own_action(&obs, false, rng);
+                let mut sa = Vec::new();
+                concat_rows(&mut sa, &obs, obs.len(), &a.action, a.action.len());
+                ContinuousAction {
+                    action: perturbed_actions(net, &sa, 1, a.action.len(), *phi).0,
+                    log_prob: None,
+                    ..a
+                }
+            }
+            _ => self.own_action(&obs, sample, rng),
+        };
+        for a in answer.action.iter_mut() {
+            *a *= self.max_action;
+        }
+        answer
+    }
+
+    /// The action true-return evaluations use: the ranking rule where there is one, else the
+    /// mean action.
+    pub fn evaluation_action(&self, observation: &[f32], rng: &mut impl Rng) -> Vec<f32> {
+        self.act(observation, self.ranking.is_some(), rng).action
+    }
+
+    /// The best of `candidates` draws at a standardised observation, in (-1, 1).
+    fn best_candidate(&self, ranking: &CandidateRanking, obs: &[f32], rng: &mut impl Rng) -> Vec<f32> {
+        let n = ranking.candidates;
+        let (od, ad) = (obs.len(), self.action_dim());
+        let mut actions = Vec::with_capacity(n * ad);
+        for _ in 0..n {
+            actions.extend(self.own_action(obs, true, rng).action);
+        }
+        let repeated = obs.repeat(n);
+        let mut sa = Vec::with_capacity(n * (od + ad));
+        concat_rows(&mut sa, &repeated, od, &actions, ad);
+        if let Some((net, phi)) = &ranking.perturbation {
+            actions = perturbed_actions(net, &sa, n, ad, *phi).0;
+            concat_rows(&mut sa, &repeated, od, &actions, ad);
+        }
+        let mut tape = MlpTape::default();
+        let best = argmax_over_candidates(ranking.critic.forward(&sa, n, &mut tape), n)[0];
+        actions[best * ad..(best + 1) * ad].to_vec()
+    }
+
+    /// The sampler's own action at a standardised observation, in (-1, 1).
+    fn own_action(&self, obs: &[f32], sample: bool, rng: &mut impl Rng) -> ContinuousAction {
         if let PolicyHead::VaeDecoder { latent_dim } = self.head {
             let z = if sample {
                 latent_sample(latent_dim, rng)
             } else {
                 vec![0.0; latent_dim]
             };
-            let a = decode(&self.actor, &self.observations.apply(observation), &z);
             return ContinuousAction {
-                action: a.iter().map(|x| x * self.max_action).collect(),
+                action: decode(&self.actor, obs, &z),
                 log_prob: None,
                 mean: None,
                 std: None,
             };
         }
-        let (mean, log_std) = self.gaussian(observation);
+        let ad = self.action_dim();
+        let out = self.actor.forward(obs, 1, &mut MlpTape::default()).to_vec();
+        let mean = out[..ad].to_vec();
+        let log_std: Vec<f32> = out[ad..].iter().map(|&r| clamp_log_std(r).0).collect();
         let squashed: Vec<f32> = mean
             .iter()
             .zip(&log_std)
@@ -154,7 +232,7 @@ impl ContinuousPolicy {
             .map(|(a, (m, ls))| log_prob_of(*m, *ls, *a))
             .sum();
         ContinuousAction {
-            action: squashed.iter().map(|a| a * self.max_action).collect(),
+            action: squashed,
             log_prob: Some(log_prob),
             std: Some(log_std.iter().map(|l| l.exp()).collect()),
             mean: Some(mean),
