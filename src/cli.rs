@@ -138,7 +138,7 @@ struct PendulumArgs {
     #[command(flatten)]
     data: BehaviourDataArgs,
     /// Comma-separated job algorithms.
-    #[arg(long, default_value = "ac-bopah,ac-bopah-single,klac,bc")]
+    #[arg(long, default_value = "ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear")]
     algorithms: String,
     #[arg(long, default_value_t = 5)]
     seeds: u64,

@@ -1,4 +1,5 @@
-//! The Figure 3 driver: resumable, deterministic, and its summary agrees with its rows.
+//! The Figure 3 driver: resumable, deterministic, and its summary agrees with its rows; the
+//! Figure 2 driver resumes run by run.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -89,4 +90,43 @@ fn random_mdp_bench_resumes_from_a_torn_file_and_gives_the_same_rows() {
     assert_eq!(cells, 16);
     assert!(dir.join("figure3.svg").exists() && dir.join("figure3.png").exists());
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The Figure 2 driver keeps each finished run and, rerun with the same settings, loads it
+/// instead of training again; other settings train again.
+#[test]
+fn the_pendulum_bench_resumes_run_by_run() {
+    use bopah::bench::pendulum::{run as pendulum, PendulumBench};
+    use bopah::rl::envs::pendulum::PendulumVersion;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = |steps: u64| PendulumBench {
+        version: PendulumVersion::V1,
+        episodes: 4,
+        behaviour_steps: 200,
+        algorithms: vec!["bc".into(), "ac-bopah".into()],
+        seeds: 2,
+        steps,
+        eval_interval: 10,
+        eval_episodes: 1,
+        params: serde_json::json!({"hidden": 8, "heads": 2, "kl_hidden": 8, "batch_size": 8, "h_f": 5,
+            "hypergradient_warmup": 5, "hypergradient_actions": 3, "hypergradient_trajectories": 1, "centres": 3}),
+        jobs: 2,
+        out: dir.path().to_path_buf(),
+    };
+    let first = pendulum(&cfg(20)).unwrap();
+    let record = dir.path().join("runs/bc-seed1.json");
+    let mut kept: serde_json::Value = serde_json::from_slice(&std::fs::read(&record).unwrap()).unwrap();
+    assert_eq!(kept["summary"]["final_return"], first["runs"][1]["final_return"]);
+    assert!(dir.path().join("runs/ac-bopah-seed0.json").exists());
+    assert!(dir.path().join("alpha_heat_map.svg").exists());
+    // A marked record is loaded, not retrained: the marker reaches results.json.
+    kept["summary"]["final_return"] = serde_json::json!(12345.0);
+    std::fs::write(&record, serde_json::to_vec(&kept).unwrap()).unwrap();
+    let again = pendulum(&cfg(20)).unwrap();
+    assert_eq!(again["runs"][1]["final_return"], 12345.0);
+    assert_eq!(again["runs"][2], first["runs"][2], "ac-bopah seed 0 loaded unchanged");
+    // Other settings (more steps) train again.
+    let longer = pendulum(&cfg(30)).unwrap();
+    assert_ne!(longer["runs"][1]["final_return"], 12345.0);
+    assert_eq!(longer["runs"][1]["evaluations"].as_array().unwrap().len(), 3);
 }

@@ -2,8 +2,10 @@
 //! behaviour policy trained for `behaviour_steps`, `episodes` episodes of it, then each
 //! algorithm on the same data for every seed through the very function a service job runs
 //! ([`run_continuous_job`]: 80/20 split by trajectory, evaluation every `eval_interval` steps).
-//! Runs go in parallel, one thread each. Writes `results.json`, `curves.csv`, the learning-curve
-//! plot (mean ± standard error of the true return over seeds) and the alpha(s) heat map over
+//! Runs go in parallel, one thread each; each finished run is kept in `runs/ALG-seedS.json`, and
+//! a rerun with the same settings loads it instead of training again (so an interrupted
+//! benchmark resumes run by run). Writes `results.json`, `curves.csv`, the learning-curve plot
+//! (mean ± standard error of the true return over seeds) and the alpha(s) heat map over
 //! (theta, theta-dot) with the RBF centres marked.
 
 use std::ops::ControlFlow;
@@ -12,7 +14,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use super::pendulum_data::behaviour_episodes;
@@ -22,6 +24,8 @@ use crate::data::continuous_params::{continuous_job_spec, takes_parameter};
 use crate::data::episodes::Episode;
 use crate::jobs::continuous::{run_continuous_job, ContinuousReport, EvaluationPoint};
 use crate::rl::continuous::alpha::alpha_at;
+use crate::rl::continuous::features::RbfFeatures;
+use crate::rl::continuous::policy::Standardiser;
 use crate::rl::envs::pendulum::PendulumVersion;
 
 /// Settings.
@@ -42,7 +46,7 @@ pub struct PendulumBench {
 }
 
 /// One run's outcome.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunSummary {
     pub algorithm: String,
     pub seed: u64,
@@ -89,10 +93,53 @@ fn env_name(v: PendulumVersion) -> &'static str {
     }
 }
 
+/// What the alpha(s) heat map of an AC-BOPAH run needs: xi, the RBF features and the
+/// observation standardisation.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct AlphaMap {
+    xi: Vec<f64>,
+    dim: usize,
+    centres: Vec<f64>,
+    bandwidth: f64,
+    observation_mean: Vec<f32>,
+    observation_std: Vec<f32>,
+}
+
+impl AlphaMap {
+    fn of(report: &ContinuousReport) -> Option<AlphaMap> {
+        let alpha = report.alpha.as_ref()?;
+        let f = alpha.features.as_ref()?;
+        Some(AlphaMap {
+            xi: alpha.xi.clone(),
+            dim: f.dim,
+            centres: f.centres.clone(),
+            bandwidth: f.bandwidth,
+            observation_mean: report.policy.observations.mean.clone(),
+            observation_std: report.policy.observations.std.clone(),
+        })
+    }
+}
+
+/// A finished run as `runs/ALG-seedS.json` keeps it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunRecord {
+    /// The data and job settings it ran with; a record with other settings is run again.
+    settings: String,
+    summary: RunSummary,
+    alpha_map: Option<AlphaMap>,
+}
+
 /// The alpha(s) heat map of one AC-BOPAH run over (theta, theta-dot).
-fn alpha_heat_map(report: &ContinuousReport, path: &std::path::Path, title: &str) -> Result<()> {
-    let Some(alpha) = &report.alpha else { return Ok(()) };
-    let Some(features) = &alpha.features else { return Ok(()) };
+fn alpha_heat_map(map: &AlphaMap, path: &std::path::Path, title: &str) -> Result<()> {
+    let features = RbfFeatures {
+        dim: map.dim,
+        centres: map.centres.clone(),
+        bandwidth: map.bandwidth,
+    };
+    let standardiser = Standardiser {
+        mean: map.observation_mean.clone(),
+        std: map.observation_std.clone(),
+    };
     let (n_theta, n_dot) = (61, 41);
     let thetas: Vec<f64> = (0..n_theta)
         .map(|i| -std::f64::consts::PI + 2.0 * std::f64::consts::PI * i as f64 / (n_theta - 1) as f64)
@@ -100,7 +147,6 @@ fn alpha_heat_map(report: &ContinuousReport, path: &std::path::Path, title: &str
     let dots: Vec<f64> = (0..n_dot)
         .map(|j| -8.0 + 16.0 * j as f64 / (n_dot - 1) as f64)
         .collect();
-    let standardiser = &report.policy.observations;
     let values: Vec<Vec<f64>> = dots
         .iter()
         .map(|&d| {
@@ -109,7 +155,7 @@ fn alpha_heat_map(report: &ContinuousReport, path: &std::path::Path, title: &str
                 .map(|&t| {
                     let s = standardiser.apply(&[t.cos() as f32, t.sin() as f32, d as f32]);
                     let phi = features.features(&s.iter().map(|&x| f64::from(x)).collect::<Vec<_>>());
-                    alpha_at(&alpha.xi, &phi)
+                    alpha_at(&map.xi, &phi)
                 })
                 .collect()
         })
@@ -146,8 +192,10 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
             runs.push((a.clone(), s));
         }
     }
+    let runs_dir = cfg.out.join("runs");
+    std::fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(cfg.jobs.max(1)).build()?;
-    let outcomes: Vec<Result<(RunSummary, ContinuousReport)>> = pool.install(|| {
+    let outcomes: Vec<Result<RunRecord>> = pool.install(|| {
         runs.par_iter()
             .map(|(algorithm, seed)| {
                 let mut params = json!({
@@ -166,6 +214,21 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
                 }
                 let spec = continuous_job_spec(algorithm, &params, dataset.episodes.len())
                     .map_err(|e| anyhow::anyhow!("{algorithm}: {e}"))?;
+                let settings = format!(
+                    "{} behaviour_steps {} episodes {} | {spec:?}",
+                    env_name(cfg.version),
+                    cfg.behaviour_steps,
+                    cfg.episodes
+                );
+                let path = runs_dir.join(format!("{algorithm}-seed{seed}.json"));
+                if let Some(kept) = std::fs::read(&path)
+                    .ok()
+                    .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
+                    .filter(|r| r.settings == settings)
+                {
+                    eprintln!("{algorithm} seed {seed}: kept from {}", path.display());
+                    return Ok(kept);
+                }
                 let started = Instant::now();
                 let report = run_continuous_job(
                     &dataset,
@@ -180,8 +243,9 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
                     "{algorithm} seed {seed}: {seconds:.0} s, final return {:?}",
                     report.evaluations.last().map(|e| e.mean_return)
                 );
-                Ok((
-                    RunSummary {
+                let record = RunRecord {
+                    settings,
+                    summary: RunSummary {
                         algorithm: algorithm.clone(),
                         seed: *seed,
                         seconds,
@@ -191,17 +255,22 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
                         xi: report.alpha.as_ref().map(|a| a.xi.clone()),
                         hypergradient_steps: report.alpha.as_ref().map_or(0, |a| a.hypergradient_steps),
                     },
-                    report,
-                ))
+                    alpha_map: AlphaMap::of(&report),
+                };
+                // Written whole, then renamed: a killed benchmark leaves no torn record.
+                let partial = path.with_extension("json.partial");
+                std::fs::write(&partial, serde_json::to_vec_pretty(&record)?)?;
+                std::fs::rename(&partial, &path)?;
+                Ok(record)
             })
             .collect()
     });
     let mut summaries = Vec::new();
-    let mut reports = Vec::new();
+    let mut records = Vec::new();
     for o in outcomes {
-        let (s, r) = o?;
-        summaries.push(s);
-        reports.push(r);
+        let r = o?;
+        summaries.push(r.summary.clone());
+        records.push(r);
     }
 
     // Learning curves: mean ± standard error over seeds at each evaluation step.
@@ -263,11 +332,14 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         1,
         (720, 480),
     )?;
-    if let Some((i, _)) = summaries.iter().enumerate().find(|(_, s)| s.algorithm == "ac-bopah") {
+    if let Some((r, map)) = records
+        .iter()
+        .find_map(|r| Some((r, r.alpha_map.as_ref()?)).filter(|(r, _)| r.summary.algorithm == "ac-bopah"))
+    {
         alpha_heat_map(
-            &reports[i],
+            map,
             &cfg.out.join("alpha_heat_map.svg"),
-            &format!("alpha(s) of AC-BOPAH, seed {}", summaries[i].seed),
+            &format!("alpha(s) of AC-BOPAH, seed {}", r.summary.seed),
         )?;
     }
     let result = json!({
