@@ -112,7 +112,7 @@ enum BenchCommand {
     CriticStep(CriticStepArgs),
     /// Pendulum behaviour data: SAC trained online, then episodes of its stochastic policy.
     PendulumData(PendulumDataArgs),
-    /// One whole KLAC training step (behaviour model, critics, actor): steps per second.
+    /// Whole training steps of KLAC, AC-BOPAH (and one hypergradient), BCQ and BEAR: steps per second.
     KlacStep(KlacStepArgs),
     /// Figure 2: AC-BOPAH beside the baselines on Pendulum behaviour data, learning curves and
     /// the alpha(s) heat map.

@@ -111,7 +111,10 @@ pub struct ActRequest {
 pub struct ContinuousActRequest {
     /// Raw observations, each of the policy's `observation_dim` finite numbers.
     pub observations: Vec<Vec<f64>>,
-    /// sample (default) | mean | distribution.
+    /// sample (default) | mean | distribution. For BCQ and BEAR, sample is their own rule (the
+    /// best of their candidates ranked by their first Q head) and mean the generator's
+    /// deterministic action (BCQ: the decoded z = 0, perturbed). VAE-decoder policies (VAE-BC,
+    /// BCQ) have no distribution.
     pub mode: Option<String>,
     /// Seed of the sampler (sample mode); random if absent, and returned either way.
     pub seed: Option<u64>,
@@ -129,10 +132,11 @@ pub enum AnyActRequest {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct ContinuousActResponse {
     /// In environment units: `max_action * tanh(u)`; `u` sampled (sample) or the mean (mean,
-    /// distribution).
+    /// distribution); for BCQ and BEAR see the request's `mode`.
     pub actions: Vec<Vec<f32>>,
     /// `log pi(a|s)` of each returned action (tanh-Gaussian density in the policy's (-1, 1)
-    /// action units); null for a VAE-BC policy, which has no density.
+    /// action units); null for a VAE-decoder policy, which has no density, and for a ranked or
+    /// perturbed action (BCQ, BEAR's sample).
     pub log_probs: Vec<Option<f32>>,
     /// Mean and standard deviation of the pre-tanh Gaussian (distribution mode only).
     #[serde(skip_serializing_if = "Option::is_none")]

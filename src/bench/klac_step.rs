@@ -1,7 +1,8 @@
 //! `bopah bench klac-step`: the speed of one whole training step (behaviour model, the
 //! critics' Q ensembles and V nets with the gradient penalty, actor) of KLAC and of AC-BOPAH
-//! (21-output KL critic, valid critic), and of one hypergradient per validation trajectory, on
-//! Pendulum transitions from a uniformly random policy, one thread.
+//! (21-output KL critic, valid critic), of one hypergradient per validation trajectory, and of
+//! the BCQ and BEAR-QL steps (with their 750-wide VAE), on Pendulum transitions from a
+//! uniformly random policy, one thread.
 
 use std::time::Instant;
 
@@ -11,6 +12,8 @@ use serde::Serialize;
 
 use crate::rl::continuous::ac_bopah::{AcBopah, AcBopahConfig, AlphaFeatures, Transitions, ValidationTrajectory};
 use crate::rl::continuous::alpha::AlphaParameters;
+use crate::rl::continuous::bcq::{Bcq, BcqConfig};
+use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::sac::pendulum_observation;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
@@ -30,6 +33,11 @@ pub struct KlacStepReport {
     pub ac_bopah_milliseconds_per_step: f64,
     /// One hypergradient (eq. 18, 20 actions per state) per 200-step validation trajectory.
     pub hypergradient_seconds_per_trajectory: f64,
+    /// BCQ's step (VAE, two Q heads over 10 candidates, perturbation network).
+    pub bcq_steps_per_second: f64,
+    /// BEAR-QL's step after its warm start (VAE, two Q heads over 10 candidates, actor with
+    /// the MMD over 5 + 5 samples, multiplier).
+    pub bear_steps_per_second: f64,
 }
 
 /// Random-policy Pendulum transitions (`episodes` x 200).
@@ -56,23 +64,17 @@ pub fn random_pendulum(episodes: usize, rng: &mut ChaCha8Rng) -> Transitions {
     d
 }
 
-/// Median steps per second of `agent` on `data` over `repeats` timings of `steps` steps.
-fn rate(
-    agent: &mut AcBopah,
-    data: &Transitions,
-    valid: &Transitions,
-    steps: usize,
-    repeats: usize,
-    rng: &mut ChaCha8Rng,
-) -> f64 {
+/// Median steps per second of `step` over `repeats` timings of `steps` steps (after 10 warm-up
+/// steps).
+fn rate(steps: usize, repeats: usize, mut step: impl FnMut()) -> f64 {
     for _ in 0..10 {
-        agent.step(data, valid, &[], rng);
+        step();
     }
     let mut rates: Vec<f64> = (0..repeats.max(1))
         .map(|_| {
             let t = Instant::now();
             for _ in 0..steps {
-                agent.step(data, valid, &[], rng);
+                step();
             }
             steps as f64 / t.elapsed().as_secs_f64()
         })
@@ -87,7 +89,9 @@ pub fn run(steps: usize, repeats: usize, seed: u64) -> KlacStepReport {
     let config = AcBopahConfig::default();
     let mut agent = AcBopah::klac(3, 1, 1.0, config.clone(), &mut rng);
     let none = Transitions::default();
-    let klac = rate(&mut agent, &data, &none, steps, repeats, &mut rng);
+    let klac = rate(steps, repeats, || {
+        agent.step(&data, &none, &[], &mut rng);
+    });
     // AC-BOPAH's inner step: 21 features (20 cover-tree centres + remainder), the 458-wide
     // 21-output KL critic and the valid critic (its own batch); the hypergradient is timed apart.
     let valid = random_pendulum(10, &mut rng);
@@ -98,7 +102,9 @@ pub fn run(steps: usize, repeats: usize, seed: u64) -> KlacStepReport {
         bounds: None,
     };
     let mut bopah = AcBopah::new(3, 1, features, alpha, config.clone(), &mut rng);
-    let ac_bopah = rate(&mut bopah, &data, &valid, steps, repeats, &mut rng);
+    let ac_bopah = rate(steps, repeats, || {
+        bopah.step(&data, &valid, &[], &mut rng);
+    });
     let trajectories: Vec<ValidationTrajectory> = valid
         .observations
         .chunks(200 * 3)
@@ -118,6 +124,18 @@ pub fn run(steps: usize, repeats: usize, seed: u64) -> KlacStepReport {
         })
         .collect();
     times.sort_by(f64::total_cmp);
+    let mut bcq = Bcq::new(3, 1, BcqConfig::default(), &mut rng);
+    let bcq_rate = rate(steps, repeats, || {
+        bcq.step(&data, &mut rng);
+    });
+    let bear_config = BearConfig {
+        warm_start: 0,
+        ..BearConfig::default()
+    };
+    let mut bear = Bear::new(3, 1, bear_config, &mut rng);
+    let bear_rate = rate(steps, repeats, || {
+        bear.step(&data, &mut rng);
+    });
     KlacStepReport {
         steps,
         hidden: config.hidden,
@@ -128,5 +146,7 @@ pub fn run(steps: usize, repeats: usize, seed: u64) -> KlacStepReport {
         ac_bopah_steps_per_second: ac_bopah,
         ac_bopah_milliseconds_per_step: 1e3 / ac_bopah,
         hypergradient_seconds_per_trajectory: times[times.len() / 2],
+        bcq_steps_per_second: bcq_rate,
+        bear_steps_per_second: bear_rate,
     }
 }
