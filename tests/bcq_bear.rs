@@ -323,3 +323,49 @@ fn a_ranked_policy_returns_the_candidate_its_critic_values_highest() {
     let mut r = ChaCha8Rng::seed_from_u64(0);
     assert_eq!(ranked.act(&obs, false, &mut r), plain.act(&obs, false, &mut r));
 }
+
+#[test]
+fn a_ranked_vae_policy_perturbs_its_decoded_candidates_before_ranking_them() {
+    use bopah::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
+    let mut rng = ChaCha8Rng::seed_from_u64(10);
+    // A decoder [s (2), z (2)] -> a (1) and a perturbation network [s, a] -> f (1).
+    let plain = ContinuousPolicy {
+        actor: Mlp::new(&[4, 6, 1], &mut rng),
+        head: PolicyHead::VaeDecoder { latent_dim: 2 },
+        observations: Standardiser {
+            mean: vec![0.0, 0.5],
+            std: vec![2.0, 1.0],
+        },
+        max_action: 2.0,
+        ranking: None,
+    };
+    let perturbation = Mlp::new(&[3, 5, 1], &mut rng);
+    let phi = 0.3;
+    // Q(s, a) = -a: the best candidate is the smallest perturbed action.
+    let critic = Mlp {
+        sizes: vec![3, 1],
+        params: vec![0.0, 0.0, -1.0, 0.0],
+    };
+    let ranked = ContinuousPolicy {
+        ranking: Some(CandidateRanking {
+            critic,
+            candidates: 6,
+            perturbation: Some((perturbation.clone(), phi)),
+        }),
+        ..plain.clone()
+    };
+    let obs = [1.0f32, -0.5];
+    let s = [0.5f32, -1.0]; // standardised
+    for seed in 0..5 {
+        let chosen = ranked.act(&obs, true, &mut ChaCha8Rng::seed_from_u64(seed)).action[0];
+        let mut draws = ChaCha8Rng::seed_from_u64(seed);
+        let best = (0..6)
+            .map(|_| {
+                let a = plain.act(&obs, true, &mut draws).action[0] / 2.0;
+                let (moved, _) = perturbed_actions(&perturbation, &[s[0], s[1], a], 1, 1, phi);
+                2.0 * moved[0]
+            })
+            .fold(f32::INFINITY, f32::min);
+        assert!((chosen - best).abs() < 1e-5, "seed {seed}: {chosen} vs {best}");
+    }
+}

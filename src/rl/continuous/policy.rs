@@ -11,7 +11,7 @@ use super::bcq::perturbed_actions;
 use super::mlp::{Mlp, MlpTape};
 use super::q_critics::argmax_over_candidates;
 use super::tanh_gaussian::{clamp_log_std, log_prob_of};
-use super::vae::{decode, latent_sample};
+use super::vae::{decode, decode_pre_tanh, latent_sample};
 use super::{concat_rows, standard_normal};
 
 /// Observation standardisation `(s - mean) / std` (continuous.md: train mean, std + 1e-3).
@@ -179,11 +179,27 @@ impl ContinuousPolicy {
     fn best_candidate(&self, ranking: &CandidateRanking, obs: &[f32], rng: &mut impl Rng) -> Vec<f32> {
         let n = ranking.candidates;
         let (od, ad) = (obs.len(), self.action_dim());
-        let mut actions = Vec::with_capacity(n * ad);
-        for _ in 0..n {
-            actions.extend(self.own_action(obs, true, rng).action);
-        }
         let repeated = obs.repeat(n);
+        // The n draws in one pass: the same noise, in the same order, as n calls of
+        // `own_action`.
+        let mut actions = match self.head {
+            PolicyHead::VaeDecoder { latent_dim } => {
+                let z = latent_sample(n * latent_dim, rng);
+                decode_pre_tanh(&self.actor, &repeated, &z, n)
+                    .iter()
+                    .map(|u| u.tanh())
+                    .collect()
+            }
+            PolicyHead::TanhGaussian => {
+                let out = self.actor.forward(obs, 1, &mut MlpTape::default()).to_vec();
+                (0..n * ad)
+                    .map(|i| {
+                        let j = i % ad;
+                        (out[j] + clamp_log_std(out[ad + j]).0.exp() * standard_normal(rng)).tanh()
+                    })
+                    .collect::<Vec<f32>>()
+            }
+        };
         let mut sa = Vec::with_capacity(n * (od + ad));
         concat_rows(&mut sa, &repeated, od, &actions, ad);
         if let Some((net, phi)) = &ranking.perturbation {
