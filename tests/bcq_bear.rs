@@ -7,7 +7,9 @@
 use bopah::rl::continuous::bcq::{perturbation_loss_gradient, perturbed_actions, Bcq, BcqConfig};
 use bopah::rl::continuous::bear::{bear_actor_loss_gradient, laplacian_mmd, Bear, BearConfig};
 use bopah::rl::continuous::mlp::{Mlp, MlpTape};
-use bopah::rl::continuous::q_critics::{argmax_over_candidates, max_over_candidates, QCritics};
+use bopah::rl::continuous::q_critics::{
+    argmax_over_candidates, max_over_candidates, ConstrainedBaselineConfig, QCritics,
+};
 use bopah::rl::continuous::standard_normal;
 use bopah::rl::continuous::transitions::Transitions;
 use rand::SeedableRng;
@@ -210,6 +212,16 @@ fn the_soft_clipped_double_q_target_is_lambda_min_plus_one_minus_lambda_max() {
     );
 }
 
+/// Small networks for the trainer tests.
+fn small() -> ConstrainedBaselineConfig {
+    ConstrainedBaselineConfig {
+        hidden: 16,
+        vae_hidden: 16,
+        batch: 16,
+        ..ConstrainedBaselineConfig::default()
+    }
+}
+
 /// A one-step bandit: `s` in [-1, 1], logged actions near `0.3 s`, reward `-(a - 0.8)^2`.
 fn bandit(rng: &mut ChaCha8Rng) -> Transitions {
     let mut t = Transitions::new(1, 1);
@@ -226,9 +238,7 @@ fn bears_multiplier_rises_while_the_mmd_exceeds_epsilon_and_stays_in_its_bounds(
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let data = bandit(&mut rng);
     let config = BearConfig {
-        hidden: 16,
-        vae_hidden: 16,
-        batch: 16,
+        shared: small(),
         warm_start: 5,
         mmd_threshold: 1e-4,
         lagrange_learning_rate: 0.5,
@@ -252,9 +262,10 @@ fn bcq_and_bear_are_deterministic_by_seed() {
     let run_bcq = |seed: u64| {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let config = BcqConfig {
-            hidden: 16,
-            vae_hidden: 16,
-            batch: 16,
+            shared: ConstrainedBaselineConfig {
+                learning_rate: 1e-3,
+                ..small()
+            },
             ..BcqConfig::default()
         };
         let mut bcq = Bcq::new(1, 1, config, &mut rng);
@@ -264,9 +275,7 @@ fn bcq_and_bear_are_deterministic_by_seed() {
     let run_bear = |seed: u64| {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let config = BearConfig {
-            hidden: 16,
-            vae_hidden: 16,
-            batch: 16,
+            shared: small(),
             warm_start: 10,
             ..BearConfig::default()
         };

@@ -89,7 +89,9 @@ impl RankingFile {
             (Some(n), Some(phi)) if phi.is_finite() => Some((n.network(od + ad, ad)?, phi)),
             _ => return None,
         };
-        (self.candidates >= 1).then_some(())?;
+        if self.candidates == 0 {
+            return None;
+        }
         Some(CandidateRanking {
             critic: self.critic.network(od + ad, 1)?,
             candidates: self.candidates,

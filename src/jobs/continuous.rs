@@ -29,6 +29,7 @@ use crate::rl::continuous::checkpoint::{self, CheckpointError, Checkpointed, Sta
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::mlp::Mlp;
 use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
+use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
 use crate::rl::continuous::vae::VaeBc;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 use crate::rl::tabular::bopah::Canceled;
@@ -257,6 +258,20 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
     }
 }
 
+/// BCQ's and BEAR's shared settings from a job spec.
+fn constrained_baseline(spec: &ContinuousJobSpec, vae_hidden: usize, candidates: usize) -> ConstrainedBaselineConfig {
+    ConstrainedBaselineConfig {
+        hidden: spec.hidden,
+        vae_hidden,
+        gamma: spec.gamma as f32,
+        learning_rate: spec.learning_rate as f32,
+        batch: spec.batch_size,
+        heads: spec.heads,
+        candidates,
+        ..ConstrainedBaselineConfig::default()
+    }
+}
+
 fn discounted_return(rewards: &[f32], gamma: f64) -> f64 {
     rewards.iter().rev().fold(0.0, |acc, &r| f64::from(r) + gamma * acc)
 }
@@ -304,7 +319,7 @@ impl Trainee {
                 decoder(&b.vae),
                 Some(CandidateRanking {
                     critic: b.critics.q.heads[0].clone(),
-                    candidates: b.config.candidates,
+                    candidates: b.config.shared.candidates,
                     perturbation: Some((b.perturbation.clone(), b.config.phi)),
                 }),
             ),
@@ -313,7 +328,7 @@ impl Trainee {
                 PolicyHead::TanhGaussian,
                 Some(CandidateRanking {
                     critic: b.critics.q.heads[0].clone(),
-                    candidates: b.config.candidates,
+                    candidates: b.config.shared.candidates,
                     perturbation: None,
                 }),
             ),
@@ -445,15 +460,8 @@ pub fn run_continuous_job(
             od,
             ad,
             BcqConfig {
-                hidden: spec.hidden,
-                vae_hidden,
-                gamma: spec.gamma as f32,
-                learning_rate: spec.learning_rate as f32,
-                batch: spec.batch_size,
+                shared: constrained_baseline(spec, vae_hidden, candidates),
                 phi: phi as f32,
-                candidates,
-                heads: spec.heads,
-                ..BcqConfig::default()
             },
             &mut rng,
         ))),
@@ -469,13 +477,7 @@ pub fn run_continuous_job(
             od,
             ad,
             BearConfig {
-                hidden: spec.hidden,
-                vae_hidden,
-                gamma: spec.gamma as f32,
-                learning_rate: spec.learning_rate as f32,
-                batch: spec.batch_size,
-                heads: spec.heads,
-                candidates,
+                shared: constrained_baseline(spec, vae_hidden, candidates),
                 mmd_samples,
                 mmd_sigma: mmd_sigma as f32,
                 mmd_threshold: mmd_threshold as f32,

@@ -14,41 +14,29 @@ use rand::Rng;
 use super::adam::AdamW;
 use super::concat_rows;
 use super::mlp::{polyak, Mlp, MlpTape};
-use super::q_critics::{head_action_gradient, max_over_candidates, QCritics, CLIPPED_DOUBLE_Q_LAMBDA};
+use super::q_critics::{
+    head_action_gradient, max_over_candidates, ConstrainedBaselineConfig, QCritics, CLIPPED_DOUBLE_Q_LAMBDA,
+};
 use super::transitions::Transitions;
 use super::vae::{decode_pre_tanh, latent_sample, VaeBc};
 
 /// BCQ's hyperparameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BcqConfig {
-    /// Hidden width of the perturbation network and the critics.
-    pub hidden: usize,
-    /// Hidden width of the VAE (750 in BCQ).
-    pub vae_hidden: usize,
-    pub gamma: f32,
-    pub tau: f32,
-    pub learning_rate: f32,
-    pub batch: usize,
-    /// Q heads (2: clipped double Q).
-    pub heads: usize,
+    pub shared: ConstrainedBaselineConfig,
     /// The perturbation's bound `Phi`, in units of `max_action`.
     pub phi: f32,
-    /// Candidate actions per state, in the target and when acting.
-    pub candidates: usize,
 }
 
 impl Default for BcqConfig {
+    /// BCQ's own Adam rate, 1e-3.
     fn default() -> Self {
         BcqConfig {
-            hidden: 100,
-            vae_hidden: 750,
-            gamma: 0.99,
-            tau: 0.005,
-            learning_rate: 1e-3,
-            batch: 64,
-            heads: 2,
+            shared: ConstrainedBaselineConfig {
+                learning_rate: 1e-3,
+                ..ConstrainedBaselineConfig::default()
+            },
             phi: 0.05,
-            candidates: 10,
         }
     }
 }
@@ -131,12 +119,12 @@ pub fn perturbation_loss_gradient(
 
 impl Bcq {
     pub fn new(observation_dim: usize, action_dim: usize, config: BcqConfig, rng: &mut impl Rng) -> Bcq {
-        let (od, ad, h) = (observation_dim, action_dim, config.hidden);
-        let vae = VaeBc::new(od, ad, config.vae_hidden, config.learning_rate, rng);
-        let perturbation = Mlp::new(&[od + ad, h, h, ad], rng);
-        let critics = QCritics::new(config.heads, od, ad, h, config.learning_rate, rng);
+        let (od, ad, c) = (observation_dim, action_dim, &config.shared);
+        let vae = VaeBc::new(od, ad, c.vae_hidden, c.learning_rate, rng);
+        let perturbation = Mlp::new(&[od + ad, c.hidden, c.hidden, ad], rng);
+        let critics = QCritics::new(c.heads, od, ad, c.hidden, c.learning_rate, rng);
         Bcq {
-            perturbation_opt: AdamW::adam(perturbation.params.len(), config.learning_rate),
+            perturbation_opt: AdamW::adam(perturbation.params.len(), c.learning_rate),
             perturbation_target: perturbation.clone(),
             perturbation,
             critics,
@@ -151,7 +139,7 @@ impl Bcq {
     /// `candidates` generated-and-perturbed actions per observation row (`rows x candidates`
     /// rows of `[s, a]`, observations repeated), using the target perturbation if `target`.
     fn candidate_rows(&self, obs: &[f32], target: bool, rng: &mut impl Rng) -> Vec<f32> {
-        let (od, ad, n) = (self.observation_dim, self.action_dim, self.config.candidates);
+        let (od, ad, n) = (self.observation_dim, self.action_dim, self.config.shared.candidates);
         let rows = obs.len() / od * n;
         let repeated: Vec<f32> = obs.chunks(od).flat_map(|o| o.repeat(n)).collect();
         let z = latent_sample(rows * self.vae.latent_dim, rng);
@@ -174,16 +162,16 @@ impl Bcq {
     /// One training step on a batch drawn from `data`: the VAE, both critics, the
     /// perturbation network, then the Polyak targets.
     pub fn step(&mut self, data: &Transitions, rng: &mut impl Rng) -> BcqLosses {
-        let (od, ad, n) = (self.observation_dim, self.action_dim, self.config.candidates);
+        let (od, ad, n) = (self.observation_dim, self.action_dim, self.config.shared.candidates);
         let mut batch = std::mem::take(&mut self.batch);
-        data.sample_into(self.config.batch, rng, &mut batch);
+        data.sample_into(self.config.shared.batch, rng, &mut batch);
         let b = batch.rewards.len();
         let vae = self.vae.train_step(&batch.observations, &batch.actions, rng);
         let next = self.candidate_rows(&batch.next_observations, true, rng);
         let values = self.critics.soft_clipped_target(&next, b * n, CLIPPED_DOUBLE_Q_LAMBDA);
         let best = max_over_candidates(&values, n);
         let y: Vec<f32> = (0..b)
-            .map(|i| batch.rewards[i] + self.config.gamma * (1.0 - batch.terminals[i]) * best[i])
+            .map(|i| batch.rewards[i] + self.config.shared.gamma * (1.0 - batch.terminals[i]) * best[i])
             .collect();
         let mut sa = Vec::with_capacity(b * (od + ad));
         concat_rows(&mut sa, &batch.observations, od, &batch.actions, ad);
@@ -204,8 +192,12 @@ impl Bcq {
             &mut grad,
         );
         self.perturbation_opt.update(&mut self.perturbation.params, &grad);
-        self.critics.polyak(self.config.tau);
-        polyak(&mut self.perturbation_target, &self.perturbation, self.config.tau);
+        self.critics.polyak(self.config.shared.tau);
+        polyak(
+            &mut self.perturbation_target,
+            &self.perturbation,
+            self.config.shared.tau,
+        );
         self.batch = batch;
         BcqLosses {
             reconstruction: vae.reconstruction,

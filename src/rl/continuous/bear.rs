@@ -20,7 +20,9 @@ use super::adam::AdamW;
 use super::concat_rows;
 use super::ensemble::bootstrap_weights;
 use super::mlp::{polyak, Mlp, MlpTape};
-use super::q_critics::{head_action_gradient, max_over_candidates, QCritics, CLIPPED_DOUBLE_Q_LAMBDA};
+use super::q_critics::{
+    head_action_gradient, max_over_candidates, ConstrainedBaselineConfig, QCritics, CLIPPED_DOUBLE_Q_LAMBDA,
+};
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, sample};
 use super::transitions::Transitions;
@@ -29,15 +31,7 @@ use super::vae::{decode_pre_tanh, latent_sample, VaeBc};
 /// BEAR-QL's hyperparameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BearConfig {
-    pub hidden: usize,
-    pub vae_hidden: usize,
-    pub gamma: f32,
-    pub tau: f32,
-    pub learning_rate: f32,
-    pub batch: usize,
-    pub heads: usize,
-    /// Candidate actions per state, in the target and when acting.
-    pub candidates: usize,
+    pub shared: ConstrainedBaselineConfig,
     /// Samples per state on each side of the MMD.
     pub mmd_samples: usize,
     pub mmd_sigma: f32,
@@ -52,14 +46,7 @@ pub struct BearConfig {
 impl Default for BearConfig {
     fn default() -> Self {
         BearConfig {
-            hidden: 100,
-            vae_hidden: 750,
-            gamma: 0.99,
-            tau: 0.005,
-            learning_rate: 3e-4,
-            batch: 64,
-            heads: 2,
-            candidates: 10,
+            shared: ConstrainedBaselineConfig::default(),
             mmd_samples: 5,
             mmd_sigma: 10.0,
             mmd_threshold: 0.05,
@@ -199,13 +186,13 @@ pub fn bear_actor_loss_gradient(
         mmd_total += mmd * scale;
         loss += lagrange * mmd * scale;
         for j in 0..ad {
-            let m = out[b * 2 * ad + j];
             let (ls, passes) = clamp_log_std(out[b * 2 * ad + ad + j]);
-            let s0 = sample(m, ls, eps[b * n * ad + j]);
+            // d a / d u of the first sample, whose action feeds the Q term.
+            let da_du = 1.0 - first[b * ad + j] * first[b * ad + j];
             // d loss / d u of each sample; u = m + exp(ls) eps, so d u / d m = 1, d u / d ls = u - m.
             let (mut dm, mut dls) = (0.0, 0.0);
             for i in 0..n {
-                let du = lagrange * dmmd_dy[i * ad + j] - if i == 0 { dq_da[b * ad + j] * s0.da_dmean } else { 0.0 };
+                let du = lagrange * dmmd_dy[i * ad + j] - if i == 0 { dq_da[b * ad + j] * da_du } else { 0.0 };
                 dm += du;
                 dls += du * ls.exp() * eps[b * n * ad + i * ad + j];
             }
@@ -222,12 +209,13 @@ pub fn bear_actor_loss_gradient(
 
 impl Bear {
     pub fn new(observation_dim: usize, action_dim: usize, config: BearConfig, rng: &mut impl Rng) -> Bear {
-        let (od, ad, h) = (observation_dim, action_dim, config.hidden);
+        let (od, ad, c) = (observation_dim, action_dim, &config.shared);
+        let h = c.hidden;
         let actor = Mlp::new(&[od, h, h, 2 * ad], rng);
-        let vae = VaeBc::new(od, ad, config.vae_hidden, config.learning_rate, rng);
-        let critics = QCritics::new(config.heads, od, ad, h, config.learning_rate, rng);
+        let vae = VaeBc::new(od, ad, c.vae_hidden, c.learning_rate, rng);
+        let critics = QCritics::new(c.heads, od, ad, h, c.learning_rate, rng);
         Bear {
-            actor_opt: AdamW::adam(actor.params.len(), config.learning_rate),
+            actor_opt: AdamW::adam(actor.params.len(), c.learning_rate),
             actor_target: actor.clone(),
             actor,
             vae,
@@ -247,15 +235,15 @@ impl Bear {
     pub fn step(&mut self, data: &Transitions, rng: &mut impl Rng) -> BearLosses {
         let (od, ad, c) = (self.observation_dim, self.action_dim, self.config.clone());
         let mut batch = std::mem::take(&mut self.batch);
-        data.sample_into(c.batch, rng, &mut batch);
+        data.sample_into(c.shared.batch, rng, &mut batch);
         let b = batch.rewards.len();
         self.vae.train_step(&batch.observations, &batch.actions, rng);
         // Critics: 10 target-actor samples at s'.
-        let rows = b * c.candidates;
+        let rows = b * c.shared.candidates;
         let repeated: Vec<f32> = batch
             .next_observations
             .chunks(od)
-            .flat_map(|o| o.repeat(c.candidates))
+            .flat_map(|o| o.repeat(c.shared.candidates))
             .collect();
         let out = self
             .actor_target
@@ -271,9 +259,9 @@ impl Bear {
         let mut sa = Vec::new();
         concat_rows(&mut sa, &repeated, od, &next_actions, ad);
         let values = self.critics.soft_clipped_target(&sa, rows, CLIPPED_DOUBLE_Q_LAMBDA);
-        let best = max_over_candidates(&values, c.candidates);
+        let best = max_over_candidates(&values, c.shared.candidates);
         let y: Vec<f32> = (0..b)
-            .map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminals[i]) * best[i])
+            .map(|i| batch.rewards[i] + c.shared.gamma * (1.0 - batch.terminals[i]) * best[i])
             .collect();
         concat_rows(&mut sa, &batch.observations, od, &batch.actions, ad);
         let weights = bootstrap_weights(b, self.critics.q.len(), rng);
@@ -303,8 +291,8 @@ impl Bear {
         let lagrange_grad = [-lagrange * (mmd - c.mmd_threshold)];
         self.lagrange_opt.update(&mut self.log_lagrange, &lagrange_grad);
         self.log_lagrange[0] = self.log_lagrange[0].clamp(c.log_lagrange_bounds.0, c.log_lagrange_bounds.1);
-        self.critics.polyak(c.tau);
-        polyak(&mut self.actor_target, &self.actor, c.tau);
+        self.critics.polyak(c.shared.tau);
+        polyak(&mut self.actor_target, &self.actor, c.shared.tau);
         self.steps += 1;
         self.batch = batch;
         BearLosses {

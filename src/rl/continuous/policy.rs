@@ -122,11 +122,13 @@ impl ContinuousPolicy {
 
     /// The pre-tanh Gaussian at a raw observation: (means, log stds).
     pub fn gaussian(&self, observation: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        self.gaussian_at(&self.observations.apply(observation))
+    }
+
+    /// The pre-tanh Gaussian at a standardised observation.
+    fn gaussian_at(&self, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let ad = self.action_dim();
-        let out = self
-            .actor
-            .forward(&self.observations.apply(observation), 1, &mut MlpTape::default())
-            .to_vec();
+        let out = self.actor.forward(obs, 1, &mut MlpTape::default()).to_vec();
         (
             out[..ad].to_vec(),
             out[ad..].iter().map(|&r| clamp_log_std(r).0).collect(),
@@ -191,12 +193,9 @@ impl ContinuousPolicy {
                     .collect()
             }
             PolicyHead::TanhGaussian => {
-                let out = self.actor.forward(obs, 1, &mut MlpTape::default()).to_vec();
+                let (mean, log_std) = self.gaussian_at(obs);
                 (0..n * ad)
-                    .map(|i| {
-                        let j = i % ad;
-                        (out[j] + clamp_log_std(out[ad + j]).0.exp() * standard_normal(rng)).tanh()
-                    })
+                    .map(|i| (mean[i % ad] + log_std[i % ad].exp() * standard_normal(rng)).tanh())
                     .collect::<Vec<f32>>()
             }
         };
@@ -226,10 +225,7 @@ impl ContinuousPolicy {
                 std: None,
             };
         }
-        let ad = self.action_dim();
-        let out = self.actor.forward(obs, 1, &mut MlpTape::default()).to_vec();
-        let mean = out[..ad].to_vec();
-        let log_std: Vec<f32> = out[ad..].iter().map(|&r| clamp_log_std(r).0).collect();
+        let (mean, log_std) = self.gaussian_at(obs);
         let squashed: Vec<f32> = mean
             .iter()
             .zip(&log_std)

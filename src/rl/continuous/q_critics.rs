@@ -15,6 +15,41 @@ use super::mlp::{polyak, Mlp, MlpTape};
 /// The weight of the minimum in the soft clipped double-Q target.
 pub const CLIPPED_DOUBLE_Q_LAMBDA: f32 = 0.75;
 
+/// What BCQ and BEAR-QL share: the networks' widths, the optimiser, the batch, and the Q heads
+/// with their candidates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConstrainedBaselineConfig {
+    /// Hidden width of the critics and of the actor (BEAR) or perturbation network (BCQ).
+    pub hidden: usize,
+    /// Hidden width of the VAE (750 in BCQ and BEAR).
+    pub vae_hidden: usize,
+    pub gamma: f32,
+    /// Polyak rate of every target network.
+    pub tau: f32,
+    /// Adam, every network.
+    pub learning_rate: f32,
+    pub batch: usize,
+    /// Q heads (2).
+    pub heads: usize,
+    /// Candidate actions per state, in the target and when acting.
+    pub candidates: usize,
+}
+
+impl Default for ConstrainedBaselineConfig {
+    fn default() -> Self {
+        ConstrainedBaselineConfig {
+            hidden: 100,
+            vae_hidden: 750,
+            gamma: 0.99,
+            tau: 0.005,
+            learning_rate: 3e-4,
+            batch: 64,
+            heads: 2,
+            candidates: 10,
+        }
+    }
+}
+
 /// Q heads and their targets.
 #[derive(Debug, Clone)]
 pub struct QCritics {
