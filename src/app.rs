@@ -54,13 +54,15 @@ impl Application {
     }
 
     /// Serve with `workers` worker tasks until `shutdown` resolves; then stop taking jobs,
-    /// requeue the running ones and wait (up to the grace period) for the workers.
+    /// requeue the running ones, wait (up to the grace period) for the workers, and release the
+    /// data directory: once this returns, another server may open it.
     pub async fn run_until(
         self,
         workers: usize,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> anyhow::Result<()> {
         let queue = self.state.queue.clone();
+        let store = self.state.store.clone();
         let handles = jobs::spawn_workers(&queue, workers);
         tracing::info!(addr = %self.local_addr(), workers, data_dir = %self.config.data_dir.display(), "serving");
         let q = queue.clone();
@@ -78,6 +80,12 @@ impl Application {
             .is_err()
         {
             tracing::warn!("workers did not stop within the grace period; recovery will requeue their jobs");
+        }
+        drop(queue);
+        if !store.close(grace).await {
+            tracing::warn!(
+                "the store is still held after the grace period; the data directory stays locked until it is dropped"
+            );
         }
         Ok(())
     }

@@ -101,6 +101,24 @@ impl Store {
         Ok(store)
     }
 
+    /// Release the data directory: wait (up to `wait`) until this is the last clone of the
+    /// store, then close the pool and drop the lock. Connection tasks of a gracefully stopped
+    /// server drop their handle on the state a moment after the server returns, so without
+    /// this wait the directory could still read as in use right after a clean stop. Returns
+    /// whether the directory was released; if other clones outlive `wait` (a worker past its
+    /// grace period), the lock is left to them.
+    pub async fn close(self, wait: Duration) -> bool {
+        let deadline = tokio::time::Instant::now() + wait;
+        while std::sync::Arc::strong_count(&self._lock) > 1 {
+            if tokio::time::Instant::now() >= deadline {
+                return false;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        self.pool.close().await;
+        true
+    }
+
     /// Remove payload files no row points to: a crash between writing a file and committing its
     /// row (an upload being registered, a job's success) leaves one behind. Nothing
     /// acknowledged is touched: a file is only acknowledged once its row is committed.

@@ -91,6 +91,24 @@ pub async fn spawn_app_with(workers: usize, tweak: impl FnOnce(&mut ServeConfig)
     }
 }
 
+/// Open the store of a stopped app's data directory. `Application::run_until` releases the
+/// lock before it returns, but sibling tests in this binary spawn child processes
+/// (`bopah tabular solve`, the restart tests' servers): between its fork and its exec a child
+/// holds a copy of every descriptor, the lock's included, so for that moment the directory
+/// still reads as in use. Retry `InUse` for up to 5 s; any other error, or a lock still held
+/// after that, fails.
+pub async fn reopen_store(dir: &std::path::Path) -> Result<bopah::store::Store, bopah::store::StoreError> {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        match bopah::store::Store::open(dir).await {
+            Err(bopah::store::StoreError::InUse(_)) if Instant::now() < deadline => {
+                tokio::time::sleep(Duration::from_millis(20)).await
+            }
+            other => return other,
+        }
+    }
+}
+
 /// What is left of a stopped app: its data directory (removed when dropped).
 pub struct TestAppParts {
     pub dir: tempfile::TempDir,

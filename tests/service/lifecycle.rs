@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
-use crate::helpers::{spawn_app, spawn_app_with, TestAppParts};
+use crate::helpers::{reopen_store, spawn_app, spawn_app_with, TestAppParts};
 
 /// A BOPAH job on the fixture that runs for seconds (per-state alpha, 20,000 steps).
 fn long_bopah() -> Value {
@@ -230,7 +230,7 @@ async fn a_graceful_stop_ends_event_streams_and_requeues_the_running_job() {
         .await
         .expect("the stream ended");
     assert!(events.unwrap().is_ok());
-    let store = bopah::store::Store::open(&dir).await.unwrap();
+    let store = reopen_store(&dir).await.unwrap();
     let row = bopah::store::jobs::get(&store.pool, &job).await.unwrap().unwrap();
     assert_eq!(
         (row.status.as_str(), row.attempts),
@@ -248,7 +248,7 @@ async fn start_up_removes_payload_files_no_row_refers_to_and_keeps_the_rest() {
     for orphan in ["datasets/orphan.jsonl", "policies/orphan.json", "uploads/x.part"] {
         std::fs::write(dir.path().join(orphan), b"{}").unwrap();
     }
-    let store = bopah::store::Store::open(dir.path()).await.unwrap();
+    let store = reopen_store(dir.path()).await.unwrap();
     for orphan in ["datasets/orphan.jsonl", "policies/orphan.json", "uploads/x.part"] {
         assert!(!dir.path().join(orphan).exists(), "{orphan} is still there");
     }
@@ -265,8 +265,5 @@ async fn a_second_server_on_the_same_data_directory_is_refused() {
     let second = bopah::store::Store::open(app.dir.path()).await;
     assert!(matches!(second, Err(bopah::store::StoreError::InUse(_))), "{second:?}");
     let TestAppParts { dir } = app.stop_keeping_dir().await;
-    assert!(
-        bopah::store::Store::open(dir.path()).await.is_ok(),
-        "free again once stopped"
-    );
+    assert!(reopen_store(dir.path()).await.is_ok(), "free again once stopped");
 }
