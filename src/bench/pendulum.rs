@@ -13,7 +13,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
@@ -194,76 +193,13 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
     }
     let runs_dir = cfg.out.join("runs");
     std::fs::create_dir_all(&runs_dir).with_context(|| format!("creating {}", runs_dir.display()))?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(cfg.jobs.max(1)).build()?;
-    let outcomes: Vec<Result<RunRecord>> = pool.install(|| {
-        runs.par_iter()
-            .map(|(algorithm, seed)| {
-                let mut params = json!({
-                    "steps": cfg.steps,
-                    "environment": env_name(cfg.version),
-                    "eval_interval": cfg.eval_interval,
-                    "eval_episodes": cfg.eval_episodes,
-                    "max_action": 2.0,
-                });
-                if let (Some(extra), Some(p)) = (cfg.params.as_object(), params.as_object_mut()) {
-                    for (k, v) in extra {
-                        if takes_parameter(algorithm, k) {
-                            p.insert(k.clone(), v.clone());
-                        }
-                    }
-                }
-                let spec = continuous_job_spec(algorithm, &params, dataset.episodes.len())
-                    .map_err(|e| anyhow::anyhow!("{algorithm}: {e}"))?;
-                let settings = format!(
-                    "{} behaviour_steps {} episodes {} | {spec:?}",
-                    env_name(cfg.version),
-                    cfg.behaviour_steps,
-                    cfg.episodes
-                );
-                let path = runs_dir.join(format!("{algorithm}-seed{seed}.json"));
-                if let Some(kept) = std::fs::read(&path)
-                    .ok()
-                    .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
-                    .filter(|r| r.settings == settings)
-                {
-                    eprintln!("{algorithm} seed {seed}: kept from {}", path.display());
-                    return Ok(kept);
-                }
-                let started = Instant::now();
-                let report = run_continuous_job(
-                    &dataset,
-                    &spec,
-                    *seed,
-                    &mut |_| ControlFlow::Continue(()),
-                    Default::default(),
-                )
-                .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;
-                let seconds = started.elapsed().as_secs_f64();
-                eprintln!(
-                    "{algorithm} seed {seed}: {seconds:.0} s, final return {:?}",
-                    report.evaluations.last().map(|e| e.mean_return)
-                );
-                let record = RunRecord {
-                    settings,
-                    summary: RunSummary {
-                        algorithm: algorithm.clone(),
-                        seed: *seed,
-                        seconds,
-                        steps_per_second: cfg.steps as f64 / seconds,
-                        final_return: report.evaluations.last().map(|e| e.mean_return),
-                        evaluations: report.evaluations.clone(),
-                        xi: report.alpha.as_ref().map(|a| a.xi.clone()),
-                        hypergradient_steps: report.alpha.as_ref().map_or(0, |a| a.hypergradient_steps),
-                    },
-                    alpha_map: AlphaMap::of(&report),
-                };
-                // Written whole, then renamed: a killed benchmark leaves no torn record.
-                let partial = path.with_extension("json.partial");
-                std::fs::write(&partial, serde_json::to_vec_pretty(&record)?)?;
-                std::fs::rename(&partial, &path)?;
-                Ok(record)
-            })
-            .collect()
+    // Seed by seed: the runs start in the order (seed, algorithm), so a benchmark stopped part
+    // way has every algorithm's first seeds rather than all of one algorithm's.
+    let mut order: Vec<usize> = (0..runs.len()).collect();
+    order.sort_by_key(|&i| (runs[i].1, i));
+    let outcomes = in_order(&order, cfg.jobs.max(1), |i| {
+        let (algorithm, seed) = (&runs[i].0, &runs[i].1);
+        run_or_load(cfg, &dataset, &runs_dir, algorithm, *seed)
     });
     let mut summaries = Vec::new();
     let mut records = Vec::new();
@@ -358,4 +294,124 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
     });
     std::fs::write(cfg.out.join("results.json"), serde_json::to_string_pretty(&result)?)?;
     Ok(result)
+}
+
+/// Run `work` on every index of `order`, `jobs` at a time, each thread taking the next index
+/// in that order; the results come back indexed as the runs are, not as they started.
+fn in_order<T: Send>(order: &[usize], jobs: usize, work: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done: std::sync::Mutex<Vec<(usize, T)>> = std::sync::Mutex::new(Vec::with_capacity(order.len()));
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.min(order.len()) {
+            scope.spawn(|| loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(&i) = order.get(k) else { break };
+                let out = work(i);
+                done.lock().unwrap().push((i, out));
+            });
+        }
+    });
+    let mut done = done.into_inner().unwrap();
+    done.sort_by_key(|(i, _)| *i);
+    done.into_iter().map(|(_, t)| t).collect()
+}
+
+/// One run: loaded from `runs_dir` when a record with the same settings is there, trained
+/// (and recorded) otherwise.
+fn run_or_load(
+    cfg: &PendulumBench,
+    dataset: &ContinuousDataset,
+    runs_dir: &std::path::Path,
+    algorithm: &str,
+    seed: u64,
+) -> Result<RunRecord> {
+    let mut params = json!({
+        "steps": cfg.steps,
+        "environment": env_name(cfg.version),
+        "eval_interval": cfg.eval_interval,
+        "eval_episodes": cfg.eval_episodes,
+        "max_action": 2.0,
+    });
+    if let (Some(extra), Some(p)) = (cfg.params.as_object(), params.as_object_mut()) {
+        for (k, v) in extra {
+            if takes_parameter(algorithm, k) {
+                p.insert(k.clone(), v.clone());
+            }
+        }
+    }
+    let spec = continuous_job_spec(algorithm, &params, dataset.episodes.len())
+        .map_err(|e| anyhow::anyhow!("{algorithm}: {e}"))?;
+    let settings = format!(
+        "{} behaviour_steps {} episodes {} | {spec:?}",
+        env_name(cfg.version),
+        cfg.behaviour_steps,
+        cfg.episodes
+    );
+    let path = runs_dir.join(format!("{algorithm}-seed{seed}.json"));
+    if let Some(kept) = std::fs::read(&path)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
+        .filter(|r| r.settings == settings)
+    {
+        eprintln!("{algorithm} seed {seed}: kept from {}", path.display());
+        return Ok(kept);
+    }
+    eprintln!("{algorithm} seed {seed}: started");
+    let started = Instant::now();
+    let report = run_continuous_job(
+        dataset,
+        &spec,
+        seed,
+        &mut |_| ControlFlow::Continue(()),
+        Default::default(),
+    )
+    .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;
+    let seconds = started.elapsed().as_secs_f64();
+    eprintln!(
+        "{algorithm} seed {seed}: {seconds:.0} s, final return {:?}",
+        report.evaluations.last().map(|e| e.mean_return)
+    );
+    let record = RunRecord {
+        settings,
+        summary: RunSummary {
+            algorithm: algorithm.to_string(),
+            seed,
+            seconds,
+            steps_per_second: cfg.steps as f64 / seconds,
+            final_return: report.evaluations.last().map(|e| e.mean_return),
+            evaluations: report.evaluations.clone(),
+            xi: report.alpha.as_ref().map(|a| a.xi.clone()),
+            hypergradient_steps: report.alpha.as_ref().map_or(0, |a| a.hypergradient_steps),
+        },
+        alpha_map: AlphaMap::of(&report),
+    };
+    // Written whole, then renamed: a killed benchmark leaves no torn record.
+    let partial = path.with_extension("json.partial");
+    std::fs::write(&partial, serde_json::to_vec_pretty(&record)?)?;
+    std::fs::rename(&partial, &path)?;
+    Ok(record)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::in_order;
+
+    #[test]
+    fn runs_start_in_the_given_order_and_come_back_indexed() {
+        let order = [3, 0, 4, 1, 2];
+        let started = std::sync::Mutex::new(Vec::new());
+        let out = in_order(&order, 1, |i| {
+            started.lock().unwrap().push(i);
+            i * 10
+        });
+        assert_eq!(*started.lock().unwrap(), order);
+        assert_eq!(out, vec![0, 10, 20, 30, 40]);
+        let mut parallel = in_order(&order, 3, |i| i * 10);
+        parallel.sort();
+        assert_eq!(
+            parallel,
+            vec![0, 10, 20, 30, 40],
+            "every run exactly once with 3 threads"
+        );
+    }
 }
