@@ -156,6 +156,10 @@ struct PendulumArgs {
     /// Runs in parallel (one thread each).
     #[arg(long, default_value_t = 2)]
     jobs: usize,
+    /// Train nothing: summarise the runs already kept in OUT/runs for these settings, and
+    /// list the missing ones in results.json.
+    #[arg(long)]
+    kept_only: bool,
     #[arg(long)]
     out: PathBuf,
 }
@@ -556,6 +560,7 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                 params,
                 jobs: a.jobs,
                 out: a.out,
+                kept_only: a.kept_only,
             };
             let r = bench::pendulum::run(&cfg)?;
             Ok(Some(r))

@@ -112,6 +112,7 @@ fn the_pendulum_bench_resumes_run_by_run() {
             "hypergradient_warmup": 5, "hypergradient_actions": 3, "hypergradient_trajectories": 1, "centres": 3}),
         jobs: 2,
         out: dir.path().to_path_buf(),
+        kept_only: false,
     };
     let first = pendulum(&cfg(20)).unwrap();
     let record = dir.path().join("runs/bc-seed1.json");
@@ -129,4 +130,21 @@ fn the_pendulum_bench_resumes_run_by_run() {
     let longer = pendulum(&cfg(30)).unwrap();
     assert_ne!(longer["runs"][1]["final_return"], 12345.0);
     assert_eq!(longer["runs"][1]["evaluations"].as_array().unwrap().len(), 3);
+    // Kept only: a missing run is listed, not trained; the kept ones are summarised as they are.
+    std::fs::remove_file(dir.path().join("runs/bc-seed0.json")).unwrap();
+    let summary_only = PendulumBench {
+        kept_only: true,
+        ..cfg(30)
+    };
+    let partial = pendulum(&summary_only).unwrap();
+    assert_eq!(partial["missing_runs"], serde_json::json!(["bc-seed0"]));
+    assert_eq!(partial["runs"][0], longer["runs"][1], "bc seed 1 as kept");
+    assert_eq!(partial["summary"][0]["seeds"], 1);
+    assert!(!dir.path().join("runs/bc-seed0.json").exists(), "nothing trained");
+    // Settings no record has: an error, not an empty summary.
+    let none = pendulum(&PendulumBench {
+        kept_only: true,
+        ..cfg(40)
+    });
+    assert!(none.unwrap_err().to_string().contains("no run is kept"));
 }

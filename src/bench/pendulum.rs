@@ -42,6 +42,9 @@ pub struct PendulumBench {
     pub params: Value,
     pub jobs: usize,
     pub out: PathBuf,
+    /// Train nothing: summarise the runs already kept in `runs/` and list the missing ones
+    /// (the state of a protocol that takes several sittings).
+    pub kept_only: bool,
 }
 
 /// One run's outcome.
@@ -201,12 +204,21 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         let (algorithm, seed) = (&runs[i].0, &runs[i].1);
         run_or_load(cfg, &dataset, &runs_dir, algorithm, *seed)
     });
+    let done = outcomes.iter().filter(|o| matches!(o, Ok(Some(_)))).count();
+    if done == 0 {
+        anyhow::bail!("no run is kept in {} for these settings", runs_dir.display());
+    }
     let mut summaries = Vec::new();
     let mut records = Vec::new();
-    for o in outcomes {
-        let r = o?;
-        summaries.push(r.summary.clone());
-        records.push(r);
+    let mut missing = Vec::new();
+    for (o, (algorithm, seed)) in outcomes.into_iter().zip(&runs) {
+        match o? {
+            Some(r) => {
+                summaries.push(r.summary.clone());
+                records.push(r);
+            }
+            None => missing.push(format!("{algorithm}-seed{seed}")),
+        }
     }
 
     // Learning curves: mean ± standard error over seeds at each evaluation step.
@@ -215,7 +227,8 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
     let mut table = Vec::new();
     for a in &cfg.algorithms {
         let runs: Vec<&RunSummary> = summaries.iter().filter(|s| &s.algorithm == a).collect();
-        let steps: Vec<u64> = runs[0].evaluations.iter().map(|e| e.step).collect();
+        let Some(first) = runs.first() else { continue };
+        let steps: Vec<u64> = first.evaluations.iter().map(|e| e.step).collect();
         let mut points = Vec::new();
         for (i, step) in steps.iter().enumerate() {
             let values: Vec<f64> = runs
@@ -234,11 +247,17 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
             points.push((*step as f64, mean, se));
         }
         if let Some(&(_, mean, se)) = points.last() {
-            table.push(json!({"algorithm": a, "final_mean_return": mean, "final_std_error": se,
-                "steps_per_second": runs.iter().map(|r| r.steps_per_second).sum::<f64>() / runs.len() as f64}));
+            table.push(
+                json!({"algorithm": a, "seeds": runs.len(), "final_mean_return": mean, "final_std_error": se,
+                "steps_per_second": runs.iter().map(|r| r.steps_per_second).sum::<f64>() / runs.len() as f64}),
+            );
         }
         series.push(Series {
-            label: a.clone(),
+            label: if runs.len() as u64 == cfg.seeds {
+                a.clone()
+            } else {
+                format!("{a} ({} of {} seeds)", runs.len(), cfg.seeds)
+            },
             points,
         });
     }
@@ -290,6 +309,7 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         "params": cfg.params,
         "summary": table,
         "runs": summaries,
+        "missing_runs": missing,
         "seconds": t.elapsed().as_secs_f64(),
     });
     std::fs::write(cfg.out.join("results.json"), serde_json::to_string_pretty(&result)?)?;
@@ -317,14 +337,14 @@ fn in_order<T: Send>(order: &[usize], jobs: usize, work: impl Fn(usize) -> T + S
 }
 
 /// One run: loaded from `runs_dir` when a record with the same settings is there, trained
-/// (and recorded) otherwise.
+/// (and recorded) otherwise, or `None` with `kept_only`.
 fn run_or_load(
     cfg: &PendulumBench,
     dataset: &ContinuousDataset,
     runs_dir: &std::path::Path,
     algorithm: &str,
     seed: u64,
-) -> Result<RunRecord> {
+) -> Result<Option<RunRecord>> {
     let mut params = json!({
         "steps": cfg.steps,
         "environment": env_name(cfg.version),
@@ -354,7 +374,11 @@ fn run_or_load(
         .filter(|r| r.settings == settings)
     {
         eprintln!("{algorithm} seed {seed}: kept from {}", path.display());
-        return Ok(kept);
+        return Ok(Some(kept));
+    }
+    if cfg.kept_only {
+        eprintln!("{algorithm} seed {seed}: not run yet");
+        return Ok(None);
     }
     eprintln!("{algorithm} seed {seed}: started");
     let started = Instant::now();
@@ -389,7 +413,7 @@ fn run_or_load(
     let partial = path.with_extension("json.partial");
     std::fs::write(&partial, serde_json::to_vec_pretty(&record)?)?;
     std::fs::rename(&partial, &path)?;
-    Ok(record)
+    Ok(Some(record))
 }
 
 #[cfg(test)]
