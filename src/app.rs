@@ -75,14 +75,20 @@ impl Application {
             .await?;
         queue.begin_shutdown();
         let grace = Duration::from_secs(self.config.shutdown_grace_seconds);
-        if tokio::time::timeout(grace, futures_util::future::join_all(handles))
+        let deadline = tokio::time::Instant::now() + grace;
+        if tokio::time::timeout_at(deadline, futures_util::future::join_all(handles))
             .await
             .is_err()
         {
             tracing::warn!("workers did not stop within the grace period; recovery will requeue their jobs");
         }
         drop(queue);
-        if !store.close(grace).await {
+        // One grace period for both, the workers and then the last handles on the store (at
+        // least a second for the latter: connection tasks drop theirs just after the server).
+        let left = deadline
+            .saturating_duration_since(tokio::time::Instant::now())
+            .max(Duration::from_secs(1));
+        if !store.close(left).await {
             tracing::warn!(
                 "the store is still held after the grace period; the data directory stays locked until it is dropped"
             );
