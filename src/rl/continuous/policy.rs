@@ -10,7 +10,7 @@ use rand::Rng;
 use super::bcq::perturbed_actions;
 use super::mlp::{Mlp, MlpTape};
 use super::q_critics::argmax_over_candidates;
-use super::tanh_gaussian::{clamp_log_std, log_prob_of};
+use super::tanh_gaussian::{clamp_log_std, log_prob_of, sample as squashed_sample};
 use super::vae::{decode, decode_pre_tanh, latent_sample};
 use super::{concat_rows, standard_normal};
 
@@ -195,7 +195,7 @@ impl ContinuousPolicy {
             PolicyHead::TanhGaussian => {
                 let (mean, log_std) = self.gaussian_at(obs);
                 (0..n * ad)
-                    .map(|i| (mean[i % ad] + log_std[i % ad].exp() * standard_normal(rng)).tanh())
+                    .map(|i| squashed_sample(mean[i % ad], log_std[i % ad], standard_normal(rng)).action)
                     .collect::<Vec<f32>>()
             }
         };
@@ -230,12 +230,11 @@ impl ContinuousPolicy {
             .iter()
             .zip(&log_std)
             .map(|(m, ls)| {
-                let u = if sample {
-                    m + ls.exp() * standard_normal(rng)
+                if sample {
+                    squashed_sample(*m, *ls, standard_normal(rng)).action
                 } else {
-                    *m
-                };
-                u.tanh()
+                    m.tanh()
+                }
             })
             .collect();
         let log_prob = squashed
