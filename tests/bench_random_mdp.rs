@@ -120,6 +120,8 @@ fn the_pendulum_bench_resumes_run_by_run() {
     assert_eq!(kept["summary"]["final_return"], first["runs"][1]["final_return"]);
     assert!(dir.path().join("runs/ac-bopah-seed0.json").exists());
     assert!(dir.path().join("alpha_heat_map.svg").exists());
+    let plot = std::fs::read_to_string(dir.path().join("learning_curves.svg")).unwrap();
+    assert!(plot.contains("over 2 seeds") && !plot.contains("of 2 seeds)"));
     // A marked record is loaded, not retrained: the marker reaches results.json.
     kept["summary"]["final_return"] = serde_json::json!(12345.0);
     std::fs::write(&record, serde_json::to_vec(&kept).unwrap()).unwrap();
@@ -141,6 +143,12 @@ fn the_pendulum_bench_resumes_run_by_run() {
     assert_eq!(partial["runs"][0], longer["runs"][1], "bc seed 1 as kept");
     assert_eq!(partial["summary"][0]["seeds"], 1);
     assert!(!dir.path().join("runs/bc-seed0.json").exists(), "nothing trained");
+    let plot = std::fs::read_to_string(dir.path().join("learning_curves.svg")).unwrap();
+    assert!(plot.contains("the kept seeds of 2") && plot.contains("bc (1 of 2 seeds)"));
+    assert!(
+        !plot.contains("over 2 seeds"),
+        "a partial summary does not claim every seed"
+    );
     // Settings no record has: an error, not an empty summary.
     let none = pendulum(&PendulumBench {
         kept_only: true,

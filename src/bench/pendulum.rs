@@ -273,9 +273,13 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         &cfg.out.join("learning_curves.svg"),
         &[Panel {
             title: format!(
-                "{}: true return (mean ± s.e. over {} seeds), behaviour SAC {} steps",
+                "{}: true return (mean ± s.e. over {}), behaviour SAC {} steps",
                 env_name(cfg.version),
-                cfg.seeds,
+                if missing.is_empty() {
+                    format!("{} seeds", cfg.seeds)
+                } else {
+                    format!("the kept seeds of {}", cfg.seeds)
+                },
                 cfg.behaviour_steps
             ),
             x_label: "training steps".into(),
