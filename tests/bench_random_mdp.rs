@@ -156,3 +156,98 @@ fn the_pendulum_bench_resumes_run_by_run() {
     });
     assert!(none.unwrap_err().to_string().contains("no run is kept"));
 }
+
+/// A run a stopped sitting left unfinished resumes from its checkpoint in `runs/` and ends
+/// with the uninterrupted run's numbers; a checkpoint noted with other settings is ignored.
+#[test]
+fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
+    use bopah::bench::pendulum::{
+        as_dataset, checkpoint_paths, job_spec, run as pendulum, run_settings, PendulumBench,
+    };
+    use bopah::bench::pendulum_data::behaviour_episodes;
+    use bopah::jobs::continuous::{run_continuous_job, Checkpointing};
+    use bopah::rl::envs::pendulum::PendulumVersion;
+    use std::ops::ControlFlow;
+    let cfg = |out: &std::path::Path| PendulumBench {
+        version: PendulumVersion::V1,
+        episodes: 4,
+        behaviour_steps: 200,
+        algorithms: vec!["ac-bopah".into()],
+        seeds: 1,
+        steps: 30,
+        eval_interval: 10,
+        eval_episodes: 1,
+        params: serde_json::json!({"hidden": 8, "heads": 2, "kl_hidden": 8, "batch_size": 8, "h_f": 5,
+            "hypergradient_warmup": 5, "hypergradient_actions": 3, "hypergradient_trajectories": 1, "centres": 3,
+            "checkpoint_interval": 10}),
+        jobs: 1,
+        out: out.to_path_buf(),
+        kept_only: false,
+    };
+    let whole_dir = tempfile::tempdir().unwrap();
+    let whole = pendulum(&cfg(whole_dir.path())).unwrap();
+    let runs = whole_dir.path().join("runs");
+    let (ckpt, note) = checkpoint_paths(&runs, "ac-bopah", 0);
+    assert!(!ckpt.exists() && !note.exists(), "a finished run leaves no checkpoint");
+    assert!(whole["runs"][0].get("resumed_from").is_none());
+
+    // A sitting stopped after step 12 leaves the step-10 checkpoint, as the bench writes it.
+    let dir = tempfile::tempdir().unwrap();
+    let c = cfg(dir.path());
+    let (episodes, ..) = behaviour_episodes(c.version, c.behaviour_steps, c.episodes, 0);
+    let data = as_dataset(&episodes);
+    let spec = job_spec(&c, "ac-bopah", data.episodes.len()).unwrap();
+    let mut kept = Vec::new();
+    let mut sink = |step: u64, bytes: Vec<u8>| kept.push((step, bytes));
+    let stopped = run_continuous_job(
+        &data,
+        &spec,
+        0,
+        &mut |p| {
+            if p.step >= 12 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        },
+        Checkpointing {
+            resume: None,
+            sink: Some(&mut sink),
+        },
+    );
+    assert!(stopped.is_err());
+    assert_eq!(kept.len(), 1);
+    let runs = dir.path().join("runs");
+    std::fs::create_dir_all(&runs).unwrap();
+    let (ckpt, note) = checkpoint_paths(&runs, "ac-bopah", 0);
+    std::fs::write(&ckpt, &kept[0].1).unwrap();
+    let write_note = |settings: &str| {
+        let n = serde_json::json!({"settings": settings, "step": 10, "seconds": 1000.0});
+        std::fs::write(&note, serde_json::to_vec(&n).unwrap()).unwrap();
+    };
+    // Noted with other settings: trained from scratch, and still the same numbers.
+    write_note("other data");
+    let fresh = pendulum(&c).unwrap();
+    assert!(fresh["runs"][0].get("resumed_from").is_none());
+    assert_eq!(fresh["runs"][0]["evaluations"], whole["runs"][0]["evaluations"]);
+    assert!(fresh["runs"][0]["seconds"].as_f64().unwrap() < 1000.0);
+    assert!(!ckpt.exists() && !note.exists());
+
+    std::fs::remove_file(runs.join("ac-bopah-seed0.json")).unwrap();
+    std::fs::write(&ckpt, &kept[0].1).unwrap();
+    write_note(&run_settings(&c, &spec));
+    let resumed = pendulum(&c).unwrap();
+    let (r, w) = (&resumed["runs"][0], &whole["runs"][0]);
+    assert_eq!(r["resumed_from"], 10);
+    assert_eq!(r["evaluations"], w["evaluations"], "true returns as uninterrupted");
+    assert_eq!(r["xi"], w["xi"]);
+    assert_eq!(r["hypergradient_steps"], w["hypergradient_steps"]);
+    assert!(
+        r["seconds"].as_f64().unwrap() >= 1000.0,
+        "earlier sittings' seconds counted"
+    );
+    assert!(
+        !ckpt.exists() && !note.exists(),
+        "the checkpoint goes once the run is kept"
+    );
+}

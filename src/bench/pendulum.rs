@@ -3,13 +3,15 @@
 //! algorithm on the same data for every seed through the very function a service job runs
 //! ([`run_continuous_job`]: 80/20 split by trajectory, evaluation every `eval_interval` steps).
 //! Runs go in parallel, one thread each; each finished run is kept in `runs/ALG-seedS.json`, and
-//! a rerun with the same settings loads it instead of training again (so an interrupted
-//! benchmark resumes run by run). Writes `results.json`, `curves.csv`, the learning-curve plot
+//! a rerun with the same settings loads it instead of training again, and an unfinished run
+//! resumes from the checkpoint it left in `runs/ALG-seedS.checkpoint` (every
+//! `checkpoint_interval` steps, bit-identical to an uninterrupted run), so a benchmark
+//! stopped part way loses at most that many steps of each run in flight. Writes `results.json`, `curves.csv`, the learning-curve plot
 //! (mean ± standard error of the true return over seeds) and the alpha(s) heat map over
 //! (theta, theta-dot) with the RBF centres marked.
 
 use std::ops::ControlFlow;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -19,9 +21,9 @@ use serde_json::{json, Value};
 use super::pendulum_data::behaviour_episodes;
 use super::plot::{heat_map, line_panels, Panel, Series};
 use crate::data::continuous::{ContinuousDataset, ContinuousStep};
-use crate::data::continuous_params::{continuous_job_spec, takes_parameter};
+use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
 use crate::data::episodes::Episode;
-use crate::jobs::continuous::{run_continuous_job, ContinuousReport, EvaluationPoint};
+use crate::jobs::continuous::{run_continuous_job, Checkpointing, ContinuousReport, EvaluationPoint};
 use crate::rl::continuous::alpha::alpha_at;
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::policy::Standardiser;
@@ -58,6 +60,9 @@ pub struct RunSummary {
     pub final_return: Option<f64>,
     pub xi: Option<Vec<f64>>,
     pub hypergradient_steps: usize,
+    /// The step of the checkpoint a later sitting resumed this run from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resumed_from: Option<u64>,
 }
 
 /// The dataset as an upload would give it.
@@ -340,15 +345,9 @@ fn in_order<T: Send>(order: &[usize], jobs: usize, work: impl Fn(usize) -> T + S
     done.into_iter().map(|(_, t)| t).collect()
 }
 
-/// One run: loaded from `runs_dir` when a record with the same settings is there, trained
-/// (and recorded) otherwise, or `None` with `kept_only`.
-fn run_or_load(
-    cfg: &PendulumBench,
-    dataset: &ContinuousDataset,
-    runs_dir: &std::path::Path,
-    algorithm: &str,
-    seed: u64,
-) -> Result<Option<RunRecord>> {
+/// The job one run of `algorithm` trains: the protocol's settings plus those of `cfg.params`
+/// that the algorithm takes.
+pub fn job_spec(cfg: &PendulumBench, algorithm: &str, episodes: usize) -> Result<ContinuousJobSpec> {
     let mut params = json!({
         "steps": cfg.steps,
         "environment": env_name(cfg.version),
@@ -363,14 +362,59 @@ fn run_or_load(
             }
         }
     }
-    let spec = continuous_job_spec(algorithm, &params, dataset.episodes.len())
-        .map_err(|e| anyhow::anyhow!("{algorithm}: {e}"))?;
-    let settings = format!(
+    continuous_job_spec(algorithm, &params, episodes).map_err(|e| anyhow::anyhow!("{algorithm}: {e}"))
+}
+
+/// The data and job settings a kept record or checkpoint is matched on.
+pub fn run_settings(cfg: &PendulumBench, spec: &ContinuousJobSpec) -> String {
+    format!(
         "{} behaviour_steps {} episodes {} | {spec:?}",
         env_name(cfg.version),
         cfg.behaviour_steps,
         cfg.episodes
-    );
+    )
+}
+
+/// Where an unfinished run keeps its last checkpoint, and what it ran with.
+pub fn checkpoint_paths(runs_dir: &Path, algorithm: &str, seed: u64) -> (PathBuf, PathBuf) {
+    (
+        runs_dir.join(format!("{algorithm}-seed{seed}.checkpoint")),
+        runs_dir.join(format!("{algorithm}-seed{seed}.checkpoint.json")),
+    )
+}
+
+/// Beside a run's checkpoint: the settings it belongs to and the training seconds spent
+/// up to it (a resumed run's time is the sum over its sittings).
+#[derive(Debug, Serialize, Deserialize)]
+struct CheckpointNote {
+    settings: String,
+    step: u64,
+    seconds: f64,
+}
+
+/// Write `bytes` to `path` whole, then rename: a killed benchmark leaves no torn file.
+fn write_whole(path: &Path, bytes: &[u8]) -> Result<()> {
+    let partial = path.with_extension(format!(
+        "{}.partial",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
+    std::fs::write(&partial, bytes).with_context(|| format!("writing {}", partial.display()))?;
+    std::fs::rename(&partial, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+/// One run: loaded from `runs_dir` when a record with the same settings is there, or
+/// `None` with `kept_only`; trained (and recorded) otherwise, from its last checkpoint
+/// when an interrupted sitting left one with the same settings.
+fn run_or_load(
+    cfg: &PendulumBench,
+    dataset: &ContinuousDataset,
+    runs_dir: &Path,
+    algorithm: &str,
+    seed: u64,
+) -> Result<Option<RunRecord>> {
+    let spec = job_spec(cfg, algorithm, dataset.episodes.len())?;
+    let settings = run_settings(cfg, &spec);
     let path = runs_dir.join(format!("{algorithm}-seed{seed}.json"));
     if let Some(kept) = std::fs::read(&path)
         .ok()
@@ -380,23 +424,56 @@ fn run_or_load(
         eprintln!("{algorithm} seed {seed}: kept from {}", path.display());
         return Ok(Some(kept));
     }
+    let (checkpoint, note_path) = checkpoint_paths(runs_dir, algorithm, seed);
+    let note = std::fs::read(&note_path)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<CheckpointNote>(&b).ok())
+        .filter(|n| n.settings == settings);
     if cfg.kept_only {
-        eprintln!("{algorithm} seed {seed}: not run yet");
+        match &note {
+            Some(n) => eprintln!("{algorithm} seed {seed}: unfinished, checkpoint at step {}", n.step),
+            None => eprintln!("{algorithm} seed {seed}: not run yet"),
+        }
         return Ok(None);
     }
+    let earlier = note.and_then(|n| Some((std::fs::read(&checkpoint).ok()?, n.seconds)));
+    let seconds_before = earlier.as_ref().map_or(0.0, |(_, s)| *s);
     eprintln!("{algorithm} seed {seed}: started");
     let started = Instant::now();
+    let mut failed_write = None;
+    let mut sink = |step: u64, bytes: Vec<u8>| {
+        let note = CheckpointNote {
+            settings: settings.clone(),
+            step,
+            seconds: seconds_before + started.elapsed().as_secs_f64(),
+        };
+        let written =
+            write_whole(&checkpoint, &bytes).and_then(|()| write_whole(&note_path, &serde_json::to_vec_pretty(&note)?));
+        if let Err(e) = written {
+            failed_write.get_or_insert(e);
+        }
+    };
     let report = run_continuous_job(
         dataset,
         &spec,
         seed,
         &mut |_| ControlFlow::Continue(()),
-        Default::default(),
+        Checkpointing {
+            resume: earlier.map(|(bytes, _)| bytes),
+            sink: Some(&mut sink),
+        },
     )
     .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;
-    let seconds = started.elapsed().as_secs_f64();
+    if let Some(e) = failed_write {
+        eprintln!("{algorithm} seed {seed}: a checkpoint could not be written: {e:#}");
+    }
+    let seconds = seconds_before + started.elapsed().as_secs_f64();
     eprintln!(
-        "{algorithm} seed {seed}: {seconds:.0} s, final return {:?}",
+        "{algorithm} seed {seed}: {seconds:.0} s{}, final return {:?}",
+        report
+            .resumed_from
+            .map(|s| format!(" (resumed from step {s})"))
+            .unwrap_or_default(),
         report.evaluations.last().map(|e| e.mean_return)
     );
     let record = RunRecord {
@@ -410,13 +487,18 @@ fn run_or_load(
             evaluations: report.evaluations.clone(),
             xi: report.alpha.as_ref().map(|a| a.xi.clone()),
             hypergradient_steps: report.alpha.as_ref().map_or(0, |a| a.hypergradient_steps),
+            resumed_from: report.resumed_from,
         },
         alpha_map: AlphaMap::of(&report),
     };
-    // Written whole, then renamed: a killed benchmark leaves no torn record.
-    let partial = path.with_extension("json.partial");
-    std::fs::write(&partial, serde_json::to_vec_pretty(&record)?)?;
-    std::fs::rename(&partial, &path)?;
+    write_whole(&path, &serde_json::to_vec_pretty(&record)?)?;
+    for done in [&checkpoint, &note_path] {
+        if let Err(e) = std::fs::remove_file(done) {
+            if e.kind() != std::io::ErrorKind::NotFound {
+                eprintln!("{algorithm} seed {seed}: could not remove {}: {e}", done.display());
+            }
+        }
+    }
     Ok(Some(record))
 }
 
