@@ -174,6 +174,9 @@ struct KlacStepArgs {
     repeats: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Training steps of the 750-wide VAE before its step is timed flushed and not.
+    #[arg(long, default_value_t = 3000)]
+    vae_warm_steps: usize,
 }
 
 #[derive(Args, Debug)]
@@ -516,7 +519,7 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             if a.steps == 0 {
                 return Err(arg_err("--steps", "must be at least 1"));
             }
-            let r = bench::klac_step::run(a.steps, a.repeats, a.seed);
+            let r = bench::klac_step::run(a.steps, a.repeats, a.seed, a.vae_warm_steps);
             Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
         }
         Command::Bench(BenchCommand::Pendulum(a)) => {

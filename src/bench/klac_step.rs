@@ -2,7 +2,9 @@
 //! critics' Q ensembles and V nets with the gradient penalty, actor) of KLAC and of AC-BOPAH
 //! (21-output KL critic, valid critic), of one hypergradient per validation trajectory, and of
 //! the BCQ and BEAR-QL steps (with their 750-wide VAE), on Pendulum transitions from a
-//! uniformly random policy, one thread.
+//! uniformly random policy, one thread, subnormals flushed as a job runs. Beside them, the
+//! 750-wide VAE's step after `vae_warm_steps` steps of training, on that same trained state
+//! with subnormals flushed and not, the timings interleaved.
 
 use std::time::Instant;
 
@@ -15,7 +17,10 @@ use crate::rl::continuous::alpha::AlphaParameters;
 use crate::rl::continuous::bcq::{Bcq, BcqConfig};
 use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::features::RbfFeatures;
+use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
 use crate::rl::continuous::sac::pendulum_observation;
+use crate::rl::continuous::subnormals::flush_subnormals;
+use crate::rl::continuous::vae::VaeBc;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
 
 #[derive(Debug, Clone, Serialize)]
@@ -38,6 +43,22 @@ pub struct KlacStepReport {
     /// BEAR-QL's step after its warm start (VAE, two Q heads over 10 candidates, actor with
     /// the MMD over 5 + 5 samples, multiplier).
     pub bear_steps_per_second: f64,
+    /// The 750-wide VAE (VAE-BC, BCQ, BEAR) after some training, flushed and not.
+    pub vae_after_training: VaeStepReport,
+}
+
+/// The 750-wide VAE's step once trained for `warm_steps` (unflushed, as a run before the
+/// flush was), timed on copies of that state with subnormals flushed and not.
+#[derive(Debug, Clone, Serialize)]
+pub struct VaeStepReport {
+    pub warm_steps: usize,
+    /// Adam moments of the trained state that are subnormal (of all moments).
+    pub subnormal_moments: usize,
+    pub moments: usize,
+    pub unflushed_steps_per_second: f64,
+    pub flushed_steps_per_second: f64,
+    /// flushed / unflushed, the median of the per-repeat ratios.
+    pub speed_up: f64,
 }
 
 /// Random-policy Pendulum transitions (`episodes` x 200).
@@ -83,9 +104,62 @@ fn rate(steps: usize, repeats: usize, mut step: impl FnMut()) -> f64 {
     rates[rates.len() / 2]
 }
 
-pub fn run(steps: usize, repeats: usize, seed: u64) -> KlacStepReport {
+/// One timing of `steps` VAE steps on a copy of `vae`, in steps per second.
+fn vae_timing(vae: &VaeBc, data: &Transitions, steps: usize, seed: u64) -> f64 {
+    let (mut vae, mut rng, mut batch) = (vae.clone(), ChaCha8Rng::seed_from_u64(seed), Transitions::default());
+    let t = Instant::now();
+    for _ in 0..steps {
+        data.sample_into(ConstrainedBaselineConfig::default().batch, &mut rng, &mut batch);
+        vae.train_step(&batch.observations, &batch.actions, &mut rng);
+    }
+    steps as f64 / t.elapsed().as_secs_f64()
+}
+
+fn vae_after_training(data: &Transitions, warm_steps: usize, steps: usize, repeats: usize, seed: u64) -> VaeStepReport {
+    let c = ConstrainedBaselineConfig::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut vae = VaeBc::new(3, 1, c.vae_hidden, c.learning_rate, &mut rng);
+    let mut batch = Transitions::default();
+    for _ in 0..warm_steps {
+        data.sample_into(c.batch, &mut rng, &mut batch);
+        vae.train_step(&batch.observations, &batch.actions, &mut rng);
+    }
+    let moments: Vec<f32> = [&vae.encoder_opt, &vae.decoder_opt]
+        .iter()
+        .flat_map(|o| o.m.iter().chain(&o.v).copied())
+        .collect();
+    let subnormal_moments = moments.iter().filter(|x| x.is_subnormal()).count();
+    let (mut unflushed, mut flushed, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    for r in 0..repeats.max(1) {
+        let u = vae_timing(&vae, data, steps, seed + r as u64);
+        let f = {
+            let _flushed = flush_subnormals();
+            vae_timing(&vae, data, steps, seed + r as u64)
+        };
+        unflushed.push(u);
+        flushed.push(f);
+        ratios.push(f / u);
+    }
+    VaeStepReport {
+        warm_steps,
+        subnormal_moments,
+        moments: moments.len(),
+        unflushed_steps_per_second: median(unflushed),
+        flushed_steps_per_second: median(flushed),
+        speed_up: median(ratios),
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+pub fn run(steps: usize, repeats: usize, seed: u64, vae_warm_steps: usize) -> KlacStepReport {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let data = random_pendulum(50, &mut rng);
+    let vae_after_training = vae_after_training(&data, vae_warm_steps, steps.min(200), repeats, seed);
+    let _flushed = flush_subnormals();
     let config = AcBopahConfig::default();
     let mut agent = AcBopah::klac(3, 1, 1.0, config.clone(), &mut rng);
     let none = Transitions::default();
@@ -148,5 +222,6 @@ pub fn run(steps: usize, repeats: usize, seed: u64) -> KlacStepReport {
         hypergradient_seconds_per_trajectory: times[times.len() / 2],
         bcq_steps_per_second: bcq_rate,
         bear_steps_per_second: bear_rate,
+        vae_after_training,
     }
 }

@@ -30,6 +30,7 @@ use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::mlp::Mlp;
 use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
 use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
+use crate::rl::continuous::subnormals::flush_subnormals;
 use crate::rl::continuous::vae::VaeBc;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 use crate::rl::tabular::bopah::Canceled;
@@ -433,6 +434,8 @@ pub fn run_continuous_job(
     progress: &mut dyn FnMut(ContinuousProgress) -> ControlFlow<()>,
     mut checkpoints: Checkpointing,
 ) -> Result<ContinuousReport, Canceled> {
+    // Adam moments of zero-gradient weights otherwise stick at subnormals (see `subnormals`).
+    let _flushed = flush_subnormals();
     let prepared = prepare(dataset, spec);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut eval_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_e7a1);

@@ -4,7 +4,8 @@
 //! `klac`, the hypergradient of `hypergradient`, alpha of `alpha` over `features`), KLAC its
 //! fixed-alpha case; `behaviour_model` is BC, `vae` VAE-BC, `bcq` and `bear` the
 //! support-constrained baselines (on the critics of `q_critics`), `sac` the online behaviour policy;
-//! `policy` is what is served and `checkpoint` what is saved.
+//! `policy` is what is served and `checkpoint` what is saved; `subnormals` flushes subnormal
+//! floats to zero while a job trains.
 
 pub mod ac_bopah;
 pub mod adam;
@@ -23,6 +24,7 @@ pub mod mlp;
 pub mod policy;
 pub mod q_critics;
 pub mod sac;
+pub mod subnormals;
 pub mod tanh_gaussian;
 pub mod transitions;
 pub mod vae;
