@@ -24,6 +24,10 @@ fn the_vae_loss_and_its_gradients_match_a_direct_computation_and_finite_differen
     let eps = gaussian(b * vae.latent_dim, &mut rng);
     let (mut ge, mut gd) = (Vec::new(), Vec::new());
     let losses = vae.loss_gradient(&obs, &actions, &eps, &mut ge, &mut gd);
+    // Buffers holding an earlier step's numbers are overwritten, not added to (a step reuses them).
+    let (mut stale_e, mut stale_d) = (vec![7.0f32; ge.len()], vec![-3.0f32; gd.len()]);
+    vae.loss_gradient(&obs, &actions, &eps, &mut stale_e, &mut stale_d);
+    assert_eq!((&stale_e, &stale_d), (&ge, &gd));
     // Direct: encode, reparameterise, decode.
     let l = vae.latent_dim;
     let (mut rec, mut kl) = (0.0f32, 0.0f32);

@@ -29,6 +29,8 @@ pub struct VaeBc {
     pub decoder: Mlp,
     pub(crate) encoder_opt: AdamW,
     pub(crate) decoder_opt: AdamW,
+    /// The last step's gradients, kept so a step allocates (and zeroes) none.
+    gradients: (Vec<f32>, Vec<f32>),
 }
 
 /// One step's losses.
@@ -59,11 +61,12 @@ impl VaeBc {
             decoder_opt: opt(decoder.params.len()),
             encoder,
             decoder,
+            gradients: Default::default(),
         }
     }
 
     /// The loss for noise `eps` (`batch x L`) and its gradients with respect to the encoder's
-    /// and the decoder's parameters.
+    /// and the decoder's parameters (written over whatever the buffers held).
     pub fn loss_gradient(
         &self,
         obs: &[f32],
@@ -133,10 +136,11 @@ impl VaeBc {
     pub fn train_step(&mut self, obs: &[f32], actions: &[f32], rng: &mut impl Rng) -> VaeLosses {
         let b = obs.len() / self.observation_dim;
         let eps: Vec<f32> = (0..b * self.latent_dim).map(|_| standard_normal(rng)).collect();
-        let (mut ge, mut gd) = (Vec::new(), Vec::new());
+        let (mut ge, mut gd) = std::mem::take(&mut self.gradients);
         let losses = self.loss_gradient(obs, actions, &eps, &mut ge, &mut gd);
         self.encoder_opt.update(&mut self.encoder.params, &ge);
         self.decoder_opt.update(&mut self.decoder.params, &gd);
+        self.gradients = (ge, gd);
         losses
     }
 }
