@@ -142,6 +142,29 @@ fn the_pendulum_bench_resumes_run_by_run() {
     assert_eq!(partial["missing_runs"], serde_json::json!(["bc-seed0"]));
     assert_eq!(partial["runs"][0], longer["runs"][1], "bc seed 1 as kept");
     assert_eq!(partial["summary"][0]["seeds"], 1);
+    // The summary's evaluation-averaged return, against the kept runs' evaluations.
+    for (row, alg) in longer["summary"].as_array().unwrap().iter().zip(["bc", "ac-bopah"]) {
+        let averages: Vec<f64> = longer["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["algorithm"] == alg)
+            .map(|r| {
+                let e = r["evaluations"].as_array().unwrap();
+                e.iter().map(|p| p["mean_return"].as_f64().unwrap()).sum::<f64>() / e.len() as f64
+            })
+            .collect();
+        assert_eq!(averages.len(), 2);
+        let mean = (averages[0] + averages[1]) / 2.0;
+        let se = (averages[0] - averages[1]).abs() / 2.0;
+        assert!((row["average_return_mean"].as_f64().unwrap() - mean).abs() < 1e-9);
+        assert!((row["average_return_std_error"].as_f64().unwrap() - se).abs() < 1e-9);
+    }
+    let table = std::fs::read_to_string(dir.path().join("summary.md")).unwrap();
+    assert!(
+        table.contains("| bc | 1 of 2 |") && table.contains("| ac-bopah | 2 of 2 |"),
+        "{table}"
+    );
     assert!(!dir.path().join("runs/bc-seed0.json").exists(), "nothing trained");
     let plot = std::fs::read_to_string(dir.path().join("learning_curves.svg")).unwrap();
     assert!(plot.contains("the kept seeds of 2") && plot.contains("bc (1 of 2 seeds)"));

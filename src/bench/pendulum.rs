@@ -6,9 +6,10 @@
 //! a rerun with the same settings loads it instead of training again, and an unfinished run
 //! resumes from the checkpoint it left in `runs/ALG-seedS.checkpoint` (every
 //! `checkpoint_interval` steps, bit-identical to an uninterrupted run), so a benchmark
-//! stopped part way loses at most that many steps of each run in flight. Writes `results.json`, `curves.csv`, the learning-curve plot
-//! (mean ± standard error of the true return over seeds) and the alpha(s) heat map over
-//! (theta, theta-dot) with the RBF centres marked.
+//! stopped part way loses at most that many steps of each run in flight. Writes
+//! `results.json`, `curves.csv`, `summary.md` (final and evaluation-averaged returns over
+//! seeds), the learning-curve plot (mean ± standard error of the true return over seeds) and
+//! the alpha(s) heat map over (theta, theta-dot) with the RBF centres marked.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -241,19 +242,21 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
                 .filter_map(|r| r.evaluations.get(i))
                 .map(|e| e.mean_return)
                 .collect();
-            let n = values.len() as f64;
-            let mean = values.iter().sum::<f64>() / n;
-            let se = if n > 1.0 {
-                (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt()
-            } else {
-                0.0
-            };
+            let (mean, se) = mean_and_std_error(&values);
             csv.push_str(&format!("{a},{step},{mean},{se},{}\n", values.len()));
             points.push((*step as f64, mean, se));
         }
         if let Some(&(_, mean, se)) = points.last() {
+            // Each run's return averaged over all its evaluations (the area under its curve).
+            let averages: Vec<f64> = runs
+                .iter()
+                .map(|r| r.evaluations.iter().map(|e| e.mean_return).sum::<f64>() / r.evaluations.len() as f64)
+                .collect();
+            let (average, average_se) = mean_and_std_error(&averages);
+            let minutes = runs.iter().map(|r| r.seconds).sum::<f64>() / 60.0 / runs.len() as f64;
             table.push(
                 json!({"algorithm": a, "seeds": runs.len(), "final_mean_return": mean, "final_std_error": se,
+                "average_return_mean": average, "average_return_std_error": average_se, "minutes_per_run": minutes,
                 "steps_per_second": runs.iter().map(|r| r.steps_per_second).sum::<f64>() / runs.len() as f64}),
             );
         }
@@ -274,6 +277,10 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         ],
     });
     std::fs::write(cfg.out.join("curves.csv"), csv)?;
+    std::fs::write(
+        cfg.out.join("summary.md"),
+        summary_table(&table, behaviour_mean, cfg.seeds, cfg.steps),
+    )?;
     line_panels(
         &cfg.out.join("learning_curves.svg"),
         &[Panel {
@@ -323,6 +330,39 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
     });
     std::fs::write(cfg.out.join("results.json"), serde_json::to_string_pretty(&result)?)?;
     Ok(result)
+}
+
+/// Mean and standard error of the mean (0 for one value).
+fn mean_and_std_error(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let se = if n > 1.0 {
+        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt()
+    } else {
+        0.0
+    };
+    (mean, se)
+}
+
+/// The summary as a Markdown table (what the README quotes).
+fn summary_table(table: &[Value], behaviour_mean: f64, seeds: u64, steps: u64) -> String {
+    let mut md = format!(
+        "| algorithm | seeds | return at {steps} steps (mean ± s.e.) | return averaged over the evaluations (mean ± s.e.) | minutes per run |\n| --- | --- | --- | --- | --- |\n| behaviour | | {behaviour_mean:.0} | | |\n"
+    );
+    for row in table {
+        let f = |k: &str| row[k].as_f64().unwrap_or(f64::NAN);
+        md.push_str(&format!(
+            "| {} | {} of {seeds} | {:.0} ± {:.0} | {:.0} ± {:.0} | {:.0} |\n",
+            row["algorithm"].as_str().unwrap_or(""),
+            row["seeds"],
+            f("final_mean_return"),
+            f("final_std_error"),
+            f("average_return_mean"),
+            f("average_return_std_error"),
+            f("minutes_per_run"),
+        ));
+    }
+    md
 }
 
 /// Run `work` on every index of `order`, `jobs` at a time, each thread taking the next index
