@@ -351,14 +351,17 @@ fn summary_table(table: &[Value], behaviour_mean: f64, seeds: u64, steps: u64) -
     );
     for row in table {
         let f = |k: &str| row[k].as_f64().unwrap_or(f64::NAN);
+        // One seed has no standard error.
+        let pm = |mean: &str, se: &str| match row["seeds"].as_u64() {
+            Some(n) if n > 1 => format!("{:.0} ± {:.0}", f(mean), f(se)),
+            _ => format!("{:.0}", f(mean)),
+        };
         md.push_str(&format!(
-            "| {} | {} of {seeds} | {:.0} ± {:.0} | {:.0} ± {:.0} | {:.0} |\n",
+            "| {} | {} of {seeds} | {} | {} | {:.1} |\n",
             row["algorithm"].as_str().unwrap_or(""),
             row["seeds"],
-            f("final_mean_return"),
-            f("final_std_error"),
-            f("average_return_mean"),
-            f("average_return_std_error"),
+            pm("final_mean_return", "final_std_error"),
+            pm("average_return_mean", "average_return_std_error"),
             f("minutes_per_run"),
         ));
     }
