@@ -435,14 +435,10 @@ struct CheckpointNote {
     seconds: f64,
 }
 
-/// Write `bytes` to `path` whole, then rename: a killed benchmark leaves no torn file.
+/// Write `bytes` whole (the store's temp file, fsync, rename): a killed benchmark leaves no
+/// torn file.
 fn write_whole(path: &Path, bytes: &[u8]) -> Result<()> {
-    let partial = path.with_extension(format!(
-        "{}.partial",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
-    std::fs::write(&partial, bytes).with_context(|| format!("writing {}", partial.display()))?;
-    std::fs::rename(&partial, path).with_context(|| format!("renaming to {}", path.display()))?;
+    crate::store::files::write_atomically(path, bytes).with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
