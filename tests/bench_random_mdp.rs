@@ -165,6 +165,17 @@ fn the_pendulum_bench_resumes_run_by_run() {
         table.contains("| bc | 1 of 2 |") && table.contains("| ac-bopah | 2 of 2 |"),
         "{table}"
     );
+    // Both behaviour rows: the logged episodes' return and the mean action's, as in results.json.
+    let by_mean = format!(
+        "| behaviour, mean action (100 episodes) | | {:.0} ± {:.0} |",
+        partial["behaviour_mean_action_return_mean"].as_f64().unwrap(),
+        partial["behaviour_mean_action_return_std_error"].as_f64().unwrap()
+    );
+    let logged = format!(
+        "| behaviour (the logged episodes, sampled actions) | | {:.0} |",
+        partial["behaviour_return_mean"].as_f64().unwrap()
+    );
+    assert!(table.contains(&by_mean) && table.contains(&logged), "{table}");
     assert!(!dir.path().join("runs/bc-seed0.json").exists(), "nothing trained");
     let plot = std::fs::read_to_string(dir.path().join("learning_curves.svg")).unwrap();
     assert!(plot.contains("the kept seeds of 2") && plot.contains("bc (1 of 2 seeds)"));
@@ -217,7 +228,7 @@ fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
     // A sitting stopped after step 12 leaves the step-10 checkpoint, as the bench writes it.
     let dir = tempfile::tempdir().unwrap();
     let c = cfg(dir.path());
-    let (episodes, ..) = behaviour_episodes(c.version, c.behaviour_steps, c.episodes, 0);
+    let episodes = behaviour_episodes(c.version, c.behaviour_steps, c.episodes, 0).episodes;
     let data = as_dataset(&episodes);
     let spec = job_spec(&c, "ac-bopah", data.episodes.len()).unwrap();
     let mut kept = Vec::new();

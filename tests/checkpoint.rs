@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
 fn dataset() -> ContinuousDataset {
-    let (episodes, ..) = behaviour_episodes(PendulumVersion::V1, 200, 5, 3);
+    let episodes = behaviour_episodes(PendulumVersion::V1, 200, 5, 3).episodes;
     as_dataset(&episodes)
 }
 

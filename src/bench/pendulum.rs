@@ -19,7 +19,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use super::pendulum_data::behaviour_episodes;
+use super::pendulum_data::{behaviour_episodes, MEAN_ACTION_EPISODES};
 use super::plot::{heat_map, line_panels, Panel, Series};
 use crate::data::continuous::{ContinuousDataset, ContinuousStep};
 use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
@@ -190,9 +190,9 @@ fn alpha_heat_map(map: &AlphaMap, path: &std::path::Path, title: &str) -> Result
 pub fn run(cfg: &PendulumBench) -> Result<Value> {
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
     let t = Instant::now();
-    let (episodes, behaviour_mean, behaviour_std, _) =
-        behaviour_episodes(cfg.version, cfg.behaviour_steps, cfg.episodes, 0);
-    let dataset = as_dataset(&episodes);
+    let behaviour = behaviour_episodes(cfg.version, cfg.behaviour_steps, cfg.episodes, 0);
+    let (behaviour_mean, behaviour_std) = (behaviour.return_mean, behaviour.return_std);
+    let dataset = as_dataset(&behaviour.episodes);
     let data_seconds = t.elapsed().as_secs_f64();
     let mut runs: Vec<(String, u64)> = Vec::new();
     for a in &cfg.algorithms {
@@ -276,10 +276,24 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
             (cfg.steps as f64, behaviour_mean, 0.0),
         ],
     });
+    let (by_mean, by_mean_se) = behaviour.mean_action_return;
+    series.push(Series {
+        label: "behaviour, mean action".into(),
+        points: vec![
+            (cfg.eval_interval as f64, by_mean, by_mean_se),
+            (cfg.steps as f64, by_mean, by_mean_se),
+        ],
+    });
     std::fs::write(cfg.out.join("curves.csv"), csv)?;
     std::fs::write(
         cfg.out.join("summary.md"),
-        summary_table(&table, behaviour_mean, cfg.seeds, cfg.steps),
+        summary_table(
+            &table,
+            behaviour_mean,
+            behaviour.mean_action_return,
+            cfg.seeds,
+            cfg.steps,
+        ),
     )?;
     line_panels(
         &cfg.out.join("learning_curves.svg"),
@@ -319,6 +333,8 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         "episodes": cfg.episodes,
         "behaviour_return_mean": behaviour_mean,
         "behaviour_return_std": behaviour_std,
+        "behaviour_mean_action_return_mean": by_mean,
+        "behaviour_mean_action_return_std_error": by_mean_se,
         "data_seconds": data_seconds,
         "steps": cfg.steps,
         "seeds": cfg.seeds,
@@ -345,9 +361,12 @@ fn mean_and_std_error(values: &[f64]) -> (f64, f64) {
 }
 
 /// The summary as a Markdown table (what the README quotes).
-fn summary_table(table: &[Value], behaviour_mean: f64, seeds: u64, steps: u64) -> String {
+/// `behaviour_mean` is the logged episodes' return (sampled actions), `by_mean` the mean and
+/// standard error of the behaviour's mean action, the yardstick for evaluations by the mean.
+fn summary_table(table: &[Value], behaviour_mean: f64, by_mean: (f64, f64), seeds: u64, steps: u64) -> String {
     let mut md = format!(
-        "| algorithm | seeds | return at {steps} steps (mean ± s.e.) | return averaged over the evaluations (mean ± s.e.) | minutes per run |\n| --- | --- | --- | --- | --- |\n| behaviour | | {behaviour_mean:.0} | | |\n"
+        "| algorithm | seeds | return at {steps} steps (mean ± s.e.) | return averaged over the evaluations (mean ± s.e.) | minutes per run |\n| --- | --- | --- | --- | --- |\n| behaviour (the logged episodes, sampled actions) | | {behaviour_mean:.0} | | |\n| behaviour, mean action ({MEAN_ACTION_EPISODES} episodes) | | {:.0} ± {:.0} | | |\n",
+        by_mean.0, by_mean.1
     );
     for row in table {
         let f = |k: &str| row[k].as_f64().unwrap_or(f64::NAN);

@@ -38,12 +38,13 @@ pub fn fixture_rows(key: &str) -> Vec<Value> {
 
 /// Upload rows of `episodes` Pendulum-v1 episodes of a SAC trained for `behaviour_steps`.
 pub fn pendulum_rows(behaviour_steps: usize, episodes: usize, seed: u64) -> Vec<Value> {
-    let (episodes, ..) = bopah::bench::pendulum_data::behaviour_episodes(
+    let episodes = bopah::bench::pendulum_data::behaviour_episodes(
         bopah::rl::envs::pendulum::PendulumVersion::V1,
         behaviour_steps,
         episodes,
         seed,
-    );
+    )
+    .episodes;
     let mut rows = Vec::new();
     for (e, steps) in episodes.iter().enumerate() {
         for (t, s) in steps.iter().enumerate() {

@@ -1,5 +1,5 @@
 //! Behaviour data: episodes of a stochastic policy on Pendulum, with terminal and timeout kept
-//! apart (Pendulum only times out).
+//! apart (Pendulum only times out); and the same policy's mean action, as evaluations act.
 
 use rand::Rng;
 
@@ -17,11 +17,13 @@ pub struct ContinuousStep {
     pub timeout: bool,
 }
 
-/// Run `episodes` full episodes with the agent's stochastic policy.
+/// Run `episodes` full episodes with the agent's policy: sampled when `stochastic`, else the
+/// mean action (tanh of the Gaussian mean), which is how true-return evaluations act.
 pub fn collect_pendulum(
     agent: &Sac,
     version: PendulumVersion,
     episodes: usize,
+    stochastic: bool,
     rng: &mut impl Rng,
 ) -> Vec<Vec<ContinuousStep>> {
     (0..episodes)
@@ -30,7 +32,7 @@ pub fn collect_pendulum(
             let mut steps = Vec::new();
             loop {
                 let obs = pendulum_observation(&env);
-                let a = agent.act(&obs, true, rng)[0];
+                let a = agent.act(&obs, stochastic, rng)[0];
                 let u = (f64::from(a) * MAX_TORQUE) as f32;
                 let step = env.step(f64::from(u));
                 steps.push(ContinuousStep {
@@ -47,4 +49,43 @@ pub fn collect_pendulum(
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::rl::continuous::sac::SacConfig;
+
+    #[test]
+    fn mean_action_episodes_act_by_the_tanh_of_the_mean_and_sampled_ones_do_not() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let agent = Sac::new(3, 1, SacConfig::default(), &mut rng);
+        let by_mean = |e: &[ContinuousStep]| {
+            e.iter()
+                .map(|s| (f64::from(agent.distribution(&s.state).0[0].tanh()) * MAX_TORQUE) as f32)
+                .collect::<Vec<f32>>()
+        };
+        let taken = |e: &[ContinuousStep]| e.iter().map(|s| s.action[0]).collect::<Vec<f32>>();
+        let mean = collect_pendulum(&agent, PendulumVersion::V1, 2, false, &mut rng);
+        let sampled = collect_pendulum(&agent, PendulumVersion::V1, 2, true, &mut rng);
+        for e in &mean {
+            assert_eq!(e.len(), 200);
+            assert_eq!(taken(e), by_mean(e));
+        }
+        for e in &sampled {
+            let differs = taken(e)
+                .iter()
+                .zip(by_mean(e))
+                .filter(|(a, m)| (*a - m).abs() > 1e-3)
+                .count();
+            assert!(
+                differs > 190,
+                "sampled actions equal the mean at {} of 200 steps",
+                200 - differs
+            );
+        }
+    }
 }
