@@ -163,12 +163,15 @@ pub fn behaviour_episodes(
         false,
         &mut mean_action_rng,
     ));
+    let n = by_mean.len() as f64;
     let (m, sd) = mean_and_std(&by_mean);
+    // The standard error from the sample variance, as the trained policies' evaluations report it.
+    let std_error = sd * (n / (n - 1.0)).sqrt() / n.sqrt();
     BehaviourData {
         episodes,
         return_mean,
         return_std,
-        mean_action_return: (m, sd / (by_mean.len() as f64).sqrt()),
+        mean_action_return: (m, std_error),
         training_returns,
     }
 }
@@ -246,7 +249,7 @@ mod tests {
             &mut second,
         ));
         let mean = by_mean.iter().sum::<f64>() / 100.0;
-        let var = by_mean.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / 100.0;
+        let var = by_mean.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / 99.0;
         assert!((data.mean_action_return.0 - mean).abs() < 1e-9);
         assert!((data.mean_action_return.1 - (var / 100.0).sqrt()).abs() < 1e-9);
         assert_ne!(data.mean_action_return.0, data.return_mean);
