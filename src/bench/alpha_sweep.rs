@@ -143,6 +143,7 @@ pub fn run(cfg: &AlphaSweep) -> anyhow::Result<()> {
         y_label: "rho".into(),
         log_x: true,
         y_floor: None,
+        legend_below: false,
         series: vec![
             curve(0, "train MDP"),
             curve(1, "valid MDP"),

@@ -312,6 +312,7 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
             y_label: "undiscounted return".into(),
             log_x: false,
             y_floor: None,
+            legend_below: true,
             series,
         }],
         1,

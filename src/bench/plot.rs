@@ -20,7 +20,15 @@ pub struct Panel {
     pub log_x: bool,
     /// Lower end of the y axis (lines below it are cut off); `None` fits the data.
     pub y_floor: Option<f64>,
+    /// Extend the y axis downwards so that the legend (lower right) sits below every curve
+    /// instead of over them.
+    pub legend_below: bool,
     pub series: Vec<Series>,
+}
+
+/// Height in pixels of the legend box of `n` series at the label font below.
+fn legend_height(n: usize) -> f64 {
+    15.0 * n as f64 + 10.0
 }
 
 const COLOURS: [RGBColor; 10] = [
@@ -82,7 +90,14 @@ pub fn line_panels(path: &Path, panels: &[Panel], cols: usize, panel_size: (u32,
         root.fill(&WHITE)?;
         let areas = root.split_evenly((rows, cols));
         for (panel, area) in panels.iter().zip(areas) {
-            let (x0, x1, y0, y1) = bounds(panel);
+            let (x0, x1, mut y0, y1) = bounds(panel);
+            if panel.legend_below {
+                // The plotting area is the panel less caption, x labels and margins; lower y0
+                // until the legend's share of that height lies under the data.
+                let plot_height = f64::from(panel_size.1) - 75.0;
+                let share = (legend_height(panel.series.len()) / plot_height).min(0.8);
+                y0 -= (y1 - y0) * share / (1.0 - share);
+            }
             let log_x = panel.log_x;
             let mut chart = ChartBuilder::on(&area)
                 .caption(&panel.title, ("sans-serif", 16))

@@ -397,6 +397,7 @@ fn figure3(out: &Path, summary: &[SummaryRow]) -> anyhow::Result<()> {
                 y_label: name.into(),
                 log_x: true,
                 y_floor: Some(-1.0),
+                legend_below: false,
                 series,
             });
         }
