@@ -29,6 +29,7 @@ use crate::rl::continuous::alpha::alpha_at;
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::policy::Standardiser;
 use crate::rl::envs::pendulum::PendulumVersion;
+use crate::rl::metrics::summarise;
 
 /// Settings.
 #[derive(Debug, Clone)]
@@ -349,16 +350,10 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
     Ok(result)
 }
 
-/// Mean and standard error of the mean (0 for one value).
+/// Mean and standard error of the mean (0 for one value), as the metrics of §7.1 compute them.
 fn mean_and_std_error(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let se = if n > 1.0 {
-        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt()
-    } else {
-        0.0
-    };
-    (mean, se)
+    let s = summarise(values);
+    (s.mean, s.standard_error)
 }
 
 /// The summary as a Markdown table (what the README quotes).

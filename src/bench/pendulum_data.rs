@@ -17,6 +17,7 @@ use crate::data::npz::{write_npz, NpyArray};
 use crate::rl::continuous::collect::{collect_pendulum, ContinuousStep};
 use crate::rl::continuous::sac::{train_on_pendulum, SacConfig};
 use crate::rl::envs::pendulum::PendulumVersion;
+use crate::rl::metrics::summarise;
 
 /// Settings.
 #[derive(Debug, Clone)]
@@ -163,15 +164,13 @@ pub fn behaviour_episodes(
         false,
         &mut mean_action_rng,
     ));
-    let n = by_mean.len() as f64;
-    let (m, sd) = mean_and_std(&by_mean);
     // The standard error from the sample variance, as the trained policies' evaluations report it.
-    let std_error = sd * (n / (n - 1.0)).sqrt() / n.sqrt();
+    let by_mean = summarise(&by_mean);
     BehaviourData {
         episodes,
         return_mean,
         return_std,
-        mean_action_return: (m, std_error),
+        mean_action_return: (by_mean.mean, by_mean.standard_error),
         training_returns,
     }
 }
