@@ -36,7 +36,12 @@ impl Application {
         let listener = TcpListener::bind(&config.listen)
             .await
             .with_context(|| format!("binding {}", config.listen))?;
-        let state = AppState::new(store.clone(), JobQueue::new(store), config.max_upload_bytes);
+        let state = AppState::new(
+            store.clone(),
+            JobQueue::new(store),
+            config.max_upload_bytes,
+            config.limits(),
+        );
         Ok(Application {
             listener,
             state,

@@ -3,6 +3,8 @@
 
 use std::path::PathBuf;
 
+use crate::data::limits::DatasetLimits;
+
 /// `bopah serve` settings.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ServeConfig {
@@ -18,6 +20,21 @@ pub struct ServeConfig {
     /// Largest accepted dataset upload, in bytes (default 1 GiB).
     #[arg(long, env = "BOPAH_MAX_UPLOAD_BYTES", default_value_t = 1 << 30)]
     pub max_upload_bytes: u64,
+    /// Most states a tabular dataset may have (declared with `?states=` or implied by an id).
+    #[arg(long, env = "BOPAH_MAX_STATES", default_value_t = DatasetLimits::default().max_states as u64, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_states: u64,
+    /// Most actions a tabular dataset may have.
+    #[arg(long, env = "BOPAH_MAX_ACTIONS", default_value_t = DatasetLimits::default().max_actions as u64, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_actions: u64,
+    /// Most state x action pairs of a tabular dataset (each S x A table is 8 bytes a pair).
+    #[arg(long, env = "BOPAH_MAX_STATE_ACTION_PAIRS", default_value_t = DatasetLimits::default().max_state_action_pairs as u64, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_state_action_pairs: u64,
+    /// Longest observation vector of a continuous dataset.
+    #[arg(long, env = "BOPAH_MAX_OBSERVATION_DIM", default_value_t = DatasetLimits::default().max_observation_dim as u64, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_observation_dim: u64,
+    /// Longest action vector of a continuous dataset.
+    #[arg(long, env = "BOPAH_MAX_ACTION_DIM", default_value_t = DatasetLimits::default().max_action_dim as u64, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_action_dim: u64,
     /// Times a job may be started before a kill during it fails it with code `interrupted`.
     #[arg(long, env = "BOPAH_MAX_ATTEMPTS", default_value_t = 3)]
     pub max_attempts: u32,
@@ -32,7 +49,13 @@ pub struct ServeConfig {
 impl ServeConfig {
     /// Defaults with the given data directory and listen address (tests, benchmarks).
     pub fn new(data_dir: impl Into<PathBuf>, listen: &str) -> ServeConfig {
+        let limits = DatasetLimits::default();
         ServeConfig {
+            max_states: limits.max_states as u64,
+            max_actions: limits.max_actions as u64,
+            max_state_action_pairs: limits.max_state_action_pairs as u64,
+            max_observation_dim: limits.max_observation_dim as u64,
+            max_action_dim: limits.max_action_dim as u64,
             listen: listen.into(),
             data_dir: data_dir.into(),
             workers: None,
@@ -40,6 +63,18 @@ impl ServeConfig {
             max_attempts: 3,
             shutdown_grace_seconds: 10,
             log: "info".into(),
+        }
+    }
+
+    /// The dataset limits these settings give.
+    pub fn limits(&self) -> DatasetLimits {
+        let size = |n: u64| usize::try_from(n).unwrap_or(usize::MAX);
+        DatasetLimits {
+            max_states: size(self.max_states),
+            max_actions: size(self.max_actions),
+            max_state_action_pairs: size(self.max_state_action_pairs),
+            max_observation_dim: size(self.max_observation_dim),
+            max_action_dim: size(self.max_action_dim),
         }
     }
 

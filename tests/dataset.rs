@@ -2,6 +2,9 @@
 //! rejected with its row number and field.
 
 use bopah::data::dataset::{parse_csv, parse_jsonl, Dimensions};
+use bopah::data::limits::DatasetLimits;
+
+const LIMITS: DatasetLimits = DatasetLimits::NONE;
 
 const GOOD: &str = r#"{"episode": 0, "step": 0, "state": 0, "action": 1, "reward": 0.0, "next_state": 2, "terminal": false}
 {"episode": "b", "state": 3, "action": 0, "reward": 1.5, "next_state": 3, "terminal": true, "behaviour_prob": 0.25}
@@ -18,7 +21,7 @@ fn replace_line(text: &str, n: usize, line: &str) -> String {
 
 #[test]
 fn a_valid_jsonl_upload_groups_episodes_and_infers_sizes() {
-    let d = parse_jsonl(GOOD.as_bytes(), Dimensions::default()).unwrap();
+    let d = parse_jsonl(GOOD.as_bytes(), Dimensions::default(), &LIMITS).unwrap();
     assert_eq!((d.states, d.actions), (5, 2));
     assert_eq!(d.episodes.len(), 2);
     assert_eq!(d.episodes[0].id, "0");
@@ -36,8 +39,8 @@ fn csv_and_jsonl_give_the_same_dataset() {
                0,0,0,1,0.0,2,false,,\n\
                b,,3,0,1.5,3,true,,0.25\n\
                0,1,2,0,1.0,4,false,true,\n";
-    let a = parse_csv(csv.as_bytes(), Dimensions::default()).unwrap();
-    let b = parse_jsonl(GOOD.as_bytes(), Dimensions::default()).unwrap();
+    let a = parse_csv(csv.as_bytes(), Dimensions::default(), &LIMITS).unwrap();
+    let b = parse_jsonl(GOOD.as_bytes(), Dimensions::default(), &LIMITS).unwrap();
     assert_eq!(a, b);
 }
 
@@ -71,7 +74,7 @@ fn bad_jsonl_rows_name_their_row_and_field() {
         ("empty body", String::new(), 0, "body"),
     ];
     for (name, text, row, field) in cases {
-        let e = parse_jsonl(text.as_bytes(), dims).expect_err(name);
+        let e = parse_jsonl(text.as_bytes(), dims, &LIMITS).expect_err(name);
         assert_eq!((e.row, e.field.as_str()), (row, field), "{name}: {e}");
     }
 }
@@ -98,7 +101,7 @@ fn bad_csv_rows_name_their_record_and_field() {
         ),
     ];
     for (name, text, row, field) in cases {
-        let e = parse_csv(text.as_bytes(), Dimensions::default()).expect_err(name);
+        let e = parse_csv(text.as_bytes(), Dimensions::default(), &LIMITS).expect_err(name);
         assert_eq!((e.row, e.field.as_str()), (row, field), "{name}: {e}");
     }
 }

@@ -1,6 +1,6 @@
-//! The store's hold on its data directory: `Store::close` releases the lock only once no other
-//! clone is left. (This binary spawns no child processes, so a lock seen here is this process's
-//! own: no forked child holds a copy of the descriptor.)
+//! The store: its hold on its data directory (`Store::close` releases the lock only once no other
+//! clone is left; this binary spawns no child processes, so a lock seen here is this process's
+//! own: no forked child holds a copy of the descriptor), and how a job's end meets a cancel.
 
 use std::time::{Duration, Instant};
 
@@ -39,4 +39,106 @@ async fn close_leaves_the_lock_to_a_clone_that_outlives_the_wait() {
         .expect("the clone's pool still works");
     drop(clone);
     assert!(Store::open(dir.path()).await.is_ok(), "free once the clone is gone");
+}
+
+fn dataset_row(id: &str) -> bopah::store::datasets::DatasetRow {
+    bopah::store::datasets::DatasetRow {
+        id: id.into(),
+        name: "d".into(),
+        kind: "tabular".into(),
+        format: "jsonl".into(),
+        episodes: 1,
+        transitions: 1,
+        states: 2,
+        actions: 2,
+        bytes: 1,
+        sha256: "0".repeat(64),
+        path: "datasets/d.jsonl".into(),
+        summary: "{}".into(),
+        created_at: bopah::store::now(),
+        observation_dim: None,
+        action_dim: None,
+    }
+}
+
+fn policy_row(job_id: &str) -> bopah::store::policies::PolicyRow {
+    bopah::store::policies::PolicyRow {
+        id: format!("p-{job_id}"),
+        job_id: job_id.into(),
+        dataset_id: "d".into(),
+        kind: "tabular".into(),
+        algorithm: "bopah".into(),
+        states: 2,
+        actions: 2,
+        path: "policies/p.json".into(),
+        sha256: "0".repeat(64),
+        created_at: bopah::store::now(),
+    }
+}
+
+/// A running job, claimed.
+async fn running_job(store: &Store, id: &str) {
+    bopah::store::jobs::insert(&store.pool, id, "d", "bopah", "{}", 0)
+        .await
+        .unwrap()
+        .expect("the dataset exists");
+    let claimed = bopah::store::jobs::claim_next(&store.pool).await.unwrap().unwrap();
+    assert_eq!((claimed.id.as_str(), claimed.status.as_str()), (id, "running"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
+    use bopah::store::jobs::{cancel, get, CancelOutcome};
+    use bopah::store::policies::{finish_succeeded, result_of, Finished};
+    let dir = tempfile::tempdir().unwrap();
+    let store = Store::open(dir.path()).await.unwrap();
+    bopah::store::datasets::insert(&store.pool, &dataset_row("d"))
+        .await
+        .unwrap();
+
+    // Cancel first (the API answers 202), then the worker commits its result: canceled.
+    running_job(&store, "j1").await;
+    assert!(matches!(
+        cancel(&store.pool, "j1").await.unwrap(),
+        CancelOutcome::Requested(_)
+    ));
+    let ended = finish_succeeded(&store.pool, &policy_row("j1"), "{}").await.unwrap();
+    assert_eq!(ended, Finished::Canceled);
+    let job = get(&store.pool, "j1").await.unwrap().unwrap();
+    assert_eq!(
+        (job.status.as_str(), job.error_code.as_deref()),
+        ("canceled", Some("canceled"))
+    );
+    assert_eq!(job.policy_id, None);
+    assert_eq!(result_of(&store.pool, "j1").await.unwrap(), None, "no result row");
+    assert_eq!(
+        bopah::store::policies::get(&store.pool, "p-j1").await.unwrap(),
+        None,
+        "no policy row"
+    );
+
+    // The result first, then the cancel: succeeded, and the cancel finds it finished (409).
+    running_job(&store, "j2").await;
+    let ended = finish_succeeded(&store.pool, &policy_row("j2"), "{}").await.unwrap();
+    assert_eq!(ended, Finished::Succeeded);
+    match cancel(&store.pool, "j2").await.unwrap() {
+        CancelOutcome::Finished(row) => assert_eq!(row.status, "succeeded"),
+        other => panic!("{other:?}"),
+    }
+
+    // A requested cancel also wins over a failure.
+    running_job(&store, "j3").await;
+    assert!(matches!(
+        cancel(&store.pool, "j3").await.unwrap(),
+        CancelOutcome::Requested(_)
+    ));
+    bopah::store::jobs::finish_unsuccessfully(&store.pool, "j3", "failed", "internal", "boom")
+        .await
+        .unwrap();
+    let job = get(&store.pool, "j3").await.unwrap().unwrap();
+    assert_eq!(
+        (job.status.as_str(), job.error_code.as_deref()),
+        ("canceled", Some("canceled"))
+    );
+    drop(store);
 }

@@ -106,13 +106,22 @@ pub fn only_fields(body: &Map<String, Value>, known: &[&str]) -> Result<(), ApiE
     }
 }
 
-/// A uuid from a path segment; 400 `invalid_id` otherwise.
+/// How ids are written: the form the API gives them out in, and the only one it takes, so
+/// that one resource has one spelling (in URLs, logs, caches and filters).
+pub const UUID_FORM: &str = "(ids are lowercase hyphenated uuids, e.g. 67e55044-10b1-426f-9247-bb680e5fe0c8)";
+
+/// `text` if it is a uuid written as the API writes ids (lowercase, hyphenated, no braces).
+pub fn canonical_uuid(text: &str) -> Option<String> {
+    let u = uuid::Uuid::try_parse(text).ok()?;
+    let canonical = u.hyphenated().to_string();
+    (canonical == text).then_some(canonical)
+}
+
+/// A uuid from a path segment or query parameter; 400 `invalid_id` otherwise.
 pub fn parse_id(field: &str, text: &str) -> Result<String, ApiError> {
-    uuid::Uuid::parse_str(text)
-        .map(|u| u.hyphenated().to_string())
-        .map_err(|_| ApiError::BadParameter {
-            code: "invalid_id",
-            field: field.into(),
-            message: format!("'{text}' is not a uuid"),
-        })
+    canonical_uuid(text).ok_or_else(|| ApiError::BadParameter {
+        code: "invalid_id",
+        field: field.into(),
+        message: format!("'{text}' is not a uuid {UUID_FORM}"),
+    })
 }

@@ -270,11 +270,11 @@ pub async fn upload_dataset(
         });
     }
     let sha256 = files::hex(&hasher.finalize());
-    let (format, dims) = (query.format, query.dims);
+    let (format, dims, limits) = (query.format, query.dims, state.limits);
     let parse_path = part.clone();
     let (dataset, summary) = tokio::task::spawn_blocking(move || {
         let f = std::fs::File::open(&parse_path)?;
-        Ok::<_, std::io::Error>(parse_upload(f, format, dims).map(|d| {
+        Ok::<_, std::io::Error>(parse_upload(f, format, dims, &limits).map(|d| {
             let s = match &d {
                 UploadedDataset::Tabular(t) => serde_json::to_string(&DatasetSummary::of(t)),
                 UploadedDataset::Continuous(c) => serde_json::to_string(&ContinuousSummary::of(c)),

@@ -68,7 +68,9 @@ pub enum ApiError {
     UnsupportedMediaType { message: String },
     /// 422: well-formed but invalid (`invalid_dataset`, `empty_dataset`, `unsupported_kind`,
     /// `invalid_request`, `unknown_algorithm`, `unsupported_algorithm`, `invalid_params`,
-    /// `state_out_of_range`).
+    /// `state_out_of_range`, and past a configured limit `max_states_exceeded`,
+    /// `max_actions_exceeded`, `max_state_action_pairs_exceeded`, `max_observation_dim_exceeded`,
+    /// `max_action_dim_exceeded`).
     #[error("{message}")]
     Unprocessable {
         code: &'static str,
@@ -76,6 +78,18 @@ pub enum ApiError {
         row: Option<usize>,
         message: String,
     },
+    /// 404 `unknown_route`: no route has this path.
+    #[error("no route {method} {path}; the routes are listed in /openapi.json")]
+    UnknownRoute { method: String, path: String },
+    /// 405 `method_not_allowed`: the route does not take this method (`Allow` lists those it does).
+    #[error("{path} does not take {method}")]
+    MethodNotAllowed { method: String, path: String },
+    /// 414 `uri_too_long`.
+    #[error("the request target is {length} bytes; the limit is {limit}")]
+    UriTooLong { length: usize, limit: usize },
+    /// 431 `headers_too_large`.
+    #[error("the request has {count} headers of {bytes} bytes in all; the limits are {max_headers} headers and {max_bytes} bytes", max_headers = super::refusals::MAX_HEADERS, max_bytes = super::refusals::MAX_HEADER_BYTES)]
+    HeadersTooLarge { count: usize, bytes: usize },
     /// 503 `shutting_down`.
     #[error("the server is shutting down")]
     ShuttingDown,
@@ -105,7 +119,10 @@ impl ApiError {
     pub fn status(&self) -> StatusCode {
         match self {
             ApiError::BadParameter { .. } | ApiError::MalformedBody { .. } => StatusCode::BAD_REQUEST,
-            ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
+            ApiError::NotFound { .. } | ApiError::UnknownRoute { .. } => StatusCode::NOT_FOUND,
+            ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
+            ApiError::UriTooLong { .. } => StatusCode::URI_TOO_LONG,
+            ApiError::HeadersTooLarge { .. } => StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
             ApiError::Conflict { .. } => StatusCode::CONFLICT,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -120,6 +137,10 @@ impl ApiError {
             ApiError::BadParameter { code, field, .. } => (*code, Some(field.clone()), None),
             ApiError::MalformedBody { field, row, .. } => ("malformed_body", field.clone(), *row),
             ApiError::NotFound { field, .. } => ("not_found", field.clone(), None),
+            ApiError::UnknownRoute { .. } => ("unknown_route", Some("path".into()), None),
+            ApiError::MethodNotAllowed { .. } => ("method_not_allowed", Some("method".into()), None),
+            ApiError::UriTooLong { .. } => ("uri_too_long", Some("uri".into()), None),
+            ApiError::HeadersTooLarge { .. } => ("headers_too_large", Some("headers".into()), None),
             ApiError::Conflict { code, .. } => (*code, None, None),
             ApiError::PayloadTooLarge { .. } => ("payload_too_large", Some("body".into()), None),
             ApiError::UnsupportedMediaType { .. } => ("unsupported_media_type", Some("content-type".into()), None),
@@ -136,6 +157,20 @@ impl ApiError {
             message,
             field,
             row,
+        }
+    }
+}
+
+impl ApiError {
+    /// The body of an error made outside [`ApiError`] (the framework's refusals).
+    pub fn error_body(code: &str, message: String) -> ErrorBody {
+        ErrorBody {
+            error: ErrorDetail {
+                code: code.into(),
+                message,
+                field: None,
+                row: None,
+            },
         }
     }
 }
@@ -165,9 +200,10 @@ impl From<DatasetError> for ApiError {
                 row,
                 message,
             },
-            DatasetErrorKind::Invalid | DatasetErrorKind::Empty => ApiError::Unprocessable {
-                code: match e.kind {
+            kind => ApiError::Unprocessable {
+                code: match kind {
                     DatasetErrorKind::Empty => "empty_dataset",
+                    DatasetErrorKind::LimitExceeded(limit) => limit.code(),
                     _ => "invalid_dataset",
                 },
                 field: Some(e.field),

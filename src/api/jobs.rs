@@ -15,7 +15,7 @@ use serde::Serialize;
 use serde_json::Value;
 use utoipa::ToSchema;
 
-use super::body::{json_kind, only_fields, parse_id, JsonObject};
+use super::body::{canonical_uuid, json_kind, only_fields, parse_id, JsonObject, UUID_FORM};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::data::continuous_params::{continuous_job_spec, RUNNABLE};
@@ -168,10 +168,8 @@ pub async fn submit_job(
             )),
         }
     };
-    let dataset_id = uuid::Uuid::parse_str(text("dataset_id")?)
-        .map_err(|_| ApiError::invalid_request("dataset_id", "not a uuid"))?
-        .hyphenated()
-        .to_string();
+    let dataset_id = canonical_uuid(text("dataset_id")?)
+        .ok_or_else(|| ApiError::invalid_request("dataset_id", format!("not a uuid {UUID_FORM}")))?;
     let algorithm = text("algorithm")?.to_string();
     let seed = match body.get("seed") {
         None | Some(Value::Null) => 0,
@@ -189,6 +187,22 @@ pub async fn submit_job(
     let dataset = store::datasets::get(&state.store.pool, &dataset_id)
         .await?
         .ok_or_else(dataset_missing)?;
+    // The dataset passed the limits when it was stored; they may have been lowered since.
+    let within = if dataset.kind == "continuous" {
+        let dim = |d: Option<i64>| d.unwrap_or(0) as usize;
+        state
+            .limits
+            .check_continuous(dim(dataset.observation_dim), dim(dataset.action_dim))
+    } else {
+        let (s, a) = (dataset.states as usize, dataset.actions as usize);
+        state.limits.check_tabular(Some(s), Some(a))
+    };
+    within.map_err(|e| ApiError::Unprocessable {
+        code: e.kind.code(),
+        field: Some("dataset_id".into()),
+        row: None,
+        message: format!("dataset {dataset_id}: {e}"),
+    })?;
     if dataset.kind == "continuous" {
         if ALGORITHM_NAMES.contains(&algorithm.as_str()) {
             return Err(ApiError::Unprocessable {
@@ -317,11 +331,13 @@ pub async fn get_job(State(state): State<AppState>, Path(id): Path<String>) -> R
 }
 
 /// Cancel a job: a queued one at once (200), a running one at its next progress check (202).
+/// A 202 is a promise: the job ends `canceled`, even if it reaches its result before it sees
+/// the request (that result is discarded). A job that ended first answers 409 `job_finished`.
 #[utoipa::path(post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
     params(("id" = String, Path, description = "Job id (uuid)")),
     responses(
         (status = 200, description = "Canceled", body = JobView),
-        (status = 202, description = "Cancel requested; the job stops shortly", body = JobView),
+        (status = 202, description = "Cancel requested: the job stops shortly and ends canceled, whatever it reaches first", body = JobView),
         (status = 404, body = ErrorBody),
         (status = 409, description = "Already finished", body = ErrorBody),
     ))]

@@ -9,6 +9,7 @@ pub mod error;
 pub mod jobs;
 pub mod metrics;
 pub mod policies;
+pub mod refusals;
 pub mod system;
 
 use std::sync::{Arc, OnceLock};
@@ -22,6 +23,7 @@ use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
+use crate::data::limits::DatasetLimits;
 use crate::jobs::JobQueue;
 use crate::store::Store;
 
@@ -38,16 +40,19 @@ pub struct Shared {
     pub metrics: metrics::Metrics,
     /// Largest accepted dataset upload, in bytes.
     pub max_upload_bytes: u64,
+    /// The largest dataset (states, actions, vector lengths) uploads and jobs may have.
+    pub limits: DatasetLimits,
 }
 
 impl AppState {
-    pub fn new(store: Store, queue: Arc<JobQueue>, max_upload_bytes: u64) -> AppState {
+    pub fn new(store: Store, queue: Arc<JobQueue>, max_upload_bytes: u64, limits: DatasetLimits) -> AppState {
         AppState(Arc::new(Shared {
             store,
             queue,
             policies: policies::PolicyCache::default(),
             metrics: metrics::Metrics::default(),
             max_upload_bytes,
+            limits,
         }))
     }
 }
@@ -108,7 +113,10 @@ pub fn router(state: AppState) -> Router {
     let (router, _) = routes().split_for_parts();
     router
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
+        .fallback(refusals::unknown_route)
+        .method_not_allowed_fallback(refusals::method_not_allowed)
         .layer(DefaultBodyLimit::max(body::MAX_JSON_BYTES))
+        .layer(axum::middleware::from_fn(refusals::in_error_shape))
         .layer(TraceLayer::new_for_http().make_span_with(|req: &Request<_>| {
             let id = req
                 .headers()

@@ -10,11 +10,24 @@ use std::io::{BufRead, Read, Seek};
 use serde_json::Value;
 
 use super::dataset::{
-    bool_field, csv_bool, csv_columns, csv_step, err, json_episode, json_reward, json_step, malformed, DatasetError,
-    DatasetErrorKind,
+    bool_field, csv_bool, csv_columns, csv_step, err, json_episode, json_reward, json_step, malformed, too_large,
+    DatasetError, DatasetErrorKind,
 };
 use super::episodes::{Episode, EpisodeGrouper, EpisodeStep};
-use super::json_kind;
+use super::limits::DatasetLimits;
+use super::{json_kind, json_row};
+
+/// The fields of a continuous JSON-lines row.
+pub const FIELDS: [&str; 8] = [
+    "episode",
+    "step",
+    "state",
+    "action",
+    "reward",
+    "next_state",
+    "terminal",
+    "timeout",
+];
 
 /// One validated logged step with vector state and action.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,14 +71,30 @@ impl ContinuousDataset {
 }
 
 /// Fixed dimensions, learned from the first row.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct Builder {
     dims: Option<(usize, usize)>,
+    limits: DatasetLimits,
     grouper: EpisodeGrouper<ContinuousStep>,
 }
 
 impl Builder {
+    fn new(limits: &DatasetLimits) -> Builder {
+        Builder {
+            dims: None,
+            limits: *limits,
+            grouper: EpisodeGrouper::default(),
+        }
+    }
+
     fn push(&mut self, row: usize, episode: String, s: ContinuousStep) -> Result<(), DatasetError> {
+        if self.dims.is_none() {
+            let l = &self.limits;
+            l.check_observation_dim(s.state.len())
+                .map_err(|e| too_large(row, "state", e))?;
+            l.check_action_dim(s.action.len())
+                .map_err(|e| too_large(row, "action", e))?;
+        }
         let (od, ad) = *self.dims.get_or_insert((s.state.len(), s.action.len()));
         for (field, len, want) in [
             ("state", s.state.len(), od),
@@ -134,8 +163,8 @@ pub fn is_continuous_row(line: &str) -> bool {
 }
 
 /// Parse JSON lines with vector `state`, `action`, `next_state`.
-pub fn parse_jsonl(reader: impl BufRead) -> Result<ContinuousDataset, DatasetError> {
-    let mut b = Builder::default();
+pub fn parse_jsonl(reader: impl BufRead, limits: &DatasetLimits) -> Result<ContinuousDataset, DatasetError> {
+    let mut b = Builder::new(limits);
     for (i, line) in reader.lines().enumerate() {
         let row = i + 1;
         let line = line.map_err(|e| malformed(row, "body", format!("cannot read: {e}")))?;
@@ -143,11 +172,8 @@ pub fn parse_jsonl(reader: impl BufRead) -> Result<ContinuousDataset, DatasetErr
             continue;
         }
         let cleaned = super::problem::non_finite_literals_to_null(&line);
-        let v: Value =
-            serde_json::from_str(&cleaned).map_err(|e| malformed(row, "row", format!("malformed JSON: {e}")))?;
-        let obj = v
-            .as_object()
-            .ok_or_else(|| err(row, "row", format!("expected a JSON object, got {}", json_kind(&v))))?;
+        let obj = &json_row::parse_object(&cleaned, row)?;
+        json_row::only_known_keys(obj, row, &FIELDS)?;
         let (episode, step, reward) = (json_episode(obj, row)?, json_step(obj, row)?, json_reward(obj, row)?);
         let s = ContinuousStep {
             step,
@@ -165,15 +191,37 @@ pub fn parse_jsonl(reader: impl BufRead) -> Result<ContinuousDataset, DatasetErr
 
 /// Parse CSV with `episode`, optional `step`, `state_0..`, `action_0..`, `reward`,
 /// `next_state_0..`, `terminal`, optional `timeout` columns.
-pub fn parse_csv(reader: impl Read) -> Result<ContinuousDataset, DatasetError> {
+pub fn parse_csv(reader: impl Read, limits: &DatasetLimits) -> Result<ContinuousDataset, DatasetError> {
     let mut rdr = csv::ReaderBuilder::new().flexible(false).from_reader(reader);
-    let cols = csv_columns(&mut rdr)?;
+    let cols = csv_columns(&mut rdr, &is_csv_column, CSV_COLUMNS)?;
     let indexed = |prefix: &str| -> Vec<usize> {
         (0..)
             .map_while(|i| cols.get(&format!("{prefix}_{i}")).copied())
             .collect()
     };
     let (state, action, next) = (indexed("state"), indexed("action"), indexed("next_state"));
+    for (prefix, c) in [("state", &state), ("action", &action), ("next_state", &next)] {
+        // A vector column past a gap (`state_2` without `state_1`) would be silently dropped.
+        if let Some(name) = cols
+            .keys()
+            .find(|k| vector_index(k, prefix).is_some_and(|i| i >= c.len()))
+        {
+            return Err(err(
+                0,
+                name,
+                format!(
+                    "`{name}` without `{prefix}_{}`: vector columns are numbered from 0 without gaps",
+                    c.len()
+                ),
+            ));
+        }
+    }
+    limits
+        .check_observation_dim(state.len())
+        .map_err(|e| too_large(0, "state_0", e))?;
+    limits
+        .check_action_dim(action.len())
+        .map_err(|e| too_large(0, "action_0", e))?;
     for (name, c) in [("state_0", &state), ("action_0", &action), ("next_state_0", &next)] {
         if c.is_empty() {
             return Err(err(0, name, "missing column in the header"));
@@ -184,7 +232,7 @@ pub fn parse_csv(reader: impl Read) -> Result<ContinuousDataset, DatasetError> {
             return Err(err(0, required, "missing column in the header"));
         }
     }
-    let mut b = Builder::default();
+    let mut b = Builder::new(limits);
     for (i, rec) in rdr.records().enumerate() {
         let row = i + 1;
         let rec = rec.map_err(|e| malformed(row, "row", format!("malformed CSV: {e}")))?;
@@ -224,6 +272,24 @@ pub fn parse_csv(reader: impl Read) -> Result<ContinuousDataset, DatasetError> {
         b.push(row, episode, s)?;
     }
     b.finish()
+}
+
+/// The columns of a continuous CSV, for messages.
+const CSV_COLUMNS: &str = "episode, step, state_0.., action_0.., reward, next_state_0.., terminal, timeout";
+
+/// `k` if `name` is `{prefix}_{k}`.
+fn vector_index(name: &str, prefix: &str) -> Option<usize> {
+    let k = name.strip_prefix(prefix)?.strip_prefix('_')?;
+    (k.bytes().all(|b| b.is_ascii_digit()) && !k.is_empty() && (k == "0" || !k.starts_with('0')))
+        .then(|| k.parse().ok())
+        .flatten()
+}
+
+fn is_csv_column(name: &str) -> bool {
+    ["episode", "step", "reward", "terminal", "timeout"].contains(&name)
+        || ["state", "action", "next_state"]
+            .iter()
+            .any(|p| vector_index(name, p).is_some())
 }
 
 /// A parsed `.npy` array: shape and values as f64 (bools as 0 / 1).
@@ -269,7 +335,12 @@ fn parse_npy(name: &str, bytes: &[u8]) -> Result<Npy, DatasetError> {
         .filter(|t| !t.is_empty())
         .map(|t| t.parse::<usize>().map_err(|_| bad(format!("bad shape ({shape_text})"))))
         .collect::<Result<_, _>>()?;
-    let n: usize = shape.iter().product();
+    // The header's shape is only a claim: it must fit the bytes that follow before anything
+    // is sized by it.
+    let n = shape
+        .iter()
+        .try_fold(1usize, |n, d| n.checked_mul(*d))
+        .ok_or_else(|| bad(format!("shape {shape:?} is too large")))?;
     let data = &bytes[start + header_len..];
     let width = match descr {
         "<f4" | "<i4" | "<u4" => 4,
@@ -281,7 +352,7 @@ fn parse_npy(name: &str, bytes: &[u8]) -> Result<Npy, DatasetError> {
             )))
         }
     };
-    if data.len() < n * width {
+    if n.checked_mul(width).is_none_or(|b| data.len() < b) {
         return Err(bad(format!("data is shorter than shape {shape:?}")));
     }
     let values = (0..n)
@@ -304,7 +375,7 @@ fn parse_npy(name: &str, bytes: &[u8]) -> Result<Npy, DatasetError> {
 
 /// Parse a D4RL-style `.npz`: episodes end at each terminal or timeout (rows after the last end
 /// form a final open episode).
-pub fn parse_npz(reader: impl Read + Seek) -> Result<ContinuousDataset, DatasetError> {
+pub fn parse_npz(reader: impl Read + Seek, limits: &DatasetLimits) -> Result<ContinuousDataset, DatasetError> {
     let mut zip =
         zip::ZipArchive::new(reader).map_err(|e| malformed(0, "body", format!("not an .npz (zip) archive: {e}")))?;
     let mut read = |key: &str| -> Result<Npy, DatasetError> {
@@ -335,6 +406,10 @@ pub fn parse_npz(reader: impl Read + Seek) -> Result<ContinuousDataset, DatasetE
         }
     };
     let (od, ad) = (width(&obs, "observations")?, width(&act, "actions")?);
+    limits
+        .check_observation_dim(od)
+        .map_err(|e| too_large(0, "observations", e))?;
+    limits.check_action_dim(ad).map_err(|e| too_large(0, "actions", e))?;
     if width(&next, "next_observations")? != od {
         return Err(err(
             0,
@@ -364,7 +439,7 @@ pub fn parse_npz(reader: impl Read + Seek) -> Result<ContinuousDataset, DatasetE
             })
             .collect()
     };
-    let mut b = Builder::default();
+    let mut b = Builder::new(limits);
     let mut episode = 0usize;
     for i in 0..n {
         if !rew.values[i].is_finite() {

@@ -15,7 +15,8 @@ use std::io::BufRead;
 use serde_json::Value;
 
 use super::episodes::{self, EpisodeGrouper, EpisodeStep};
-use super::json_kind;
+use super::limits::{DatasetLimits, Limit, LimitExceeded};
+use super::{json_kind, json_row};
 use crate::rl::tabular::model::{Trajectory, Transition};
 
 /// What is wrong with an upload, so that callers can map it to a status code.
@@ -27,6 +28,8 @@ pub enum DatasetErrorKind {
     Invalid,
     /// No rows.
     Empty,
+    /// Larger than the server takes (a count of states or actions, a vector's length).
+    LimitExceeded(Limit),
 }
 
 /// The first bad row of an upload.
@@ -46,6 +49,13 @@ pub(crate) fn err(row: usize, field: &str, message: impl Into<String>) -> Datase
         field: field.into(),
         message: message.into(),
         kind: DatasetErrorKind::Invalid,
+    }
+}
+
+pub(crate) fn too_large(row: usize, field: &str, e: LimitExceeded) -> DatasetError {
+    DatasetError {
+        kind: DatasetErrorKind::LimitExceeded(e.kind),
+        ..err(row, field, e.to_string())
     }
 }
 
@@ -135,19 +145,26 @@ struct RawRow {
 /// Accumulates rows into episodes, checking the per-episode rules as rows arrive.
 struct Builder {
     dims: Dimensions,
+    limits: DatasetLimits,
     grouper: EpisodeGrouper<LoggedStep>,
     max_state: usize,
     max_action: usize,
 }
 
 impl Builder {
-    fn new(dims: Dimensions) -> Self {
-        Builder {
+    /// Checks the declared counts against the limits first (row 0: the query).
+    fn new(dims: Dimensions, limits: &DatasetLimits) -> Result<Self, DatasetError> {
+        limits.check_tabular(dims.states, dims.actions).map_err(|e| {
+            let field = if e.kind == Limit::Actions { "actions" } else { "states" };
+            too_large(0, field, e)
+        })?;
+        Ok(Builder {
             dims,
+            limits: *limits,
             grouper: EpisodeGrouper::default(),
             max_state: 0,
             max_action: 0,
-        }
+        })
     }
 
     fn push(&mut self, row: usize, raw: RawRow) -> Result<(), DatasetError> {
@@ -168,8 +185,25 @@ impl Builder {
                 ));
             }
         }
-        self.max_state = self.max_state.max(s.state).max(s.next_state);
-        self.max_action = self.max_action.max(s.action);
+        // The counts this row implies, checked before anything is sized by them.
+        let (max_state, max_action) = (
+            self.max_state.max(s.state).max(s.next_state),
+            self.max_action.max(s.action),
+        );
+        let states = self.dims.states.unwrap_or(max_state + 1);
+        let actions = self.dims.actions.unwrap_or(max_action + 1);
+        if (max_state, max_action) != (self.max_state, self.max_action) {
+            self.limits.check_tabular(Some(states), Some(actions)).map_err(|e| {
+                let state_field = if s.next_state > s.state { "next_state" } else { "state" };
+                let field = match e.kind {
+                    Limit::Actions => "action",
+                    Limit::StateActionPairs if max_state == self.max_state => "action",
+                    _ => state_field,
+                };
+                too_large(row, field, e)
+            })?;
+        }
+        (self.max_state, self.max_action) = (max_state, max_action);
         self.grouper.push(row, raw.episode, raw.step)
     }
 
@@ -234,10 +268,20 @@ fn finite(row: usize, field: &str, x: f64) -> Result<f64, DatasetError> {
     }
 }
 
-fn json_row(row: usize, v: &Value) -> Result<RawRow, DatasetError> {
-    let obj = v
-        .as_object()
-        .ok_or_else(|| err(row, "row", format!("expected a JSON object, got {}", json_kind(v))))?;
+/// The fields of a tabular row.
+pub const TABULAR_FIELDS: [&str; 9] = [
+    "episode",
+    "step",
+    "state",
+    "action",
+    "reward",
+    "next_state",
+    "terminal",
+    "timeout",
+    "behaviour_prob",
+];
+
+fn json_row(row: usize, obj: &serde_json::Map<String, Value>) -> Result<RawRow, DatasetError> {
     let (episode, step, reward) = (json_episode(obj, row)?, json_step(obj, row)?, json_reward(obj, row)?);
     let behaviour_prob = match obj.get("behaviour_prob") {
         None | Some(Value::Null) => None,
@@ -308,16 +352,31 @@ pub(crate) fn json_reward(obj: &serde_json::Map<String, Value>, row: usize) -> R
     }
 }
 
-/// The column index of each header name of a CSV upload.
-pub(crate) fn csv_columns<R: std::io::Read>(rdr: &mut csv::Reader<R>) -> Result<HashMap<String, usize>, DatasetError> {
+/// The column index of each header name of a CSV upload. A name given twice, or one that
+/// `known` refuses, is an error (`expected` lists the columns for the message).
+pub(crate) fn csv_columns<R: std::io::Read>(
+    rdr: &mut csv::Reader<R>,
+    known: &dyn Fn(&str) -> bool,
+    expected: &str,
+) -> Result<HashMap<String, usize>, DatasetError> {
     let headers = rdr
         .headers()
         .map_err(|e| malformed(0, "header", format!("cannot read the header: {e}")))?;
-    Ok(headers
-        .iter()
-        .enumerate()
-        .map(|(i, h)| (h.trim().to_string(), i))
-        .collect())
+    let mut cols = HashMap::new();
+    for (i, h) in headers.iter().enumerate() {
+        let name = h.trim();
+        if !known(name) {
+            return Err(err(
+                0,
+                name,
+                format!("unknown column `{name}` in the header (expected {expected}; pandas writes its index unless index=False)"),
+            ));
+        }
+        if cols.insert(name.to_string(), i).is_some() {
+            return Err(err(0, name, format!("the column `{name}` appears twice in the header")));
+        }
+    }
+    Ok(cols)
 }
 
 /// A CSV boolean cell (`true`/`false`/`1`/`0`); absent is false unless `required`.
@@ -353,8 +412,12 @@ fn probability(row: usize, p: f64) -> Result<f64, DatasetError> {
 }
 
 /// Parse JSON lines (blank lines are skipped). Bare `NaN`/`Infinity` are reported at their field.
-pub fn parse_jsonl(reader: impl BufRead, dims: Dimensions) -> Result<TabularDataset, DatasetError> {
-    let mut b = Builder::new(dims);
+pub fn parse_jsonl(
+    reader: impl BufRead,
+    dims: Dimensions,
+    limits: &DatasetLimits,
+) -> Result<TabularDataset, DatasetError> {
+    let mut b = Builder::new(dims, limits)?;
     for (i, line) in reader.lines().enumerate() {
         let row = i + 1;
         let line = line.map_err(|e| malformed(row, "body", format!("cannot read: {e}")))?;
@@ -362,17 +425,15 @@ pub fn parse_jsonl(reader: impl BufRead, dims: Dimensions) -> Result<TabularData
             continue;
         }
         let cleaned = super::problem::non_finite_literals_to_null(&line);
-        let v: Value =
-            serde_json::from_str(&cleaned).map_err(|e| malformed(row, "row", format!("malformed JSON: {e}")))?;
-        if let Some(obj) = v.as_object() {
-            // A field that was a bare NaN / Infinity is now null: name it.
-            for f in ["reward", "behaviour_prob"] {
-                if obj.get(f) == Some(&Value::Null) && cleaned.len() != line.len() {
-                    return Err(err(row, f, "not a finite number"));
-                }
+        let obj = json_row::parse_object(&cleaned, row)?;
+        json_row::only_known_keys(&obj, row, &TABULAR_FIELDS)?;
+        // A field that was a bare NaN / Infinity is now null: name it.
+        for f in ["reward", "behaviour_prob"] {
+            if obj.get(f) == Some(&Value::Null) && cleaned.len() != line.len() {
+                return Err(err(row, f, "not a finite number"));
             }
         }
-        b.push(row, json_row(row, &v)?)?;
+        b.push(row, json_row(row, &obj)?)?;
     }
     b.finish()
 }
@@ -385,15 +446,19 @@ fn csv_cell<'a>(rec: &'a csv::StringRecord, cols: &HashMap<String, usize>, field
 }
 
 /// Parse CSV with a header row naming the columns (any order; optional columns may be absent).
-pub fn parse_csv(reader: impl std::io::Read, dims: Dimensions) -> Result<TabularDataset, DatasetError> {
+pub fn parse_csv(
+    reader: impl std::io::Read,
+    dims: Dimensions,
+    limits: &DatasetLimits,
+) -> Result<TabularDataset, DatasetError> {
     let mut rdr = csv::ReaderBuilder::new().flexible(false).from_reader(reader);
-    let cols = csv_columns(&mut rdr)?;
+    let cols = csv_columns(&mut rdr, &|c| TABULAR_FIELDS.contains(&c), &TABULAR_FIELDS.join(", "))?;
     for required in ["episode", "state", "action", "reward", "next_state", "terminal"] {
         if !cols.contains_key(required) {
             return Err(err(0, required, "missing column in the header"));
         }
     }
-    let mut b = Builder::new(dims);
+    let mut b = Builder::new(dims, limits)?;
     for (i, rec) in rdr.records().enumerate() {
         let row = i + 1;
         let rec = rec.map_err(|e| malformed(row, "row", format!("malformed CSV: {e}")))?;

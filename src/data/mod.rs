@@ -7,6 +7,8 @@ pub mod continuous_params;
 pub mod continuous_policy_file;
 pub mod dataset;
 pub mod episodes;
+pub mod json_row;
+pub mod limits;
 pub mod npz;
 pub mod params;
 pub mod policy_file;

@@ -6,6 +6,7 @@ use std::io::{BufRead, BufReader, Cursor, Read};
 
 use super::continuous::{self, ContinuousDataset};
 use super::dataset::{self, err, malformed, DatasetError, Dimensions, TabularDataset};
+use super::limits::DatasetLimits;
 
 /// The file format of an upload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,7 +51,9 @@ impl UploadedDataset {
     }
 }
 
-/// Read lines up to and including the first non-blank one; returns them and that line.
+/// Read lines up to and including the first non-blank one; returns them and that line. A
+/// UTF-8 byte order mark at the start of the file (as Excel and some Windows tools write it) is
+/// dropped, for JSON lines as for CSV.
 fn head(reader: &mut impl BufRead) -> Result<(String, String), DatasetError> {
     let mut consumed = String::new();
     loop {
@@ -58,6 +61,11 @@ fn head(reader: &mut impl BufRead) -> Result<(String, String), DatasetError> {
         let n = reader
             .read_line(&mut line)
             .map_err(|e| malformed(0, "body", format!("cannot read: {e}")))?;
+        if consumed.is_empty() {
+            if let Some(rest) = line.strip_prefix('\u{feff}') {
+                line = rest.to_string();
+            }
+        }
         consumed.push_str(&line);
         if n == 0 || !line.trim().is_empty() {
             return Ok((consumed, line));
@@ -77,15 +85,16 @@ fn continuous_only(dims: Dimensions) -> Result<(), DatasetError> {
     Ok(())
 }
 
-/// Parse and validate an uploaded file.
+/// Parse and validate an uploaded file, within `limits`.
 pub fn parse_upload(
     file: std::fs::File,
     format: UploadFormat,
     dims: Dimensions,
+    limits: &DatasetLimits,
 ) -> Result<UploadedDataset, DatasetError> {
     if format == UploadFormat::Npz {
         continuous_only(dims)?;
-        return continuous::parse_npz(file).map(UploadedDataset::Continuous);
+        return continuous::parse_npz(file, limits).map(UploadedDataset::Continuous);
     }
     let mut reader = BufReader::with_capacity(1 << 20, file);
     let (consumed, first) = head(&mut reader)?;
@@ -93,13 +102,13 @@ pub fn parse_upload(
     match format {
         UploadFormat::Jsonl if continuous::is_continuous_row(&first) => {
             continuous_only(dims)?;
-            continuous::parse_jsonl(whole).map(UploadedDataset::Continuous)
+            continuous::parse_jsonl(whole, limits).map(UploadedDataset::Continuous)
         }
-        UploadFormat::Jsonl => dataset::parse_jsonl(whole, dims).map(UploadedDataset::Tabular),
+        UploadFormat::Jsonl => dataset::parse_jsonl(whole, dims, limits).map(UploadedDataset::Tabular),
         UploadFormat::Csv if first.split(',').any(|h| h.trim() == "state_0") => {
             continuous_only(dims)?;
-            continuous::parse_csv(whole).map(UploadedDataset::Continuous)
+            continuous::parse_csv(whole, limits).map(UploadedDataset::Continuous)
         }
-        _ => dataset::parse_csv(whole, dims).map(UploadedDataset::Tabular),
+        _ => dataset::parse_csv(whole, dims, limits).map(UploadedDataset::Tabular),
     }
 }

@@ -18,11 +18,12 @@ use crate::data::continuous_policy_file::{
     ActorNetwork, AlphaAtStates, ContinuousPolicyFile, LearnedAlphaFile, RankingFile, CONTINUOUS_POLICY_FORMAT,
 };
 use crate::data::dataset::{Dimensions, TabularDataset};
+use crate::data::limits::DatasetLimits;
 use crate::data::params::{tabular_job_spec, DatasetShape};
 use crate::data::policy_file::{PolicyFile, Provenance, POLICY_FORMAT};
 use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
 use crate::store::jobs::JobRow;
-use crate::store::policies::PolicyRow;
+use crate::store::policies::{Finished, PolicyRow};
 use crate::store::{self, files, StoreError};
 
 /// What one call of [`try_execute_job`] did.
@@ -73,7 +74,8 @@ fn run_blocking(
     let file =
         std::fs::File::open(path).map_err(|e| fail("dataset_missing", format!("cannot open the dataset file: {e}")))?;
     let format = UploadFormat::parse(format).unwrap_or(UploadFormat::Jsonl);
-    let dataset = parse_upload(file, format, dims).map_err(|e| {
+    // The limits were checked when the dataset was stored and again when the job was submitted.
+    let dataset = parse_upload(file, format, dims, &DatasetLimits::NONE).map_err(|e| {
         fail(
             "invalid_dataset",
             format!("the stored dataset no longer validates: {e}"),
@@ -439,11 +441,16 @@ async fn store_success(queue: &Arc<JobQueue>, job: &JobRow, outcome: &Outcome, s
         sha256,
         created_at,
     };
-    if store::policies::finish_succeeded(&queue.store.pool, &row, &result_json).await? {
-        tracing::info!(seconds, kind, "job succeeded");
-    } else {
+    match store::policies::finish_succeeded(&queue.store.pool, &row, &result_json).await? {
+        Finished::Succeeded => tracing::info!(seconds, kind, "job succeeded"),
+        Finished::Canceled => {
+            tracing::info!("job canceled as it finished; its result is discarded");
+            let _ = std::fs::remove_file(&path);
+        }
         // The job stopped being ours (it cannot, short of a second process on this directory).
-        let _ = std::fs::remove_file(&path);
+        Finished::NotRunning => {
+            let _ = std::fs::remove_file(&path);
+        }
     }
     Ok(())
 }

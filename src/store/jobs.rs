@@ -192,7 +192,8 @@ pub async fn cancel(pool: &SqlitePool, id: &str) -> Result<CancelOutcome, StoreE
     })
 }
 
-/// End a running job as failed or canceled.
+/// End a running job as failed or canceled. A job whose cancel was requested ends canceled
+/// whatever stopped it, as the cancel's 202 answer promised.
 pub async fn finish_unsuccessfully(
     pool: &SqlitePool,
     id: &str,
@@ -201,7 +202,11 @@ pub async fn finish_unsuccessfully(
     message: &str,
 ) -> Result<(), StoreError> {
     sqlx::query(
-        "UPDATE jobs SET status = ?2, finished_at = ?3, error_code = ?4, error_message = ?5 WHERE id = ?1 AND status = 'running'",
+        "UPDATE jobs SET finished_at = ?3,
+                status = CASE cancel_requested WHEN 1 THEN 'canceled' ELSE ?2 END,
+                error_code = CASE cancel_requested WHEN 1 THEN 'canceled' ELSE ?4 END,
+                error_message = CASE cancel_requested WHEN 1 THEN 'canceled while running' ELSE ?5 END
+         WHERE id = ?1 AND status = 'running'",
     )
     .bind(id)
     .bind(status)

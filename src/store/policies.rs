@@ -21,14 +21,28 @@ pub struct PolicyRow {
     pub created_at: String,
 }
 
-/// Mark a running job succeeded with its policy (file already written) and result JSON.
-/// Returns false (and writes nothing) if the job was no longer running.
-pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &str) -> Result<bool, StoreError> {
+/// How [`finish_succeeded`] ended the job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Finished {
+    /// Succeeded: the policy and result rows are written.
+    Succeeded,
+    /// A cancel was requested before the result was committed: the job is canceled and the
+    /// result discarded, as the cancel's 202 answer promised.
+    Canceled,
+    /// The job was no longer running (nothing written).
+    NotRunning,
+}
+
+/// Mark a running job succeeded with its policy (file already written) and result JSON, unless
+/// a cancel was requested first: then it ends canceled. One transaction either way, so a cancel
+/// answered 202 (it found the job running and flagged it) always ends `canceled`, and a job
+/// that ends `succeeded` answers a later cancel with 409 `job_finished`.
+pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &str) -> Result<Finished, StoreError> {
     let mut tx = pool.begin().await?;
     let updated = sqlx::query(
         "UPDATE jobs SET status = 'succeeded', finished_at = ?2, policy_id = ?3,
                 progress_step = progress_total, progress_message = 'done'
-         WHERE id = ?1 AND status = 'running'",
+         WHERE id = ?1 AND status = 'running' AND cancel_requested = 0",
     )
     .bind(&policy.job_id)
     .bind(now())
@@ -37,8 +51,22 @@ pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &st
     .await?
     .rows_affected();
     if updated == 0 {
-        tx.rollback().await?;
-        return Ok(false);
+        let canceled = sqlx::query(
+            "UPDATE jobs SET status = 'canceled', finished_at = ?2, error_code = 'canceled',
+                    error_message = 'canceled while running (the result it reached after the request was discarded)'
+             WHERE id = ?1 AND status = 'running' AND cancel_requested = 1",
+        )
+        .bind(&policy.job_id)
+        .bind(now())
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        return Ok(if canceled == 1 {
+            Finished::Canceled
+        } else {
+            Finished::NotRunning
+        });
     }
     sqlx::query(
         "INSERT INTO policies (id, job_id, dataset_id, kind, algorithm, states, actions, path, sha256, created_at)
@@ -62,7 +90,7 @@ pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &st
         .execute(&mut *tx)
         .await?;
     tx.commit().await?;
-    Ok(true)
+    Ok(Finished::Succeeded)
 }
 
 pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<PolicyRow>, StoreError> {

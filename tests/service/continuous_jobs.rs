@@ -6,6 +6,7 @@
 
 use bopah::data::continuous::parse_jsonl;
 use bopah::data::continuous_params::continuous_job_spec;
+use bopah::data::limits::DatasetLimits;
 use bopah::jobs::continuous::run_continuous_job;
 use serde_json::{json, Value};
 
@@ -112,7 +113,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         assert_eq!(r.status, 202, "{alg}: {}", r.text());
         ids.push(r.json()["id"].as_str().unwrap().to_string());
     }
-    let dataset = parse_jsonl(std::io::Cursor::new(body.as_bytes())).unwrap();
+    let dataset = parse_jsonl(std::io::Cursor::new(body.as_bytes()), &DatasetLimits::default()).unwrap();
     for ((alg, params), id) in jobs.iter().zip(&ids) {
         let job = app.wait_finished(id).await;
         assert_eq!(job["status"], "succeeded", "{alg}: {job}");

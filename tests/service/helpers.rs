@@ -64,6 +64,9 @@ pub fn jsonl(rows: &[Value]) -> String {
 /// A running server and its data directory.
 pub struct TestApp {
     pub client: Client,
+    /// The server's state, for socket-free requests through [`TestApp::router`] (dropped
+    /// before a stop: the server's store waits for its last clone).
+    state: Option<bopah::api::AppState>,
     pub dir: tempfile::TempDir,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<anyhow::Result<()>>>,
@@ -75,17 +78,27 @@ pub async fn spawn_app() -> TestApp {
 
 /// A server with `workers` workers (0: jobs stay queued) and a tweaked config.
 pub async fn spawn_app_with(workers: usize, tweak: impl FnOnce(&mut ServeConfig)) -> TestApp {
-    let dir = tempfile::tempdir().unwrap();
+    spawn_app_with_dir(tempfile::tempdir().unwrap(), workers, tweak).await
+}
+
+/// A server on an existing data directory (a stopped app's), with `workers` workers.
+pub async fn spawn_app_with_dir(
+    dir: tempfile::TempDir,
+    workers: usize,
+    tweak: impl FnOnce(&mut ServeConfig),
+) -> TestApp {
     let mut config = ServeConfig::new(dir.path(), "127.0.0.1:0");
     tweak(&mut config);
     let app = Application::build(config).await.expect("the app builds");
     let client = Client::new(&format!("http://{}", app.local_addr()));
+    let state = app.state().clone();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(app.run_until(workers, async {
         let _ = rx.await;
     }));
     TestApp {
         client,
+        state: Some(state),
         dir,
         stop: Some(tx),
         server: Some(server),
@@ -118,6 +131,7 @@ pub struct TestAppParts {
 impl TestApp {
     /// Stop gracefully, wait for the server, and hand back the data directory.
     pub async fn stop_keeping_dir(mut self) -> TestAppParts {
+        self.state.take();
         if let Some(tx) = self.stop.take() {
             let _ = tx.send(());
         }
@@ -130,12 +144,18 @@ impl TestApp {
 
     /// Stop gracefully and wait for the server.
     pub async fn stop(mut self) {
+        self.state.take();
         if let Some(tx) = self.stop.take() {
             let _ = tx.send(());
         }
         if let Some(h) = self.server.take() {
             h.await.unwrap().unwrap();
         }
+    }
+
+    /// The app's router, to call without a socket (`tower::ServiceExt::oneshot`).
+    pub fn router(&self) -> axum::Router {
+        bopah::api::router(self.state.clone().expect("a running app"))
     }
 
     pub async fn upload(&self, query: &str, content_type: Option<&str>, body: impl Into<axum::body::Bytes>) -> Reply {

@@ -6,6 +6,7 @@ mod continuous;
 mod continuous_jobs;
 mod full_path;
 mod helpers;
+mod hostile;
 mod lifecycle;
 mod openapi;
 mod restart;

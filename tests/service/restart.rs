@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use bopah::bench::http::Client;
 use bopah::data::dataset::{parse_jsonl, Dimensions};
+use bopah::data::limits::DatasetLimits;
 use bopah::data::params::{tabular_job_spec, DatasetShape};
 use bopah::jobs::tabular::run_tabular_job;
 use serde_json::json;
@@ -143,6 +144,7 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
             states: Some(50),
             actions: Some(4),
         },
+        &DatasetLimits::default(),
     )
     .unwrap();
     let shape = DatasetShape {
@@ -236,7 +238,7 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
     b.child.wait().unwrap();
 
     // The same job straight through the library, never interrupted.
-    let data = bopah::data::continuous::parse_jsonl(body.as_bytes()).unwrap();
+    let data = bopah::data::continuous::parse_jsonl(body.as_bytes(), &DatasetLimits::default()).unwrap();
     let spec = continuous_job_spec("ac-bopah", &params, data.episodes.len()).unwrap();
     let direct = run_continuous_job(
         &data,
