@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # The critic-step benchmark beside the JAX peer, both pinned to core 0 and single-threaded:
 #   scripts/bench_critic_step.sh [IN_DIM HIDDEN BATCH]
-# Needs ../shared/bench/jax_critic_step.py; creates .peer-venv with jax and optax if missing.
+# The peer is bench/peers/jax_critic_step.py; creates .peer-venv with jax and optax if missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 IN=${1:-23}; HID=${2:-100}; B=${3:-64}
-PEER=../shared/bench/jax_critic_step.py
+PEER=bench/peers/jax_critic_step.py
 if [ ! -x .peer-venv/bin/python ]; then
   python3 -m venv .peer-venv && .peer-venv/bin/pip install -q jax optax
 fi

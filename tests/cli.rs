@@ -7,7 +7,7 @@ use serde_json::Value;
 
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../shared/fixtures/bopah_tabular_seed0_zeta0.9.json"
+    "/tests/fixtures/bopah_tabular_seed0_zeta0.9.json"
 );
 
 fn bopah(args: &[&str]) -> (i32, String, String) {

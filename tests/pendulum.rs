@@ -1,5 +1,5 @@
 //! Pendulum v0 and v1 against rollouts computed independently (Python's math module, the
-//! equations of `../shared/reference/continuous.md`), from a state where the velocity clips, so
+//! equations of Gymnasium's `pendulum.py`), from a state where the velocity clips, so
 //! that the two versions part.
 
 use bopah::rl::envs::pendulum::{angle_normalize, Pendulum, PendulumVersion, HORIZON};

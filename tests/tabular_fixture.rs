@@ -1,5 +1,5 @@
 //! Reproduce every value of the fixture computed by the authors' code
-//! (`../shared/fixtures/bopah_tabular_seed0_zeta0.9.json`).
+//! (`tests/fixtures/bopah_tabular_seed0_zeta0.9.json`).
 
 use bopah::data::TabularProblemFile;
 use bopah::rl::tabular::algorithm::{solve_quietly, TabularAlgorithm};
@@ -14,7 +14,7 @@ use serde_json::Value;
 fn fixture_text() -> String {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../shared/fixtures/bopah_tabular_seed0_zeta0.9.json"
+        "/tests/fixtures/bopah_tabular_seed0_zeta0.9.json"
     );
     std::fs::read_to_string(path).expect("fixture readable")
 }

@@ -1,6 +1,6 @@
 //! The critic-step benchmark (`bopah bench critic-step`): one regression step of an
 //! `in-hidden-hidden-1` ReLU MLP (squared error, AdamW 3e-4) on a fixed batch, the work of
-//! `../shared/bench/jax_critic_step.py`, timed for the fused MLP of [`crate::rl::continuous`]
+//! `bench/peers/jax_critic_step.py`, timed for the fused MLP of [`crate::rl::continuous`]
 //! and for the same network written plainly with candle-nn (autograd + its AdamW), side by side.
 
 use std::time::Instant;

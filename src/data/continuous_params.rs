@@ -1,10 +1,10 @@
 //! A continuous-control job's algorithm and parameters as clients send them (`POST /v1/jobs`
 //! on a continuous dataset; `bopah bench pendulum` builds the same spec), validated into a
-//! [`ContinuousJobSpec`] with the paper's defaults (§7.2 and continuous.md): 10^6 steps, batch
+//! [`ContinuousJobSpec`] with the paper's defaults (§7.2 and the authors' code): 10^6 steps, batch
 //! 64, hidden 100, Adam 3e-4, gamma 0.99, H_f 500 after a 10^5-step warm-up, 20 RBF centres,
 //! 20% of the trajectories held out for validation, alpha starting at 1e2 (`paper` profile) or
 //! at 1 with clips [0.75, 500] (`reference`); BCQ with Phi 0.05 and BEAR-QL with the MMD
-//! settings of continuous.md, each with two Q heads, 10 candidates and a 750-unit VAE.
+//! settings of the authors' code, each with two Q heads, 10 candidates and a 750-unit VAE.
 //!
 //! A parameter the algorithm does not take is an error naming it; numbers are checked for
 //! range and finiteness.
@@ -64,7 +64,7 @@ pub enum ContinuousAlgorithm {
 
 impl ContinuousAlgorithm {
     /// Trained on every trajectory (no validation split): the cloning and support-constrained
-    /// baselines (continuous.md).
+    /// baselines (the authors' code).
     pub fn uses_all_data(&self) -> bool {
         matches!(
             self,

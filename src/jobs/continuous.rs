@@ -1,5 +1,5 @@
 //! What a continuous-control job computes, as one function with no I/O: the paper's protocol
-//! (§7.2, continuous.md) on an uploaded dataset, with a progress callback that also carries
+//! (§7.2 and the authors' code) on an uploaded dataset, with a progress callback that also carries
 //! cancellation.
 //!
 //! Split by trajectory in stored order (the first 80% train, the last 20% validation; BC uses

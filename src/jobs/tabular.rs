@@ -1,4 +1,4 @@
-//! What a tabular job computes, as one pure function: the model the issue prescribes built from
+//! What a tabular job computes, as one pure function: the model built from
 //! an uploaded dataset (transition counts per fold; reward = the mean logged reward per (s, a)
 //! over the whole dataset, 0 where unseen; the behaviour policy estimated from counts or given),
 //! the algorithm run on it, and the numbers a result reports. No I/O and no threads: the worker

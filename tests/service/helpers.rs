@@ -10,7 +10,7 @@ use serde_json::{json, Value};
 
 pub const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../shared/fixtures/bopah_tabular_seed0_zeta0.9.json"
+    "/tests/fixtures/bopah_tabular_seed0_zeta0.9.json"
 );
 
 pub fn fixture() -> Value {

@@ -1,4 +1,4 @@
-//! The AC-BOPAH trainer (paper §6, Algorithm "AC-BOPAH"; continuous.md's recipe), of which KLAC
+//! The AC-BOPAH trainer (paper §6, Algorithm "AC-BOPAH"; the authors' recipe), of which KLAC
 //! is the case with fixed `xi`.
 //!
 //! Inner problem, every step (§6.2): a behaviour model fitted by maximum likelihood; three
@@ -35,7 +35,7 @@ use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, log_prob_of, sample};
 pub use super::transitions::Transitions;
 
-/// When and how the hypergradient is taken (continuous.md's defaults).
+/// When and how the hypergradient is taken (the authors' defaults).
 #[derive(Debug, Clone, PartialEq)]
 pub struct HypergradientConfig {
     /// `H_f`: actor-critic steps between two hypergradient steps.
@@ -65,7 +65,7 @@ impl Default for HypergradientConfig {
     }
 }
 
-/// Hyperparameters of the inner actor-critic (continuous.md's defaults).
+/// Hyperparameters of the inner actor-critic (the authors' defaults).
 #[derive(Debug, Clone, PartialEq)]
 pub struct AcBopahConfig {
     pub hidden: usize,

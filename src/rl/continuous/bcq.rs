@@ -6,8 +6,7 @@
 //! The perturbation network maximises `Q_1(s, clip(a + xi(s, a), -1, 1))` at generated actions
 //! `a = G(s, z)`; the policy acts by the best of 10 such candidates ranked by `Q_1`.
 //!
-//! continuous.md notes that the reference code ignores its perturbation argument; here `Phi`
-//! is applied.
+//! The authors' code ignores its perturbation argument; here `Phi` is applied.
 
 use rand::Rng;
 

@@ -1,5 +1,5 @@
 //! BEAR-QL, bootstrapping error accumulation reduction (Kumar et al. 2019), a baseline of the
-//! paper's §7.2 (continuous.md): a tanh-Gaussian actor constrained to the support of the data
+//! paper's §7.2 (the authors' code): a tanh-Gaussian actor constrained to the support of the data
 //! by the maximum mean discrepancy to a VAE model of the logged actions,
 //!
 //! `J = mean_b [-min_k Q_k(s_b, a_b) + lambda MMD_b]`, `lambda = exp(log_lambda)`,

@@ -1,4 +1,4 @@
-//! Bootstrapped ensembles of critic heads (continuous.md: 5 Q heads per critic): each head is
+//! Bootstrapped ensembles of critic heads (the authors' code: 5 Q heads per critic): each head is
 //! trained on its own multinomial resample of the batch, and value targets use the lower
 //! confidence bound `LCB = mean - kappa * std` over heads (kappa = 1), the pessimism that
 //! keeps KLAC / AC-BOPAH away from actions the data does not support.
@@ -47,7 +47,7 @@ pub struct Ensemble {
     pub heads: Vec<Mlp>,
     pub outputs: usize,
     /// `(coefficient, threshold)` of the gradient penalty on each head's input gradient
-    /// (continuous.md: 0.02 and `L sqrt(dim [s, a])`), or none.
+    /// (the authors' code: 0.02 and `L sqrt(dim [s, a])`), or none.
     pub gradient_penalty: Option<(f32, f32)>,
     penalty_grad: Vec<f32>,
     pub(crate) opts: Vec<AdamW>,

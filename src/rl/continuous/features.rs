@@ -1,6 +1,6 @@
 //! State features for `alpha_xi(s) = xi . phi(s)` (paper eq. 13): normalised radial basis
 //! functions at centres chosen by a base-2 cover tree over the observations, plus a "remainder"
-//! feature for states far from every centre (continuous.md).
+//! feature for states far from every centre (the authors' code).
 //!
 //! Centres: the distinct nodes of a base-2 cover tree taken breadth-first, i.e. level by level
 //! from the root: level `i` adds the points (in data order) farther than `2^i` from every centre

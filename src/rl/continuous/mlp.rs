@@ -194,7 +194,7 @@ pub fn squared_error_gradient(
 }
 
 impl Mlp {
-    /// The critics' gradient penalty (continuous.md):
+    /// The critics' gradient penalty (the authors' code):
     /// `P = coefficient * mean_b max(||d f(x_b) / d x_b|| - threshold, 0)^2`, returned, with
     /// `dP / d params` written into `grad` (biases get 0: with ReLU the input gradient does not
     /// depend on them). For a vector output `f` is the sum of the outputs (what TensorFlow's

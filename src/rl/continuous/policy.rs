@@ -14,7 +14,7 @@ use super::tanh_gaussian::{clamp_log_std, log_prob_of, sample as squashed_sample
 use super::vae::{decode, decode_pre_tanh, latent_sample};
 use super::{concat_rows, standard_normal};
 
-/// Observation standardisation `(s - mean) / std` (continuous.md: train mean, std + 1e-3).
+/// Observation standardisation `(s - mean) / std` (the authors' code: train mean, std + 1e-3).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Standardiser {
     pub mean: Vec<f32>,

@@ -1,4 +1,4 @@
-//! The Q critics of the BCQ and BEAR-QL baselines (continuous.md): K heads on `[s, a]` with
+//! The Q critics of the BCQ and BEAR-QL baselines (the authors' code): K heads on `[s, a]` with
 //! Polyak targets, regressed (each on its own bootstrap weights, or all on the whole batch) to
 //! the soft clipped double-Q target over N candidate next actions,
 //!

@@ -1,5 +1,5 @@
 //! Soft actor-critic (Haarnoja et al. 2018), the online learner that produces the behaviour
-//! policy of the paper's continuous experiments (continuous.md: hidden 100, gamma 0.99,
+//! policy of the paper's continuous experiments (the authors' code: hidden 100, gamma 0.99,
 //! tau 0.005, Adam 3e-4, batch 64, automatic entropy coefficient with target `-dim(A)`),
 //! built on the fused [`Mlp`]: twin critics with Polyak targets, a tanh-Gaussian actor trained
 //! through the reparameterisation, and `log alpha` tuned towards the target entropy.

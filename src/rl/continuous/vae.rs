@@ -1,6 +1,6 @@
 //! VAE behaviour cloning (the VAE-BC baseline of §7.2, BCQ's generative model): an encoder
 //! `q(z | s, a) = N(m(s, a), exp(ls(s, a)))` and a decoder `a_hat = tanh(D(s, z))`, trained on
-//! `mean (a_hat - a)^2 + 0.5 KL(q || N(0, I))` (continuous.md: latent `2 * action_dim`, log std
+//! `mean (a_hat - a)^2 + 0.5 KL(q || N(0, I))` (the authors' code: latent `2 * action_dim`, log std
 //! clamped to [-4, 15]); the policy decodes `z ~ N(0, I)` clipped to [-0.5, 0.5] (`z = 0` for
 //! the mean action).
 
