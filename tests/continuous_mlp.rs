@@ -165,3 +165,37 @@ fn the_gradient_penalty_and_its_gradient_match_finite_differences() {
     }
     assert!(worst < 2e-2, "worst relative finite-difference error {worst}");
 }
+
+#[test]
+fn the_penalty_after_a_loss_pass_equals_the_penalty_on_a_fresh_pass_and_skips_exactly_when_zero() {
+    let mut rng = ChaCha8Rng::seed_from_u64(22);
+    let batch = 6;
+    let mut net = Mlp::new(&[4, 7, 5, 2], &mut rng);
+    for p in &mut net.params {
+        *p *= 3.0;
+    }
+    let x = data(batch * 4, &mut rng);
+    let y = data(batch * 2, &mut rng);
+    for threshold in [1.5f32, 1e6] {
+        let mut fresh = vec![0.0; net.params.len()];
+        let p_fresh = net.gradient_penalty(&x, batch, 0.02, threshold, &mut MlpTape::default(), &mut fresh);
+        // The loss's forward and backward first, as a training step runs them.
+        let (mut tape, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; net.params.len()]);
+        squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d, &mut g);
+        let mut reused = vec![7.0; net.params.len()];
+        match net.gradient_penalty_after_forward(0.02, threshold, &mut tape, &mut reused) {
+            Some(p) => {
+                assert!(threshold < 10.0, "a penalty past a threshold no norm reaches");
+                assert_eq!(p.to_bits(), p_fresh.to_bits());
+                assert!(reused.iter().zip(&fresh).all(|(a, b)| a.to_bits() == b.to_bits()));
+                assert!(fresh.iter().any(|g| *g != 0.0));
+            }
+            None => {
+                assert!(threshold > 10.0, "skipped although some norm exceeds {threshold}");
+                assert_eq!(p_fresh, 0.0);
+                assert!(fresh.iter().all(|g| *g == 0.0), "the penalty's gradient is exactly 0");
+                assert!(reused.iter().all(|g| *g == 7.0), "grad left untouched");
+            }
+        }
+    }
+}

@@ -17,6 +17,7 @@ use crate::rl::continuous::alpha::AlphaParameters;
 use crate::rl::continuous::bcq::{Bcq, BcqConfig};
 use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::features::RbfFeatures;
+use crate::rl::continuous::matmul::{flops, matmul};
 use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
 use crate::rl::continuous::sac::pendulum_observation;
 use crate::rl::continuous::subnormals::flush_subnormals;
@@ -45,6 +46,57 @@ pub struct KlacStepReport {
     pub bear_steps_per_second: f64,
     /// The 750-wide VAE (VAE-BC, BCQ, BEAR) after some training, flushed and not.
     pub vae_after_training: VaeStepReport,
+    /// Matrix-product arithmetic of one AC-BOPAH step (counted, not estimated), in GFLOP, and
+    /// the rate it ran at.
+    pub ac_bopah_gflop_per_step: f64,
+    pub ac_bopah_gflops: f64,
+    /// A plain product of the KL critic's hidden layer (batch 64, 458 x 458) in the layouts a
+    /// step uses, timed in the same run: the yardstick for `ac_bopah_gflops`.
+    pub sgemm: SgemmReport,
+}
+
+/// GFLOP/s of one `m x k` by `k x n` product, median of repeats, by layout.
+#[derive(Debug, Clone, Serialize)]
+pub struct SgemmReport {
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+    /// `x W` (forward).
+    pub forward_gflops: f64,
+    /// `x^T delta` (weight gradient).
+    pub weight_gradient_gflops: f64,
+    /// `delta W^T` (input gradient).
+    pub input_gradient_gflops: f64,
+}
+
+/// [`SgemmReport`] of the three layouts.
+fn sgemm(m: usize, k: usize, n: usize, repeats: usize) -> SgemmReport {
+    let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+    let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.91).cos()).collect();
+    let mut c = vec![0.0f32; m.max(k) * n.max(k)];
+    let reps = (2e9 / (2.0 * (m * k * n) as f64)).ceil() as usize;
+    let mut time = |f: &mut dyn FnMut(&mut [f32])| {
+        let rates: Vec<f64> = (0..repeats.max(1))
+            .map(|_| {
+                let t = Instant::now();
+                for _ in 0..reps {
+                    f(&mut c);
+                }
+                2.0 * (m * k * n * reps) as f64 / t.elapsed().as_secs_f64() / 1e9
+            })
+            .collect();
+        median(rates)
+    };
+    SgemmReport {
+        m,
+        k,
+        n,
+        forward_gflops: time(&mut |c| matmul(c, &a, false, &b, false, m, k, n, false)),
+        // (k x m)^T (m x n): the same arithmetic in the weight-gradient layout.
+        weight_gradient_gflops: time(&mut |c| matmul(c, &a, true, &b[..m * n], false, k, m, n, false)),
+        // (m x n) (k x n)^T.
+        input_gradient_gflops: time(&mut |c| matmul(c, &a[..m * n], false, &b, true, m, n, k, false)),
+    }
 }
 
 /// The 750-wide VAE's step once trained for `warm_steps` (unflushed, as a run before the
@@ -179,6 +231,9 @@ pub fn run(steps: usize, repeats: usize, seed: u64, vae_warm_steps: usize) -> Kl
     let ac_bopah = rate(steps, repeats, || {
         bopah.step(&data, &valid, &[], &mut rng);
     });
+    let before = flops();
+    bopah.step(&data, &valid, &[], &mut rng);
+    let ac_bopah_gflop_per_step = (flops() - before) as f64 / 1e9;
     let trajectories: Vec<ValidationTrajectory> = valid
         .observations
         .chunks(200 * 3)
@@ -223,5 +278,8 @@ pub fn run(steps: usize, repeats: usize, seed: u64, vae_warm_steps: usize) -> Kl
         bcq_steps_per_second: bcq_rate,
         bear_steps_per_second: bear_rate,
         vae_after_training,
+        ac_bopah_gflop_per_step,
+        ac_bopah_gflops: ac_bopah_gflop_per_step * ac_bopah,
+        sgemm: sgemm(config.batch, 458, 458, repeats),
     }
 }

@@ -185,11 +185,16 @@ impl ValueNet {
         let b = x.len() / self.net.sizes[0];
         let (mut tape, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; self.net.params.len()]);
         let loss = squared_error_gradient(&self.net, x, y, b, &mut tape, &mut d, &mut g);
+        // The loss's forward pass on `x` is still on the tape.
         let mut gp = vec![0.0; self.net.params.len()];
-        self.net
-            .gradient_penalty(x, b, coefficient, threshold, &mut tape, &mut gp);
-        for (a, p) in g.iter_mut().zip(&gp) {
-            *a += p;
+        if self
+            .net
+            .gradient_penalty_after_forward(coefficient, threshold, &mut tape, &mut gp)
+            .is_some()
+        {
+            for (a, p) in g.iter_mut().zip(&gp) {
+                *a += p;
+            }
         }
         self.opt.update(&mut self.net.params, &g);
         loss

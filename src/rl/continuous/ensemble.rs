@@ -122,18 +122,18 @@ impl Ensemble {
         for k in 0..self.heads.len() {
             total += self.head_loss_gradient(k, x, y, weights, grad);
             if let Some((coefficient, threshold)) = self.gradient_penalty {
-                let batch = y.len() / self.outputs;
+                // The loss's forward pass on `x` is still on the tape.
                 self.penalty_grad.resize(grad.len(), 0.0);
-                self.heads[k].gradient_penalty(
-                    x,
-                    batch,
+                let penalised = self.heads[k].gradient_penalty_after_forward(
                     coefficient,
                     threshold,
                     &mut self.tapes[k],
                     &mut self.penalty_grad,
                 );
-                for (g, p) in grad.iter_mut().zip(&self.penalty_grad) {
-                    *g += p;
+                if penalised.is_some() {
+                    for (g, p) in grad.iter_mut().zip(&self.penalty_grad) {
+                        *g += p;
+                    }
                 }
             }
             self.opts[k].update(&mut self.heads[k].params, grad);

@@ -1,5 +1,18 @@
 //! Single-threaded f32 matrix products on row-major slices, through the `gemm` crate (the
-//! kernel candle's CPU backend uses), without candle's per-op tensor bookkeeping.
+//! kernel candle's CPU backend uses), without candle's per-op tensor bookkeeping. Each thread
+//! counts the floating-point operations of its products (`2 m k n` each), so a benchmark can
+//! report the arithmetic rate of a whole training step ([`flops`]).
+
+use std::cell::Cell;
+
+thread_local! {
+    static FLOPS: Cell<u64> = const { Cell::new(0) };
+}
+
+/// Floating-point operations of this thread's matrix products so far.
+pub fn flops() -> u64 {
+    FLOPS.with(Cell::get)
+}
 
 /// `c (m x n) = [c +] op(a) op(b)` where `op(a)` is `m x k` (`a` stored `m x k`, or `k x m` if
 /// `a_transposed`) and `op(b)` is `k x n` (`b` stored `k x n`, or `n x k` if `b_transposed`).
@@ -19,6 +32,7 @@ pub fn matmul(
         c.len() >= m * n && a.len() >= m * k && b.len() >= k * n,
         "matmul shapes"
     );
+    FLOPS.with(|f| f.set(f.get() + 2 * (m * k * n) as u64));
     let (a_rs, a_cs) = if a_transposed { (1, m as isize) } else { (k as isize, 1) };
     let (b_rs, b_cs) = if b_transposed { (1, k as isize) } else { (n as isize, 1) };
     // SAFETY: the slices hold at least the elements the strides address (checked above), and

@@ -203,6 +203,9 @@ impl Mlp {
     /// The input gradient of a ReLU network is a product of weights and fixed masks,
     /// `v = W_0 (m_1 . (W_1 (m_2 . ... w_L)))`; its derivative is taken by running reverse mode
     /// back along that chain (the "backward of the backward"), two matrix products per layer.
+    ///
+    /// This entry runs the forward pass itself; [`Mlp::gradient_penalty_after_forward`] reuses
+    /// one the caller has just run on the same inputs.
     pub fn gradient_penalty(
         &self,
         x: &[f32],
@@ -212,27 +215,78 @@ impl Mlp {
         tape: &mut MlpTape,
         grad: &mut [f32],
     ) -> f32 {
-        let layers = self.layers();
         self.forward(x, batch, tape);
-        let ones = vec![1.0f32; batch * self.sizes[layers]];
+        match self.gradient_penalty_after_forward(coefficient, threshold, tape, grad) {
+            Some(penalty) => penalty,
+            None => {
+                grad.fill(0.0);
+                0.0
+            }
+        }
+    }
+
+    /// The penalty of [`Mlp::gradient_penalty`] on the inputs of the forward pass `tape` holds
+    /// (its activations; a backward since then leaves them as they were). Only the input
+    /// gradient is back-propagated (no parameter gradient is formed and thrown away), and when
+    /// no row's input-gradient norm exceeds `threshold` the penalty and its gradient are
+    /// exactly 0: then it returns `None` and leaves `grad` untouched, skipping the double
+    /// backward. Otherwise `grad` is overwritten with `dP / d params`.
+    pub fn gradient_penalty_after_forward(
+        &self,
+        coefficient: f32,
+        threshold: f32,
+        tape: &mut MlpTape,
+        grad: &mut [f32],
+    ) -> Option<f32> {
+        let (layers, batch) = (self.layers(), tape.batch);
+        assert_eq!(grad.len(), self.params.len(), "gradient length");
         // Backward with d out = 1 leaves delta[l] = d f / d act_l (masked) and delta[0] = v.
-        self.backward(tape, &ones, grad, true);
-        grad.fill(0.0);
+        tape.delta[layers].fill(1.0);
+        for l in (0..layers).rev() {
+            let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, b) = self.offsets(l);
+            let (lower, upper) = tape.delta.split_at_mut(l + 1);
+            let below = &mut lower[l];
+            matmul(
+                below,
+                &upper[0],
+                false,
+                &self.params[w..b],
+                true,
+                batch,
+                fan_out,
+                fan_in,
+                false,
+            );
+            if l > 0 {
+                for (d, a) in below.iter_mut().zip(&tape.activations[l]) {
+                    if *a <= 0.0 {
+                        *d = 0.0;
+                    }
+                }
+            }
+        }
         let d_in = self.sizes[0];
         let mut penalty = 0.0;
         let mut g = vec![0.0f32; batch * d_in];
+        let mut active = false;
         for b in 0..batch {
             let v = &tape.delta[0][b * d_in..(b + 1) * d_in];
             let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt();
             let excess = (norm - threshold).max(0.0);
             penalty += coefficient * excess * excess / batch as f32;
             if excess > 0.0 && norm > 0.0 {
+                active = true;
                 let scale = coefficient * 2.0 * excess / norm / batch as f32;
                 for (gi, vi) in g[b * d_in..(b + 1) * d_in].iter_mut().zip(v) {
                     *gi = scale * vi;
                 }
             }
         }
+        if !active {
+            return None;
+        }
+        grad.fill(0.0);
         for l in 0..layers {
             let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
             let (w, b) = self.offsets(l);
@@ -269,6 +323,6 @@ impl Mlp {
                 g = next;
             }
         }
-        penalty
+        Some(penalty)
     }
 }
