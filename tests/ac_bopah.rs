@@ -44,6 +44,7 @@ fn config() -> AcBopahConfig {
             trajectories: Some(3),
             learning_rate: 0.1,
             log_clip: 7.0,
+            ..HypergradientConfig::default()
         },
         ..AcBopahConfig::default()
     }

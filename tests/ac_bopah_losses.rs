@@ -194,3 +194,72 @@ fn the_state_dependent_actor_loss_gradient_matches_finite_differences() {
     assert!(p95(errors) < 2e-2);
     assert!(grad.iter().any(|g| g.abs() > 1e-3));
 }
+
+#[test]
+fn the_total_loss_adds_the_error_of_the_outputs_sum_and_its_gradient_matches_finite_differences() {
+    use bopah::rl::continuous::mlp::total_squared_error_gradient;
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let (batch, heads, outputs) = (6, 3, 4);
+    let mut ens = Ensemble::new(heads, &[5, 7, outputs], 1e-2, &mut rng);
+    ens.total_loss = true;
+    let x = gaussian(batch * 5, &mut rng);
+    let y = gaussian(batch * outputs, &mut rng);
+    let w = bootstrap_weights(batch, heads, &mut rng);
+    let k = 1;
+    let mut grad = Vec::new();
+    let loss = ens.head_loss_gradient(k, &x, &y, &w, &mut grad);
+    let q = ens.predict(&x, batch);
+    let total: f32 = (0..batch).map(|b| w[b * heads + k]).sum();
+    let direct: f32 = (0..batch)
+        .map(|b| {
+            let e: Vec<f32> = (0..outputs)
+                .map(|d| q[(b * heads + k) * outputs + d] - y[b * outputs + d])
+                .collect();
+            let sum: f32 = e.iter().sum();
+            (e.iter().map(|v| v * v).sum::<f32>() + sum * sum) * w[b * heads + k] / total
+        })
+        .sum();
+    assert!((loss - direct).abs() < 1e-5 * (1.0 + direct), "{loss} vs {direct}");
+    let base = ens.heads[k].params.clone();
+    let mut errors = Vec::new();
+    for i in 0..base.len() {
+        let mut at = |d: f32| {
+            ens.heads[k].params[i] = base[i] + d;
+            ens.head_loss_gradient(k, &x, &y, &w, &mut Vec::new())
+        };
+        let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
+        ens.heads[k].params[i] = base[i];
+        errors.push((fd - grad[i]).abs() / (5e-3 + grad[i].abs()));
+    }
+    assert!(p95(errors) < 2e-2);
+
+    // The V net's total loss: mean over the batch of sum_d e^2 + (sum_d e)^2.
+    let net = Mlp::new(&[5, 8, outputs], &mut rng);
+    let (mut tape, mut d_out, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; net.params.len()]);
+    let loss = total_squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d_out, &mut g);
+    let f = net.forward(&x, batch, &mut MlpTape::default()).to_vec();
+    let direct: f32 = f
+        .chunks(outputs)
+        .zip(y.chunks(outputs))
+        .map(|(a, b)| {
+            let e: Vec<f32> = a.iter().zip(b).map(|(p, t)| p - t).collect();
+            let s: f32 = e.iter().sum();
+            e.iter().map(|v| v * v).sum::<f32>() + s * s
+        })
+        .sum::<f32>()
+        / batch as f32;
+    assert!((loss - direct).abs() < 1e-5 * (1.0 + direct), "{loss} vs {direct}");
+    let mut probe = net.clone();
+    let mut errors = Vec::new();
+    for i in 0..net.params.len() {
+        let mut at = |d: f32| {
+            probe.params[i] = net.params[i] + d;
+            let mut gg = vec![0.0; net.params.len()];
+            total_squared_error_gradient(&probe, &x, &y, batch, &mut MlpTape::default(), &mut Vec::new(), &mut gg)
+        };
+        let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
+        probe.params[i] = net.params[i];
+        errors.push((fd - g[i]).abs() / (5e-3 + g[i].abs()));
+    }
+    assert!(p95(errors) < 2e-2);
+}

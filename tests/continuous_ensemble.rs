@@ -110,3 +110,47 @@ fn the_klac_actor_loss_gradient_matches_finite_differences() {
     );
     assert!(grad.iter().any(|g| g.abs() > 1e-3), "a gradient that is not all zero");
 }
+
+#[test]
+fn dataset_bootstrap_weights_are_drawn_once_per_sample_and_travel_with_the_minibatch() {
+    use bopah::rl::continuous::transitions::Transitions;
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let (n, heads) = (500, 5);
+    let mut data = Transitions::new(1, 1);
+    for i in 0..n {
+        // The reward names the row.
+        data.push(&[0.1], &[0.0], i as f32, &[0.2], false);
+    }
+    let data = data.with_bootstrap(heads, &mut rng);
+    for k in 0..heads {
+        let total: f32 = (0..n).map(|i| data.bootstrap[i * heads + k]).sum();
+        assert_eq!(total, n as f32, "head {k}: a multinomial(N, 1/N) count per sample");
+        let unused = (0..n).filter(|&i| data.bootstrap[i * heads + k] == 0.0).count() as f64 / n as f64;
+        assert!(
+            (unused - (-1.0f64).exp()).abs() < 0.06,
+            "about 1/e of the rows unused: {unused}"
+        );
+    }
+    let mut batch = Transitions::default();
+    for _ in 0..3 {
+        data.sample_into(64, &mut rng, &mut batch);
+        let w = batch.bootstrap_weights(heads, &mut rng);
+        for (b, r) in batch.rewards.iter().enumerate() {
+            let i = *r as usize;
+            assert_eq!(
+                &w[b * heads..(b + 1) * heads],
+                &data.bootstrap[i * heads..(i + 1) * heads]
+            );
+        }
+    }
+    // Without dataset weights a minibatch is resampled afresh: counts sum to the batch size.
+    let plain = Transitions {
+        bootstrap: Vec::new(),
+        bootstrap_heads: 0,
+        ..batch.clone()
+    };
+    let w = plain.bootstrap_weights(heads, &mut rng);
+    for k in 0..heads {
+        assert_eq!((0..64).map(|b| w[b * heads + k]).sum::<f32>(), 64.0);
+    }
+}

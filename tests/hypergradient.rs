@@ -14,8 +14,11 @@
 
 use bopah::rl::continuous::alpha::{AlphaParameters, REFERENCE_IND_BOUNDS};
 use bopah::rl::continuous::hypergradient::{
-    clipped_is_return, clipped_state_weights, state_hypergradient, trajectory_hypergradient,
+    clipped_is_return, clipped_state_weights, state_hypergradient, trajectory_hypergradient, ImportanceWeights,
 };
+
+const OUTSIDE: ImportanceWeights = ImportanceWeights::DiscountOutsideClip;
+const INSIDE: ImportanceWeights = ImportanceWeights::DiscountInsideClip;
 
 const GAMMA: f64 = 0.9;
 const PHI0: [f64; 2] = [0.7, 0.3];
@@ -158,7 +161,7 @@ fn the_on_policy_hypergradient_matches_a_finite_difference_of_the_validation_ret
         let starts = quantiles(|a| log_pi0(&xi, a), 400);
         let chi: Vec<Vec<Vec<f64>>> = starts.iter().map(|&s1| vec![c0.clone(), chi1(&xi, s1, &z)]).collect();
         let ratios = vec![vec![0.0, 0.0]; chi.len()];
-        let estimate = trajectory_hypergradient(&chi, &ratios, GAMMA, 50.0);
+        let estimate = trajectory_hypergradient(&chi, &ratios, GAMMA, 50.0, OUTSIDE);
         let brute = finite_difference_xi(&xi);
         assert_close(&estimate, &brute, 0.02, &format!("xi = {xi:?}"));
 
@@ -212,29 +215,57 @@ fn the_importance_weighted_hypergradient_from_behaviour_trajectories_matches_too
             vec![log_pi0(&xi, a0) - log_z - log_mu, 0.0]
         })
         .collect();
-    let estimate = trajectory_hypergradient(&chi, &ratios, GAMMA, 50.0);
+    let estimate = trajectory_hypergradient(&chi, &ratios, GAMMA, 50.0, OUTSIDE);
     assert_close(&estimate, &finite_difference_xi(&xi), 0.03, "importance-weighted");
+    // With a clip no weight reaches, where the discount goes does not matter.
+    let inside = trajectory_hypergradient(&chi, &ratios, GAMMA, 50.0, INSIDE);
+    for (a, b) in inside.iter().zip(&estimate) {
+        assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{inside:?} vs {estimate:?}");
+    }
 }
 
 #[test]
-fn clipped_weights_clip_the_ratio_product_and_not_the_discount() {
+fn clipped_weights_place_the_discount_inside_or_outside_the_clip() {
     let ln = |x: f64| x.ln();
-    let w = clipped_state_weights(&[ln(2.0), ln(3.0), ln(100.0), ln(0.5)], ln(10.0));
-    let expected = [1.0, 2.0, 6.0, 10.0];
+    let ratios = [ln(2.0), ln(3.0), ln(100.0), ln(0.5)];
+    // Outside: gamma^t times the clipped ratio product before t.
+    let w = clipped_state_weights(&ratios, 0.5, ln(10.0), OUTSIDE);
+    let expected = [1.0, 2.0 * 0.5, 6.0 * 0.25, 10.0 * 0.125];
     for (a, b) in w.iter().zip(expected) {
         assert!((a - b).abs() < 1e-12, "{w:?}");
     }
-    // Per-decision return: w_{0:t} includes step t's ratio; gamma^t stays outside the clip,
-    // so a long trajectory's weights keep decaying through the discount.
+    // Inside (the authors' rule): the clip takes the discounted product, sum [log r + log gamma].
+    let w = clipped_state_weights(&ratios, 0.5, ln(10.0), INSIDE);
+    let expected = [1.0, 1.0, 1.5, 10.0];
+    for (a, b) in w.iter().zip(expected) {
+        assert!((a - b).abs() < 1e-12, "{w:?}");
+    }
+    // Per-decision return: w_{0:t} includes step t's ratio.
     let r = clipped_is_return(
         &[vec![1.0, 1.0, 1.0]],
         &[vec![ln(2.0), ln(3.0), ln(100.0)]],
         0.5,
         ln(10.0),
+        OUTSIDE,
     );
     assert!((r - (2.0 + 0.5 * 6.0 + 0.25 * 10.0)).abs() < 1e-12, "{r}");
-    let zero = clipped_is_return(&[vec![1.0; 3000]], &[vec![ln(10.0); 3000]], 0.99, ln(10.0));
-    assert!((zero - 10.0 * (1.0 - 0.99f64.powi(3000)) / 0.01).abs() < 1e-6, "{zero}");
+    let r = clipped_is_return(
+        &[vec![1.0, 1.0, 1.0]],
+        &[vec![ln(2.0), ln(3.0), ln(100.0)]],
+        0.5,
+        ln(10.0),
+        INSIDE,
+    );
+    assert!((r - (2.0 + 3.0 + 10.0)).abs() < 1e-12, "{r}");
+    // A long trajectory: outside, the weights keep decaying through the discount; inside, a
+    // clipped weight does not (the authors' rule).
+    let long = |rule| clipped_is_return(&[vec![1.0; 3000]], &[vec![ln(10.0); 3000]], 0.99, ln(10.0), rule);
+    let outside = long(OUTSIDE);
+    assert!(
+        (outside - 10.0 * (1.0 - 0.99f64.powi(3000)) / 0.01).abs() < 1e-6,
+        "{outside}"
+    );
+    assert!((long(INSIDE) - 10.0 * 3000.0).abs() < 1e-6, "{}", long(INSIDE));
 }
 
 #[test]

@@ -1,10 +1,12 @@
 //! A continuous-control job's algorithm and parameters as clients send them (`POST /v1/jobs`
 //! on a continuous dataset; `bopah bench pendulum` builds the same spec), validated into a
 //! [`ContinuousJobSpec`] with the paper's defaults (§7.2 and the authors' code): 10^6 steps, batch
-//! 64, hidden 100, Adam 3e-4, gamma 0.99, H_f 500 after a 10^5-step warm-up, 20 RBF centres,
-//! 20% of the trajectories held out for validation, alpha starting at 1e2 (`paper` profile) or
-//! at 1 with clips [0.75, 500] (`reference`); BCQ with Phi 0.05 and BEAR-QL with the MMD
-//! settings of the authors' code, each with two Q heads, 10 candidates and a 750-unit VAE.
+//! 64, hidden 100, Adam 3e-4, gamma 0.99, H_f 500 after a 10^5-step warm-up over all validation
+//! trajectories, 10 RBF centres for observations of up to 4 dimensions (the paper's Pendulum)
+//! and 20 beyond (its MuJoCo runs), 20% of the trajectories held out for validation, alpha
+//! starting at 1 with clips [0.75, 500] (`reference`, the default, as the authors' code) or at
+//! 1e2 (`paper`); BCQ with Phi 0.05 and BEAR-QL with the MMD settings of the authors' code, each
+//! with two Q heads, 10 candidates and a 750-unit VAE.
 //!
 //! A parameter the algorithm does not take is an error naming it; numbers are checked for
 //! range and finiteness.
@@ -12,13 +14,15 @@
 use serde_json::{Map, Value};
 
 use super::params::{ParamError, ParamErrorKind};
+use crate::rl::continuous::hypergradient::ImportanceWeights;
 use crate::rl::envs::pendulum::PendulumVersion;
 
 /// Continuous-control algorithms this build runs.
 pub const RUNNABLE: [&str; 7] = ["ac-bopah", "ac-bopah-single", "klac", "bc", "vae-bc", "bcq", "bear"];
 
 /// Where alpha starts and how it is bounded.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum AlphaProfile {
     /// `xi = exp(theta)`, starting at 1e2 (the paper).
     Paper,
@@ -27,12 +31,14 @@ pub enum AlphaProfile {
 }
 
 /// Which algorithm.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum ContinuousAlgorithm {
-    /// State-dependent alpha over `centres` RBFs plus the remainder feature.
+    /// State-dependent alpha over `centres` RBFs plus the remainder feature; `None`: 10 for
+    /// observations of up to 4 dimensions, else 20 ([`default_centres`]).
     AcBopah {
         profile: AlphaProfile,
-        centres: usize,
+        centres: Option<usize>,
     },
     AcBopahSingle {
         profile: AlphaProfile,
@@ -62,6 +68,16 @@ pub enum ContinuousAlgorithm {
     },
 }
 
+/// RBF centres when the job does not say: the paper's 10 on Pendulum (3 dimensions), the
+/// authors' 20 on MuJoCo.
+pub fn default_centres(observation_dim: usize) -> usize {
+    if observation_dim <= 4 {
+        10
+    } else {
+        20
+    }
+}
+
 impl ContinuousAlgorithm {
     /// Trained on every trajectory (no validation split): the cloning and support-constrained
     /// baselines (the authors' code).
@@ -76,8 +92,9 @@ impl ContinuousAlgorithm {
     }
 }
 
-/// A validated continuous job.
-#[derive(Debug, Clone, PartialEq)]
+/// A validated continuous job. Its JSON form ([`ContinuousJobSpec::fingerprint`]) is the
+/// stable identity a checkpoint is matched on.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ContinuousJobSpec {
     pub algorithm: ContinuousAlgorithm,
     pub steps: u64,
@@ -106,6 +123,31 @@ pub struct ContinuousJobSpec {
     pub max_action: Option<f64>,
     /// Steps between checkpoints (0: none).
     pub checkpoint_interval: u64,
+}
+
+impl ContinuousJobSpec {
+    /// A stable serialisation of the resolved spec and the seed: field names and values as
+    /// JSON, independent of how `Debug` prints them.
+    /// The importance-weight rule of the job's profile: the authors' (discount inside the
+    /// clip) for `reference`, the discount outside it for `paper`; KLAC's clipped-IS estimate
+    /// follows the reference.
+    pub fn importance_weights(&self) -> ImportanceWeights {
+        match self.algorithm {
+            ContinuousAlgorithm::AcBopah {
+                profile: AlphaProfile::Paper,
+                ..
+            }
+            | ContinuousAlgorithm::AcBopahSingle {
+                profile: AlphaProfile::Paper,
+            } => ImportanceWeights::DiscountOutsideClip,
+            _ => ImportanceWeights::DiscountInsideClip,
+        }
+    }
+
+    pub fn fingerprint(&self, seed: u64) -> String {
+        let spec = serde_json::to_string(self).expect("a job spec serialises");
+        format!("{{\"spec\":{spec},\"seed\":{seed}}}")
+    }
 }
 
 fn invalid(field: &str, message: impl Into<String>) -> ParamError {
@@ -198,7 +240,7 @@ fn integer(p: &Map<String, Value>, field: &str, default: u64, lo: u64, hi: u64) 
 
 fn profile(p: &Map<String, Value>) -> Result<AlphaProfile, ParamError> {
     match p.get("profile") {
-        None | Some(Value::Null) => Ok(AlphaProfile::Paper),
+        None | Some(Value::Null) => Ok(AlphaProfile::Reference),
         Some(Value::String(s)) if s == "paper" => Ok(AlphaProfile::Paper),
         Some(Value::String(s)) if s == "reference" => Ok(AlphaProfile::Reference),
         Some(v) => Err(invalid(
@@ -245,7 +287,11 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
     let alpha_algorithm = match algorithm {
         "ac-bopah" => ContinuousAlgorithm::AcBopah {
             profile,
-            centres: integer(p, "centres", 20, 1, 1000)? as usize,
+            centres: p
+                .get("centres")
+                .filter(|v| !v.is_null())
+                .map(|_| integer(p, "centres", 0, 1, 1000).map(|x| x as usize))
+                .transpose()?,
         },
         "ac-bopah-single" => ContinuousAlgorithm::AcBopahSingle { profile },
         "klac" => ContinuousAlgorithm::Klac {
@@ -296,7 +342,7 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
         Some(v) => return Err(invalid("environment", format!("expected a string, got {v}"))),
     };
     let trajectories = match p.get("hypergradient_trajectories") {
-        None | Some(Value::Null) => Some(20),
+        None | Some(Value::Null) => None,
         Some(Value::String(s)) if s == "all" => None,
         Some(v) => match v.as_u64() {
             Some(x) if x >= 1 => Some(x as usize),
@@ -366,13 +412,28 @@ mod tests {
     use serde_json::json;
 
     #[test]
-    fn defaults_are_the_papers() {
+    fn defaults_are_the_papers_with_the_authors_profile() {
         let s = continuous_job_spec("ac-bopah", &Value::Null, 1000).unwrap();
         assert_eq!(
             s.algorithm,
             ContinuousAlgorithm::AcBopah {
+                profile: AlphaProfile::Reference,
+                centres: None
+            }
+        );
+        assert_eq!(
+            (default_centres(3), default_centres(4), default_centres(11)),
+            (10, 10, 20)
+        );
+        assert_eq!(s.hypergradient_trajectories, None, "all validation trajectories");
+        assert_eq!(s.importance_weights(), ImportanceWeights::DiscountInsideClip);
+        let paper = continuous_job_spec("ac-bopah", &json!({"profile": "paper", "centres": 7}), 1000).unwrap();
+        assert_eq!(paper.importance_weights(), ImportanceWeights::DiscountOutsideClip);
+        assert_eq!(
+            paper.algorithm,
+            ContinuousAlgorithm::AcBopah {
                 profile: AlphaProfile::Paper,
-                centres: 20
+                centres: Some(7)
             }
         );
         assert_eq!(
@@ -384,6 +445,23 @@ mod tests {
             continuous_job_spec("klac", &Value::Null, 10).unwrap().algorithm,
             ContinuousAlgorithm::Klac { alpha: 100.0 }
         );
+    }
+
+    #[test]
+    fn the_fingerprint_is_json_of_the_resolved_spec_and_tells_specs_apart() {
+        let a = continuous_job_spec("ac-bopah", &json!({"steps": 10}), 100).unwrap();
+        let v: Value = serde_json::from_str(&a.fingerprint(3)).unwrap();
+        assert_eq!(v["seed"], 3);
+        assert_eq!(v["spec"]["steps"], 10);
+        assert_eq!(v["spec"]["algorithm"]["ac_bopah"]["profile"], "reference");
+        let b = continuous_job_spec("ac-bopah", &json!({"steps": 10, "centres": 10}), 100).unwrap();
+        assert_ne!(
+            a.fingerprint(3),
+            b.fingerprint(3),
+            "default and explicit centres differ"
+        );
+        assert_ne!(a.fingerprint(3), a.fingerprint(4));
+        assert_eq!(a.fingerprint(3), a.clone().fingerprint(3));
     }
 
     #[test]

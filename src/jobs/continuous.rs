@@ -5,7 +5,8 @@
 //! Split by trajectory in stored order (the first 80% train, the last 20% validation; BC uses
 //! all), observations standardised with the train mean and std (+1e-3), actions divided by
 //! `max_action`, rewards raw; RBF centres by the cover tree over (up to 10^4 shuffled) train
-//! observations. Every `eval_interval` steps: the validation-return estimates (valid critic and
+//! observations; for KLAC and AC-BOPAH, the critics' bootstrap weights, one per sample and head
+//! for the whole split. Every `eval_interval` steps: the validation-return estimates (valid critic and
 //! clipped IS) and, for a known environment, the mean true return of `eval_episodes` episodes
 //! with the policy's mean action.
 
@@ -17,7 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::data::continuous::ContinuousDataset;
-use crate::data::continuous_params::{AlphaProfile, ContinuousAlgorithm, ContinuousJobSpec};
+use crate::data::continuous_params::{default_centres, AlphaProfile, ContinuousAlgorithm, ContinuousJobSpec};
 use crate::rl::continuous::ac_bopah::{
     AcBopah, AcBopahConfig, AlphaFeatures, HypergradientConfig, Transitions, ValidationTrajectory,
 };
@@ -103,7 +104,10 @@ struct Prepared {
     train_episodes: usize,
 }
 
-fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec) -> Prepared {
+/// The RNG stream the critics' bootstrap weights are drawn from (stream 0 trains).
+const BOOTSTRAP_STREAM: u64 = 2;
+
+fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec, seed: u64) -> Prepared {
     let (od, ad) = (dataset.observation_dim, dataset.action_dim);
     let n = dataset.episodes.len();
     let n_train = if spec.algorithm.uses_all_data() {
@@ -141,9 +145,18 @@ fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec) -> Prepared {
         t
     };
     let valid_episodes = &dataset.episodes[n_train..];
+    let (mut train, mut valid) = (transitions(&dataset.episodes[..n_train]), transitions(valid_episodes));
+    if !spec.algorithm.uses_all_data() {
+        // KLAC's and AC-BOPAH's critic heads: one bootstrap weight per sample and head, drawn
+        // once for the whole split from a stream of its own (a resumed job draws the same).
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(BOOTSTRAP_STREAM);
+        train = train.with_bootstrap(spec.heads, &mut rng);
+        valid = valid.with_bootstrap(spec.heads, &mut rng);
+    }
     Prepared {
-        train: transitions(&dataset.episodes[..n_train]),
-        valid: transitions(valid_episodes),
+        train,
+        valid,
         trajectories: valid_episodes
             .iter()
             .map(|e| ValidationTrajectory {
@@ -207,6 +220,7 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
             actions: spec.hypergradient_actions,
             trajectories: spec.hypergradient_trajectories,
             learning_rate: spec.alpha_learning_rate,
+            weights: spec.importance_weights(),
             ..HypergradientConfig::default()
         },
         ..AcBopahConfig::default()
@@ -232,7 +246,7 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
             rows.shuffle(rng);
             rows.truncate(COVER_TREE_POINTS);
             let points: Vec<f64> = rows.concat();
-            let features = RbfFeatures::fit(&points, od, centres);
+            let features = RbfFeatures::fit(&points, od, centres.unwrap_or_else(|| default_centres(od)));
             let d = features.len();
             AcBopah::new(
                 od,
@@ -436,7 +450,7 @@ pub fn run_continuous_job(
 ) -> Result<ContinuousReport, Canceled> {
     // Adam moments of zero-gradient weights otherwise stick at subnormals (see `subnormals`).
     let _flushed = flush_subnormals();
-    let prepared = prepare(dataset, spec);
+    let prepared = prepare(dataset, spec, seed);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut eval_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_e7a1);
     let (od, ad) = (dataset.observation_dim, dataset.action_dim);
@@ -492,7 +506,7 @@ pub fn run_continuous_job(
         ))),
         _ => Trainee::Agent(Box::new(agent_for(spec, &prepared, &mut rng))),
     };
-    let fingerprint = format!("{spec:?} seed {seed}");
+    let fingerprint = spec.fingerprint(seed);
     let mut state = LoopState::default();
     let mut resumed_from = None;
     if let Some(bytes) = &checkpoints.resume {

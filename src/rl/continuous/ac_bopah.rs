@@ -26,11 +26,11 @@ use rand::Rng;
 use super::adam::AdamW;
 use super::alpha::{alpha_at, AlphaAscent, AlphaParameters};
 use super::behaviour_model::BehaviourModel;
-use super::ensemble::{bootstrap_weights, vector_lower_confidence_bound, Ensemble};
+use super::ensemble::{vector_lower_confidence_bound, Ensemble};
 use super::features::RbfFeatures;
-use super::hypergradient::{clipped_is_return, state_hypergradient, trajectory_hypergradient};
+use super::hypergradient::{clipped_is_return, state_hypergradient, trajectory_hypergradient, ImportanceWeights};
 use super::klac::kl_regularised_actor_loss_gradient;
-use super::mlp::{polyak, squared_error_gradient, Mlp, MlpTape};
+use super::mlp::{polyak, squared_error_gradient, total_squared_error_gradient, Mlp, MlpTape};
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, log_prob_of, sample};
 pub use super::transitions::Transitions;
@@ -50,6 +50,8 @@ pub struct HypergradientConfig {
     pub learning_rate: f64,
     /// `c` of the clip `[-c, c]` on the log importance weights.
     pub log_clip: f64,
+    /// Where the discount enters those weights (the authors' code: inside the clip).
+    pub weights: ImportanceWeights,
 }
 
 impl Default for HypergradientConfig {
@@ -61,6 +63,7 @@ impl Default for HypergradientConfig {
             trajectories: None,
             learning_rate: 1e-2,
             log_clip: 7.0,
+            weights: ImportanceWeights::DiscountInsideClip,
         }
     }
 }
@@ -80,6 +83,9 @@ pub struct AcBopahConfig {
     pub penalty_coefficient: f32,
     /// `L` of the penalty threshold `L sqrt(input dim)`.
     pub lipschitz: f32,
+    /// The authors' `total_loss` for the vector KL critic (more than one output): its Q heads'
+    /// and V net's squared errors also take the error of the outputs' sum.
+    pub kl_total_loss: bool,
     pub hypergradient: HypergradientConfig,
 }
 
@@ -96,6 +102,7 @@ impl Default for AcBopahConfig {
             lcb_kappa: 1.0,
             penalty_coefficient: 0.02,
             lipschitz: 30.0,
+            kl_total_loss: true,
             hypergradient: HypergradientConfig::default(),
         }
     }
@@ -167,6 +174,8 @@ pub(crate) struct ValueNet {
     pub(crate) net: Mlp,
     pub(crate) target: Mlp,
     pub(crate) opt: AdamW,
+    /// Regress with [`total_squared_error_gradient`] (the KL critic's vector V net).
+    total_loss: bool,
 }
 
 impl ValueNet {
@@ -177,6 +186,7 @@ impl ValueNet {
             target: net.clone(),
             net,
             opt,
+            total_loss: false,
         }
     }
 
@@ -184,7 +194,12 @@ impl ValueNet {
     fn step(&mut self, x: &[f32], y: &[f32], coefficient: f32, threshold: f32) -> f32 {
         let b = x.len() / self.net.sizes[0];
         let (mut tape, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; self.net.params.len()]);
-        let loss = squared_error_gradient(&self.net, x, y, b, &mut tape, &mut d, &mut g);
+        let regression = if self.total_loss {
+            total_squared_error_gradient
+        } else {
+            squared_error_gradient
+        };
+        let loss = regression(&self.net, x, y, b, &mut tape, &mut d, &mut g);
         // The loss's forward pass on `x` is still on the tape.
         let mut gp = vec![0.0; self.net.params.len()];
         if self
@@ -226,10 +241,11 @@ impl Critic {
             rng,
         );
         q.gradient_penalty = Some((config.penalty_coefficient, config.lipschitz * ((od + ad) as f32).sqrt()));
-        Critic {
-            q,
-            v: ValueNet::new(&[od, hidden, hidden, outputs], config.learning_rate, rng),
-        }
+        let mut v = ValueNet::new(&[od, hidden, hidden, outputs], config.learning_rate, rng);
+        // Only the vector KL critic has more than one output.
+        q.total_loss = config.kl_total_loss && outputs > 1;
+        v.total_loss = q.total_loss;
+        Critic { q, v }
     }
 
     /// The V net's value at observations (`batch x outputs`).
@@ -372,7 +388,7 @@ impl AcBopah {
         let y: Vec<f32> = (0..b)
             .map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminals[i]) * v_next[i])
             .collect();
-        let w = bootstrap_weights(b, c.heads, rng);
+        let w = batch.bootstrap_weights(c.heads, rng);
         let mut grad = Vec::new();
         let q_loss = critic.q.regression_step(
             &rows_with(&batch.observations, od, &batch.actions, ad),
@@ -419,7 +435,7 @@ impl AcBopah {
         let y_kl: Vec<f32> = (0..b * d)
             .map(|i| c.gamma * (1.0 - batch.terminals[i / d]) * vkl_next[i])
             .collect();
-        let w_kl = bootstrap_weights(b, c.heads, rng);
+        let w_kl = batch.bootstrap_weights(c.heads, rng);
         let sa = rows_with(&batch.observations, od, &batch.actions, ad);
         losses.kl_q = self.kl.q.regression_step(&sa, &y_kl, &w_kl, &mut grad);
         let phi: Vec<Vec<f64>> = batch
@@ -556,7 +572,7 @@ impl AcBopah {
             );
             ratios.push(self.log_ratios(t));
         }
-        trajectory_hypergradient(&chi, &ratios, f64::from(self.config.gamma), h.log_clip)
+        trajectory_hypergradient(&chi, &ratios, f64::from(self.config.gamma), h.log_clip, h.weights)
     }
 
     /// The two validation-return estimates: the valid critic's mean `V_valid(s_0)` over the
@@ -583,6 +599,7 @@ impl AcBopah {
             &ratios,
             f64::from(self.config.gamma),
             self.config.hypergradient.log_clip,
+            self.config.hypergradient.weights,
         );
         (critic, is)
     }

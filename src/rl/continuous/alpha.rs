@@ -11,6 +11,9 @@
 //!
 //! Chain rule: `d rho / d theta_k = xi_k d rho / d xi_k`; for the reference profile
 //! `d rho / d dep_k = xi_k d rho / d xi_k` and `d rho / d ind = sum_k xi_k d rho / d xi_k`.
+//! The shared level `ind` carries the coherent part of the signal (the sum over features); the
+//! authors' code feeds Adam the per-feature part scaled by [`REFERENCE_DEP_GRADIENT_SCALE`]
+//! (0.1) and the shared part unscaled, and so does [`AlphaAscent::ascend`].
 
 /// How `xi` is parameterised.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -27,6 +30,9 @@ pub enum AlphaParameters {
         log_ind: f64,
     },
 }
+
+/// The factor on `d rho / d dep` fed to the reference profile's Adam (`ind`'s is 1).
+pub const REFERENCE_DEP_GRADIENT_SCALE: f64 = 0.1;
 
 /// Bounds of the reference profile's log-parameters.
 pub const REFERENCE_DEP_BOUND: f64 = std::f64::consts::LN_2;
@@ -95,6 +101,18 @@ impl AlphaParameters {
         }
     }
 
+    /// What Adam ascends along: [`Self::log_gradient`], with the reference profile's `dep`
+    /// entries scaled by [`REFERENCE_DEP_GRADIENT_SCALE`].
+    pub fn ascent_direction(&self, d_xi: &[f64]) -> Vec<f64> {
+        let mut g = self.log_gradient(d_xi);
+        if let AlphaParameters::Reference { log_dep, .. } = self {
+            for x in &mut g[..log_dep.len()] {
+                *x *= REFERENCE_DEP_GRADIENT_SCALE;
+            }
+        }
+        g
+    }
+
     /// `d rho / d log-parameters` from `d rho / d xi`.
     pub fn log_gradient(&self, d_xi: &[f64]) -> Vec<f64> {
         let scaled: Vec<f64> = self.xi().iter().zip(d_xi).map(|(x, g)| x * g).collect();
@@ -140,7 +158,7 @@ impl AlphaAscent {
         if !alpha.is_learned() {
             return;
         }
-        let g = alpha.log_gradient(d_xi);
+        let g = alpha.ascent_direction(d_xi);
         let mut p = alpha.log_parameters();
         let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
         self.step += 1;

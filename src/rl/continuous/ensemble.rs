@@ -49,6 +49,9 @@ pub struct Ensemble {
     /// `(coefficient, threshold)` of the gradient penalty on each head's input gradient
     /// (the authors' code: 0.02 and `L sqrt(dim [s, a])`), or none.
     pub gradient_penalty: Option<(f32, f32)>,
+    /// The authors' "total loss" for vector heads: each head's loss also takes the squared
+    /// error of the outputs' sum ([`Ensemble::head_loss_gradient`]).
+    pub total_loss: bool,
     penalty_grad: Vec<f32>,
     pub(crate) opts: Vec<AdamW>,
     tapes: Vec<MlpTape>,
@@ -67,6 +70,7 @@ impl Ensemble {
             heads,
             outputs,
             gradient_penalty: None,
+            total_loss: false,
             penalty_grad: Vec::new(),
         }
     }
@@ -93,14 +97,15 @@ impl Ensemble {
     }
 
     /// Head `k`'s bootstrapped loss `sum_b w_bk ||q_k(x_b) - y_b||^2 / sum_b w_bk` (`y` is
-    /// `batch x outputs`) and its gradient (into `grad`).
+    /// `batch x outputs`) and its gradient (into `grad`). With [`Ensemble::total_loss`] each
+    /// sample also adds `(sum_d (q_k(x_b) - y_b)_d)^2`, the squared error of the outputs' sum.
     pub fn head_loss_gradient(&mut self, k: usize, x: &[f32], y: &[f32], weights: &[f32], grad: &mut Vec<f32>) -> f32 {
         let (k_n, d_n) = (self.heads.len(), self.outputs);
         let batch = y.len() / d_n;
         let total: f32 = (0..batch).map(|b| weights[b * k_n + k]).sum::<f32>().max(1e-12);
         let q = self.heads[k].forward(x, batch, &mut self.tapes[k]);
         let mut loss = 0.0;
-        let d_out: Vec<f32> = q
+        let mut d_out: Vec<f32> = q
             .iter()
             .zip(y)
             .enumerate()
@@ -110,6 +115,16 @@ impl Ensemble {
                 2.0 * w * (qv - yv)
             })
             .collect();
+        if self.total_loss {
+            for (b, (qs, ys)) in q.chunks(d_n).zip(y.chunks(d_n)).enumerate() {
+                let w = weights[b * k_n + k] / total;
+                let sum: f32 = qs.iter().zip(ys).map(|(a, c)| a - c).sum();
+                loss += w * sum * sum;
+                for g in &mut d_out[b * d_n..(b + 1) * d_n] {
+                    *g += 2.0 * w * sum;
+                }
+            }
+        }
         grad.resize(self.heads[k].params.len(), 0.0);
         self.heads[k].backward(&mut self.tapes[k], &d_out, grad, false);
         loss

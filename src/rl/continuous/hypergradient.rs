@@ -14,10 +14,34 @@
 //!
 //! Along a validation trajectory (eq. 18) the state at step `t` is reweighted by the clipped
 //! product of the ratios of the actions before it, `w_t = exp(clip(sum_{k < t} log pi/mu,
-//! -c, c))`, `w_0 = 1`; the discount `gamma^t` multiplies outside the clip (the reference clips
-//! `gamma^t` together with the ratios, a defect we do not copy). The action at `t` takes no
-//! ratio: `chi(s_t)` already averages over `a ~ pi`. Returns are weighted the per-decision way,
-//! with the ratio of step `t` included.
+//! -c, c))`, `w_0 = 1`. Where the discount goes is an [`ImportanceWeights`] rule: the authors'
+//! code sums `log gamma` into the clipped log weight (`exp(clip(sum_{k < t} [log pi/mu +
+//! log gamma]))`, so a clipped weight stops decaying with `t`), the other rule multiplies
+//! `gamma^t` outside the clip. The action at `t` takes no ratio: `chi(s_t)` already averages
+//! over `a ~ pi`. Returns are weighted the per-decision way, with the ratio of step `t`
+//! included, under the same rule.
+
+/// Where the discount enters a clipped importance weight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImportanceWeights {
+    /// `exp(clip(sum [log pi/mu + log gamma]))`: the authors' code (the reference profile).
+    #[default]
+    DiscountInsideClip,
+    /// `gamma^t exp(clip(sum log pi/mu))` (the paper profile).
+    DiscountOutsideClip,
+}
+
+impl ImportanceWeights {
+    /// The weight of a log ratio sum `log_ratio` at discount power `t` (`log_gamma = ln gamma`).
+    fn weight(self, log_ratio: f64, t: usize, log_gamma: f64, log_clip: f64) -> f64 {
+        let discount = t as f64 * log_gamma;
+        match self {
+            ImportanceWeights::DiscountInsideClip => (log_ratio + discount).clamp(-log_clip, log_clip).exp(),
+            ImportanceWeights::DiscountOutsideClip => discount.exp() * log_ratio.clamp(-log_clip, log_clip).exp(),
+        }
+    }
+}
 
 /// Unbiased sample covariances `Cov[f_d, g]` of vector samples `f` (`n x dims`, row-major)
 /// with scalar samples `g` (`n`), in f64.
@@ -65,34 +89,40 @@ pub fn state_hypergradient(phi: &[f64], xi: &[f64], q_reward: &[f32], q_kl: &[f3
         .collect()
 }
 
-/// The clipped state weights of eq. 18 along one trajectory: `w_t = exp(clip(sum_{k < t}
-/// log_ratios[k], -log_clip, log_clip))`, so `w_0 = 1`.
-pub fn clipped_state_weights(log_ratios: &[f64], log_clip: f64) -> Vec<f64> {
-    let mut acc = 0.0f64;
+/// The discounted, clipped state weights of eq. 18 along one trajectory: `gamma^t w_t` with
+/// `w_t = exp(clip(sum_{k < t} log_ratios[k], -log_clip, log_clip))` (so the first is 1), the
+/// discount placed by `rule`.
+pub fn clipped_state_weights(log_ratios: &[f64], gamma: f64, log_clip: f64, rule: ImportanceWeights) -> Vec<f64> {
+    let (mut acc, log_gamma) = (0.0f64, gamma.ln());
     log_ratios
         .iter()
-        .map(|r| {
-            let w = acc.clamp(-log_clip, log_clip).exp();
+        .enumerate()
+        .map(|(t, r)| {
+            let w = rule.weight(acc, t, log_gamma, log_clip);
             acc += r;
             w
         })
         .collect()
 }
 
-/// Eq. 18: `1/N sum_n sum_t gamma^t w^n_t chi(s^n_t)`, with `chi[n][t]` each state's
-/// [`state_hypergradient`] and `log_ratios[n][t] = log pi(a_t|s_t) - log mu(a_t|s_t)`.
-pub fn trajectory_hypergradient(chi: &[Vec<Vec<f64>>], log_ratios: &[Vec<f64>], gamma: f64, log_clip: f64) -> Vec<f64> {
+/// Eq. 18: `1/N sum_n sum_t gamma^t w^n_t chi(s^n_t)` (the discount placed by `rule`), with
+/// `chi[n][t]` each state's [`state_hypergradient`] and `log_ratios[n][t] = log pi(a_t|s_t) -
+/// log mu(a_t|s_t)`.
+pub fn trajectory_hypergradient(
+    chi: &[Vec<Vec<f64>>],
+    log_ratios: &[Vec<f64>],
+    gamma: f64,
+    log_clip: f64,
+    rule: ImportanceWeights,
+) -> Vec<f64> {
     assert_eq!(chi.len(), log_ratios.len(), "one ratio list per trajectory");
     let dims = chi.iter().flatten().next().map_or(0, Vec::len);
     let mut total = vec![0.0f64; dims];
     for (states, ratios) in chi.iter().zip(log_ratios) {
-        let weights = clipped_state_weights(ratios, log_clip);
-        let mut discount = 1.0;
-        for (c, w) in states.iter().zip(&weights) {
-            for (t, v) in total.iter_mut().zip(c) {
-                *t += discount * w * v;
+        for (c, w) in states.iter().zip(clipped_state_weights(ratios, gamma, log_clip, rule)) {
+            for (total, v) in total.iter_mut().zip(c) {
+                *total += w * v;
             }
-            discount *= gamma;
         }
     }
     let n = chi.len().max(1) as f64;
@@ -101,16 +131,23 @@ pub fn trajectory_hypergradient(chi: &[Vec<Vec<f64>>], log_ratios: &[Vec<f64>], 
 
 /// The clipped per-decision importance-sampling estimate of the policy's discounted return on
 /// the validation trajectories: `1/N sum_n sum_t gamma^t w^n_{0:t} r^n_t` with
-/// `w_{0:t} = exp(clip(sum_{k <= t} log pi/mu, -log_clip, log_clip))`.
-pub fn clipped_is_return(rewards: &[Vec<f64>], log_ratios: &[Vec<f64>], gamma: f64, log_clip: f64) -> f64 {
+/// `w_{0:t} = exp(clip(sum_{k <= t} log pi/mu, -log_clip, log_clip))` (the discount placed by
+/// `rule`).
+pub fn clipped_is_return(
+    rewards: &[Vec<f64>],
+    log_ratios: &[Vec<f64>],
+    gamma: f64,
+    log_clip: f64,
+    rule: ImportanceWeights,
+) -> f64 {
     assert_eq!(rewards.len(), log_ratios.len(), "one ratio list per trajectory");
     let mut total = 0.0;
+    let log_gamma = gamma.ln();
     for (rs, ratios) in rewards.iter().zip(log_ratios) {
-        let (mut acc, mut discount) = (0.0f64, 1.0);
-        for (r, lr) in rs.iter().zip(ratios) {
+        let mut acc = 0.0f64;
+        for (t, (r, lr)) in rs.iter().zip(ratios).enumerate() {
             acc += lr;
-            total += discount * acc.clamp(-log_clip, log_clip).exp() * r;
-            discount *= gamma;
+            total += rule.weight(acc, t, log_gamma, log_clip) * r;
         }
     }
     total / rewards.len().max(1) as f64

@@ -193,6 +193,36 @@ pub fn squared_error_gradient(
     loss / n
 }
 
+/// The authors' "total loss" of a vector regression (their KL critic's V net): the mean
+/// squared error times the number of outputs `D`, plus the mean squared error of the outputs'
+/// sum, `mean_b [sum_d e_bd^2 + (sum_d e_bd)^2]` with `e = f(x) - y`; returns the loss and
+/// leaves d loss / d params in `grad`. With one output it is twice the plain mean squared error.
+pub fn total_squared_error_gradient(
+    net: &Mlp,
+    x: &[f32],
+    y: &[f32],
+    batch: usize,
+    tape: &mut MlpTape,
+    d_output: &mut Vec<f32>,
+    grad: &mut [f32],
+) -> f32 {
+    let out = net.forward(x, batch, tape);
+    let d = out.len() / batch;
+    d_output.clear();
+    let mut loss = 0.0;
+    for (o, t) in out.chunks(d).zip(y.chunks(d)) {
+        let sum: f32 = o.iter().zip(t).map(|(a, b)| a - b).sum();
+        loss += sum * sum;
+        for (a, b) in o.iter().zip(t) {
+            let e = a - b;
+            loss += e * e;
+            d_output.push(2.0 * (e + sum) / batch as f32);
+        }
+    }
+    net.backward(tape, d_output, grad, false);
+    loss / batch as f32
+}
+
 impl Mlp {
     /// The critics' gradient penalty (the authors' code):
     /// `P = coefficient * mean_b max(||d f(x_b) / d x_b|| - threshold, 0)^2`, returned, with

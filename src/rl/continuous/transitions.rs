@@ -1,6 +1,8 @@
 //! Logged or collected transitions as flat `f32` arrays, the form every continuous learner
 //! reads: SAC's replay buffer, the offline datasets KLAC trains on, and the minibatches drawn
-//! from either.
+//! from either. An offline dataset may carry bootstrap weights for a critic ensemble, drawn
+//! once for the whole dataset as the authors' code does (one multinomial(N, 1/N) count per
+//! sample and head); a minibatch then carries the rows' weights with it.
 
 use rand::Rng;
 
@@ -16,9 +18,26 @@ pub struct Transitions {
     pub next_observations: Vec<f32>,
     /// 1 for a true terminal (never for a time-limit truncation).
     pub terminals: Vec<f32>,
+    /// Bootstrap weights `bootstrap[i * heads + k]` of row `i` for head `k`, or empty.
+    pub bootstrap: Vec<f32>,
+    /// Heads the bootstrap weights are for (0 when there are none).
+    pub bootstrap_heads: usize,
 }
 
 impl Transitions {
+    /// The bootstrap weights of this minibatch for `heads` heads: its own (drawn once per
+    /// dataset), or a fresh multinomial resample of the minibatch when it has none.
+    pub fn bootstrap_weights(&self, heads: usize, rng: &mut impl Rng) -> Vec<f32> {
+        if self.bootstrap_heads == 0 {
+            return super::ensemble::bootstrap_weights(self.len(), heads, rng);
+        }
+        assert_eq!(
+            self.bootstrap_heads, heads,
+            "bootstrap weights for another ensemble size"
+        );
+        self.bootstrap.clone()
+    }
+
     pub fn new(observation_dim: usize, action_dim: usize) -> Self {
         Transitions {
             observation_dim,
@@ -43,7 +62,22 @@ impl Transitions {
         self.terminals.push(if terminal { 1.0 } else { 0.0 });
     }
 
-    /// Replace `batch`'s contents by `size` rows drawn uniformly with replacement.
+    /// Draw the dataset's bootstrap weights for `heads` heads: for each head, `N` draws with
+    /// replacement from the `N` rows, counted per row.
+    pub fn with_bootstrap(mut self, heads: usize, rng: &mut impl Rng) -> Self {
+        let n = self.len();
+        self.bootstrap = vec![0.0; n * heads];
+        self.bootstrap_heads = heads;
+        for k in 0..heads {
+            for _ in 0..n {
+                self.bootstrap[rng.gen_range(0..n) * heads + k] += 1.0;
+            }
+        }
+        self
+    }
+
+    /// Replace `batch`'s contents by `size` rows drawn uniformly with replacement (with their
+    /// bootstrap weights, if the dataset has them).
     pub fn sample_into(&self, size: usize, rng: &mut impl Rng, batch: &mut Transitions) {
         let (od, ad) = (self.observation_dim, self.action_dim);
         batch.observation_dim = od;
@@ -54,9 +88,12 @@ impl Transitions {
             &mut batch.rewards,
             &mut batch.next_observations,
             &mut batch.terminals,
+            &mut batch.bootstrap,
         ] {
             v.clear();
         }
+        let heads = self.bootstrap_heads;
+        batch.bootstrap_heads = heads;
         for _ in 0..size {
             let i = rng.gen_range(0..self.len());
             batch
@@ -68,6 +105,11 @@ impl Transitions {
             batch.actions.extend_from_slice(&self.actions[i * ad..(i + 1) * ad]);
             batch.rewards.push(self.rewards[i]);
             batch.terminals.push(self.terminals[i]);
+            if heads > 0 {
+                batch
+                    .bootstrap
+                    .extend_from_slice(&self.bootstrap[i * heads..(i + 1) * heads]);
+            }
         }
     }
 }

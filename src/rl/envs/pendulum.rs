@@ -21,7 +21,8 @@ pub const LENGTH: f64 = 1.0;
 pub const HORIZON: usize = 200;
 
 /// Which dynamics.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum PendulumVersion {
     V0,
     V1,
