@@ -251,15 +251,15 @@ fn the_total_loss_adds_the_error_of_the_outputs_sum_and_its_gradient_matches_fin
     assert!((loss - direct).abs() < 1e-5 * (1.0 + direct), "{loss} vs {direct}");
     let mut probe = net.clone();
     let mut errors = Vec::new();
-    for i in 0..net.params.len() {
+    for (i, (p0, gi)) in net.params.iter().zip(&g).enumerate() {
         let mut at = |d: f32| {
-            probe.params[i] = net.params[i] + d;
+            probe.params[i] = p0 + d;
             let mut gg = vec![0.0; net.params.len()];
             total_squared_error_gradient(&probe, &x, &y, batch, &mut MlpTape::default(), &mut Vec::new(), &mut gg)
         };
         let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
-        probe.params[i] = net.params[i];
-        errors.push((fd - g[i]).abs() / (5e-3 + g[i].abs()));
+        probe.params[i] = *p0;
+        errors.push((fd - gi).abs() / (5e-3 + gi.abs()));
     }
     assert!(p95(errors) < 2e-2);
 }
