@@ -291,7 +291,7 @@ fn bcq_and_bear_are_deterministic_by_seed() {
 
 #[test]
 fn a_ranked_policy_returns_the_candidate_its_critic_values_highest() {
-    use bopah::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
+    use bopah::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, RankingRule, Standardiser};
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let actor = Mlp::new(&[2, 6, 6, 4], &mut rng);
     let plain = ContinuousPolicy {
@@ -312,8 +312,10 @@ fn a_ranked_policy_returns_the_candidate_its_critic_values_highest() {
     let ranked = ContinuousPolicy {
         ranking: Some(CandidateRanking {
             critic,
+            more_critics: Vec::new(),
             candidates: 7,
             perturbation: None,
+            rule: RankingRule::PolicyOwn,
         }),
         ..plain.clone()
     };
@@ -335,7 +337,7 @@ fn a_ranked_policy_returns_the_candidate_its_critic_values_highest() {
 
 #[test]
 fn a_ranked_vae_policy_perturbs_its_decoded_candidates_before_ranking_them() {
-    use bopah::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
+    use bopah::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, RankingRule, Standardiser};
     let mut rng = ChaCha8Rng::seed_from_u64(10);
     // A decoder [s (2), z (2)] -> a (1) and a perturbation network [s, a] -> f (1).
     let plain = ContinuousPolicy {
@@ -358,8 +360,10 @@ fn a_ranked_vae_policy_perturbs_its_decoded_candidates_before_ranking_them() {
     let ranked = ContinuousPolicy {
         ranking: Some(CandidateRanking {
             critic,
+            more_critics: Vec::new(),
             candidates: 6,
             perturbation: Some((perturbation.clone(), phi)),
+            rule: RankingRule::PolicyOwn,
         }),
         ..plain.clone()
     };
@@ -377,4 +381,81 @@ fn a_ranked_vae_policy_perturbs_its_decoded_candidates_before_ranking_them() {
             .fold(f32::INFINITY, f32::min);
         assert!((chosen - best).abs() < 1e-5, "seed {seed}: {chosen} vs {best}");
     }
+}
+
+#[test]
+fn a_best_of_n_policy_samples_from_pi_and_ranks_its_draws_by_the_mean_of_its_heads() {
+    use bopah::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, RankingRule, Standardiser};
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let plain = ContinuousPolicy {
+        actor: Mlp::new(&[2, 8, 2], &mut rng),
+        head: PolicyHead::TanhGaussian,
+        observations: Standardiser {
+            mean: vec![0.3, -0.1],
+            std: vec![1.2, 0.8],
+        },
+        max_action: 2.0,
+        ranking: None,
+    };
+    // Three Q heads on [s (2), a (1)]: the first prefers large actions, the mean of the three
+    // small ones, so the mean, not the first head, must pick the candidate.
+    let linear = |w_a: f32| Mlp {
+        sizes: vec![3, 1],
+        params: vec![0.2, -0.1, w_a, 0.0],
+    };
+    let heads = vec![linear(1.0), linear(-3.0), Mlp::new(&[3, 6, 1], &mut rng)];
+    let ranked = ContinuousPolicy {
+        ranking: Some(CandidateRanking {
+            critic: heads[0].clone(),
+            more_critics: heads[1..].to_vec(),
+            candidates: 10,
+            perturbation: None,
+            rule: RankingRule::BestOfN,
+        }),
+        ..plain.clone()
+    };
+    let obs = [0.7f32, 0.2];
+    let s: Vec<f32> = obs
+        .iter()
+        .zip([0.3f32, -0.1])
+        .zip([1.2f32, 0.8])
+        .map(|((x, m), d)| (x - m) / d)
+        .collect();
+    let mean_q = |a: f32| {
+        heads
+            .iter()
+            .map(|h| h.forward(&[s[0], s[1], a], 1, &mut MlpTape::default())[0])
+            .sum::<f32>()
+            / 3.0
+    };
+    let mut differs = 0;
+    for seed in 0..8 {
+        let chosen = ranked.best_of_n(&obs, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap()[0];
+        let mut draws = ChaCha8Rng::seed_from_u64(seed);
+        let candidates: Vec<f32> = (0..10).map(|_| plain.act(&obs, true, &mut draws).action[0]).collect();
+        let best = candidates
+            .iter()
+            .copied()
+            .max_by(|a, b| mean_q(a / 2.0).total_cmp(&mean_q(b / 2.0)))
+            .unwrap();
+        assert!((chosen - best).abs() < 1e-6, "seed {seed}: {chosen} vs {best}");
+        let by_first = candidates
+            .iter()
+            .copied()
+            .max_by(|a, b| {
+                let q = |x: f32| heads[0].forward(&[s[0], s[1], x / 2.0], 1, &mut MlpTape::default())[0];
+                q(*a).total_cmp(&q(*b))
+            })
+            .unwrap();
+        differs += usize::from(by_first != best);
+        // Sampling stays a draw from pi: the ranking is a second yardstick, not the rule.
+        let mut r1 = ChaCha8Rng::seed_from_u64(seed);
+        let mut r2 = ChaCha8Rng::seed_from_u64(seed);
+        assert_eq!(ranked.act(&obs, true, &mut r1), plain.act(&obs, true, &mut r2));
+    }
+    assert!(
+        differs > 0,
+        "the mean of the heads ranks differently from the first head somewhere"
+    );
+    assert_eq!(plain.best_of_n(&obs, &mut rng), None, "no ranking, no best-of-n");
 }

@@ -21,7 +21,7 @@ use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::data::continuous_policy_file::ContinuousPolicyFile;
 use crate::data::policy_file::PolicyFile;
-use crate::rl::continuous::policy::{ContinuousPolicy, PolicyHead};
+use crate::rl::continuous::policy::{ContinuousAction, ContinuousPolicy, PolicyHead};
 use crate::rl::tabular::{ActMode, TabularPolicy};
 
 use crate::store::{self, policies::PolicyRow};
@@ -111,12 +111,15 @@ pub struct ActRequest {
 pub struct ContinuousActRequest {
     /// Raw observations, each of the policy's `observation_dim` finite numbers.
     pub observations: Vec<Vec<f64>>,
-    /// sample (default) | mean | distribution. For BCQ and BEAR, sample is their own rule (the
-    /// best of their candidates ranked by their first Q head) and mean the generator's
+    /// sample (default) | mean | distribution | best-of-n. For BCQ and BEAR, sample is their own
+    /// rule (the best of their candidates ranked by their first Q head) and mean the generator's
     /// deterministic action (BCQ: the decoded z = 0, perturbed). VAE-decoder policies (VAE-BC,
-    /// BCQ) have no distribution.
+    /// BCQ) have no distribution. best-of-n (KLAC, AC-BOPAH, BCQ, BEAR): the best of the
+    /// policy's candidates by its own critic (KLAC and AC-BOPAH: 10 draws from pi ranked by the
+    /// mean of the reward critic's Q heads, as the authors' code acts); BC and VAE-BC have no
+    /// critic to rank by.
     pub mode: Option<String>,
-    /// Seed of the sampler (sample mode); random if absent, and returned either way.
+    /// Seed of the sampler (sample and best-of-n modes); random if absent, and returned either way.
     pub seed: Option<u64>,
 }
 
@@ -386,18 +389,26 @@ pub async fn act(
 fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, ApiError> {
     let JsonObject(body) = JsonObject::parse(bytes)?;
     only_fields(&body, &["observations", "mode", "seed"])?;
-    let (sample, distribution) = match body.get("mode") {
-        None | Some(Value::Null) => (true, false),
-        Some(Value::String(m)) if m == "sample" => (true, false),
-        Some(Value::String(m)) if m == "mean" => (false, false),
-        Some(Value::String(m)) if m == "distribution" => (false, true),
+    // (draws randomly, reports the Gaussian, ranks candidates)
+    let (sample, distribution, best_of_n) = match body.get("mode") {
+        None | Some(Value::Null) => (true, false, false),
+        Some(Value::String(m)) if m == "sample" => (true, false, false),
+        Some(Value::String(m)) if m == "mean" => (false, false, false),
+        Some(Value::String(m)) if m == "distribution" => (false, true, false),
+        Some(Value::String(m)) if m == "best-of-n" => (true, false, true),
         Some(v) => {
             return Err(ApiError::invalid_request(
                 "mode",
-                format!("expected sample, mean or distribution, got {v}"),
+                format!("expected sample, mean, distribution or best-of-n, got {v}"),
             ))
         }
     };
+    if best_of_n && policy.ranking.is_none() {
+        return Err(ApiError::invalid_request(
+            "mode",
+            "this policy (BC or VAE-BC) has no critic to rank candidates by: use sample or mean",
+        ));
+    }
     let seed = optional_seed(&body)?;
     let rows = match body.get("observations") {
         Some(Value::Array(a)) if !a.is_empty() && a.len() <= MAX_ACT_BATCH => a,
@@ -455,7 +466,18 @@ fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, Api
     }
     let seed = sample.then(|| seed.unwrap_or_else(rand::random));
     let mut rng = ChaCha8Rng::seed_from_u64(seed.unwrap_or(0));
-    let answers: Vec<_> = observations.iter().map(|o| policy.act(o, sample, &mut rng)).collect();
+    let answers: Vec<_> = observations
+        .iter()
+        .map(|o| match best_of_n {
+            true => ContinuousAction {
+                action: policy.best_of_n(o, &mut rng).expect("checked: the policy ranks"),
+                log_prob: None,
+                mean: None,
+                std: None,
+            },
+            false => policy.act(o, sample, &mut rng),
+        })
+        .collect();
     let response = ContinuousActResponse {
         log_probs: answers.iter().map(|a| a.log_prob).collect(),
         mean: distribution.then(|| answers.iter().map(|a| a.mean.clone().unwrap_or_default()).collect()),

@@ -2,14 +2,15 @@
 //! self-describing JSON document with the actor network (layer sizes and flat parameters, the
 //! layout of [`crate::rl::continuous::mlp::Mlp`]), the observation standardisation and action
 //! scale it expects, where it came from, and for AC-BOPAH the learned alpha: `xi`, the RBF
-//! centres and bandwidth, and `alpha(s)` at every distinct state of the dataset; for BCQ and
-//! BEAR the candidate ranking (their first Q head, BCQ's perturbation network).
+//! centres and bandwidth, and `alpha(s)` at every distinct state of the dataset; a candidate
+//! ranking for BCQ and BEAR (their first Q head, BCQ's perturbation network) and for KLAC and
+//! AC-BOPAH (the reward critic's Q heads).
 
 use serde::{Deserialize, Serialize};
 
 use super::policy_file::Provenance;
 use crate::rl::continuous::mlp::Mlp;
-use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
+use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, RankingRule, Standardiser};
 
 /// The `format` field of a continuous policy file.
 pub const CONTINUOUS_POLICY_FORMAT: &str = "bopah.continuous-policy";
@@ -38,14 +39,23 @@ pub struct NetworkFile {
     pub params: Vec<f32>,
 }
 
-/// How BCQ and BEAR pick an action: draw `candidates` actions from the actor (BCQ: the VAE
+/// How a policy ranks candidate actions: draw `candidates` actions from the actor (BCQ: the VAE
 /// decoder with clipped latents, each then moved to `clip(a + phi tanh(f(s, a)), -1, 1)` by
-/// `perturbation`), return the one `critic` values highest.
+/// `perturbation`), return the one `critic` (and `more_critics`, by the mean) values highest.
+/// `rule` says whether that is how the policy samples (`policy` for BCQ and BEAR) or the
+/// `best-of-n` yardstick beside sampling from pi (`best-of-n` for KLAC and AC-BOPAH, ranked by
+/// the mean of the reward critic's Q heads).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct RankingFile {
     /// `Q(s, a)`: sizes `[observation_dim + action_dim, hidden..., 1]`, input
     /// `[standardised s, a / max_action]`.
     pub critic: NetworkFile,
+    /// Further Q heads of the same input; candidates are ranked by the mean of all.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub more_critics: Vec<NetworkFile>,
+    /// `policy` (the default) or `best-of-n`.
+    #[serde(default = "policy_rule")]
+    pub rule: String,
     pub candidates: usize,
     /// BCQ's `f`: sizes `[observation_dim + action_dim, hidden..., action_dim]`.
     pub perturbation: Option<NetworkFile>,
@@ -73,10 +83,19 @@ impl NetworkFile {
     }
 }
 
+fn policy_rule() -> String {
+    "policy".into()
+}
+
 impl RankingFile {
     pub fn of(ranking: &CandidateRanking) -> RankingFile {
         RankingFile {
             critic: NetworkFile::of(&ranking.critic),
+            more_critics: ranking.more_critics.iter().map(NetworkFile::of).collect(),
+            rule: match ranking.rule {
+                RankingRule::PolicyOwn => policy_rule(),
+                RankingRule::BestOfN => "best-of-n".into(),
+            },
             candidates: ranking.candidates,
             perturbation: ranking.perturbation.as_ref().map(|(n, _)| NetworkFile::of(n)),
             phi: ranking.perturbation.as_ref().map(|(_, phi)| *phi),
@@ -92,10 +111,21 @@ impl RankingFile {
         if self.candidates == 0 {
             return None;
         }
+        let rule = match self.rule.as_str() {
+            "policy" => RankingRule::PolicyOwn,
+            "best-of-n" => RankingRule::BestOfN,
+            _ => return None,
+        };
         Some(CandidateRanking {
             critic: self.critic.network(od + ad, 1)?,
+            more_critics: self
+                .more_critics
+                .iter()
+                .map(|c| c.network(od + ad, 1))
+                .collect::<Option<_>>()?,
             candidates: self.candidates,
             perturbation,
+            rule,
         })
     }
 }
@@ -136,7 +166,7 @@ pub struct ContinuousPolicyFile {
     pub observation_std: Vec<f32>,
     pub actor: ActorNetwork,
     pub alpha: Option<LearnedAlphaFile>,
-    /// BCQ and BEAR only.
+    /// BCQ, BEAR (their acting rule), KLAC and AC-BOPAH (the best-of-n yardstick).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ranking: Option<RankingFile>,
 }

@@ -29,12 +29,15 @@ use crate::rl::continuous::behaviour_model::BehaviourModel;
 use crate::rl::continuous::checkpoint::{self, CheckpointError, Checkpointed, StateViews};
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::mlp::Mlp;
-use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, Standardiser};
+use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, RankingRule, Standardiser};
 use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
 use crate::rl::continuous::subnormals::flush_subnormals;
 use crate::rl::continuous::vae::VaeBc;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 use crate::rl::tabular::bopah::Canceled;
+
+/// Candidate actions of KLAC's and AC-BOPAH's best-of-n rule (the authors' 10).
+pub const AGENT_CANDIDATES: usize = 10;
 
 /// Observations the cover tree sees at most.
 pub const COVER_TREE_POINTS: usize = 10_000;
@@ -52,14 +55,40 @@ pub struct ContinuousCurvePoint {
     pub xi_mean: Option<f64>,
 }
 
-/// A true evaluation in the environment.
+/// A true evaluation in the environment, under both yardsticks from the same start states.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct EvaluationPoint {
     pub step: u64,
-    /// Mean undiscounted return with the policy's mean action.
+    /// Mean undiscounted return under the policy's primary yardstick: the best of its
+    /// candidates ranked by its own critic where it has one (KLAC, AC-BOPAH: 10 draws from pi
+    /// by the reward critic's mean Q; BCQ, BEAR: their own rule), else its mean action.
     pub mean_return: f64,
     pub std_error: f64,
     pub episodes: usize,
+    /// The mean-action yardstick (`max_action tanh(mean)`; VAE-BC: `z = 0`; BCQ: perturbed).
+    #[serde(default)]
+    pub mean_action_return: Option<f64>,
+    #[serde(default)]
+    pub mean_action_std_error: Option<f64>,
+    /// The best-of-n yardstick (none for BC and VAE-BC, which have no critic).
+    #[serde(default)]
+    pub best_of_n_return: Option<f64>,
+    #[serde(default)]
+    pub best_of_n_std_error: Option<f64>,
+}
+
+/// Mean and standard error of a true-return evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReturnEstimate {
+    pub mean: f64,
+    pub std_error: f64,
+}
+
+/// Both yardsticks of one evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PendulumEvaluation {
+    pub mean_action: ReturnEstimate,
+    pub best_of_n: Option<ReturnEstimate>,
 }
 
 /// The learned alpha: features and parameters.
@@ -175,22 +204,16 @@ fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec, seed: u64) -> 
     }
 }
 
-/// Mean and standard error of the true return over `episodes` Pendulum episodes with the
-/// policy's mean action (BCQ and BEAR: their best-of-candidates rule).
-pub fn evaluate_on_pendulum(
-    policy: &ContinuousPolicy,
-    version: PendulumVersion,
-    episodes: usize,
-    rng: &mut impl Rng,
-) -> (f64, f64) {
-    let returns: Vec<f64> = (0..episodes)
-        .map(|_| {
-            let mut env = Pendulum::reset(version, rng);
-            let mut total = 0.0;
+/// Mean and standard error of the undiscounted return of an episode from each start, acting by
+/// `act` (observation in, torque out).
+fn returns_from(starts: &[Pendulum], mut act: impl FnMut(&[f32]) -> f32) -> ReturnEstimate {
+    let returns: Vec<f64> = starts
+        .iter()
+        .map(|start| {
+            let (mut env, mut total) = (*start, 0.0);
             loop {
                 let obs = env.observation().map(|x| x as f32);
-                let a = policy.evaluation_action(&obs, rng)[0];
-                let step = env.step(f64::from(a));
+                let step = env.step(f64::from(act(&obs)));
                 total += step.reward;
                 if step.terminal || step.timeout {
                     return total;
@@ -198,10 +221,28 @@ pub fn evaluate_on_pendulum(
             }
         })
         .collect();
-    let n = returns.len() as f64;
-    let mean = returns.iter().sum::<f64>() / n;
-    let var = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, (var / n).sqrt())
+    let s = crate::rl::metrics::summarise(&returns);
+    ReturnEstimate {
+        mean: s.mean,
+        std_error: s.standard_error,
+    }
+}
+
+/// The true return over `episodes` Pendulum episodes under each yardstick, every yardstick
+/// from the same start states (drawn first), so that the two are paired.
+pub fn evaluate_on_pendulum(
+    policy: &ContinuousPolicy,
+    version: PendulumVersion,
+    episodes: usize,
+    rng: &mut impl Rng,
+) -> PendulumEvaluation {
+    let starts: Vec<Pendulum> = (0..episodes).map(|_| Pendulum::reset(version, rng)).collect();
+    let mean_action = returns_from(&starts, |obs| policy.mean_action(obs, &mut *rng)[0]);
+    let best_of_n = policy
+        .ranking
+        .is_some()
+        .then(|| returns_from(&starts, |obs| policy.best_of_n(obs, &mut *rng).expect("a ranking")[0]));
+    PendulumEvaluation { mean_action, best_of_n }
 }
 
 fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng) -> AcBopah {
@@ -326,7 +367,18 @@ impl Trainee {
             latent_dim: v.latent_dim,
         };
         match self {
-            Trainee::Agent(a) => (&a.actor, PolicyHead::TanhGaussian, None),
+            // The authors' acting rule: 10 draws from pi ranked by the reward critic's mean Q.
+            Trainee::Agent(a) => (
+                &a.actor,
+                PolicyHead::TanhGaussian,
+                Some(CandidateRanking {
+                    critic: a.reward.q.heads[0].clone(),
+                    more_critics: a.reward.q.heads[1..].to_vec(),
+                    candidates: AGENT_CANDIDATES,
+                    perturbation: None,
+                    rule: RankingRule::BestOfN,
+                }),
+            ),
             Trainee::Bc(b) => (&b.net, PolicyHead::TanhGaussian, None),
             Trainee::Vae(v) => (&v.decoder, decoder(v), None),
             Trainee::Bcq(b) => (
@@ -334,8 +386,10 @@ impl Trainee {
                 decoder(&b.vae),
                 Some(CandidateRanking {
                     critic: b.critics.q.heads[0].clone(),
+                    more_critics: Vec::new(),
                     candidates: b.config.shared.candidates,
                     perturbation: Some((b.perturbation.clone(), b.config.phi)),
+                    rule: RankingRule::PolicyOwn,
                 }),
             ),
             Trainee::Bear(b) => (
@@ -343,8 +397,10 @@ impl Trainee {
                 PolicyHead::TanhGaussian,
                 Some(CandidateRanking {
                     critic: b.critics.q.heads[0].clone(),
+                    more_critics: Vec::new(),
                     candidates: b.config.shared.candidates,
                     perturbation: None,
+                    rule: RankingRule::PolicyOwn,
                 }),
             ),
         }
@@ -566,14 +622,19 @@ pub fn run_continuous_job(
                 });
             }
             if let Some(version) = spec.environment {
-                let (mean, se) = evaluate_on_pendulum(&policy_of(&trainee), version, spec.eval_episodes, &mut eval_rng);
+                let e = evaluate_on_pendulum(&policy_of(&trainee), version, spec.eval_episodes, &mut eval_rng);
+                let primary = e.best_of_n.unwrap_or(e.mean_action);
                 state.evaluations.push(EvaluationPoint {
                     step,
-                    mean_return: mean,
-                    std_error: se,
+                    mean_return: primary.mean,
+                    std_error: primary.std_error,
                     episodes: spec.eval_episodes,
+                    mean_action_return: Some(e.mean_action.mean),
+                    mean_action_std_error: Some(e.mean_action.std_error),
+                    best_of_n_return: e.best_of_n.map(|b| b.mean),
+                    best_of_n_std_error: e.best_of_n.map(|b| b.std_error),
                 });
-                state.last_return = Some(mean);
+                state.last_return = Some(primary.mean);
             }
         }
         if let Some(sink) = checkpoints.sink.as_mut() {

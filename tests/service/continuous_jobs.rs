@@ -8,6 +8,7 @@ use bopah::data::continuous::parse_jsonl;
 use bopah::data::continuous_params::continuous_job_spec;
 use bopah::data::limits::DatasetLimits;
 use bopah::jobs::continuous::run_continuous_job;
+use rand::SeedableRng;
 use serde_json::{json, Value};
 
 use crate::helpers::{jsonl, pendulum_rows, spawn_app_with};
@@ -279,6 +280,30 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         );
     }
 
+    // best-of-n: the downloaded file's ranking (the reward critic's heads, 10 candidates)
+    // applied to the same draws gives the served actions, and samples differ from them.
+    assert_eq!(file["ranking"]["rule"], "best-of-n");
+    assert_eq!(file["ranking"]["candidates"], 10);
+    assert_eq!(
+        file["ranking"]["more_critics"].as_array().map(Vec::len),
+        Some(2),
+        "the 3 heads of small()"
+    );
+    let served = act("best-of-n", Some(9)).await.json();
+    assert_eq!(served["seed"], 9);
+    let parsed: bopah::data::continuous_policy_file::ContinuousPolicyFile =
+        serde_json::from_value(file.clone()).unwrap();
+    let local = parsed.policy().expect("the downloaded file is a policy");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    for (i, o) in observations.iter().enumerate() {
+        let obs: Vec<f32> = o.iter().map(|&x| x as f32).collect();
+        let want = local.best_of_n(&obs, &mut rng).unwrap()[0];
+        let got = served["actions"][i][0].as_f64().unwrap() as f32;
+        assert!((got - want).abs() < 1e-6, "best-of-n {got} vs {want}");
+        assert!(served["log_probs"][i].is_null(), "a ranked action has no density");
+    }
+    assert_ne!(served["actions"], act("sample", Some(9)).await.json()["actions"]);
+
     // The VAE-BC policy: its mean action decodes z = 0; it has no density and no Gaussian.
     let vae = app.get(&format!("/v1/jobs/{}/result", ids[4])).await.json();
     let vae_policy = vae["policy_id"].as_str().unwrap();
@@ -298,6 +323,13 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     let body = json!({"observations": observations, "mode": "distribution"});
     let r = app.client.post_json(&vae_path, &body).await.unwrap();
     assert_eq!((r.status, r.json()["error"]["field"].as_str()), (422, Some("mode")));
+    let body = json!({"observations": observations, "mode": "best-of-n"});
+    let r = app.client.post_json(&vae_path, &body).await.unwrap();
+    assert_eq!(
+        (r.status, r.json()["error"]["field"].as_str()),
+        (422, Some("mode")),
+        "no critic to rank by"
+    );
 
     // BCQ: the mean action decodes z = 0 and moves it by Phi tanh(f(s, a)), clipped.
     let bcq = app.get(&format!("/v1/jobs/{}/result", ids[5])).await.json();

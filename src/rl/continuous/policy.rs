@@ -3,7 +3,10 @@
 //! `u ~ N(m(s), exp(ls(s)))`), or VAE-BC's decoder (`a = max_action * tanh(D(s, z))`, `z` a
 //! clipped standard normal, 0 for the mean; no density). BCQ and BEAR add a candidate ranking:
 //! their policy draws 10 actions from that sampler (BCQ moves each by its perturbation
-//! network), and returns the one their first Q head values highest.
+//! network), and returns the one their first Q head values highest. KLAC and AC-BOPAH carry one
+//! too, as the authors' code acts: 10 draws from pi ranked by the mean of the reward critic's
+//! Q heads; for them it is a second yardstick ([`ContinuousPolicy::best_of_n`]), not the
+//! sampling rule.
 
 use rand::Rng;
 
@@ -84,14 +87,27 @@ pub enum PolicyHead {
     VaeDecoder { latent_dim: usize },
 }
 
-/// Best-of-N action selection (BCQ, BEAR).
+/// Whether a ranking is how the policy acts or a second way to act.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RankingRule {
+    /// BCQ, BEAR: sampling from the policy is the best of its candidates.
+    PolicyOwn,
+    /// KLAC, AC-BOPAH: sampling draws from pi; the ranking answers `best-of-n` queries.
+    BestOfN,
+}
+
+/// Best-of-N action selection.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CandidateRanking {
     /// `Q(s, a)` on `[standardised s, a in (-1, 1)]`.
     pub critic: Mlp,
+    /// More Q heads of the same shape: candidates are ranked by the mean over `critic` and
+    /// these (KLAC, AC-BOPAH: the reward critic's heads; empty for BCQ and BEAR).
+    pub more_critics: Vec<Mlp>,
     pub candidates: usize,
     /// BCQ's `(f, Phi)`: each candidate becomes `clip(a + Phi tanh(f(s, a)), -1, 1)`.
     pub perturbation: Option<(Mlp, f32)>,
+    pub rule: RankingRule,
 }
 
 /// A servable policy.
@@ -142,7 +158,7 @@ impl ContinuousPolicy {
     pub fn act(&self, observation: &[f32], sample: bool, rng: &mut impl Rng) -> ContinuousAction {
         let obs = self.observations.apply(observation);
         let mut answer = match &self.ranking {
-            Some(ranking) if sample => {
+            Some(ranking) if sample && ranking.rule == RankingRule::PolicyOwn => {
                 let best = self.best_candidate(ranking, &obs, rng);
                 ContinuousAction {
                     action: best,
@@ -171,10 +187,22 @@ impl ContinuousPolicy {
         answer
     }
 
-    /// The action true-return evaluations use: the ranking rule where there is one, else the
-    /// mean action.
-    pub fn evaluation_action(&self, observation: &[f32], rng: &mut impl Rng) -> Vec<f32> {
-        self.act(observation, self.ranking.is_some(), rng).action
+    /// The best of the ranking's candidates at a raw observation, in environment units;
+    /// `None` for a policy without a ranking (BC, VAE-BC).
+    pub fn best_of_n(&self, observation: &[f32], rng: &mut impl Rng) -> Option<Vec<f32>> {
+        let ranking = self.ranking.as_ref()?;
+        let obs = self.observations.apply(observation);
+        let mut best = self.best_candidate(ranking, &obs, rng);
+        for a in best.iter_mut() {
+            *a *= self.max_action;
+        }
+        Some(best)
+    }
+
+    /// The deterministic action of the mean yardstick: `max_action * tanh(mean)` (VAE-BC:
+    /// `z = 0` decoded; BCQ: that, perturbed; BEAR: its actor's mean).
+    pub fn mean_action(&self, observation: &[f32], rng: &mut impl Rng) -> Vec<f32> {
+        self.act(observation, false, rng).action
     }
 
     /// The best of `candidates` draws at a standardised observation, in (-1, 1).
@@ -206,7 +234,19 @@ impl ContinuousPolicy {
             concat_rows(&mut sa, &repeated, od, &actions, ad);
         }
         let mut tape = MlpTape::default();
-        let best = argmax_over_candidates(ranking.critic.forward(&sa, n, &mut tape), n)[0];
+        let mut values = ranking.critic.forward(&sa, n, &mut tape).to_vec();
+        if !ranking.more_critics.is_empty() {
+            for head in &ranking.more_critics {
+                for (v, q) in values.iter_mut().zip(head.forward(&sa, n, &mut tape)) {
+                    *v += q;
+                }
+            }
+            let heads = (1 + ranking.more_critics.len()) as f32;
+            for v in &mut values {
+                *v /= heads;
+            }
+        }
+        let best = argmax_over_candidates(&values, n)[0];
         actions[best * ad..(best + 1) * ad].to_vec()
     }
 
