@@ -403,7 +403,7 @@ fn a_best_of_n_policy_samples_from_pi_and_ranks_its_draws_by_the_mean_of_its_hea
         sizes: vec![3, 1],
         params: vec![0.2, -0.1, w_a, 0.0],
     };
-    let heads = vec![linear(1.0), linear(-3.0), Mlp::new(&[3, 6, 1], &mut rng)];
+    let heads = [linear(1.0), linear(-3.0), Mlp::new(&[3, 6, 1], &mut rng)];
     let ranked = ContinuousPolicy {
         ranking: Some(CandidateRanking {
             critic: heads[0].clone(),
