@@ -117,6 +117,43 @@ enum BenchCommand {
     /// Figure 2: AC-BOPAH beside the baselines on Pendulum behaviour data, learning curves and
     /// the alpha(s) heat map.
     Pendulum(PendulumArgs),
+    /// The continuous Figure 1: true return, validation estimates and hypergradient against a
+    /// frozen alpha (single-alpha AC-BOPAH) on Pendulum behaviour data.
+    AlphaSweepContinuous(AlphaSweepContinuousArgs),
+}
+
+#[derive(Args, Debug)]
+struct AlphaSweepContinuousArgs {
+    /// Comma-separated frozen alphas.
+    #[arg(long, default_value = "0.3,1,3,10,30,100")]
+    alphas: String,
+    /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
+    #[arg(long, default_value = "pendulum-v1")]
+    env: String,
+    #[arg(long, default_value_t = 1000)]
+    episodes: usize,
+    /// SAC steps before collecting: 7,000 give a clearly sub-optimal behaviour (about -600).
+    #[arg(long, default_value_t = 7_000)]
+    behaviour_steps: usize,
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    #[arg(long, default_value_t = 100_000)]
+    steps: u64,
+    #[arg(long, default_value_t = 10_000)]
+    eval_interval: u64,
+    #[arg(long, default_value_t = 30)]
+    eval_episodes: usize,
+    /// Extra job params as a JSON object, given to every run.
+    #[arg(long, default_value = "{}")]
+    params: String,
+    /// Runs in parallel (one thread each).
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// Train nothing: summarise the runs already kept in OUT/runs.
+    #[arg(long)]
+    kept_only: bool,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 /// The Pendulum behaviour data both Pendulum benches start from.
@@ -561,12 +598,63 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                 eval_interval: a.eval_interval,
                 eval_episodes: a.eval_episodes,
                 params,
+                variants: Vec::new(),
                 jobs: a.jobs,
                 out: a.out,
                 kept_only: a.kept_only,
             };
             let r = bench::pendulum::run(&cfg)?;
             Ok(Some(r))
+        }
+        Command::Bench(BenchCommand::AlphaSweepContinuous(a)) => {
+            let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+            let params: serde_json::Value =
+                serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
+            if !params.is_object() {
+                return Err(arg_err("--params", "must be a JSON object"));
+            }
+            let alphas: Vec<f64> = a
+                .alphas
+                .split(',')
+                .map(|s| s.trim().parse::<f64>().ok().filter(|x| x.is_finite() && *x > 0.0))
+                .collect::<Option<_>>()
+                .ok_or_else(|| arg_err("--alphas", "expected comma-separated positive numbers"))?;
+            for (flag, ok) in [
+                ("--seeds", a.seeds > 0),
+                ("--steps", a.steps > 0),
+                ("--episodes", a.episodes >= 2),
+                ("--eval-interval", a.eval_interval > 0),
+                ("--eval-episodes", a.eval_episodes > 0),
+            ] {
+                if !ok {
+                    return Err(arg_err(flag, "must be positive (episodes at least 2)"));
+                }
+            }
+            let protocol = bench::pendulum::PendulumBench {
+                version,
+                episodes: a.episodes,
+                behaviour_steps: a.behaviour_steps,
+                algorithms: Vec::new(),
+                seeds: a.seeds,
+                steps: a.steps,
+                eval_interval: a.eval_interval,
+                eval_episodes: a.eval_episodes,
+                params,
+                variants: Vec::new(),
+                jobs: a.jobs,
+                out: a.out,
+                kept_only: a.kept_only,
+            };
+            // Every variant's job must be valid before hours of training start.
+            let probe = bench::pendulum::PendulumBench {
+                variants: bench::alpha_sweep_continuous::variants(&alphas, a.steps),
+                ..protocol.clone()
+            };
+            for alpha in &alphas {
+                bench::pendulum::job_spec(&probe, &bench::alpha_sweep_continuous::label(*alpha), a.episodes)
+                    .map_err(|e| arg_err("--params", e.to_string()))?;
+            }
+            Ok(Some(bench::alpha_sweep_continuous::run(&protocol, &alphas)?))
         }
         Command::Bench(BenchCommand::PendulumData(a)) => {
             let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;

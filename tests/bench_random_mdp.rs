@@ -110,6 +110,7 @@ fn the_pendulum_bench_resumes_run_by_run() {
         eval_episodes: 1,
         params: serde_json::json!({"hidden": 8, "heads": 2, "kl_hidden": 8, "batch_size": 8, "h_f": 5,
             "hypergradient_warmup": 5, "hypergradient_actions": 3, "hypergradient_trajectories": 1, "centres": 3}),
+        variants: Vec::new(),
         jobs: 2,
         out: dir.path().to_path_buf(),
         kept_only: false,
@@ -214,6 +215,7 @@ fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
         params: serde_json::json!({"hidden": 8, "heads": 2, "kl_hidden": 8, "batch_size": 8, "h_f": 5,
             "hypergradient_warmup": 5, "hypergradient_actions": 3, "hypergradient_trajectories": 1, "centres": 3,
             "checkpoint_interval": 10}),
+        variants: Vec::new(),
         jobs: 1,
         out: out.to_path_buf(),
         kept_only: false,
@@ -284,4 +286,68 @@ fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
         !ckpt.exists() && !note.exists(),
         "the checkpoint goes once the run is kept"
     );
+}
+
+/// The continuous alpha sweep: one frozen-alpha run per alpha and seed through the Pendulum
+/// protocol; alpha never moves, the valid critic trains, and the sweep's table holds each
+/// alpha's runs as the protocol kept them.
+#[test]
+fn the_continuous_alpha_sweep_freezes_alpha_and_summarises_its_kept_runs() {
+    use bopah::bench::alpha_sweep_continuous::{label, run as sweep};
+    use bopah::bench::pendulum::{PendulumBench, RunSummary};
+    use bopah::rl::envs::pendulum::PendulumVersion;
+    let dir = tempfile::tempdir().unwrap();
+    let protocol = PendulumBench {
+        version: PendulumVersion::V1,
+        episodes: 4,
+        behaviour_steps: 200,
+        algorithms: Vec::new(),
+        seeds: 2,
+        steps: 20,
+        eval_interval: 10,
+        eval_episodes: 2,
+        params: serde_json::json!({"hidden": 8, "heads": 2, "kl_hidden": 8, "batch_size": 8,
+            "hypergradient_actions": 3, "hypergradient_trajectories": 1}),
+        variants: Vec::new(),
+        jobs: 2,
+        out: dir.path().to_path_buf(),
+        kept_only: false,
+    };
+    let alphas = [0.5, 20.0];
+    let out = sweep(&protocol, &alphas).unwrap();
+    let runs: Vec<RunSummary> = serde_json::from_value(out["protocol"]["runs"].clone()).unwrap();
+    assert_eq!(runs.len(), 4);
+    for r in &runs {
+        let alpha = if r.algorithm == label(0.5) { 0.5 } else { 20.0 };
+        let xi = r.xi.as_ref().unwrap();
+        // exp(ln alpha), never ascended.
+        assert!(
+            xi.len() == 1 && (xi[0] - alpha).abs() < 1e-12 * alpha,
+            "{}: {xi:?}",
+            r.algorithm
+        );
+        assert_eq!(r.hypergradient_steps, 0);
+        let g = r.final_hypergradient.as_ref().expect("the final hypergradient");
+        assert!(g.len() == 1 && g[0].is_finite());
+        assert!(
+            r.final_critic_estimate.is_some_and(f64::is_finite),
+            "the valid critic trained"
+        );
+        assert!(r.final_best_of_n_return.is_some() && r.final_mean_action_return.is_some());
+    }
+    // Each point is the mean over that alpha's two seeds.
+    for (i, &a) in alphas.iter().enumerate() {
+        let of: Vec<&RunSummary> = runs.iter().filter(|r| r.algorithm == label(a)).collect();
+        let mean = of.iter().map(|r| r.final_best_of_n_return.unwrap()).sum::<f64>() / 2.0;
+        let point = &out["points"][i];
+        assert!((point["best_of_n_return"]["mean"].as_f64().unwrap() - mean).abs() < 1e-9);
+        let positive = of
+            .iter()
+            .filter(|r| r.final_hypergradient.as_ref().unwrap()[0] > 0.0)
+            .count();
+        assert_eq!(point["positive_hypergradients"], positive);
+    }
+    let md = std::fs::read_to_string(dir.path().join("sweep.md")).unwrap();
+    assert!(md.contains("| 0.5 |") && md.contains("| 20 |"), "{md}");
+    assert!(dir.path().join("sweep.svg").exists());
 }

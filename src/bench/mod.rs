@@ -1,6 +1,7 @@
 //! Experiment drivers that reproduce the paper's figures, and speed benchmarks.
 
 pub mod alpha_sweep;
+pub mod alpha_sweep_continuous;
 pub mod critic_step;
 pub mod http;
 pub mod klac_step;

@@ -44,11 +44,22 @@ pub struct PendulumBench {
     pub eval_episodes: usize,
     /// Extra job params (JSON object), each given to the runs whose algorithm takes it.
     pub params: Value,
+    /// Named variants: an entry of `algorithms` that is a variant's label runs its algorithm
+    /// with its params over `params` (the alpha sweep's `alpha-3`: frozen single alpha 3).
+    pub variants: Vec<RunVariant>,
     pub jobs: usize,
     pub out: PathBuf,
     /// Train nothing: summarise the runs already kept in `runs/` and list the missing ones
     /// (the state of a protocol that takes several sittings).
     pub kept_only: bool,
+}
+
+/// A labelled algorithm with params of its own.
+#[derive(Debug, Clone)]
+pub struct RunVariant {
+    pub label: String,
+    pub algorithm: String,
+    pub params: Value,
 }
 
 /// One run's outcome.
@@ -65,6 +76,18 @@ pub struct RunSummary {
     /// The step of the checkpoint a later sitting resumed this run from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub resumed_from: Option<u64>,
+    /// The last evaluation under each yardstick, and the last validation-return estimates.
+    #[serde(default)]
+    pub final_mean_action_return: Option<f64>,
+    #[serde(default)]
+    pub final_best_of_n_return: Option<f64>,
+    #[serde(default)]
+    pub final_critic_estimate: Option<f64>,
+    #[serde(default)]
+    pub final_is_estimate: Option<f64>,
+    /// `d rho_valid / d xi` at the final alpha (learned-alpha runs).
+    #[serde(default)]
+    pub final_hypergradient: Option<Vec<f64>>,
 }
 
 /// The dataset as an upload would give it.
@@ -403,9 +426,11 @@ fn in_order<T: Send>(order: &[usize], jobs: usize, work: impl Fn(usize) -> T + S
     done.into_iter().map(|(_, t)| t).collect()
 }
 
-/// The job one run of `algorithm` trains: the protocol's settings plus those of `cfg.params`
-/// that the algorithm takes.
-pub fn job_spec(cfg: &PendulumBench, algorithm: &str, episodes: usize) -> Result<ContinuousJobSpec> {
+/// The job one run of `label` trains: the protocol's settings plus those of `cfg.params`
+/// that its algorithm takes, then (for a variant) the variant's own params.
+pub fn job_spec(cfg: &PendulumBench, label: &str, episodes: usize) -> Result<ContinuousJobSpec> {
+    let variant = cfg.variants.iter().find(|v| v.label == label);
+    let algorithm = variant.map_or(label, |v| v.algorithm.as_str());
     let mut params = json!({
         "steps": cfg.steps,
         "environment": env_name(cfg.version),
@@ -413,14 +438,17 @@ pub fn job_spec(cfg: &PendulumBench, algorithm: &str, episodes: usize) -> Result
         "eval_episodes": cfg.eval_episodes,
         "max_action": 2.0,
     });
-    if let (Some(extra), Some(p)) = (cfg.params.as_object(), params.as_object_mut()) {
-        for (k, v) in extra {
-            if takes_parameter(algorithm, k) {
-                p.insert(k.clone(), v.clone());
+    let own = variant.map(|v| &v.params);
+    for extra in [Some(&cfg.params), own].into_iter().flatten() {
+        if let (Some(extra), Some(p)) = (extra.as_object(), params.as_object_mut()) {
+            for (k, v) in extra {
+                if takes_parameter(algorithm, k) {
+                    p.insert(k.clone(), v.clone());
+                }
             }
         }
     }
-    continuous_job_spec(algorithm, &params, episodes).map_err(|e| anyhow::anyhow!("{algorithm}: {e}"))
+    continuous_job_spec(algorithm, &params, episodes).map_err(|e| anyhow::anyhow!("{label}: {e}"))
 }
 
 /// The data and job settings a kept record or checkpoint is matched on.
@@ -542,6 +570,11 @@ fn run_or_load(
             xi: report.alpha.as_ref().map(|a| a.xi.clone()),
             hypergradient_steps: report.alpha.as_ref().map_or(0, |a| a.hypergradient_steps),
             resumed_from: report.resumed_from,
+            final_mean_action_return: report.evaluations.last().and_then(|e| e.mean_action_return),
+            final_best_of_n_return: report.evaluations.last().and_then(|e| e.best_of_n_return),
+            final_critic_estimate: report.validation_curve.last().and_then(|c| c.critic_estimate),
+            final_is_estimate: report.validation_curve.last().and_then(|c| c.is_estimate),
+            final_hypergradient: report.final_hypergradient.clone(),
         },
         alpha_map: AlphaMap::of(&report),
     };

@@ -114,6 +114,9 @@ pub struct ContinuousReport {
     pub steps: u64,
     /// The checkpoint step this run resumed from.
     pub resumed_from: Option<u64>,
+    /// AC-BOPAH: `d rho_valid / d xi` (eq. 18) at the final alpha, over the configured
+    /// validation trajectories (computed once more after the last step, not ascended).
+    pub final_hypergradient: Option<Vec<f64>>,
 }
 
 /// Progress of a running job.
@@ -669,6 +672,10 @@ pub fn run_continuous_job(
             }
         }
     }
+    let final_hypergradient = trainee
+        .agent()
+        .filter(|a| a.alpha.is_learned() && !prepared.trajectories.is_empty())
+        .map(|a| a.hypergradient(&prepared.trajectories, &mut rng));
     let alpha = trainee.agent().map(|a| LearnedAlpha {
         xi: a.alpha.xi(),
         features: match &a.features {
@@ -696,5 +703,6 @@ pub fn run_continuous_job(
         },
         steps: spec.steps,
         resumed_from,
+        final_hypergradient,
     })
 }

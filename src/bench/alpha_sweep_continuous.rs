@@ -1,0 +1,196 @@
+//! `bopah bench alpha-sweep-continuous --out DIR`: the continuous Figure 1. Does the validation
+//! signal track the truth? BOPAH's premise (§4.1, §6) is that the validation-return estimates
+//! peak where the true return does and that the hypergradient points towards that peak.
+//!
+//! Each alpha of the grid trains single-alpha AC-BOPAH with alpha frozen at that value (the
+//! `paper` profile's log parameter, no bounds, a warm-up longer than the run), so that the
+//! valid critic is trained beside the policy but alpha never moves, on the Pendulum data of
+//! `bench pendulum` (the same protocol, runs kept and resumed the same way, in `runs/`). After
+//! the last step each run records the true return under both yardsticks (the mean action, and
+//! the best of 10 draws by the reward critic), the valid critic's estimate `V_valid(s_0)`, the
+//! clipped-IS estimate of the validation return, and the hypergradient `d rho_valid / d alpha`
+//! at that alpha. Writes `sweep.json`, `sweep.md` (mean ± standard error over seeds per alpha)
+//! and `sweep.svg`/`.png` (three panels against alpha), beside `bench pendulum`'s own outputs.
+
+use anyhow::Result;
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use super::pendulum::{run as run_protocol, PendulumBench, RunSummary, RunVariant};
+use super::plot::{line_panels, Panel, Series};
+use crate::rl::metrics::summarise;
+
+/// The label of alpha `a`'s runs.
+pub fn label(alpha: f64) -> String {
+    format!("alpha-{alpha}")
+}
+
+/// One frozen-alpha variant per alpha: single-alpha AC-BOPAH from `alpha` with no hypergradient
+/// step (the warm-up outlasts `steps`).
+pub fn variants(alphas: &[f64], steps: u64) -> Vec<RunVariant> {
+    alphas
+        .iter()
+        .map(|&a| RunVariant {
+            label: label(a),
+            algorithm: "ac-bopah-single".into(),
+            params: json!({"profile": "paper", "alpha_init": a, "hypergradient_warmup": steps + 1}),
+        })
+        .collect()
+}
+
+/// Mean ± standard error over seeds of one quantity (`None` when no run has it).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct OverSeeds {
+    pub mean: f64,
+    pub std_error: f64,
+    pub seeds: usize,
+}
+
+fn over_seeds(values: impl Iterator<Item = Option<f64>>) -> Option<OverSeeds> {
+    let v: Vec<f64> = values.flatten().collect();
+    (!v.is_empty()).then(|| {
+        let s = summarise(&v);
+        OverSeeds {
+            mean: s.mean,
+            std_error: s.standard_error,
+            seeds: v.len(),
+        }
+    })
+}
+
+/// One alpha of the sweep.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepPoint {
+    pub alpha: f64,
+    /// True return at the end, best of 10 by the reward critic (the authors' yardstick).
+    pub best_of_n_return: Option<OverSeeds>,
+    /// True return at the end, mean action.
+    pub mean_action_return: Option<OverSeeds>,
+    /// The valid critic's `V_valid(s_0)` over the validation trajectories (discounted).
+    pub critic_estimate: Option<OverSeeds>,
+    /// Clipped per-decision IS estimate of the validation return (discounted).
+    pub is_estimate: Option<OverSeeds>,
+    /// `d rho_valid / d alpha` at this alpha.
+    pub hypergradient: Option<OverSeeds>,
+    /// Seeds whose hypergradient is positive (alpha should grow).
+    pub positive_hypergradients: usize,
+}
+
+/// The sweep's points from the protocol's kept runs.
+pub fn sweep_points(alphas: &[f64], runs: &[RunSummary]) -> Vec<SweepPoint> {
+    alphas
+        .iter()
+        .map(|&a| {
+            let of: Vec<&RunSummary> = runs.iter().filter(|r| r.algorithm == label(a)).collect();
+            let gradient = |r: &&RunSummary| r.final_hypergradient.as_ref().and_then(|g| g.first().copied());
+            SweepPoint {
+                alpha: a,
+                best_of_n_return: over_seeds(of.iter().map(|r| r.final_best_of_n_return)),
+                mean_action_return: over_seeds(of.iter().map(|r| r.final_mean_action_return)),
+                critic_estimate: over_seeds(of.iter().map(|r| r.final_critic_estimate)),
+                is_estimate: over_seeds(of.iter().map(|r| r.final_is_estimate)),
+                hypergradient: over_seeds(of.iter().map(gradient)),
+                positive_hypergradients: of.iter().filter_map(gradient).filter(|g| *g > 0.0).count(),
+            }
+        })
+        .collect()
+}
+
+fn cell(v: &Option<OverSeeds>) -> String {
+    match v {
+        Some(s) if s.seeds > 1 => format!("{:.1} ± {:.1}", s.mean, s.std_error),
+        Some(s) => format!("{:.1}", s.mean),
+        None => String::new(),
+    }
+}
+
+/// The sweep as a Markdown table.
+pub fn sweep_table(points: &[SweepPoint]) -> String {
+    let mut md = String::from(
+        "| alpha | true return, best of 10 | true return, mean action | valid critic V(s_0) | clipped-IS estimate | hypergradient d rho / d alpha | seeds with a positive hypergradient |\n| --- | --- | --- | --- | --- | --- | --- |\n",
+    );
+    for p in points {
+        let seeds = p.best_of_n_return.map_or(0, |s| s.seeds);
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} of {seeds} |\n",
+            p.alpha,
+            cell(&p.best_of_n_return),
+            cell(&p.mean_action_return),
+            cell(&p.critic_estimate),
+            cell(&p.is_estimate),
+            match &p.hypergradient {
+                Some(s) if s.seeds > 1 => format!("{:.3e} ± {:.1e}", s.mean, s.std_error),
+                Some(s) => format!("{:.3e}", s.mean),
+                None => String::new(),
+            },
+            p.positive_hypergradients,
+        ));
+    }
+    md
+}
+
+fn series(label: &str, points: &[SweepPoint], f: impl Fn(&SweepPoint) -> Option<OverSeeds>) -> Series {
+    Series {
+        label: label.into(),
+        points: points
+            .iter()
+            .filter_map(|p| f(p).map(|s| (p.alpha, s.mean, s.std_error)))
+            .collect(),
+    }
+}
+
+/// Run (or load) every alpha's runs through the Pendulum protocol, then write the sweep.
+pub fn run(protocol: &PendulumBench, alphas: &[f64]) -> Result<Value> {
+    let cfg = PendulumBench {
+        algorithms: alphas.iter().map(|&a| label(a)).collect(),
+        variants: variants(alphas, protocol.steps),
+        ..protocol.clone()
+    };
+    let result = run_protocol(&cfg)?;
+    let runs: Vec<RunSummary> = serde_json::from_value(result["runs"].clone())?;
+    let points = sweep_points(alphas, &runs);
+    std::fs::write(cfg.out.join("sweep.md"), sweep_table(&points))?;
+    line_panels(
+        &cfg.out.join("sweep.svg"),
+        &[
+            Panel {
+                title: format!("true return after {} steps (mean ± s.e. over seeds)", cfg.steps),
+                x_label: "alpha (frozen)".into(),
+                y_label: "undiscounted return".into(),
+                log_x: true,
+                y_floor: None,
+                legend_below: true,
+                series: vec![
+                    series("best of 10", &points, |p| p.best_of_n_return),
+                    series("mean action", &points, |p| p.mean_action_return),
+                ],
+            },
+            Panel {
+                title: "validation-return estimates (discounted)".into(),
+                x_label: "alpha (frozen)".into(),
+                y_label: "estimated validation return".into(),
+                log_x: true,
+                y_floor: None,
+                legend_below: true,
+                series: vec![
+                    series("valid critic V(s_0)", &points, |p| p.critic_estimate),
+                    series("clipped IS", &points, |p| p.is_estimate),
+                ],
+            },
+            Panel {
+                title: "hypergradient d rho_valid / d alpha".into(),
+                x_label: "alpha (frozen)".into(),
+                y_label: "hypergradient".into(),
+                log_x: true,
+                y_floor: None,
+                legend_below: false,
+                series: vec![series("eq. 17-18 at the final step", &points, |p| p.hypergradient)],
+            },
+        ],
+        3,
+        (520, 420),
+    )?;
+    let out = json!({ "alphas": alphas, "points": points, "protocol": result });
+    std::fs::write(cfg.out.join("sweep.json"), serde_json::to_string_pretty(&out)?)?;
+    Ok(out)
+}
