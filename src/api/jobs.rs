@@ -33,6 +33,11 @@ pub struct ProgressView {
     /// `step / total` in [0, 1] (1 once succeeded).
     pub fraction: f64,
     pub message: String,
+    /// Steps (tabular: iterations) per second over this attempt; null until two reports.
+    pub steps_per_second: Option<f64>,
+    /// Seconds the remaining steps take at that rate (tabular BOPAH: at most, as it may
+    /// converge before its iteration cap); null while unknown.
+    pub eta_seconds: Option<f64>,
 }
 
 /// Why a job failed or was canceled.
@@ -68,6 +73,7 @@ pub struct JobView {
 
 impl JobView {
     pub fn of(row: JobRow) -> JobView {
+        let finished = row.is_finished();
         let fraction = if row.status == "succeeded" {
             1.0
         } else if row.progress_total > 0 {
@@ -85,6 +91,8 @@ impl JobView {
                 total: row.progress_total,
                 fraction,
                 message: row.progress_message,
+                steps_per_second: row.progress_steps_per_second,
+                eta_seconds: row.progress_eta_seconds.filter(|_| !finished),
             },
             params: serde_json::from_str(&row.params).unwrap_or(Value::Null),
             id: row.id,

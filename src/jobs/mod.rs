@@ -10,6 +10,7 @@
 //! next start (or fails them with code `interrupted` after `max_attempts`).
 
 pub mod continuous;
+pub mod progress_rate;
 pub mod result;
 pub mod tabular;
 pub mod worker;

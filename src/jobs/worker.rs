@@ -22,6 +22,7 @@ use crate::data::limits::DatasetLimits;
 use crate::data::params::{tabular_job_spec, DatasetShape};
 use crate::data::policy_file::{PolicyFile, Provenance, POLICY_FORMAT};
 use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
+use crate::jobs::progress_rate::{Rate, RateEstimate};
 use crate::store::jobs::JobRow;
 use crate::store::policies::{Finished, PolicyRow};
 use crate::store::{self, files, StoreError};
@@ -244,18 +245,20 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     // nothing for a second (the baselines report only at the end), so progress is at least
     // once a second.
     let (mut last, mut last_write) = ((0i64, 0i64, "running".to_string()), Instant::now());
+    let (mut rate, mut speed) = (RateEstimate::default(), Rate::default());
     let joined = loop {
         tokio::select! {
             r = &mut task => break r,
             _ = tick.tick() => {
                 let latest = progress.lock().unwrap().take();
                 if let Some((step, total, message)) = latest {
-                    store::jobs::update_progress(pool, &job.id, step, total, &message).await?;
+                    speed = rate.observe(step, total, started.elapsed().as_secs_f64());
+                    store::jobs::update_progress(pool, &job.id, step, total, &message, speed).await?;
                     queue.changed(&job.id);
                     (last, last_write) = ((step, total, message), Instant::now());
                 } else if last_write.elapsed() >= std::time::Duration::from_secs(1) {
                     let message = format!("{} ({:.0} s)", last.2, started.elapsed().as_secs_f64());
-                    store::jobs::update_progress(pool, &job.id, last.0, last.1, &message).await?;
+                    store::jobs::update_progress(pool, &job.id, last.0, last.1, &message, speed).await?;
                     queue.changed(&job.id);
                     last_write = Instant::now();
                 }

@@ -33,6 +33,8 @@ pub struct JobRow {
     pub attempts: i64,
     pub cancel_requested: i64,
     pub policy_id: Option<String>,
+    pub progress_steps_per_second: Option<f64>,
+    pub progress_eta_seconds: Option<f64>,
 }
 
 impl JobRow {
@@ -124,7 +126,8 @@ pub async fn count_by_status(pool: &SqlitePool) -> Result<Vec<(String, i64)>, St
 pub async fn claim_next(pool: &SqlitePool) -> Result<Option<JobRow>, StoreError> {
     Ok(sqlx::query_as(
         "UPDATE jobs SET status = 'running', started_at = ?1, attempts = attempts + 1,
-                progress_step = 0, progress_message = 'started'
+                progress_step = 0, progress_message = 'started',
+                progress_steps_per_second = NULL, progress_eta_seconds = NULL
          WHERE seq = (SELECT seq FROM jobs WHERE status = 'queued' AND cancel_requested = 0 ORDER BY seq LIMIT 1)
          RETURNING *",
     )
@@ -133,21 +136,26 @@ pub async fn claim_next(pool: &SqlitePool) -> Result<Option<JobRow>, StoreError>
     .await?)
 }
 
-/// Record progress of a running job.
+/// Record progress of a running job, with its speed and expected end when known.
 pub async fn update_progress(
     pool: &SqlitePool,
     id: &str,
     step: i64,
     total: i64,
     message: &str,
+    rate: crate::jobs::progress_rate::Rate,
 ) -> Result<(), StoreError> {
     sqlx::query(
-        "UPDATE jobs SET progress_step = ?2, progress_total = ?3, progress_message = ?4 WHERE id = ?1 AND status = 'running'",
+        "UPDATE jobs SET progress_step = ?2, progress_total = ?3, progress_message = ?4,
+                progress_steps_per_second = ?5, progress_eta_seconds = ?6
+         WHERE id = ?1 AND status = 'running'",
     )
     .bind(id)
     .bind(step)
     .bind(total)
     .bind(message)
+    .bind(rate.steps_per_second)
+    .bind(rate.eta_seconds)
     .execute(pool)
     .await?;
     Ok(())
@@ -223,7 +231,8 @@ pub async fn finish_unsuccessfully(
 pub async fn requeue_after_shutdown(pool: &SqlitePool, id: &str) -> Result<(), StoreError> {
     sqlx::query(
         "UPDATE jobs SET status = 'queued', started_at = NULL, attempts = MAX(attempts - 1, 0),
-                progress_step = 0, progress_message = 'requeued at shutdown'
+                progress_step = 0, progress_message = 'requeued at shutdown',
+                progress_steps_per_second = NULL, progress_eta_seconds = NULL
          WHERE id = ?1 AND status = 'running'",
     )
     .bind(id)
@@ -264,7 +273,8 @@ pub async fn recover_interrupted(pool: &SqlitePool, max_attempts: i64) -> Result
     .await?;
     let requeued: Vec<String> = sqlx::query_scalar(
         "UPDATE jobs SET status = 'queued', started_at = NULL, progress_step = 0,
-                progress_message = 'requeued after an interrupted attempt'
+                progress_message = 'requeued after an interrupted attempt',
+                progress_steps_per_second = NULL, progress_eta_seconds = NULL
          WHERE status = 'running' RETURNING id",
     )
     .fetch_all(&mut *tx)

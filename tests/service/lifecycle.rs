@@ -28,6 +28,20 @@ async fn a_running_job_is_canceled_within_a_second_and_a_queued_one_at_once() {
         j["status"] == "running" && j["progress"]["step"].as_i64().unwrap_or(0) > 0
     })
     .await;
+    // Its speed and expected end, once two progress reports give a rate: the ETA is the
+    // remaining iterations at that speed.
+    let job = app
+        .wait_for(&running, Duration::from_secs(60), |j| {
+            j["progress"]["steps_per_second"].is_number()
+        })
+        .await;
+    let p = &job["progress"];
+    let (rate, eta) = (
+        p["steps_per_second"].as_f64().unwrap(),
+        p["eta_seconds"].as_f64().unwrap(),
+    );
+    let left = (p["total"].as_i64().unwrap() - p["step"].as_i64().unwrap()) as f64;
+    assert!(rate > 0.0 && (eta - left / rate).abs() < 1e-6 * (1.0 + eta), "{p}");
     // The single worker is busy, so the second job is still queued: canceled at once.
     let r = app
         .client
