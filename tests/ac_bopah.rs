@@ -141,3 +141,78 @@ fn the_same_seed_gives_the_same_alpha_and_actor() {
     assert_eq!(a, b);
     assert!(a.0.iter().all(|x| *x != 100.0), "xi was trained");
 }
+
+/// The trainer's estimator against eq. 18 written out: chi at every state from
+/// `state_hypergradient`, summed by `trajectory_hypergradient` with the same importance weights;
+/// and the state-subsampled estimator is unbiased for it: its mean over many draws agrees with
+/// the full one's within their standard errors, and drawing every state gives the full one.
+#[test]
+fn the_hypergradient_is_eq_18_and_its_state_subsample_is_unbiased() {
+    use bopah::rl::continuous::hypergradient::trajectory_hypergradient;
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let (train, _) = episodes(20, 10, &mut rng);
+    let (valid, trajectories) = episodes(4, 12, &mut rng);
+    let features = rbf(&train, 3);
+    let d = features.len();
+    let alpha = AlphaParameters::Reference {
+        log_dep: vec![0.0; d],
+        log_ind: 0.5,
+    };
+    let mut cfg = config();
+    cfg.hypergradient.trajectories = None;
+    cfg.hypergradient.warmup = 1_000;
+    let mut agent = AcBopah::new(2, 1, features, alpha, cfg, &mut rng);
+    for _ in 0..40 {
+        agent.step(&train, &valid, &trajectories, &mut rng);
+    }
+    // With two actions per state the covariances are noisy; many repeats average it out.
+    let draws = 400;
+    let estimate = |agent: &AcBopah, seed: u64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let runs: Vec<Vec<f64>> = (0..draws)
+            .map(|_| agent.hypergradient(&trajectories, &mut rng))
+            .collect();
+        let mean: Vec<f64> = (0..d)
+            .map(|k| runs.iter().map(|r| r[k]).sum::<f64>() / draws as f64)
+            .collect();
+        let se: Vec<f64> = (0..d)
+            .map(|k| {
+                let var = runs.iter().map(|r| (r[k] - mean[k]).powi(2)).sum::<f64>() / (draws - 1) as f64;
+                (var / draws as f64).sqrt()
+            })
+            .collect();
+        (mean, se)
+    };
+    let (full, full_se) = estimate(&agent, 1);
+    let mut sub_agent = agent.clone();
+    sub_agent.config.hypergradient.states = Some(3);
+    let (sub, sub_se) = estimate(&sub_agent, 2);
+    for k in 0..d {
+        let se = (full_se[k].powi(2) + sub_se[k].powi(2)).sqrt();
+        assert!(
+            (full[k] - sub[k]).abs() < 4.0 * se + 1e-12,
+            "xi_{k}: {} vs {} (s.e. {se})",
+            full[k],
+            sub[k]
+        );
+        assert!(sub_se[k] >= full_se[k] * 0.9, "subsampling adds variance");
+    }
+    // Every state drawn: the same draws of actions as the full estimator, bit for bit.
+    let mut all_states = agent.clone();
+    all_states.config.hypergradient.states = Some(12);
+    let (a, b) = (
+        agent.hypergradient(&trajectories, &mut ChaCha8Rng::seed_from_u64(5)),
+        all_states.hypergradient(&trajectories, &mut ChaCha8Rng::seed_from_u64(5)),
+    );
+    assert_eq!(a, b);
+    // Eq. 18 written out from its parts, with the same action draws.
+    let mut draw = ChaCha8Rng::seed_from_u64(7);
+    let trainer = agent.hypergradient(&trajectories, &mut draw);
+    let mut draw = ChaCha8Rng::seed_from_u64(7);
+    let (chi, ratios) = agent.hypergradient_parts(&trajectories, &mut draw);
+    let h = &agent.config.hypergradient;
+    let by_parts = trajectory_hypergradient(&chi, &ratios, f64::from(agent.config.gamma), h.log_clip, h.weights);
+    for (x, y) in trainer.iter().zip(&by_parts) {
+        assert!((x - y).abs() <= 1e-12 * (1.0 + y.abs()), "{trainer:?} vs {by_parts:?}");
+    }
+}

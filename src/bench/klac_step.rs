@@ -53,6 +53,63 @@ pub struct KlacStepReport {
     /// A plain product of the KL critic's hidden layer (batch 64, 458 x 458) in the layouts a
     /// step uses, timed in the same run: the yardstick for `ac_bopah_gflops`.
     pub sgemm: SgemmReport,
+    /// The hypergradient over the validation trajectories with `chi` at every state and at a
+    /// draw of a few states per trajectory: cost and variance over repeated draws.
+    pub hypergradient_estimators: Vec<EstimatorReport>,
+}
+
+/// One hypergradient estimator's cost and spread.
+#[derive(Debug, Clone, Serialize)]
+pub struct EstimatorReport {
+    /// States per trajectory (`None`: all of them).
+    pub states: Option<usize>,
+    pub draws: usize,
+    /// Median seconds per hypergradient over the trajectories.
+    pub seconds: f64,
+    /// Variance over draws, summed over the components of `d rho / d xi`.
+    pub variance: f64,
+    /// `variance x seconds` of the all-states estimator over this one's: how many times more
+    /// precision per second of compute (above 1: this one is the better buy).
+    pub efficiency_vs_all: f64,
+}
+
+/// Each estimator's spread over `draws` draws on the same agent and trajectories.
+fn hypergradient_estimators(
+    agent: &AcBopah,
+    trajectories: &[ValidationTrajectory],
+    draws: usize,
+    seed: u64,
+) -> Vec<EstimatorReport> {
+    let mut out: Vec<EstimatorReport> = Vec::new();
+    for states in [None, Some(50), Some(20), Some(5)] {
+        let mut a = agent.clone();
+        a.config.hypergradient.states = states;
+        a.config.hypergradient.trajectories = None;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (mut runs, mut times) = (Vec::new(), Vec::new());
+        for _ in 0..draws.max(2) {
+            let t = Instant::now();
+            runs.push(a.hypergradient(trajectories, &mut rng));
+            times.push(t.elapsed().as_secs_f64());
+        }
+        let d = runs[0].len();
+        let variance: f64 = (0..d)
+            .map(|k| {
+                let mean = runs.iter().map(|r| r[k]).sum::<f64>() / runs.len() as f64;
+                runs.iter().map(|r| (r[k] - mean).powi(2)).sum::<f64>() / (runs.len() - 1) as f64
+            })
+            .sum();
+        let seconds = median(times);
+        let all = out.first().map_or(variance * seconds, |e| e.variance * e.seconds);
+        out.push(EstimatorReport {
+            states,
+            draws: runs.len(),
+            seconds,
+            variance,
+            efficiency_vs_all: all / (variance * seconds),
+        });
+    }
+    out
 }
 
 /// GFLOP/s of one `m x k` by `k x n` product, median of repeats, by layout.
@@ -281,5 +338,6 @@ pub fn run(steps: usize, repeats: usize, seed: u64, vae_warm_steps: usize) -> Kl
         ac_bopah_gflop_per_step,
         ac_bopah_gflops: ac_bopah_gflop_per_step * ac_bopah,
         sgemm: sgemm(config.batch, 458, 458, repeats),
+        hypergradient_estimators: hypergradient_estimators(&bopah, &trajectories, 8, seed),
     }
 }

@@ -113,6 +113,9 @@ pub struct ContinuousJobSpec {
     pub hypergradient_actions: usize,
     /// Validation trajectories per hypergradient step; `None`: all.
     pub hypergradient_trajectories: Option<usize>,
+    /// States per trajectory at which the hypergradient's covariances are estimated; `None`:
+    /// all (the authors' estimator).
+    pub hypergradient_states: Option<usize>,
     pub lipschitz: f64,
     pub validation_fraction: f64,
     /// Known environment for true evaluation returns.
@@ -174,8 +177,8 @@ const COMMON: [&str; 12] = [
 ];
 
 /// Parameters of AC-BOPAH beyond the common ones (the single-alpha variant takes all but
-/// `centres`).
-const AC_BOPAH: [&str; 10] = [
+/// `centres`, the last).
+const AC_BOPAH: [&str; 11] = [
     "profile",
     "alpha_init",
     "alpha_learning_rate",
@@ -183,6 +186,7 @@ const AC_BOPAH: [&str; 10] = [
     "hypergradient_warmup",
     "hypergradient_actions",
     "hypergradient_trajectories",
+    "hypergradient_states",
     "lipschitz",
     "kl_hidden",
     "centres",
@@ -191,7 +195,7 @@ const AC_BOPAH: [&str; 10] = [
 fn allowed(algorithm: &str) -> &'static [&'static str] {
     match algorithm {
         "ac-bopah" => &AC_BOPAH,
-        "ac-bopah-single" => &AC_BOPAH[..9],
+        "ac-bopah-single" => &AC_BOPAH[..10],
         "klac" => &["alpha", "lipschitz", "kl_hidden"],
         "bcq" => &["phi", "vae_hidden", "candidates"],
         "bear" => &[
@@ -341,19 +345,19 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
         Some(Value::String(s)) => Some(s.parse::<PendulumVersion>().map_err(|e| invalid("environment", e))?),
         Some(v) => return Err(invalid("environment", format!("expected a string, got {v}"))),
     };
-    let trajectories = match p.get("hypergradient_trajectories") {
-        None | Some(Value::Null) => None,
-        Some(Value::String(s)) if s == "all" => None,
+    let count_or_all = |field: &str| match p.get(field) {
+        None | Some(Value::Null) => Ok(None),
+        Some(Value::String(s)) if s == "all" => Ok(None),
         Some(v) => match v.as_u64() {
-            Some(x) if x >= 1 => Some(x as usize),
-            _ => {
-                return Err(invalid(
-                    "hypergradient_trajectories",
-                    format!("must be a positive integer or \"all\", got {v}"),
-                ))
-            }
+            Some(x) if x >= 1 => Ok(Some(x as usize)),
+            _ => Err(invalid(
+                field,
+                format!("must be a positive integer or \"all\", got {v}"),
+            )),
         },
     };
+    let trajectories = count_or_all("hypergradient_trajectories")?;
+    let states = count_or_all("hypergradient_states")?;
     // BC, VAE-BC and BCQ train with Adam 1e-3 (BCQ's own setting), the rest with 3e-4.
     let default_lr = if matches!(algorithm, "bc" | "vae-bc" | "bcq") {
         1e-3
@@ -392,6 +396,7 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
         hypergradient_warmup: integer(p, "hypergradient_warmup", 100_000, 0, 100_000_000)?,
         hypergradient_actions: integer(p, "hypergradient_actions", 20, 2, 10_000)? as usize,
         hypergradient_trajectories: trajectories,
+        hypergradient_states: states,
         lipschitz: number(p, "lipschitz", 30.0, |x| x > 0.0, "a positive number")?,
         validation_fraction,
         environment,

@@ -263,6 +263,7 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
             warmup: spec.hypergradient_warmup,
             actions: spec.hypergradient_actions,
             trajectories: spec.hypergradient_trajectories,
+            states: spec.hypergradient_states,
             learning_rate: spec.alpha_learning_rate,
             weights: spec.importance_weights(),
             ..HypergradientConfig::default()

@@ -28,7 +28,7 @@ use super::alpha::{alpha_at, AlphaAscent, AlphaParameters};
 use super::behaviour_model::BehaviourModel;
 use super::ensemble::{vector_lower_confidence_bound, Ensemble};
 use super::features::RbfFeatures;
-use super::hypergradient::{clipped_is_return, state_hypergradient, trajectory_hypergradient, ImportanceWeights};
+use super::hypergradient::{clipped_is_return, clipped_state_weights, state_hypergradient, ImportanceWeights};
 use super::klac::kl_regularised_actor_loss_gradient;
 use super::mlp::{polyak, squared_error_gradient, total_squared_error_gradient, Mlp, MlpTape};
 use super::standard_normal;
@@ -47,6 +47,10 @@ pub struct HypergradientConfig {
     /// Validation trajectories per hypergradient step (drawn without replacement); `None`
     /// takes all of them.
     pub trajectories: Option<usize>,
+    /// States per trajectory at which `chi` is estimated (drawn without replacement, each
+    /// weighted by `len / m`, so the sum over the trajectory stays unbiased); `None` takes
+    /// every state, the authors' estimator. The importance weights always use every step.
+    pub states: Option<usize>,
     pub learning_rate: f64,
     /// `c` of the clip `[-c, c]` on the log importance weights.
     pub log_clip: f64,
@@ -61,6 +65,7 @@ impl Default for HypergradientConfig {
             warmup: 100_000,
             actions: 20,
             trajectories: None,
+            states: None,
             learning_rate: 1e-2,
             log_clip: 7.0,
             weights: ImportanceWeights::DiscountInsideClip,
@@ -526,53 +531,101 @@ impl AcBopah {
             .collect()
     }
 
-    /// Eq. 18's `d rho_valid / d xi` over (a draw of) the validation trajectories.
-    pub fn hypergradient(&self, trajectories: &[ValidationTrajectory], rng: &mut impl Rng) -> Vec<f64> {
+    /// The validation trajectories one hypergradient step uses: all, or a draw of them.
+    fn picked_trajectories(&self, count: usize, rng: &mut impl Rng) -> Vec<usize> {
+        match self.config.hypergradient.trajectories {
+            Some(m) if m < count => sample_indices(rng, count, m).into_vec(),
+            _ => (0..count).collect(),
+        }
+    }
+
+    /// Eq. 17's `chi(s_t)` at the given states of one trajectory, from the LCB of each critic
+    /// at `hypergradient.actions` policy actions per state.
+    fn chi_at(&self, t: &ValidationTrajectory, states: &[usize], rng: &mut impl Rng) -> Vec<Vec<f64>> {
         let (od, ad) = (self.observation_dim, self.action_dim);
         let h = &self.config.hypergradient;
-        let picked: Vec<usize> = match h.trajectories {
-            Some(m) if m < trajectories.len() => sample_indices(rng, trajectories.len(), m).into_vec(),
-            _ => (0..trajectories.len()).collect(),
-        };
         let xi = self.alpha.xi();
         let (n_a, d, kappa) = (h.actions.max(2), self.features.len(), self.config.lcb_kappa);
-        let mut chi = Vec::with_capacity(picked.len());
-        let mut ratios = Vec::with_capacity(picked.len());
+        // n_a policy actions per state, as rows [s_t, a].
+        let obs: Vec<f32> = states
+            .iter()
+            .flat_map(|&s| {
+                std::iter::repeat_n(&t.observations[s * od..(s + 1) * od], n_a)
+                    .flatten()
+                    .copied()
+            })
+            .collect();
+        let eps: Vec<f32> = (0..states.len() * n_a * ad).map(|_| standard_normal(rng)).collect();
+        let (a_pi, _) = self.policy_actions(&obs, &eps);
+        let sa = rows_with(&obs, od, &a_pi, ad);
+        let rows = states.len() * n_a;
+        let (qr, qkl, qv) = (
+            self.reward.lcb(&sa, rows, kappa),
+            self.kl.lcb(&sa, rows, kappa),
+            self.valid.lcb(&sa, rows, kappa),
+        );
+        states
+            .iter()
+            .enumerate()
+            .map(|(k, &s)| {
+                let phi = self.features.features(&t.observations[s * od..(s + 1) * od]);
+                state_hypergradient(
+                    &phi,
+                    &xi,
+                    &qr[k * n_a..(k + 1) * n_a],
+                    &qkl[k * n_a * d..(k + 1) * n_a * d],
+                    &qv[k * n_a..(k + 1) * n_a],
+                )
+            })
+            .collect()
+    }
+
+    /// Eq. 18's parts over (a draw of) the validation trajectories: `chi` at every state and the
+    /// log ratios, for [`super::hypergradient::trajectory_hypergradient`] (a test oracle; it
+    /// draws what [`AcBopah::hypergradient`] draws when that takes every state).
+    pub fn hypergradient_parts(
+        &self,
+        trajectories: &[ValidationTrajectory],
+        rng: &mut impl Rng,
+    ) -> (Vec<Vec<Vec<f64>>>, Vec<Vec<f64>>) {
+        self.picked_trajectories(trajectories.len(), rng)
+            .into_iter()
+            .map(|i| {
+                let t = &trajectories[i];
+                let all: Vec<usize> = (0..t.rewards.len()).collect();
+                (self.chi_at(t, &all, rng), self.log_ratios(t))
+            })
+            .unzip()
+    }
+
+    /// Eq. 18's `d rho_valid / d xi` over (a draw of) the validation trajectories, with `chi`
+    /// at every state or at a uniform draw of `hypergradient.states` states per trajectory.
+    pub fn hypergradient(&self, trajectories: &[ValidationTrajectory], rng: &mut impl Rng) -> Vec<f64> {
+        let h = &self.config.hypergradient;
+        let gamma = f64::from(self.config.gamma);
+        let picked = self.picked_trajectories(trajectories.len(), rng);
+        let mut total = vec![0.0f64; self.features.len()];
         for &i in &picked {
             let t = &trajectories[i];
             let len = t.rewards.len();
-            // n_a policy actions per state, as rows [s_t, a].
-            let obs: Vec<f32> = t
-                .observations
-                .chunks(od)
-                .flat_map(|s| std::iter::repeat_n(s, n_a).flatten().copied())
-                .collect();
-            let eps: Vec<f32> = (0..len * n_a * ad).map(|_| standard_normal(rng)).collect();
-            let (a_pi, _) = self.policy_actions(&obs, &eps);
-            let sa = rows_with(&obs, od, &a_pi, ad);
-            let rows = len * n_a;
-            let (qr, qkl, qv) = (
-                self.reward.lcb(&sa, rows, kappa),
-                self.kl.lcb(&sa, rows, kappa),
-                self.valid.lcb(&sa, rows, kappa),
-            );
-            chi.push(
-                (0..len)
-                    .map(|s| {
-                        let phi = self.features.features(&t.observations[s * od..(s + 1) * od]);
-                        state_hypergradient(
-                            &phi,
-                            &xi,
-                            &qr[s * n_a..(s + 1) * n_a],
-                            &qkl[s * n_a * d..(s + 1) * n_a * d],
-                            &qv[s * n_a..(s + 1) * n_a],
-                        )
-                    })
-                    .collect::<Vec<_>>(),
-            );
-            ratios.push(self.log_ratios(t));
+            let weights = clipped_state_weights(&self.log_ratios(t), gamma, h.log_clip, h.weights);
+            // The states chi is estimated at, and the weight that keeps the sum unbiased.
+            let (states, scale): (Vec<usize>, f64) = match h.states {
+                Some(m) if m < len => {
+                    let mut s = sample_indices(rng, len, m).into_vec();
+                    s.sort_unstable();
+                    (s, len as f64 / m as f64)
+                }
+                _ => ((0..len).collect(), 1.0),
+            };
+            for (chi, &s) in self.chi_at(t, &states, rng).iter().zip(&states) {
+                for (acc, c) in total.iter_mut().zip(chi) {
+                    *acc += scale * weights[s] * c;
+                }
+            }
         }
-        trajectory_hypergradient(&chi, &ratios, f64::from(self.config.gamma), h.log_clip, h.weights)
+        let n = picked.len().max(1) as f64;
+        total.into_iter().map(|t| t / n).collect()
     }
 
     /// The two validation-return estimates: the valid critic's mean `V_valid(s_0)` over the
