@@ -11,23 +11,14 @@ use serde_json::Value;
 
 use super::dataset::{
     bool_field, csv_bool, csv_columns, csv_step, err, json_episode, json_reward, json_step, malformed, too_large,
-    DatasetError, DatasetErrorKind,
+    DatasetError, DatasetErrorKind, TABULAR_FIELDS,
 };
 use super::episodes::{Episode, EpisodeGrouper, EpisodeStep};
 use super::limits::DatasetLimits;
 use super::{json_kind, json_row};
 
-/// The fields of a continuous JSON-lines row.
-pub const FIELDS: [&str; 8] = [
-    "episode",
-    "step",
-    "state",
-    "action",
-    "reward",
-    "next_state",
-    "terminal",
-    "timeout",
-];
+/// The fields of a continuous JSON-lines row: the tabular ones but the last, `behaviour_prob`.
+pub const FIELDS: &[&str] = TABULAR_FIELDS.split_at(TABULAR_FIELDS.len() - 1).0;
 
 /// One validated logged step with vector state and action.
 #[derive(Debug, Clone, PartialEq)]
@@ -173,7 +164,7 @@ pub fn parse_jsonl(reader: impl BufRead, limits: &DatasetLimits) -> Result<Conti
         }
         let cleaned = super::problem::non_finite_literals_to_null(&line);
         let obj = &json_row::parse_object(&cleaned, row)?;
-        json_row::only_known_keys(obj, row, &FIELDS)?;
+        json_row::only_known_keys(obj, row, FIELDS)?;
         let (episode, step, reward) = (json_episode(obj, row)?, json_step(obj, row)?, json_reward(obj, row)?);
         let s = ContinuousStep {
             step,
