@@ -73,6 +73,8 @@ fn policy_row(job_id: &str) -> bopah::store::policies::PolicyRow {
         path: "policies/p.json".into(),
         sha256: "0".repeat(64),
         created_at: bopah::store::now(),
+        observation_dim: None,
+        action_dim: None,
     }
 }
 
@@ -139,6 +141,63 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
     assert_eq!(
         (job.status.as_str(), job.error_code.as_deref()),
         ("canceled", Some("canceled"))
+    );
+    drop(store);
+}
+
+/// A data directory made by an earlier version (migrations 0001-0003, a continuous policy's
+/// vector sizes kept in `states` and `actions`) opens with this one: migration 0004 moves them
+/// into their own columns, and a tabular row is left as it was.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies() {
+    use sqlx::sqlite::{SqliteConnectOptions, SqlitePoolOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let earlier = tempfile::tempdir().unwrap();
+    let migrations = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("migrations");
+    for name in ["0001_initial.sql", "0002_continuous_datasets.sql", "0003_job_rate.sql"] {
+        std::fs::copy(migrations.join(name), earlier.path().join(name)).unwrap();
+    }
+    {
+        let options = SqliteConnectOptions::new()
+            .filename(dir.path().join("bopah.db"))
+            .create_if_missing(true);
+        let pool = SqlitePoolOptions::new().connect_with(options).await.unwrap();
+        sqlx::migrate::Migrator::new(earlier.path())
+            .await
+            .unwrap()
+            .run(&pool)
+            .await
+            .unwrap();
+        bopah::store::datasets::insert(&pool, &dataset_row("d")).await.unwrap();
+        for (job, kind, states, actions) in [("jc", "continuous", 3, 1), ("jt", "tabular", 50, 4)] {
+            bopah::store::jobs::insert(&pool, job, "d", "bopah", "{}", 0)
+                .await
+                .unwrap();
+            sqlx::query(
+                "INSERT INTO policies (id, job_id, dataset_id, kind, algorithm, states, actions, path, sha256, created_at)
+                 VALUES (?, ?, 'd', ?, 'x', ?, ?, 'policies/p.json', '0', 'then')",
+            )
+            .bind(format!("p-{job}"))
+            .bind(job)
+            .bind(kind)
+            .bind(states)
+            .bind(actions)
+            .execute(&pool)
+            .await
+            .unwrap();
+        }
+        pool.close().await;
+    }
+    let store = Store::open(dir.path()).await.expect("the earlier database opens");
+    let c = bopah::store::policies::get(&store.pool, "p-jc").await.unwrap().unwrap();
+    assert_eq!(
+        (c.states, c.actions, c.observation_dim, c.action_dim),
+        (0, 0, Some(3), Some(1))
+    );
+    let t = bopah::store::policies::get(&store.pool, "p-jt").await.unwrap().unwrap();
+    assert_eq!(
+        (t.states, t.actions, t.observation_dim, t.action_dim),
+        (50, 4, None, None)
     );
     drop(store);
 }

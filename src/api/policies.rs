@@ -83,11 +83,17 @@ pub struct PolicyView {
     pub id: String,
     pub job_id: String,
     pub dataset_id: String,
-    /// `tabular`.
+    /// `tabular` or `continuous`.
     pub kind: String,
     pub algorithm: String,
-    pub states: i64,
-    pub actions: i64,
+    /// Tabular: S and A (null for continuous policies).
+    pub states: Option<i64>,
+    pub actions: Option<i64>,
+    /// Continuous: the sizes of the observation and action vectors (absent for tabular ones).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub observation_dim: Option<i64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub action_dim: Option<i64>,
     /// SHA-256 of the policy file.
     pub sha256: String,
     pub created_at: String,
@@ -263,6 +269,7 @@ async fn policy_or_404(state: &AppState, id: &str) -> Result<PolicyRow, ApiError
 pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<PolicyView>, ApiError> {
     let id = parse_id("id", &id)?;
     let row = policy_or_404(&state, &id).await?;
+    let tabular = row.kind == "tabular";
     Ok(Json(PolicyView {
         download: format!("/v1/policies/{}/download", row.id),
         id: row.id,
@@ -270,8 +277,10 @@ pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -
         dataset_id: row.dataset_id,
         kind: row.kind,
         algorithm: row.algorithm,
-        states: row.states,
-        actions: row.actions,
+        states: tabular.then_some(row.states),
+        actions: tabular.then_some(row.actions),
+        observation_dim: row.observation_dim,
+        action_dim: row.action_dim,
         sha256: row.sha256,
         created_at: row.created_at,
     }))

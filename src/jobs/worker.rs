@@ -300,8 +300,16 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     stored
 }
 
-/// The policy file's bytes, the result JSON and the policy row's (kind, states, actions).
-type Stored = (Vec<u8>, String, (&'static str, i64, i64));
+/// The policy file's bytes, the result JSON and the policy row's shape.
+type Stored = (Vec<u8>, String, PolicyShape);
+
+/// What a policy row records of the policy's size: S and A (tabular), or the vector sizes.
+struct PolicyShape {
+    kind: &'static str,
+    states: i64,
+    actions: i64,
+    dims: Option<(i64, i64)>,
+}
 
 fn provenance(job: &JobRow, policy_id: &str, created_at: &str) -> Provenance {
     Provenance {
@@ -336,11 +344,13 @@ fn tabular_files(
     let bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let result = JobResult::new(&job.id, &job.algorithm, policy_id, report, seconds);
     let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
-    Ok((
-        bytes,
-        result_json,
-        ("tabular", report.states as i64, report.actions as i64),
-    ))
+    let shape = PolicyShape {
+        kind: "tabular",
+        states: report.states as i64,
+        actions: report.actions as i64,
+        dims: None,
+    };
+    Ok((bytes, result_json, shape))
 }
 
 fn continuous_files(
@@ -413,14 +423,20 @@ fn continuous_files(
         resumed_from_step: report.resumed_from,
     };
     let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
-    Ok((bytes, result_json, ("continuous", od as i64, ad as i64)))
+    let shape = PolicyShape {
+        kind: "continuous",
+        states: 0,
+        actions: 0,
+        dims: Some((od as i64, ad as i64)),
+    };
+    Ok((bytes, result_json, shape))
 }
 
 /// Write the policy file, then the policy row, result row and final status in one transaction.
 async fn store_success(queue: &Arc<JobQueue>, job: &JobRow, outcome: &Outcome, seconds: f64) -> Result<(), StoreError> {
     let policy_id = uuid::Uuid::new_v4().to_string();
     let created_at = store::now();
-    let (bytes, result_json, (kind, states, actions)) = match outcome {
+    let (bytes, result_json, shape) = match outcome {
         Outcome::Tabular(r) => tabular_files(job, r, &policy_id, &created_at, seconds)?,
         Outcome::Continuous(r, alpha) => continuous_files(job, r, alpha, &policy_id, &created_at, seconds)?,
     };
@@ -436,16 +452,18 @@ async fn store_success(queue: &Arc<JobQueue>, job: &JobRow, outcome: &Outcome, s
         id: policy_id,
         job_id: job.id.clone(),
         dataset_id: job.dataset_id.clone(),
-        kind: kind.into(),
+        kind: shape.kind.into(),
         algorithm: job.algorithm.clone(),
-        states,
-        actions,
+        states: shape.states,
+        actions: shape.actions,
         path: relative,
         sha256,
         created_at,
+        observation_dim: shape.dims.map(|d| d.0),
+        action_dim: shape.dims.map(|d| d.1),
     };
     match store::policies::finish_succeeded(&queue.store.pool, &row, &result_json).await? {
-        Finished::Succeeded => tracing::info!(seconds, kind, "job succeeded"),
+        Finished::Succeeded => tracing::info!(seconds, kind = shape.kind, "job succeeded"),
         Finished::Canceled => {
             tracing::info!("job canceled as it finished; its result is discarded");
             let _ = std::fs::remove_file(&path);

@@ -14,11 +14,15 @@ pub struct PolicyRow {
     pub dataset_id: String,
     pub kind: String,
     pub algorithm: String,
+    /// Tabular: S and A (0 for continuous policies).
     pub states: i64,
     pub actions: i64,
     pub path: String,
     pub sha256: String,
     pub created_at: String,
+    /// Continuous: the sizes of the observation and action vectors (NULL for tabular ones).
+    pub observation_dim: Option<i64>,
+    pub action_dim: Option<i64>,
 }
 
 /// How [`finish_succeeded`] ended the job.
@@ -69,8 +73,9 @@ pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &st
         });
     }
     sqlx::query(
-        "INSERT INTO policies (id, job_id, dataset_id, kind, algorithm, states, actions, path, sha256, created_at)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        "INSERT INTO policies (id, job_id, dataset_id, kind, algorithm, states, actions, path, sha256, created_at,
+                               observation_dim, action_dim)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(&policy.id)
     .bind(&policy.job_id)
@@ -82,6 +87,8 @@ pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &st
     .bind(&policy.path)
     .bind(&policy.sha256)
     .bind(&policy.created_at)
+    .bind(policy.observation_dim)
+    .bind(policy.action_dim)
     .execute(&mut *tx)
     .await?;
     sqlx::query("INSERT INTO job_results (job_id, result) VALUES (?, ?)")

@@ -231,9 +231,14 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     let file = app.get(&format!("/v1/policies/{policy_id}/download")).await.json();
     let meta = app.get(&format!("/v1/policies/{policy_id}")).await.json();
     assert_eq!(
-        (meta["kind"].as_str(), meta["states"].as_i64(), meta["actions"].as_i64()),
+        (
+            meta["kind"].as_str(),
+            meta["observation_dim"].as_i64(),
+            meta["action_dim"].as_i64()
+        ),
         (Some("continuous"), Some(3), Some(1))
     );
+    assert!(meta["states"].is_null() && meta["actions"].is_null(), "{meta}");
     let max_action = file["max_action"].as_f64().unwrap();
     let observations = [[1.0, 0.0, 0.5], [-0.6, 0.8, -3.0], [0.0, -1.0, 7.5]];
     let act = |mode: &str, seed: Option<u64>| {
