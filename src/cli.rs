@@ -566,6 +566,16 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             if !params.is_object() {
                 return Err(arg_err("--params", "must be a JSON object"));
             }
+            for (flag, ok) in [
+                ("--seeds", a.seeds > 0),
+                ("--steps", a.steps > 0),
+                ("--episodes", a.data.episodes >= 2),
+                ("--eval-interval", a.eval_interval > 0),
+            ] {
+                if !ok {
+                    return Err(arg_err(flag, "must be positive (episodes at least 2)"));
+                }
+            }
             let algorithms: Vec<String> = a.algorithms.split(',').map(|s| s.trim().to_string()).collect();
             for alg in &algorithms {
                 let own: serde_json::Map<String, serde_json::Value> = params
@@ -581,12 +591,6 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                     a.data.episodes,
                 )
                 .map_err(|e| arg_err("--algorithms", e.to_string()))?;
-            }
-            if a.seeds == 0 || a.steps == 0 || a.data.episodes < 2 {
-                return Err(arg_err(
-                    "--seeds",
-                    "seeds and steps must be positive, episodes at least 2",
-                ));
             }
             let cfg = bench::pendulum::PendulumBench {
                 version,
@@ -676,8 +680,15 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
             Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
         }
         Command::Bench(BenchCommand::CriticStep(a)) => {
-            if a.in_dim == 0 || a.hidden == 0 || a.batch == 0 || a.steps == 0 {
-                return Err(arg_err("--in-dim", "dimensions, batch and steps must be positive"));
+            for (flag, value) in [
+                ("--in-dim", a.in_dim),
+                ("--hidden", a.hidden),
+                ("--batch", a.batch),
+                ("--steps", a.steps),
+            ] {
+                if value == 0 {
+                    return Err(arg_err(flag, "must be positive"));
+                }
             }
             let r = bench::critic_step::run(a.in_dim, a.hidden, a.batch, a.steps, a.repeats, a.seed)?;
             Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))

@@ -245,3 +245,36 @@ fn pendulum_data_writes_upload_rows_with_timeouts_apart_from_terminals() {
     assert_eq!(code, 2);
     assert!(stderr.contains("--out"));
 }
+
+#[test]
+fn bench_argument_errors_name_the_flag_at_fault() {
+    let out = std::env::temp_dir().join(format!("bopah-cli-flags-{}", std::process::id()));
+    let out = out.to_string_lossy();
+    for (args, flag) in [
+        (vec!["bench", "pendulum", "--steps", "0", "--out", &out], "--steps"),
+        (
+            vec!["bench", "pendulum", "--episodes", "1", "--out", &out],
+            "--episodes",
+        ),
+        (vec!["bench", "pendulum", "--seeds", "0", "--out", &out], "--seeds"),
+        (
+            vec!["bench", "alpha-sweep-continuous", "--steps", "0", "--out", &out],
+            "--steps",
+        ),
+        (
+            vec!["bench", "alpha-sweep-continuous", "--alphas", "1,-3", "--out", &out],
+            "--alphas",
+        ),
+        (vec!["bench", "critic-step", "--batch", "0"], "--batch"),
+        (vec!["bench", "critic-step", "--hidden", "0"], "--hidden"),
+    ] {
+        let (code, _, stderr) = bopah(&args);
+        assert_ne!(code, 0, "{args:?}");
+        assert!(stderr.contains(flag), "{args:?}: {stderr}");
+        for other in ["--seeds", "--in-dim", "--steps", "--episodes", "--batch", "--hidden"] {
+            if other != flag {
+                assert!(!stderr.contains(other), "{args:?} blames {other}: {stderr}");
+            }
+        }
+    }
+}
