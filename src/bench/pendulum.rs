@@ -451,10 +451,13 @@ pub fn job_spec(cfg: &PendulumBench, label: &str, episodes: usize) -> Result<Con
     continuous_job_spec(algorithm, &params, episodes).map_err(|e| anyhow::anyhow!("{label}: {e}"))
 }
 
-/// The data and job settings a kept record or checkpoint is matched on.
+/// The data and job settings a kept record or checkpoint is matched on: the data's settings
+/// and the job's fingerprint (the resolved spec as JSON, stable across code changes that do
+/// not change what the spec says).
 pub fn run_settings(cfg: &PendulumBench, spec: &ContinuousJobSpec) -> String {
+    let spec = serde_json::to_string(spec).expect("a job spec serialises");
     format!(
-        "{} behaviour_steps {} episodes {} | {spec:?}",
+        "{} behaviour_steps {} episodes {} | {spec}",
         env_name(cfg.version),
         cfg.behaviour_steps,
         cfg.episodes
