@@ -37,14 +37,6 @@ impl Limit {
             Limit::ActionDim => "--max-action-dim",
         }
     }
-
-    pub const ALL: [Limit; 5] = [
-        Limit::States,
-        Limit::Actions,
-        Limit::StateActionPairs,
-        Limit::ObservationDim,
-        Limit::ActionDim,
-    ];
 }
 
 /// The configured limits (`bopah serve --max-states ...`).

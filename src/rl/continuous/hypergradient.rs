@@ -107,7 +107,8 @@ pub fn clipped_state_weights(log_ratios: &[f64], gamma: f64, log_clip: f64, rule
 
 /// Eq. 18: `1/N sum_n sum_t gamma^t w^n_t chi(s^n_t)` (the discount placed by `rule`), with
 /// `chi[n][t]` each state's [`state_hypergradient`] and `log_ratios[n][t] = log pi(a_t|s_t) -
-/// log mu(a_t|s_t)`.
+/// log mu(a_t|s_t)`. The trainer sums eq. 18 itself state by state (so that it can draw states);
+/// this whole-trajectory form is kept as the test oracle it is checked against.
 pub fn trajectory_hypergradient(
     chi: &[Vec<Vec<f64>>],
     log_ratios: &[Vec<f64>],
