@@ -216,3 +216,52 @@ fn the_hypergradient_is_eq_18_and_its_state_subsample_is_unbiased() {
         assert!((x - y).abs() <= 1e-12 * (1.0 + y.abs()), "{trainer:?} vs {by_parts:?}");
     }
 }
+
+/// The end-of-run probe of the validation signal: at the trainer's own LCB width its
+/// hypergradient is the trainer's, draw for draw; the valid critic's value falls linearly in
+/// the width (`mean - kappa sd` at the same draws); its weighted IS estimate is the off-policy
+/// module's, given the same log ratios.
+#[test]
+fn the_validation_probe_reads_the_trainers_hypergradient_and_a_linear_lcb() {
+    use bopah::rl::off_policy::weighted_per_decision_estimate;
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let (train, _) = episodes(20, 10, &mut rng);
+    let (valid, trajectories) = episodes(4, 12, &mut rng);
+    let features = rbf(&train, 3);
+    let d = features.len();
+    let alpha = AlphaParameters::Reference {
+        log_dep: vec![0.0; d],
+        log_ind: 0.5,
+    };
+    let mut cfg = config();
+    cfg.hypergradient.trajectories = None;
+    cfg.hypergradient.warmup = 1_000;
+    let mut agent = AcBopah::new(2, 1, features, alpha, cfg, &mut rng);
+    for _ in 0..40 {
+        agent.step(&train, &valid, &trajectories, &mut rng);
+    }
+    let probe = agent.validation_probe(&trajectories, &mut ChaCha8Rng::seed_from_u64(3));
+    let own = agent.hypergradient(&trajectories, &mut ChaCha8Rng::seed_from_u64(3));
+    assert_eq!(probe.at(agent.config.lcb_kappa).unwrap().hypergradient, own);
+    let value = |k: f32| probe.at(k).unwrap().value;
+    let (v0, v2, v4) = (value(0.0), value(2.0), value(4.0));
+    assert!(v0 > v2 && v2 > v4, "{v0} {v2} {v4}");
+    assert!(
+        ((v0 - v4) - 2.0 * (v0 - v2)).abs() < 1e-4 * (v0 - v4).abs(),
+        "{v0} {v2} {v4}"
+    );
+    // The widths change the hypergradient only through the valid critic.
+    assert_ne!(
+        probe.at(0.0).unwrap().hypergradient,
+        probe.at(4.0).unwrap().hypergradient
+    );
+    let rewards: Vec<Vec<f64>> = trajectories
+        .iter()
+        .map(|t| t.rewards.iter().map(|&r| f64::from(r)).collect())
+        .collect();
+    let ratios: Vec<Vec<f64>> = trajectories.iter().map(|t| agent.log_ratios(t)).collect();
+    let (wpdis, ess) = weighted_per_decision_estimate(&rewards, &ratios, f64::from(agent.config.gamma));
+    assert_eq!((probe.weighted_is, probe.effective_trajectories), (wpdis, ess));
+    assert!((1.0..=4.0).contains(&ess), "{ess}");
+    assert_eq!(probe.trajectories, 4);
+}

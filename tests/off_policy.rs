@@ -83,3 +83,40 @@ fn pdis_is_unbiased_and_the_interval_covers_the_true_value() {
     );
     assert!(e.effective_sample_size < 20_000.0 && e.effective_sample_size > 100.0);
 }
+
+/// Continuous trajectories: log density ratios that sum far beyond f64's range still give
+/// WPDIS (only differences of log weights matter), and a constant added to every reward shifts
+/// WPDIS by that constant's discounted sum, whatever the policy.
+#[test]
+fn weighted_per_decision_estimate_survives_huge_log_ratios_and_is_shift_equivariant() {
+    use bopah::rl::off_policy::{effective_sample_size, weighted_per_decision_estimate};
+    let gamma = 0.9;
+    let rewards = vec![vec![-1.0, -2.0, -3.0], vec![-5.0, -6.0, -7.0]];
+    // Trajectory 0 outweighs trajectory 1 by e^800 from its first step on.
+    let ratios = vec![vec![800.0, 0.5, -0.5], vec![0.0, 0.0, 0.0]];
+    let (wpdis, ess) = weighted_per_decision_estimate(&rewards, &ratios, gamma);
+    let own = -1.0 - 2.0 * gamma - 3.0 * gamma * gamma;
+    assert!((wpdis - own).abs() < 1e-12, "{wpdis} vs {own}");
+    assert!((ess - 1.0).abs() < 1e-12, "{ess}");
+    // Moderate ratios: the estimate agrees with the tabular entry point's WPDIS.
+    let ratios = vec![vec![0.3, -0.2, 0.1], vec![-0.4, 0.6, 0.0]];
+    let (wpdis, _) = weighted_per_decision_estimate(&rewards, &ratios, gamma);
+    let logged: Vec<Vec<LoggedDecision>> = rewards
+        .iter()
+        .zip(&ratios)
+        .map(|(rs, ls)| rs.iter().zip(ls).map(|(&r, &l)| d(r, l.exp(), 1.0)).collect())
+        .collect();
+    let tabular = off_policy_estimate(&logged, gamma, 0, &mut ChaCha8Rng::seed_from_u64(0)).wpdis;
+    assert!((wpdis - tabular).abs() < 1e-12, "{wpdis} vs {tabular}");
+    let shift = 4.0;
+    let shifted: Vec<Vec<f64>> = rewards
+        .iter()
+        .map(|rs| rs.iter().map(|r| r + shift).collect())
+        .collect();
+    let (moved, _) = weighted_per_decision_estimate(&shifted, &ratios, gamma);
+    let expected = wpdis + shift * (1.0 + gamma + gamma * gamma);
+    assert!((moved - expected).abs() < 1e-12, "{moved} vs {expected}");
+    assert!((effective_sample_size(&[0.0, 0.0, 0.0]) - 3.0).abs() < 1e-12);
+    assert!((effective_sample_size(&[0.0, f64::NEG_INFINITY]) - 1.0).abs() < 1e-12);
+    assert_eq!(effective_sample_size(&[f64::NEG_INFINITY]), 0.0);
+}

@@ -18,6 +18,7 @@ use serde_json::{json, Value};
 
 use super::pendulum::{run as run_protocol, PendulumBench, RunSummary, RunVariant};
 use super::plot::{line_panels, Panel, Series};
+use crate::rl::continuous::validation_probe::{ValidCriticReading, ValidationProbe};
 use crate::rl::metrics::summarise;
 
 /// The label of alpha `a`'s runs.
@@ -74,6 +75,41 @@ pub struct SweepPoint {
     pub hypergradient: Option<OverSeeds>,
     /// Seeds whose hypergradient is positive (alpha should grow).
     pub positive_hypergradients: usize,
+    /// Weighted per-decision IS estimate of the validation return (unclipped ratios).
+    pub weighted_is: Option<OverSeeds>,
+    /// Effective number of validation trajectories behind the IS estimates.
+    pub effective_trajectories: Option<OverSeeds>,
+    /// The valid critic and the hypergradient at each LCB width the probes read.
+    pub by_kappa: Vec<KappaPoint>,
+}
+
+/// The valid critic reduced by one LCB width, over seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct KappaPoint {
+    pub kappa: f32,
+    pub value: Option<OverSeeds>,
+    pub hypergradient: Option<OverSeeds>,
+    pub positive_hypergradients: usize,
+}
+
+fn kappa_points(of: &[&RunSummary]) -> Vec<KappaPoint> {
+    let probes: Vec<&ValidationProbe> = of.iter().filter_map(|r| r.final_validation_probe.as_ref()).collect();
+    let mut kappas: Vec<f32> = probes.iter().flat_map(|p| p.readings.iter().map(|r| r.kappa)).collect();
+    kappas.sort_by(f32::total_cmp);
+    kappas.dedup();
+    kappas
+        .into_iter()
+        .map(|kappa| {
+            let readings: Vec<_> = probes.iter().filter_map(|p| p.at(kappa)).collect();
+            let gradient = |r: &&ValidCriticReading| r.hypergradient.first().copied();
+            KappaPoint {
+                kappa,
+                value: over_seeds(readings.iter().map(|r| Some(r.value))),
+                hypergradient: over_seeds(readings.iter().map(gradient)),
+                positive_hypergradients: readings.iter().filter_map(gradient).filter(|g| *g > 0.0).count(),
+            }
+        })
+        .collect()
 }
 
 /// The sweep's points from the protocol's kept runs.
@@ -91,6 +127,15 @@ pub fn sweep_points(alphas: &[f64], runs: &[RunSummary]) -> Vec<SweepPoint> {
                 is_estimate: over_seeds(of.iter().map(|r| r.final_is_estimate)),
                 hypergradient: over_seeds(of.iter().map(gradient)),
                 positive_hypergradients: of.iter().filter_map(gradient).filter(|g| *g > 0.0).count(),
+                weighted_is: over_seeds(
+                    of.iter()
+                        .map(|r| r.final_validation_probe.as_ref().map(|p| p.weighted_is)),
+                ),
+                effective_trajectories: over_seeds(
+                    of.iter()
+                        .map(|r| r.final_validation_probe.as_ref().map(|p| p.effective_trajectories)),
+                ),
+                by_kappa: kappa_points(&of),
             }
         })
         .collect()
@@ -118,13 +163,52 @@ pub fn sweep_table(points: &[SweepPoint]) -> String {
             cell(&p.mean_action_return),
             cell(&p.critic_estimate),
             cell(&p.is_estimate),
-            match &p.hypergradient {
-                Some(s) if s.seeds > 1 => format!("{:.3e} ± {:.1e}", s.mean, s.std_error),
-                Some(s) => format!("{:.3e}", s.mean),
-                None => String::new(),
-            },
+            gradient_cell(&p.hypergradient),
             p.positive_hypergradients,
         ));
+    }
+    md
+}
+
+fn gradient_cell(v: &Option<OverSeeds>) -> String {
+    match v {
+        Some(s) if s.seeds > 1 => format!("{:.3e} ± {:.1e}", s.mean, s.std_error),
+        Some(s) => format!("{:.3e}", s.mean),
+        None => String::new(),
+    }
+}
+
+/// The probes' readings as a Markdown table: per alpha, the weighted IS estimate, the effective
+/// trajectories, and the valid critic's value and hypergradient at each LCB width.
+pub fn probe_table(points: &[SweepPoint]) -> String {
+    let mut kappas: Vec<f32> = points.iter().flat_map(|p| p.by_kappa.iter().map(|k| k.kappa)).collect();
+    kappas.sort_by(f32::total_cmp);
+    kappas.dedup();
+    let mut md = String::from("| alpha | weighted IS | effective trajectories |");
+    for k in &kappas {
+        md.push_str(&format!(" valid LCB, kappa {k} | hypergradient, kappa {k} |"));
+    }
+    md.push_str(&format!("\n|{}\n", " --- |".repeat(3 + 2 * kappas.len())));
+    for p in points {
+        md.push_str(&format!(
+            "| {} | {} | {} |",
+            p.alpha,
+            cell(&p.weighted_is),
+            cell(&p.effective_trajectories)
+        ));
+        for k in &kappas {
+            match p.by_kappa.iter().find(|b| b.kappa == *k) {
+                Some(b) => md.push_str(&format!(
+                    " {} | {} ({} of {} positive) |",
+                    cell(&b.value),
+                    gradient_cell(&b.hypergradient),
+                    b.positive_hypergradients,
+                    b.hypergradient.map_or(0, |h| h.seeds)
+                )),
+                None => md.push_str(" | |"),
+            }
+        }
+        md.push('\n');
     }
     md
 }
@@ -149,7 +233,12 @@ pub fn run(protocol: &PendulumBench, alphas: &[f64]) -> Result<Value> {
     let result = run_protocol(&cfg)?;
     let runs: Vec<RunSummary> = serde_json::from_value(result["runs"].clone())?;
     let points = sweep_points(alphas, &runs);
-    std::fs::write(cfg.out.join("sweep.md"), sweep_table(&points))?;
+    let md = format!(
+        "{}\nThe validation signal read after the last step (runs kept before the probe existed have none):\n\n{}",
+        sweep_table(&points),
+        probe_table(&points)
+    );
+    std::fs::write(cfg.out.join("sweep.md"), md)?;
     line_panels(
         &cfg.out.join("sweep.svg"),
         &[
@@ -175,6 +264,10 @@ pub fn run(protocol: &PendulumBench, alphas: &[f64]) -> Result<Value> {
                 series: vec![
                     series("valid critic V(s_0)", &points, |p| p.critic_estimate),
                     series("clipped IS", &points, |p| p.is_estimate),
+                    series("weighted IS", &points, |p| p.weighted_is),
+                    series("valid critic, LCB kappa 4", &points, |p| {
+                        p.by_kappa.iter().find(|k| k.kappa == 4.0).and_then(|k| k.value)
+                    }),
                 ],
             },
             Panel {

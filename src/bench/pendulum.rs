@@ -28,6 +28,7 @@ use crate::jobs::continuous::{run_continuous_job, Checkpointing, ContinuousRepor
 use crate::rl::continuous::alpha::alpha_at;
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::policy::Standardiser;
+use crate::rl::continuous::validation_probe::ValidationProbe;
 use crate::rl::envs::pendulum::PendulumVersion;
 use crate::rl::metrics::summarise;
 
@@ -88,6 +89,10 @@ pub struct RunSummary {
     /// `d rho_valid / d xi` at the final alpha (learned-alpha runs).
     #[serde(default)]
     pub final_hypergradient: Option<Vec<f64>>,
+    /// The validation signal read after the last step (learned-alpha runs; runs kept before
+    /// it existed have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_validation_probe: Option<ValidationProbe>,
 }
 
 /// The dataset as an upload would give it.
@@ -578,6 +583,7 @@ fn run_or_load(
             final_critic_estimate: report.validation_curve.last().and_then(|c| c.critic_estimate),
             final_is_estimate: report.validation_curve.last().and_then(|c| c.is_estimate),
             final_hypergradient: report.final_hypergradient.clone(),
+            final_validation_probe: report.validation_probe.clone(),
         },
         alpha_map: AlphaMap::of(&report),
     };

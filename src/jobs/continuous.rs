@@ -33,6 +33,7 @@ use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHe
 use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
 use crate::rl::continuous::subnormals::flush_subnormals;
 use crate::rl::continuous::vae::VaeBc;
+use crate::rl::continuous::validation_probe::ValidationProbe;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 use crate::rl::tabular::bopah::Canceled;
 
@@ -114,9 +115,12 @@ pub struct ContinuousReport {
     pub steps: u64,
     /// The checkpoint step this run resumed from.
     pub resumed_from: Option<u64>,
-    /// AC-BOPAH: `d rho_valid / d xi` (eq. 18) at the final alpha, over the configured
-    /// validation trajectories (computed once more after the last step, not ascended).
+    /// AC-BOPAH: `d rho_valid / d xi` (eq. 18) at the final alpha, over every validation
+    /// trajectory and state (computed once more after the last step, not ascended).
     pub final_hypergradient: Option<Vec<f64>>,
+    /// AC-BOPAH: the validation signal read after the last step (valid critic and
+    /// hypergradient at several LCB widths, weighted IS, effective trajectories).
+    pub validation_probe: Option<ValidationProbe>,
 }
 
 /// Progress of a running job.
@@ -673,10 +677,17 @@ pub fn run_continuous_job(
             }
         }
     }
-    let final_hypergradient = trainee
+    let (final_hypergradient, validation_probe) = match trainee
         .agent()
         .filter(|a| a.alpha.is_learned() && !prepared.trajectories.is_empty())
-        .map(|a| a.hypergradient(&prepared.trajectories, &mut rng));
+    {
+        Some(a) => {
+            let probe = a.validation_probe(&prepared.trajectories, &mut rng);
+            let own = probe.at(a.config.lcb_kappa).map(|r| r.hypergradient.clone());
+            (own, Some(probe))
+        }
+        None => (None, None),
+    };
     let alpha = trainee.agent().map(|a| LearnedAlpha {
         xi: a.alpha.xi(),
         features: match &a.features {
@@ -705,5 +716,6 @@ pub fn run_continuous_job(
         steps: spec.steps,
         resumed_from,
         final_hypergradient,
+        validation_probe,
     })
 }

@@ -35,31 +35,79 @@ pub struct OffPolicyEstimate {
     pub episodes: usize,
 }
 
-/// `(PDIS, WPDIS)` of the episodes `pick` selects (indices into `episodes`, repeats allowed).
-fn estimates(episodes: &[Vec<LoggedDecision>], pick: &[usize], gamma: f64) -> (f64, f64) {
-    let horizon = pick.iter().map(|&i| episodes[i].len()).max().unwrap_or(0);
-    let mut weights = vec![1.0f64; pick.len()];
+impl LoggedDecision {
+    /// `ln pi(a|s) - ln mu(a|s)` (`-inf` where the target policy never takes the action).
+    fn log_ratio(&self) -> f64 {
+        self.target_prob.ln() - self.behaviour_prob.ln()
+    }
+}
+
+/// `(PDIS, WPDIS)` of the episodes `pick` selects (indices, repeats allowed), with `step(i, t)`
+/// episode `i`'s `(reward, log ratio)` at `t` (`None` past its end). The weights are kept as
+/// log sums, so that long continuous trajectories, whose density ratios multiply to far beyond
+/// f64's range, still give WPDIS (self-normalised at each step, so only differences of log
+/// weights matter); PDIS takes the weights themselves, which may over- or underflow there.
+fn estimates(
+    pick: &[usize],
+    horizon: usize,
+    step: impl Fn(usize, usize) -> Option<(f64, f64)>,
+    gamma: f64,
+) -> (f64, f64) {
+    let mut log_weights = vec![0.0f64; pick.len()];
+    let mut rewards = vec![0.0f64; pick.len()];
     let (mut pdis, mut wpdis, mut discount) = (0.0, 0.0, 1.0);
     for t in 0..horizon {
-        let (mut num, mut den) = (0.0, 0.0);
         for (k, &i) in pick.iter().enumerate() {
-            let reward = match episodes[i].get(t) {
-                Some(d) => {
-                    weights[k] *= d.target_prob / d.behaviour_prob;
-                    d.reward
+            rewards[k] = match step(i, t) {
+                Some((reward, log_ratio)) => {
+                    log_weights[k] += log_ratio;
+                    reward
                 }
                 None => 0.0,
             };
-            num += weights[k] * reward;
-            den += weights[k];
         }
-        pdis += discount * num / pick.len() as f64;
+        let top = log_weights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let (mut num, mut den, mut plain) = (0.0, 0.0, 0.0);
+        for (lw, r) in log_weights.iter().zip(&rewards) {
+            plain += lw.exp() * r;
+            if top > f64::NEG_INFINITY {
+                let w = (lw - top).exp();
+                num += w * r;
+                den += w;
+            }
+        }
+        pdis += discount * plain / pick.len() as f64;
         if den > 0.0 {
             wpdis += discount * num / den;
         }
         discount *= gamma;
     }
     (pdis, wpdis)
+}
+
+/// `(sum w)^2 / sum w^2` of weights given by their logs (0 when every weight is 0).
+pub fn effective_sample_size(log_weights: &[f64]) -> f64 {
+    let top = log_weights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if top == f64::NEG_INFINITY {
+        return 0.0;
+    }
+    let (s, s2) = log_weights.iter().fold((0.0, 0.0), |(s, s2), lw| {
+        let w = (lw - top).exp();
+        (s + w, s2 + w * w)
+    });
+    s * s / s2
+}
+
+/// WPDIS and the effective sample size of the full-trajectory weights, for trajectories given
+/// as rewards and `ln pi/mu` per step (continuous actions: density ratios, unclipped).
+pub fn weighted_per_decision_estimate(rewards: &[Vec<f64>], log_ratios: &[Vec<f64>], gamma: f64) -> (f64, f64) {
+    assert_eq!(rewards.len(), log_ratios.len(), "one ratio list per trajectory");
+    let all: Vec<usize> = (0..rewards.len()).collect();
+    let horizon = rewards.iter().map(Vec::len).max().unwrap_or(0);
+    let step = |i: usize, t: usize| rewards[i].get(t).map(|&r| (r, log_ratios[i][t]));
+    let (_, wpdis) = estimates(&all, horizon, step, gamma);
+    let full: Vec<f64> = log_ratios.iter().map(|l| l.iter().sum()).collect();
+    (wpdis, effective_sample_size(&full))
 }
 
 /// Estimate the target policy's value from `episodes` (each non-empty), with `resamples`
@@ -72,11 +120,13 @@ pub fn off_policy_estimate(
 ) -> OffPolicyEstimate {
     let n = episodes.len();
     let all: Vec<usize> = (0..n).collect();
-    let (pdis, wpdis) = estimates(episodes, &all, gamma);
+    let horizon = episodes.iter().map(Vec::len).max().unwrap_or(0);
+    let step = |i: usize, t: usize| episodes[i].get(t).map(|d| (d.reward, d.log_ratio()));
+    let (pdis, wpdis) = estimates(&all, horizon, step, gamma);
     let mut boot: Vec<f64> = (0..resamples)
         .map(|_| {
             let pick: Vec<usize> = (0..n).map(|_| rng.gen_range(0..n)).collect();
-            estimates(episodes, &pick, gamma).1
+            estimates(&pick, horizon, step, gamma).1
         })
         .collect();
     boot.sort_by(f64::total_cmp);
@@ -92,16 +142,15 @@ pub fn off_policy_estimate(
         (boot.iter().map(|b| (b - mean) * (b - mean)).sum::<f64>() / boot.len().max(2).saturating_sub(1) as f64).sqrt();
     let full: Vec<f64> = episodes
         .iter()
-        .map(|e| e.iter().map(|d| d.target_prob / d.behaviour_prob).product())
+        .map(|e| e.iter().map(LoggedDecision::log_ratio).sum())
         .collect();
-    let (s, s2) = (full.iter().sum::<f64>(), full.iter().map(|w| w * w).sum::<f64>());
     OffPolicyEstimate {
         pdis,
         wpdis,
         wpdis_ci_low: pct(0.025),
         wpdis_ci_high: pct(0.975),
         wpdis_std_error: std,
-        effective_sample_size: if s2 > 0.0 { s * s / s2 } else { 0.0 },
+        effective_sample_size: effective_sample_size(&full),
         episodes: n,
     }
 }

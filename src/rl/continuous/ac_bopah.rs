@@ -260,8 +260,26 @@ impl Critic {
 
     /// The LCB over heads at `[s, a]` rows (`batch x outputs`).
     pub fn lcb(&self, sa: &[f32], batch: usize, kappa: f32) -> Vec<f32> {
-        vector_lower_confidence_bound(&self.q.predict(sa, batch), self.q.len(), self.q.outputs, kappa)
+        self.lcb_of(&self.q.predict(sa, batch), kappa)
     }
+
+    /// The LCB over heads of this critic's predictions `heads` (from `q.predict`).
+    pub fn lcb_of(&self, heads: &[f32], kappa: f32) -> Vec<f32> {
+        vector_lower_confidence_bound(heads, self.q.len(), self.q.outputs, kappa)
+    }
+}
+
+/// The critics at policy actions drawn at some states of a validation trajectory
+/// ([`AcBopah::critic_draws`]): `actions` rows per state.
+#[derive(Debug, Clone)]
+pub struct CriticDraws {
+    pub actions: usize,
+    /// LCB of the reward critic (`rows`).
+    pub reward: Vec<f32>,
+    /// LCB of the KL critic (`rows x |xi|`).
+    pub kl: Vec<f32>,
+    /// The valid critic's heads (as `Ensemble::predict` lays them out), reduced by the caller.
+    pub valid_heads: Vec<f32>,
 }
 
 /// The agent.
@@ -542,10 +560,20 @@ impl AcBopah {
     /// Eq. 17's `chi(s_t)` at the given states of one trajectory, from the LCB of each critic
     /// at `hypergradient.actions` policy actions per state.
     fn chi_at(&self, t: &ValidationTrajectory, states: &[usize], rng: &mut impl Rng) -> Vec<Vec<f64>> {
+        let draws = self.critic_draws(t, states, rng);
+        self.chi_from(
+            t,
+            states,
+            &draws,
+            &self.valid.lcb_of(&draws.valid_heads, self.config.lcb_kappa),
+        )
+    }
+
+    /// The critics at `hypergradient.actions` policy actions per state (rows state-major): the
+    /// reward and KL critics' LCBs, and the valid critic's heads unreduced.
+    pub(super) fn critic_draws(&self, t: &ValidationTrajectory, states: &[usize], rng: &mut impl Rng) -> CriticDraws {
         let (od, ad) = (self.observation_dim, self.action_dim);
-        let h = &self.config.hypergradient;
-        let xi = self.alpha.xi();
-        let (n_a, d, kappa) = (h.actions.max(2), self.features.len(), self.config.lcb_kappa);
+        let (n_a, kappa) = (self.config.hypergradient.actions.max(2), self.config.lcb_kappa);
         // n_a policy actions per state, as rows [s_t, a].
         let obs: Vec<f32> = states
             .iter()
@@ -559,11 +587,25 @@ impl AcBopah {
         let (a_pi, _) = self.policy_actions(&obs, &eps);
         let sa = rows_with(&obs, od, &a_pi, ad);
         let rows = states.len() * n_a;
-        let (qr, qkl, qv) = (
-            self.reward.lcb(&sa, rows, kappa),
-            self.kl.lcb(&sa, rows, kappa),
-            self.valid.lcb(&sa, rows, kappa),
-        );
+        CriticDraws {
+            actions: n_a,
+            reward: self.reward.lcb(&sa, rows, kappa),
+            kl: self.kl.lcb(&sa, rows, kappa),
+            valid_heads: self.valid.q.predict(&sa, rows),
+        }
+    }
+
+    /// Eq. 17's `chi(s_t)` at `states` from `draws`, with `q_valid` the valid critic's reduced
+    /// values at the same rows.
+    pub(super) fn chi_from(
+        &self,
+        t: &ValidationTrajectory,
+        states: &[usize],
+        draws: &CriticDraws,
+        q_valid: &[f32],
+    ) -> Vec<Vec<f64>> {
+        let od = self.observation_dim;
+        let (n_a, d, xi) = (draws.actions, self.features.len(), self.alpha.xi());
         states
             .iter()
             .enumerate()
@@ -572,9 +614,9 @@ impl AcBopah {
                 state_hypergradient(
                     &phi,
                     &xi,
-                    &qr[k * n_a..(k + 1) * n_a],
-                    &qkl[k * n_a * d..(k + 1) * n_a * d],
-                    &qv[k * n_a..(k + 1) * n_a],
+                    &draws.reward[k * n_a..(k + 1) * n_a],
+                    &draws.kl[k * n_a * d..(k + 1) * n_a * d],
+                    &q_valid[k * n_a..(k + 1) * n_a],
                 )
             })
             .collect()

@@ -4,7 +4,8 @@
 //! `klac`, the hypergradient of `hypergradient`, alpha of `alpha` over `features`), KLAC its
 //! fixed-alpha case; `behaviour_model` is BC, `vae` VAE-BC, `bcq` and `bear` the
 //! support-constrained baselines (on the critics of `q_critics`), `sac` the online behaviour policy;
-//! `policy` is what is served and `checkpoint` what is saved; `subnormals` flushes subnormal
+//! `policy` is what is served and `checkpoint` what is saved; `validation_probe` reads the
+//! validation signal at the end of a run; `subnormals` flushes subnormal
 //! floats to zero while a job trains.
 
 pub mod ac_bopah;
@@ -28,6 +29,7 @@ pub mod subnormals;
 pub mod tanh_gaussian;
 pub mod transitions;
 pub mod vae;
+pub mod validation_probe;
 
 /// A standard normal draw in f32 (every network and policy here samples its noise this way).
 pub fn standard_normal(rng: &mut impl rand::Rng) -> f32 {
