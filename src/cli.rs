@@ -11,10 +11,12 @@ use crate::bench;
 use crate::data::params::{tabular_job_spec, DatasetShape};
 use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::Protocol;
+use crate::rl::profile::Profile;
 use crate::rl::tabular::algorithm::{solve_with, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
 use crate::rl::tabular::bopah::FoldMap;
 use crate::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
 use crate::rl::tabular::{hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy};
+use crate::vocabulary::Algorithm;
 
 #[derive(Parser, Debug)]
 #[command(name = "bopah", version, about = "Offline RL with BOPAH (Lee et al., ICML 2020)")]
@@ -57,9 +59,9 @@ struct ProblemArgs {
 struct SolveArgs {
     #[command(flatten)]
     problem: ProblemArgs,
-    /// bopah, basic-rl, ramdp, robust-mdp, spibb or spibb-leq.
+    /// A tabular algorithm: bopah, basic-rl, ramdp, robust-mdp, spibb or spibb-leq.
     #[arg(long)]
-    algorithm: String,
+    algorithm: Algorithm,
     /// RaMDP penalty (default 0.003).
     #[arg(long)]
     kappa: Option<f64>,
@@ -75,7 +77,7 @@ struct SolveArgs {
     dof: String,
     /// reference (the authors' code) or paper.
     #[arg(long, default_value = "reference")]
-    profile: String,
+    profile: Profile,
     /// Number of folds.
     #[arg(long, default_value_t = 2)]
     folds: usize,
@@ -174,9 +176,13 @@ struct BehaviourDataArgs {
 struct PendulumArgs {
     #[command(flatten)]
     data: BehaviourDataArgs,
-    /// Comma-separated job algorithms.
-    #[arg(long, default_value = "ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear")]
-    algorithms: String,
+    /// Comma-separated continuous algorithms.
+    #[arg(
+        long,
+        default_value = "ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear",
+        value_delimiter = ','
+    )]
+    algorithms: Vec<Algorithm>,
     #[arg(long, default_value_t = 5)]
     seeds: u64,
     /// Training steps per run (the paper: 10^6).
@@ -369,8 +375,8 @@ fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorith
     let mut put = |key: &str, v: serde_json::Value| {
         params.insert(key.to_string(), v);
     };
-    match args.algorithm.as_str() {
-        "bopah" => {
+    match args.algorithm {
+        Algorithm::Bopah => {
             put("profile", json!(args.profile));
             put("folds", json!(args.folds));
             if let Some(m) = args.max_iterations {
@@ -381,9 +387,9 @@ fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorith
                 args.dof.parse::<u64>().map_or_else(|_| json!(args.dof), |d| json!(d)),
             );
         }
-        "ramdp" => put("kappa", json!(args.kappa.unwrap_or(DEFAULT_KAPPA))),
-        "robust-mdp" => put("delta", json!(args.delta.unwrap_or(DEFAULT_DELTA))),
-        "spibb" | "spibb-leq" => put("n_wedge", json!(args.n_wedge.unwrap_or(DEFAULT_N_WEDGE))),
+        Algorithm::Ramdp => put("kappa", json!(args.kappa.unwrap_or(DEFAULT_KAPPA))),
+        Algorithm::RobustMdp => put("delta", json!(args.delta.unwrap_or(DEFAULT_DELTA))),
+        Algorithm::Spibb | Algorithm::SpibbLeq => put("n_wedge", json!(args.n_wedge.unwrap_or(DEFAULT_N_WEDGE))),
         _ => {}
     }
     let shape = DatasetShape {
@@ -391,7 +397,7 @@ fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorith
         actions: f.actions,
         episodes: f.trajectories.len(),
     };
-    tabular_job_spec(&args.algorithm, &serde_json::Value::Object(params), shape)
+    tabular_job_spec(args.algorithm, &serde_json::Value::Object(params), shape)
         .map(|spec| spec.algorithm)
         .map_err(|e| arg_err(&format!("--{}", e.field.replace('_', "-")), e.message))
 }
@@ -576,17 +582,16 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                     return Err(arg_err(flag, "must be positive (episodes at least 2)"));
                 }
             }
-            let algorithms: Vec<String> = a.algorithms.split(',').map(|s| s.trim().to_string()).collect();
-            for alg in &algorithms {
+            for alg in &a.algorithms {
                 let own: serde_json::Map<String, serde_json::Value> = params
                     .as_object()
                     .into_iter()
                     .flatten()
-                    .filter(|(k, _)| crate::data::continuous_params::takes_parameter(alg, k))
+                    .filter(|(k, _)| crate::data::continuous_params::takes_parameter(*alg, k))
                     .map(|(k, v)| (k.clone(), v.clone()))
                     .collect();
                 crate::data::continuous_params::continuous_job_spec(
-                    alg,
+                    *alg,
                     &serde_json::Value::Object(own),
                     a.data.episodes,
                 )
@@ -596,7 +601,7 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
                 version,
                 episodes: a.data.episodes,
                 behaviour_steps: a.data.behaviour_steps,
-                algorithms,
+                algorithms: a.algorithms.iter().map(|x| x.to_string()).collect(),
                 seeds: a.seeds,
                 steps: a.steps,
                 eval_interval: a.eval_interval,

@@ -8,7 +8,8 @@
 //! * [`store`] (SQLite through sqlx, plus payload files), [`jobs`] (the queue and its workers)
 //!   and [`api`] (axum routes, the one error type, OpenAPI) make the HTTP service that
 //!   [`app`] starts with a [`config::ServeConfig`].
-//! * [`cli`] is the command line.
+//! * [`cli`] is the command line; [`vocabulary`] the enums (status, kind, algorithm, error
+//!   code) that the API, the database and the command line spell the same way.
 
 // Index loops mirror the paper's sums over states and actions; iterator rewrites read worse.
 #![allow(clippy::needless_range_loop)]
@@ -22,3 +23,4 @@ pub mod data;
 pub mod jobs;
 pub mod rl;
 pub mod store;
+pub mod vocabulary;

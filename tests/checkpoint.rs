@@ -54,7 +54,7 @@ fn run(
     seed: u64,
     resume: Option<Vec<u8>>,
 ) -> (ContinuousReport, Vec<(u64, Vec<u8>)>) {
-    let spec = continuous_job_spec(alg, &params(alg), data.episodes.len()).unwrap();
+    let spec = continuous_job_spec(alg.parse().unwrap(), &params(alg), data.episodes.len()).unwrap();
     let mut kept = Vec::new();
     let mut sink = |step: u64, bytes: Vec<u8>| kept.push((step, bytes));
     let report = run_continuous_job(

@@ -2,6 +2,7 @@
 //! clone is left; this binary spawns no child processes, so a lock seen here is this process's
 //! own: no forked child holds a copy of the descriptor), and how a job's end meets a cancel.
 
+use bopah::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
 use std::time::{Duration, Instant};
 
 use bopah::store::{Store, StoreError};
@@ -45,7 +46,7 @@ fn dataset_row(id: &str) -> bopah::store::datasets::DatasetRow {
     bopah::store::datasets::DatasetRow {
         id: id.into(),
         name: "d".into(),
-        kind: "tabular".into(),
+        kind: DatasetKind::Tabular,
         format: "jsonl".into(),
         episodes: 1,
         transitions: 1,
@@ -66,8 +67,8 @@ fn policy_row(job_id: &str) -> bopah::store::policies::PolicyRow {
         id: format!("p-{job_id}"),
         job_id: job_id.into(),
         dataset_id: "d".into(),
-        kind: "tabular".into(),
-        algorithm: "bopah".into(),
+        kind: DatasetKind::Tabular,
+        algorithm: Algorithm::Bopah,
         states: 2,
         actions: 2,
         path: "policies/p.json".into(),
@@ -80,7 +81,7 @@ fn policy_row(job_id: &str) -> bopah::store::policies::PolicyRow {
 
 /// A running job, claimed.
 async fn running_job(store: &Store, id: &str) {
-    bopah::store::jobs::insert(&store.pool, id, "d", "bopah", "{}", 0)
+    bopah::store::jobs::insert(&store.pool, id, "d", Algorithm::Bopah, "{}", 0)
         .await
         .unwrap()
         .expect("the dataset exists");
@@ -124,7 +125,7 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
     let ended = finish_succeeded(&store.pool, &policy_row("j2"), "{}").await.unwrap();
     assert_eq!(ended, Finished::Succeeded);
     match cancel(&store.pool, "j2").await.unwrap() {
-        CancelOutcome::Finished(row) => assert_eq!(row.status, "succeeded"),
+        CancelOutcome::Finished(row) => assert_eq!(row.status, JobStatus::Succeeded),
         other => panic!("{other:?}"),
     }
 
@@ -134,7 +135,7 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
         cancel(&store.pool, "j3").await.unwrap(),
         CancelOutcome::Requested(_)
     ));
-    bopah::store::jobs::finish_unsuccessfully(&store.pool, "j3", "failed", "internal", "boom")
+    bopah::store::jobs::finish_unsuccessfully(&store.pool, "j3", JobStatus::Failed, ErrorCode::Internal, "boom")
         .await
         .unwrap();
     let job = get(&store.pool, "j3").await.unwrap().unwrap();
@@ -170,7 +171,7 @@ async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies
             .unwrap();
         bopah::store::datasets::insert(&pool, &dataset_row("d")).await.unwrap();
         for (job, kind, states, actions) in [("jc", "continuous", 3, 1), ("jt", "tabular", 50, 4)] {
-            bopah::store::jobs::insert(&pool, job, "d", "bopah", "{}", 0)
+            bopah::store::jobs::insert(&pool, job, "d", Algorithm::Bopah, "{}", 0)
                 .await
                 .unwrap();
             sqlx::query(

@@ -1,6 +1,7 @@
 //! Request parts every handler needs, with failures in the API's own error shape: a JSON body
 //! (content type checked, size limited, must be an object), and uuid path ids.
 
+use crate::vocabulary::ErrorCode;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::header::CONTENT_TYPE;
@@ -120,7 +121,7 @@ pub fn canonical_uuid(text: &str) -> Option<String> {
 /// A uuid from a path segment or query parameter; 400 `invalid_id` otherwise.
 pub fn parse_id(field: &str, text: &str) -> Result<String, ApiError> {
     canonical_uuid(text).ok_or_else(|| ApiError::BadParameter {
-        code: "invalid_id",
+        code: ErrorCode::InvalidId,
         field: field.into(),
         message: format!("'{text}' is not a uuid {UUID_FORM}"),
     })

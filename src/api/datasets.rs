@@ -24,6 +24,7 @@ use crate::data::summary::{ContinuousSummary, DatasetSummary};
 use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
 use crate::store::datasets::{DatasetRow, DeleteOutcome};
 use crate::store::{self, files};
+use crate::vocabulary::{DatasetKind, ErrorCode};
 
 /// A stored dataset.
 #[derive(Debug, Serialize, ToSchema)]
@@ -31,7 +32,7 @@ pub struct DatasetView {
     pub id: String,
     pub name: String,
     /// `tabular` (integer states and actions) or `continuous` (vectors).
-    pub kind: String,
+    pub kind: DatasetKind,
     /// `jsonl`, `csv` or `npz`: the uploaded file's format.
     pub format: String,
     pub episodes: i64,
@@ -65,16 +66,16 @@ pub enum SummaryView {
 impl DatasetView {
     fn of(row: DatasetRow, with_summary: bool) -> Result<DatasetView, ApiError> {
         let internal = |e: serde_json::Error| ApiError::Internal(e.into());
-        let summary = match (with_summary, row.kind.as_str()) {
+        let summary = match (with_summary, row.kind) {
             (false, _) => None,
-            (true, "continuous") => Some(SummaryView::Continuous(
+            (true, DatasetKind::Continuous) => Some(SummaryView::Continuous(
                 serde_json::from_str(&row.summary).map_err(internal)?,
             )),
-            (true, _) => Some(SummaryView::Tabular(
+            (true, DatasetKind::Tabular) => Some(SummaryView::Tabular(
                 serde_json::from_str(&row.summary).map_err(internal)?,
             )),
         };
-        let tabular = row.kind == "tabular";
+        let tabular = row.kind == DatasetKind::Tabular;
         Ok(DatasetView {
             id: row.id,
             name: row.name,
@@ -263,7 +264,7 @@ pub async fn upload_dataset(
     drop(file);
     if bytes == 0 {
         return Err(ApiError::Unprocessable {
-            code: "empty_dataset",
+            code: ErrorCode::EmptyDataset,
             field: Some("body".into()),
             row: None,
             message: "the body is empty: no rows".into(),
@@ -304,7 +305,7 @@ pub async fn upload_dataset(
     let row = DatasetRow {
         id,
         name: query.name,
-        kind: dataset.kind().into(),
+        kind: dataset.kind(),
         format: query.format.name().into(),
         episodes: episodes as i64,
         transitions: transitions as i64,
@@ -379,7 +380,7 @@ pub async fn delete_dataset(State(state): State<AppState>, Path(id): Path<String
             Ok(StatusCode::NO_CONTENT)
         }
         DeleteOutcome::InUse => Err(ApiError::Conflict {
-            code: "dataset_in_use",
+            code: ErrorCode::DatasetInUse,
             message: format!("dataset {id} is used by a queued or running job; cancel it first"),
         }),
         DeleteOutcome::NotFound => Err(ApiError::NotFound {

@@ -9,8 +9,10 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::data::dataset::{DatasetError, DatasetErrorKind};
+use crate::data::limits::Limit;
 use crate::data::params::{ParamError, ParamErrorKind};
 use crate::store::StoreError;
+use crate::vocabulary::ErrorCode;
 
 /// The error body.
 #[derive(Debug, Serialize, ToSchema)]
@@ -22,7 +24,7 @@ pub struct ErrorBody {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct ErrorDetail {
     /// Stable machine-readable code, e.g. `invalid_dataset`, `not_found`.
-    pub code: String,
+    pub code: ErrorCode,
     pub message: String,
     /// The offending query parameter, body field or dataset column.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -38,7 +40,7 @@ pub enum ApiError {
     /// 400 `invalid_query` / `invalid_id`: a query or path parameter is missing or malformed.
     #[error("{message}")]
     BadParameter {
-        code: &'static str,
+        code: ErrorCode,
         field: String,
         message: String,
     },
@@ -59,7 +61,7 @@ pub enum ApiError {
     /// 409: the resource is in a state that does not allow this (`dataset_in_use`,
     /// `job_finished`, `no_result`).
     #[error("{message}")]
-    Conflict { code: &'static str, message: String },
+    Conflict { code: ErrorCode, message: String },
     /// 413 `payload_too_large`.
     #[error("the body exceeds the limit of {limit} bytes")]
     PayloadTooLarge { limit: u64 },
@@ -73,7 +75,7 @@ pub enum ApiError {
     /// `max_action_dim_exceeded`).
     #[error("{message}")]
     Unprocessable {
-        code: &'static str,
+        code: ErrorCode,
         field: Option<String>,
         row: Option<usize>,
         message: String,
@@ -101,7 +103,7 @@ pub enum ApiError {
 impl ApiError {
     pub fn bad_query(field: &str, message: impl Into<String>) -> Self {
         ApiError::BadParameter {
-            code: "invalid_query",
+            code: ErrorCode::InvalidQuery,
             field: field.into(),
             message: message.into(),
         }
@@ -109,7 +111,7 @@ impl ApiError {
 
     pub fn invalid_request(field: &str, message: impl Into<String>) -> Self {
         ApiError::Unprocessable {
-            code: "invalid_request",
+            code: ErrorCode::InvalidRequest,
             field: Some(field.into()),
             row: None,
             message: message.into(),
@@ -135,25 +137,27 @@ impl ApiError {
     fn detail(&self) -> ErrorDetail {
         let (code, field, row) = match self {
             ApiError::BadParameter { code, field, .. } => (*code, Some(field.clone()), None),
-            ApiError::MalformedBody { field, row, .. } => ("malformed_body", field.clone(), *row),
-            ApiError::NotFound { field, .. } => ("not_found", field.clone(), None),
-            ApiError::UnknownRoute { .. } => ("unknown_route", Some("path".into()), None),
-            ApiError::MethodNotAllowed { .. } => ("method_not_allowed", Some("method".into()), None),
-            ApiError::UriTooLong { .. } => ("uri_too_long", Some("uri".into()), None),
-            ApiError::HeadersTooLarge { .. } => ("headers_too_large", Some("headers".into()), None),
+            ApiError::MalformedBody { field, row, .. } => (ErrorCode::MalformedBody, field.clone(), *row),
+            ApiError::NotFound { field, .. } => (ErrorCode::NotFound, field.clone(), None),
+            ApiError::UnknownRoute { .. } => (ErrorCode::UnknownRoute, Some("path".into()), None),
+            ApiError::MethodNotAllowed { .. } => (ErrorCode::MethodNotAllowed, Some("method".into()), None),
+            ApiError::UriTooLong { .. } => (ErrorCode::UriTooLong, Some("uri".into()), None),
+            ApiError::HeadersTooLarge { .. } => (ErrorCode::HeadersTooLarge, Some("headers".into()), None),
             ApiError::Conflict { code, .. } => (*code, None, None),
-            ApiError::PayloadTooLarge { .. } => ("payload_too_large", Some("body".into()), None),
-            ApiError::UnsupportedMediaType { .. } => ("unsupported_media_type", Some("content-type".into()), None),
+            ApiError::PayloadTooLarge { .. } => (ErrorCode::PayloadTooLarge, Some("body".into()), None),
+            ApiError::UnsupportedMediaType { .. } => {
+                (ErrorCode::UnsupportedMediaType, Some("content-type".into()), None)
+            }
             ApiError::Unprocessable { code, field, row, .. } => (*code, field.clone(), *row),
-            ApiError::ShuttingDown => ("shutting_down", None, None),
-            ApiError::Internal(_) => ("internal", None, None),
+            ApiError::ShuttingDown => (ErrorCode::ShuttingDown, None, None),
+            ApiError::Internal(_) => (ErrorCode::Internal, None, None),
         };
         let message = match self {
             ApiError::Internal(_) => "internal error; the cause is in the server log".to_string(),
             other => other.to_string(),
         };
         ErrorDetail {
-            code: code.to_string(),
+            code,
             message,
             field,
             row,
@@ -163,10 +167,10 @@ impl ApiError {
 
 impl ApiError {
     /// The body of an error made outside [`ApiError`] (the framework's refusals).
-    pub fn error_body(code: &str, message: String) -> ErrorBody {
+    pub fn error_body(code: ErrorCode, message: String) -> ErrorBody {
         ErrorBody {
             error: ErrorDetail {
-                code: code.into(),
+                code,
                 message,
                 field: None,
                 row: None,
@@ -190,6 +194,17 @@ impl From<StoreError> for ApiError {
     }
 }
 
+/// The code of a request past one of the dataset limits.
+pub fn limit_code(limit: Limit) -> ErrorCode {
+    match limit {
+        Limit::States => ErrorCode::MaxStatesExceeded,
+        Limit::Actions => ErrorCode::MaxActionsExceeded,
+        Limit::StateActionPairs => ErrorCode::MaxStateActionPairsExceeded,
+        Limit::ObservationDim => ErrorCode::MaxObservationDimExceeded,
+        Limit::ActionDim => ErrorCode::MaxActionDimExceeded,
+    }
+}
+
 impl From<DatasetError> for ApiError {
     fn from(e: DatasetError) -> Self {
         let row = (e.row > 0).then_some(e.row);
@@ -202,9 +217,9 @@ impl From<DatasetError> for ApiError {
             },
             kind => ApiError::Unprocessable {
                 code: match kind {
-                    DatasetErrorKind::Empty => "empty_dataset",
-                    DatasetErrorKind::LimitExceeded(limit) => limit.code(),
-                    _ => "invalid_dataset",
+                    DatasetErrorKind::Empty => ErrorCode::EmptyDataset,
+                    DatasetErrorKind::LimitExceeded(limit) => limit_code(limit),
+                    _ => ErrorCode::InvalidDataset,
                 },
                 field: Some(e.field),
                 row,
@@ -223,9 +238,10 @@ impl From<ParamError> for ApiError {
         };
         ApiError::Unprocessable {
             code: match e.kind {
-                ParamErrorKind::UnknownAlgorithm => "unknown_algorithm",
-                ParamErrorKind::UnsupportedAlgorithm => "unsupported_algorithm",
-                ParamErrorKind::InvalidParams => "invalid_params",
+                ParamErrorKind::UnknownAlgorithm => ErrorCode::UnknownAlgorithm,
+                ParamErrorKind::UnsupportedAlgorithm => ErrorCode::UnsupportedAlgorithm,
+                ParamErrorKind::UnsupportedKind => ErrorCode::UnsupportedKind,
+                ParamErrorKind::InvalidParams => ErrorCode::InvalidParams,
             },
             field: Some(field),
             row: None,

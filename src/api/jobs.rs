@@ -18,12 +18,12 @@ use utoipa::ToSchema;
 use super::body::{canonical_uuid, json_kind, only_fields, parse_id, JsonObject, UUID_FORM};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
-use crate::data::continuous_params::{continuous_job_spec, RUNNABLE};
-use crate::data::params::{tabular_job_spec, DatasetShape};
+use crate::data::continuous_params::continuous_job_spec;
+use crate::data::params::{parse_algorithm, tabular_job_spec, DatasetShape};
 use crate::jobs::result::JobResultView;
-use crate::rl::tabular::algorithm::ALGORITHM_NAMES;
-use crate::store::jobs::{CancelOutcome, JobFilter, JobRow, STATUSES};
+use crate::store::jobs::{CancelOutcome, JobFilter, JobRow};
 use crate::store::{self, StoreError};
+use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
 
 /// A job's progress.
 #[derive(Debug, Serialize, ToSchema)]
@@ -52,9 +52,8 @@ pub struct JobErrorView {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct JobView {
     pub id: String,
-    /// queued | running | succeeded | failed | canceled
-    pub status: String,
-    pub algorithm: String,
+    pub status: JobStatus,
+    pub algorithm: Algorithm,
     pub dataset_id: String,
     #[schema(value_type = Object)]
     pub params: Value,
@@ -74,7 +73,7 @@ pub struct JobView {
 impl JobView {
     pub fn of(row: JobRow) -> JobView {
         let finished = row.is_finished();
-        let fraction = if row.status == "succeeded" {
+        let fraction = if row.status == JobStatus::Succeeded {
             1.0
         } else if row.progress_total > 0 {
             (row.progress_step as f64 / row.progress_total as f64).clamp(0.0, 1.0)
@@ -124,8 +123,9 @@ pub struct JobList {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct JobRequest {
     pub dataset_id: String,
-    /// bopah, basic-rl, ramdp, robust-mdp, spibb, spibb-leq.
-    pub algorithm: String,
+    /// Tabular datasets take bopah, basic-rl, ramdp, robust-mdp, spibb and spibb-leq;
+    /// continuous ones ac-bopah, ac-bopah-single, klac, bc, vae-bc, bcq and bear.
+    pub algorithm: Algorithm,
     /// bopah: dof (1 | "per-state" | D), profile ("reference" | "paper"), folds,
     /// max_iterations; ramdp: kappa; robust-mdp: delta; spibb / spibb-leq: n_wedge; all:
     /// behaviour_policy ("estimated" | S x A table), gamma (0.95), initial_state,
@@ -178,7 +178,7 @@ pub async fn submit_job(
     };
     let dataset_id = canonical_uuid(text("dataset_id")?)
         .ok_or_else(|| ApiError::invalid_request("dataset_id", format!("not a uuid {UUID_FORM}")))?;
-    let algorithm = text("algorithm")?.to_string();
+    let algorithm = parse_algorithm(text("algorithm")?)?;
     let seed = match body.get("seed") {
         None | Some(Value::Null) => 0,
         Some(v) => v
@@ -196,7 +196,7 @@ pub async fn submit_job(
         .await?
         .ok_or_else(dataset_missing)?;
     // The dataset passed the limits when it was stored; they may have been lowered since.
-    let within = if dataset.kind == "continuous" {
+    let within = if dataset.kind == DatasetKind::Continuous {
         let dim = |d: Option<i64>| d.unwrap_or(0) as usize;
         state
             .limits
@@ -206,29 +206,18 @@ pub async fn submit_job(
         state.limits.check_tabular(Some(s), Some(a))
     };
     within.map_err(|e| ApiError::Unprocessable {
-        code: e.kind.code(),
+        code: super::error::limit_code(e.kind),
         field: Some("dataset_id".into()),
         row: None,
         message: format!("dataset {dataset_id}: {e}"),
     })?;
-    if dataset.kind == "continuous" {
-        if ALGORITHM_NAMES.contains(&algorithm.as_str()) {
-            return Err(ApiError::Unprocessable {
-                code: "unsupported_kind",
-                field: Some("algorithm".into()),
-                row: None,
-                message: format!(
-                    "'{algorithm}' is a tabular algorithm and dataset {dataset_id} is continuous (continuous algorithms: {})",
-                    RUNNABLE.join(", ")
-                ),
-            });
-        }
-        let spec = continuous_job_spec(&algorithm, &params, dataset.episodes as usize)?;
+    if dataset.kind == DatasetKind::Continuous {
+        let spec = continuous_job_spec(algorithm, &params, dataset.episodes as usize)?;
         // Pendulum's observations are [cos, sin, theta-dot] and its action a torque.
         let dims = (dataset.observation_dim, dataset.action_dim);
         if spec.environment.is_some() && dims != (Some(3), Some(1)) {
             return Err(ApiError::Unprocessable {
-                code: "invalid_params",
+                code: ErrorCode::InvalidParams,
                 field: Some("params.environment".into()),
                 row: None,
                 message: format!(
@@ -244,7 +233,7 @@ pub async fn submit_job(
             actions: dataset.actions as usize,
             episodes: dataset.episodes as usize,
         };
-        tabular_job_spec(&algorithm, &params, shape)?;
+        tabular_job_spec(algorithm, &params, shape)?;
     }
     if state.queue.is_stopping() {
         return Err(ApiError::ShuttingDown);
@@ -259,7 +248,7 @@ pub async fn submit_job(
         &state.store.pool,
         &id,
         &dataset_id,
-        &algorithm,
+        algorithm,
         &params.to_string(),
         seed as i64,
     )
@@ -295,14 +284,16 @@ pub async fn list_jobs(
             format!("unknown parameter (expected {})", known.join(", ")),
         ));
     }
-    if let Some(s) = q.get("status") {
-        if !STATUSES.contains(&s.as_str()) {
-            return Err(ApiError::bad_query(
-                "status",
-                format!("expected one of {}", STATUSES.join(", ")),
-            ));
-        }
-    }
+    let status = q
+        .get("status")
+        .map(|s| s.parse::<JobStatus>())
+        .transpose()
+        .map_err(|e| ApiError::bad_query("status", e.to_string()))?;
+    let algorithm = q
+        .get("algorithm")
+        .map(|s| s.parse::<Algorithm>())
+        .transpose()
+        .map_err(|e| ApiError::bad_query("algorithm", e.to_string()))?;
     let number =
         |field: &str, default: i64, lo: i64, hi: i64| -> Result<i64, ApiError> {
             match q.get(field) {
@@ -314,8 +305,8 @@ pub async fn list_jobs(
         };
     let dataset_id = q.get("dataset_id").map(|d| parse_id("dataset_id", d)).transpose()?;
     let filter = JobFilter {
-        status: q.get("status").cloned(),
-        algorithm: q.get("algorithm").cloned(),
+        status,
+        algorithm,
         dataset_id,
         limit: number("limit", 50, 1, 1000)?,
         offset: number("offset", 0, 0, i64::MAX)?,
@@ -362,7 +353,7 @@ pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -
             Ok((StatusCode::ACCEPTED, Json(JobView::of(row))))
         }
         CancelOutcome::Finished(row) => Err(ApiError::Conflict {
-            code: "job_finished",
+            code: ErrorCode::JobFinished,
             message: format!("job {id} has already {}", row.status),
         }),
         CancelOutcome::NotFound => Err(not_found(id)),
@@ -389,7 +380,7 @@ pub async fn get_result(
             serde_json::from_str(&t).map_err(|e| ApiError::Internal(e.into()))?,
         )),
         None => Err(ApiError::Conflict {
-            code: "no_result",
+            code: ErrorCode::NoResult,
             message: format!("job {id} is {}; only a succeeded job has a result", job.status),
         }),
     }

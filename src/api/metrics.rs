@@ -49,7 +49,7 @@ impl Metrics {
     }
 
     /// Prometheus text exposition of the request metrics plus the given gauges.
-    pub fn render(&self, jobs_by_status: &[(String, i64)], datasets: i64) -> String {
+    pub fn render(&self, jobs_by_status: &[(crate::vocabulary::JobStatus, i64)], datasets: i64) -> String {
         let mut out = String::new();
         out.push_str("# HELP bopah_jobs Jobs by status.\n# TYPE bopah_jobs gauge\n");
         for (s, n) in jobs_by_status {

@@ -23,6 +23,7 @@ use crate::data::continuous_policy_file::ContinuousPolicyFile;
 use crate::data::policy_file::PolicyFile;
 use crate::rl::continuous::policy::{ContinuousAction, ContinuousPolicy, PolicyHead};
 use crate::rl::tabular::{ActMode, TabularPolicy};
+use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode};
 
 use crate::store::{self, policies::PolicyRow};
 
@@ -57,7 +58,7 @@ impl PolicyCache {
             .await
             .map_err(|e| ApiError::Internal(e.into()))?;
         let bad_shape = || ApiError::Internal(anyhow::anyhow!("policy file {} has a bad shape", row.path));
-        let policy = if row.kind == "continuous" {
+        let policy = if row.kind == DatasetKind::Continuous {
             let file: ContinuousPolicyFile =
                 serde_json::from_slice(&bytes).map_err(|e| ApiError::Internal(e.into()))?;
             LoadedPolicy::Continuous(file.policy().ok_or_else(bad_shape)?)
@@ -84,8 +85,8 @@ pub struct PolicyView {
     pub job_id: String,
     pub dataset_id: String,
     /// `tabular` or `continuous`.
-    pub kind: String,
-    pub algorithm: String,
+    pub kind: DatasetKind,
+    pub algorithm: Algorithm,
     /// Tabular: S and A (null for continuous policies).
     pub states: Option<i64>,
     pub actions: Option<i64>,
@@ -269,7 +270,7 @@ async fn policy_or_404(state: &AppState, id: &str) -> Result<PolicyRow, ApiError
 pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<PolicyView>, ApiError> {
     let id = parse_id("id", &id)?;
     let row = policy_or_404(&state, &id).await?;
-    let tabular = row.kind == "tabular";
+    let tabular = row.kind == DatasetKind::Tabular;
     Ok(Json(PolicyView {
         download: format!("/v1/policies/{}/download", row.id),
         id: row.id,
@@ -351,7 +352,7 @@ pub async fn act(
     let (seed, states) = (query.seed, query.states);
     if let Some(i) = states.iter().position(|s| *s as usize >= policy.states) {
         return Err(ApiError::Unprocessable {
-            code: "state_out_of_range",
+            code: ErrorCode::StateOutOfRange,
             field: Some(format!("states[{i}]")),
             row: None,
             message: format!(
@@ -444,7 +445,7 @@ fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, Api
             .ok_or_else(|| ApiError::invalid_request(&field, format!("expected an array, got {}", json_kind(row))))?;
         if values.len() != od {
             return Err(ApiError::Unprocessable {
-                code: "observation_shape",
+                code: ErrorCode::ObservationShape,
                 field: Some(field),
                 row: None,
                 message: format!(

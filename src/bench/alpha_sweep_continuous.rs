@@ -20,6 +20,7 @@ use super::pendulum::{run as run_protocol, PendulumBench, RunSummary, RunVariant
 use super::plot::{line_panels, Panel, Series};
 use crate::rl::continuous::validation_probe::{ValidCriticReading, ValidationProbe};
 use crate::rl::metrics::summarise;
+use crate::vocabulary::Algorithm;
 
 /// The label of alpha `a`'s runs.
 pub fn label(alpha: f64) -> String {
@@ -33,7 +34,7 @@ pub fn variants(alphas: &[f64], steps: u64) -> Vec<RunVariant> {
         .iter()
         .map(|&a| RunVariant {
             label: label(a),
-            algorithm: "ac-bopah-single".into(),
+            algorithm: Algorithm::AcBopahSingle,
             params: json!({"profile": "paper", "alpha_init": a, "hypergradient_warmup": steps + 1}),
         })
         .collect()

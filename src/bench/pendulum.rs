@@ -31,6 +31,7 @@ use crate::rl::continuous::policy::Standardiser;
 use crate::rl::continuous::validation_probe::ValidationProbe;
 use crate::rl::envs::pendulum::PendulumVersion;
 use crate::rl::metrics::summarise;
+use crate::vocabulary::Algorithm;
 
 /// Settings.
 #[derive(Debug, Clone)]
@@ -59,7 +60,7 @@ pub struct PendulumBench {
 #[derive(Debug, Clone)]
 pub struct RunVariant {
     pub label: String,
-    pub algorithm: String,
+    pub algorithm: Algorithm,
     pub params: Value,
 }
 
@@ -435,7 +436,10 @@ fn in_order<T: Send>(order: &[usize], jobs: usize, work: impl Fn(usize) -> T + S
 /// that its algorithm takes, then (for a variant) the variant's own params.
 pub fn job_spec(cfg: &PendulumBench, label: &str, episodes: usize) -> Result<ContinuousJobSpec> {
     let variant = cfg.variants.iter().find(|v| v.label == label);
-    let algorithm = variant.map_or(label, |v| v.algorithm.as_str());
+    let algorithm: Algorithm = match variant {
+        Some(v) => v.algorithm,
+        None => label.parse().map_err(|e| anyhow::anyhow!("{e}"))?,
+    };
     let mut params = json!({
         "steps": cfg.steps,
         "environment": env_name(cfg.version),

@@ -16,19 +16,11 @@ use serde_json::{Map, Value};
 use super::params::{ParamError, ParamErrorKind};
 use crate::rl::continuous::hypergradient::ImportanceWeights;
 use crate::rl::envs::pendulum::PendulumVersion;
+use crate::vocabulary::{Algorithm, DatasetKind};
 
-/// Continuous-control algorithms this build runs.
-pub const RUNNABLE: [&str; 7] = ["ac-bopah", "ac-bopah-single", "klac", "bc", "vae-bc", "bcq", "bear"];
-
-/// Where alpha starts and how it is bounded.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AlphaProfile {
-    /// `xi = exp(theta)`, starting at 1e2 (the paper).
-    Paper,
-    /// `xi_k = exp(dep_k + ind)` clipped to [0.75, 500], starting at 1 (the authors' code).
-    Reference,
-}
+/// Where alpha starts and how it is bounded: `paper`, `xi = exp(theta)` from 1e2; `reference`
+/// (the authors' code), `xi_k = exp(dep_k + ind)` clipped to [0.75, 500], from 1.
+pub use crate::rl::profile::Profile;
 
 /// Which algorithm.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -37,11 +29,11 @@ pub enum ContinuousAlgorithm {
     /// State-dependent alpha over `centres` RBFs plus the remainder feature; `None`: 10 for
     /// observations of up to 4 dimensions, else 20 ([`default_centres`]).
     AcBopah {
-        profile: AlphaProfile,
+        profile: Profile,
         centres: Option<usize>,
     },
     AcBopahSingle {
-        profile: AlphaProfile,
+        profile: Profile,
     },
     Klac {
         alpha: f64,
@@ -137,11 +129,11 @@ impl ContinuousJobSpec {
     pub fn importance_weights(&self) -> ImportanceWeights {
         match self.algorithm {
             ContinuousAlgorithm::AcBopah {
-                profile: AlphaProfile::Paper,
+                profile: Profile::Paper,
                 ..
             }
             | ContinuousAlgorithm::AcBopahSingle {
-                profile: AlphaProfile::Paper,
+                profile: Profile::Paper,
             } => ImportanceWeights::DiscountOutsideClip,
             _ => ImportanceWeights::DiscountInsideClip,
         }
@@ -192,13 +184,13 @@ const AC_BOPAH: [&str; 11] = [
     "centres",
 ];
 
-fn allowed(algorithm: &str) -> &'static [&'static str] {
+fn allowed(algorithm: Algorithm) -> &'static [&'static str] {
     match algorithm {
-        "ac-bopah" => &AC_BOPAH,
-        "ac-bopah-single" => &AC_BOPAH[..10],
-        "klac" => &["alpha", "lipschitz", "kl_hidden"],
-        "bcq" => &["phi", "vae_hidden", "candidates"],
-        "bear" => &[
+        Algorithm::AcBopah => &AC_BOPAH,
+        Algorithm::AcBopahSingle => &AC_BOPAH[..10],
+        Algorithm::Klac => &["alpha", "lipschitz", "kl_hidden"],
+        Algorithm::Bcq => &["phi", "vae_hidden", "candidates"],
+        Algorithm::Bear => &[
             "vae_hidden",
             "candidates",
             "mmd_samples",
@@ -212,7 +204,7 @@ fn allowed(algorithm: &str) -> &'static [&'static str] {
 }
 
 /// Whether `algorithm` takes the parameter `key`.
-pub fn takes_parameter(algorithm: &str, key: &str) -> bool {
+pub fn takes_parameter(algorithm: Algorithm, key: &str) -> bool {
     COMMON.contains(&key) || allowed(algorithm).contains(&key)
 }
 
@@ -242,11 +234,10 @@ fn integer(p: &Map<String, Value>, field: &str, default: u64, lo: u64, hi: u64) 
     }
 }
 
-fn profile(p: &Map<String, Value>) -> Result<AlphaProfile, ParamError> {
+fn profile(p: &Map<String, Value>) -> Result<Profile, ParamError> {
     match p.get("profile") {
-        None | Some(Value::Null) => Ok(AlphaProfile::Reference),
-        Some(Value::String(s)) if s == "paper" => Ok(AlphaProfile::Paper),
-        Some(Value::String(s)) if s == "reference" => Ok(AlphaProfile::Reference),
+        None | Some(Value::Null) => Ok(Profile::Reference),
+        Some(Value::String(s)) => s.parse().map_err(|e: String| invalid("profile", e)),
         Some(v) => Err(invalid(
             "profile",
             format!("expected \"paper\" or \"reference\", got {v}"),
@@ -255,15 +246,19 @@ fn profile(p: &Map<String, Value>) -> Result<AlphaProfile, ParamError> {
 }
 
 /// Validate `algorithm` and `params` for a continuous dataset with `episodes` episodes.
-pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> Result<ContinuousJobSpec, ParamError> {
-    if !RUNNABLE.contains(&algorithm) {
+pub fn continuous_job_spec(
+    algorithm: Algorithm,
+    params: &Value,
+    episodes: usize,
+) -> Result<ContinuousJobSpec, ParamError> {
+    if algorithm.kind() != DatasetKind::Continuous {
         return Err(ParamError {
             field: "algorithm".into(),
             message: format!(
-                "unknown continuous algorithm '{algorithm}' (expected one of {})",
-                RUNNABLE.join(", ")
+                "'{algorithm}' is a tabular algorithm and the dataset is continuous (continuous algorithms: {})",
+                Algorithm::choices_of(DatasetKind::Continuous)
             ),
-            kind: ParamErrorKind::UnknownAlgorithm,
+            kind: ParamErrorKind::UnsupportedKind,
         });
     }
     let empty = Map::new();
@@ -286,10 +281,10 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
             ),
         ));
     }
-    let learned = algorithm.starts_with("ac-bopah");
+    let learned = matches!(algorithm, Algorithm::AcBopah | Algorithm::AcBopahSingle);
     let profile = profile(p)?;
     let alpha_algorithm = match algorithm {
-        "ac-bopah" => ContinuousAlgorithm::AcBopah {
+        Algorithm::AcBopah => ContinuousAlgorithm::AcBopah {
             profile,
             centres: p
                 .get("centres")
@@ -297,17 +292,17 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
                 .map(|_| integer(p, "centres", 0, 1, 1000).map(|x| x as usize))
                 .transpose()?,
         },
-        "ac-bopah-single" => ContinuousAlgorithm::AcBopahSingle { profile },
-        "klac" => ContinuousAlgorithm::Klac {
+        Algorithm::AcBopahSingle => ContinuousAlgorithm::AcBopahSingle { profile },
+        Algorithm::Klac => ContinuousAlgorithm::Klac {
             alpha: number(p, "alpha", 1e2, |x| x > 0.0, "a positive number")?,
         },
-        "vae-bc" => ContinuousAlgorithm::VaeBc,
-        "bcq" => ContinuousAlgorithm::Bcq {
+        Algorithm::VaeBc => ContinuousAlgorithm::VaeBc,
+        Algorithm::Bcq => ContinuousAlgorithm::Bcq {
             phi: number(p, "phi", 0.05, |x| x > 0.0 && x <= 2.0, "a number in (0, 2]")?,
             vae_hidden: integer(p, "vae_hidden", 750, 1, 4096)? as usize,
             candidates: integer(p, "candidates", 10, 1, 1000)? as usize,
         },
-        "bear" => ContinuousAlgorithm::Bear {
+        Algorithm::Bear => ContinuousAlgorithm::Bear {
             vae_hidden: integer(p, "vae_hidden", 750, 1, 4096)? as usize,
             candidates: integer(p, "candidates", 10, 1, 1000)? as usize,
             mmd_samples: integer(p, "mmd_samples", 5, 1, 100)? as usize,
@@ -322,7 +317,8 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
                 "in (0, 10]",
             )?,
         },
-        _ => ContinuousAlgorithm::Bc,
+        Algorithm::Bc => ContinuousAlgorithm::Bc,
+        _ => unreachable!("a continuous algorithm, checked above"),
     };
     let validation_fraction = number(
         p,
@@ -331,7 +327,7 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
         |x| x > 0.0 && x < 1.0,
         "a number in (0, 1)",
     )?;
-    if learned || algorithm == "klac" {
+    if learned || algorithm == Algorithm::Klac {
         let held_out = (episodes as f64 * validation_fraction).round() as usize;
         if held_out == 0 || held_out >= episodes {
             return Err(invalid(
@@ -359,13 +355,13 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
     let trajectories = count_or_all("hypergradient_trajectories")?;
     let states = count_or_all("hypergradient_states")?;
     // BC, VAE-BC and BCQ train with Adam 1e-3 (BCQ's own setting), the rest with 3e-4.
-    let default_lr = if matches!(algorithm, "bc" | "vae-bc" | "bcq") {
+    let default_lr = if matches!(algorithm, Algorithm::Bc | Algorithm::VaeBc | Algorithm::Bcq) {
         1e-3
     } else {
         3e-4
     };
     // BCQ's VAE has 750-unit layers.
-    let default_hidden = if algorithm == "vae-bc" { 750 } else { 100 };
+    let default_hidden = if algorithm == Algorithm::VaeBc { 750 } else { 100 };
     Ok(ContinuousJobSpec {
         algorithm: alpha_algorithm,
         steps: integer(p, "steps", 1_000_000, 1, 100_000_000)?,
@@ -380,7 +376,11 @@ pub fn continuous_job_spec(algorithm: &str, params: &Value, episodes: usize) -> 
         heads: integer(
             p,
             "heads",
-            if matches!(algorithm, "bcq" | "bear") { 2 } else { 5 },
+            if matches!(algorithm, Algorithm::Bcq | Algorithm::Bear) {
+                2
+            } else {
+                5
+            },
             1,
             64,
         )? as usize,
@@ -416,13 +416,17 @@ mod tests {
     use super::*;
     use serde_json::json;
 
+    fn a(name: &str) -> Algorithm {
+        name.parse().unwrap()
+    }
+
     #[test]
     fn defaults_are_the_papers_with_the_authors_profile() {
-        let s = continuous_job_spec("ac-bopah", &Value::Null, 1000).unwrap();
+        let s = continuous_job_spec(a("ac-bopah"), &Value::Null, 1000).unwrap();
         assert_eq!(
             s.algorithm,
             ContinuousAlgorithm::AcBopah {
-                profile: AlphaProfile::Reference,
+                profile: Profile::Reference,
                 centres: None
             }
         );
@@ -432,12 +436,12 @@ mod tests {
         );
         assert_eq!(s.hypergradient_trajectories, None, "all validation trajectories");
         assert_eq!(s.importance_weights(), ImportanceWeights::DiscountInsideClip);
-        let paper = continuous_job_spec("ac-bopah", &json!({"profile": "paper", "centres": 7}), 1000).unwrap();
+        let paper = continuous_job_spec(a("ac-bopah"), &json!({"profile": "paper", "centres": 7}), 1000).unwrap();
         assert_eq!(paper.importance_weights(), ImportanceWeights::DiscountOutsideClip);
         assert_eq!(
             paper.algorithm,
             ContinuousAlgorithm::AcBopah {
-                profile: AlphaProfile::Paper,
+                profile: Profile::Paper,
                 centres: Some(7)
             }
         );
@@ -447,26 +451,26 @@ mod tests {
         );
         assert_eq!(s.validation_fraction, 0.2);
         assert_eq!(
-            continuous_job_spec("klac", &Value::Null, 10).unwrap().algorithm,
+            continuous_job_spec(a("klac"), &Value::Null, 10).unwrap().algorithm,
             ContinuousAlgorithm::Klac { alpha: 100.0 }
         );
     }
 
     #[test]
     fn the_fingerprint_is_json_of_the_resolved_spec_and_tells_specs_apart() {
-        let a = continuous_job_spec("ac-bopah", &json!({"steps": 10}), 100).unwrap();
-        let v: Value = serde_json::from_str(&a.fingerprint(3)).unwrap();
+        let first = continuous_job_spec(a("ac-bopah"), &json!({"steps": 10}), 100).unwrap();
+        let v: Value = serde_json::from_str(&first.fingerprint(3)).unwrap();
         assert_eq!(v["seed"], 3);
         assert_eq!(v["spec"]["steps"], 10);
         assert_eq!(v["spec"]["algorithm"]["ac_bopah"]["profile"], "reference");
-        let b = continuous_job_spec("ac-bopah", &json!({"steps": 10, "centres": 10}), 100).unwrap();
+        let b = continuous_job_spec(a("ac-bopah"), &json!({"steps": 10, "centres": 10}), 100).unwrap();
         assert_ne!(
-            a.fingerprint(3),
+            first.fingerprint(3),
             b.fingerprint(3),
             "default and explicit centres differ"
         );
-        assert_ne!(a.fingerprint(3), a.fingerprint(4));
-        assert_eq!(a.fingerprint(3), a.clone().fingerprint(3));
+        assert_ne!(first.fingerprint(3), first.fingerprint(4));
+        assert_eq!(first.fingerprint(3), first.clone().fingerprint(3));
     }
 
     #[test]
@@ -488,7 +492,7 @@ mod tests {
             ("bc", json!([1]), "params"),
         ];
         for (alg, params, field) in cases {
-            let e = continuous_job_spec(alg, &params, 10).unwrap_err();
+            let e = continuous_job_spec(a(alg), &params, 10).unwrap_err();
             assert_eq!(e.field, field, "{alg} {params}: {e}");
         }
         for (alg, params, field) in [
@@ -497,15 +501,15 @@ mod tests {
             ("bear", json!({"mmd_threshold": -0.1}), "mmd_threshold"),
             ("bear", json!({"phi": 0.1}), "phi"),
         ] {
-            assert_eq!(continuous_job_spec(alg, &params, 10).unwrap_err().field, field);
+            assert_eq!(continuous_job_spec(a(alg), &params, 10).unwrap_err().field, field);
         }
         assert_eq!(
-            continuous_job_spec("bopah", &Value::Null, 10).unwrap_err().kind,
-            ParamErrorKind::UnknownAlgorithm
+            continuous_job_spec(a("bopah"), &Value::Null, 10).unwrap_err().kind,
+            ParamErrorKind::UnsupportedKind
         );
         // One episode cannot be split.
         assert_eq!(
-            continuous_job_spec("ac-bopah", &Value::Null, 1).unwrap_err().field,
+            continuous_job_spec(a("ac-bopah"), &Value::Null, 1).unwrap_err().field,
             "validation_fraction"
         );
     }

@@ -5,7 +5,7 @@
 //! configured limits before anything is sized by them: memory and time spent on a request are
 //! then bounded by its length and these limits, never by a count the body merely claims.
 
-/// One of the limits, named as its `bopah serve` flag and its error code.
+/// One of the limits, named as its `bopah serve` flag (its error code is `api::error::limit_code`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Limit {
     States,
@@ -16,17 +16,6 @@ pub enum Limit {
 }
 
 impl Limit {
-    /// The error code of a request past this limit.
-    pub fn code(self) -> &'static str {
-        match self {
-            Limit::States => "max_states_exceeded",
-            Limit::Actions => "max_actions_exceeded",
-            Limit::StateActionPairs => "max_state_action_pairs_exceeded",
-            Limit::ObservationDim => "max_observation_dim_exceeded",
-            Limit::ActionDim => "max_action_dim_exceeded",
-        }
-    }
-
     /// The `bopah serve` flag that sets it.
     pub fn flag(self) -> &'static str {
         match self {
@@ -156,7 +145,7 @@ mod tests {
     #[test]
     fn each_limit_names_its_flag_and_code() {
         let e = DatasetLimits::default().check_tabular(Some(1 << 40), None).unwrap_err();
-        assert_eq!(e.kind.code(), "max_states_exceeded");
+        assert_eq!(e.kind, Limit::States);
         assert!(e.to_string().contains("--max-states"), "{e}");
         let e = DatasetLimits::default().check_continuous(3, 257).unwrap_err();
         assert_eq!(e.kind, Limit::ActionDim);

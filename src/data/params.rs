@@ -9,14 +9,11 @@
 
 use serde_json::{Map, Value};
 
-use crate::rl::tabular::algorithm::{TabularAlgorithm, ALGORITHM_NAMES, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
+use crate::rl::tabular::algorithm::{TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
 use crate::rl::tabular::{AlphaParameterisation, BopahConfig, Profile};
 
 use super::problem::ROW_SUM_TOLERANCE;
-
-/// Continuous-control algorithms (refused on tabular datasets).
-pub const CONTINUOUS_ALGORITHM_NAMES: [&str; 7] =
-    ["ac-bopah", "ac-bopah-single", "klac", "bc", "vae-bc", "bcq", "bear"];
+use crate::vocabulary::{Algorithm, DatasetKind};
 
 /// Discount used when a job does not give `gamma` (the paper's tabular experiments).
 pub const DEFAULT_GAMMA: f64 = 0.95;
@@ -35,8 +32,10 @@ pub struct ParamError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ParamErrorKind {
     UnknownAlgorithm,
-    /// A continuous algorithm, or a tabular one on a continuous dataset.
+    /// A continuous algorithm on a tabular dataset.
     UnsupportedAlgorithm,
+    /// A tabular algorithm on a continuous dataset.
+    UnsupportedKind,
     InvalidParams,
 }
 
@@ -79,12 +78,21 @@ pub struct TabularJobSpec {
 
 const COMMON: [&str; 4] = ["gamma", "initial_state", "absorbing_state", "behaviour_policy"];
 
-fn allowed(algorithm: &str) -> &'static [&'static str] {
+/// An algorithm named by a client: one of the thirteen, else `unknown_algorithm`.
+pub fn parse_algorithm(name: &str) -> Result<Algorithm, ParamError> {
+    name.parse().map_err(|e: crate::vocabulary::UnknownWord| ParamError {
+        field: "algorithm".into(),
+        message: e.to_string(),
+        kind: ParamErrorKind::UnknownAlgorithm,
+    })
+}
+
+fn allowed(algorithm: Algorithm) -> &'static [&'static str] {
     match algorithm {
-        "bopah" => &["dof", "profile", "folds", "max_iterations"],
-        "ramdp" => &["kappa"],
-        "robust-mdp" => &["delta"],
-        "spibb" | "spibb-leq" => &["n_wedge"],
+        Algorithm::Bopah => &["dof", "profile", "folds", "max_iterations"],
+        Algorithm::Ramdp => &["kappa"],
+        Algorithm::RobustMdp => &["delta"],
+        Algorithm::Spibb | Algorithm::SpibbLeq => &["n_wedge"],
         _ => &[],
     }
 }
@@ -172,25 +180,19 @@ fn behaviour(params: &Map<String, Value>, shape: DatasetShape) -> Result<Behavio
 }
 
 /// Validate `algorithm` and `params` (a JSON object, or null for none) for a tabular dataset.
-pub fn tabular_job_spec(algorithm: &str, params: &Value, shape: DatasetShape) -> Result<TabularJobSpec, ParamError> {
-    if CONTINUOUS_ALGORITHM_NAMES.contains(&algorithm) {
+pub fn tabular_job_spec(
+    algorithm: Algorithm,
+    params: &Value,
+    shape: DatasetShape,
+) -> Result<TabularJobSpec, ParamError> {
+    if algorithm.kind() != DatasetKind::Tabular {
         return Err(ParamError {
             field: "algorithm".into(),
             message: format!(
                 "'{algorithm}' is a continuous-control algorithm and needs a continuous dataset (tabular algorithms: {})",
-                ALGORITHM_NAMES.join(", ")
+                Algorithm::choices_of(DatasetKind::Tabular)
             ),
             kind: ParamErrorKind::UnsupportedAlgorithm,
-        });
-    }
-    if !ALGORITHM_NAMES.contains(&algorithm) {
-        return Err(ParamError {
-            field: "algorithm".into(),
-            message: format!(
-                "unknown algorithm '{algorithm}' (expected one of {})",
-                ALGORITHM_NAMES.join(", ")
-            ),
-            kind: ParamErrorKind::UnknownAlgorithm,
         });
     }
     let empty = Map::new();
@@ -221,7 +223,7 @@ pub fn tabular_job_spec(algorithm: &str, params: &Value, shape: DatasetShape) ->
         },
     };
     let algorithm = match algorithm {
-        "bopah" => {
+        Algorithm::Bopah => {
             let profile: Profile = match params.get("profile") {
                 None | Some(Value::Null) => Profile::Reference,
                 Some(Value::String(s)) => s.parse().map_err(|e: String| invalid("profile", e))?,
@@ -253,20 +255,20 @@ pub fn tabular_job_spec(algorithm: &str, params: &Value, shape: DatasetShape) ->
                 config,
             }
         }
-        "basic-rl" => TabularAlgorithm::BasicRl,
-        "ramdp" => TabularAlgorithm::Ramdp {
+        Algorithm::BasicRl => TabularAlgorithm::BasicRl,
+        Algorithm::Ramdp => TabularAlgorithm::Ramdp {
             kappa: positive(params, "kappa", DEFAULT_KAPPA)?,
         },
-        "robust-mdp" => TabularAlgorithm::RobustMdp {
+        Algorithm::RobustMdp => TabularAlgorithm::RobustMdp {
             delta: positive(params, "delta", DEFAULT_DELTA)?,
         },
-        "spibb" => TabularAlgorithm::Spibb {
+        Algorithm::Spibb => TabularAlgorithm::Spibb {
             n_wedge: positive(params, "n_wedge", DEFAULT_N_WEDGE)?,
         },
-        "spibb-leq" => TabularAlgorithm::SpibbLeq {
+        Algorithm::SpibbLeq => TabularAlgorithm::SpibbLeq {
             n_wedge: positive(params, "n_wedge", DEFAULT_N_WEDGE)?,
         },
-        _ => unreachable!("checked against ALGORITHM_NAMES"),
+        _ => unreachable!("a tabular algorithm, checked above"),
     };
     Ok(TabularJobSpec {
         algorithm,
@@ -282,6 +284,10 @@ mod tests {
     use super::*;
     use serde_json::json;
 
+    fn a(name: &str) -> Algorithm {
+        name.parse().unwrap()
+    }
+
     const SHAPE: DatasetShape = DatasetShape {
         states: 3,
         actions: 2,
@@ -290,7 +296,7 @@ mod tests {
 
     #[test]
     fn defaults_are_the_reference_profile_with_a_global_alpha() {
-        let spec = tabular_job_spec("bopah", &Value::Null, SHAPE).unwrap();
+        let spec = tabular_job_spec(a("bopah"), &Value::Null, SHAPE).unwrap();
         match spec.algorithm {
             TabularAlgorithm::Bopah {
                 parameterisation,
@@ -333,16 +339,16 @@ mod tests {
             ("basic-rl", json!([1]), "params"),
         ];
         for (alg, params, field) in cases {
-            let e = tabular_job_spec(alg, &params, SHAPE).unwrap_err();
+            let e = tabular_job_spec(a(alg), &params, SHAPE).unwrap_err();
             assert_eq!(e.field, field, "{alg} {params}: {e}");
             assert_eq!(e.kind, ParamErrorKind::InvalidParams);
         }
         assert_eq!(
-            tabular_job_spec("nope", &Value::Null, SHAPE).unwrap_err().kind,
+            parse_algorithm("nope").unwrap_err().kind,
             ParamErrorKind::UnknownAlgorithm
         );
         assert_eq!(
-            tabular_job_spec("klac", &Value::Null, SHAPE).unwrap_err().kind,
+            tabular_job_spec(a("klac"), &Value::Null, SHAPE).unwrap_err().kind,
             ParamErrorKind::UnsupportedAlgorithm
         );
     }
@@ -350,7 +356,7 @@ mod tests {
     #[test]
     fn an_explicit_behaviour_table_is_kept_row_major() {
         let spec = tabular_job_spec(
-            "spibb",
+            a("spibb"),
             &json!({"behaviour_policy": [[0.5, 0.5], [1.0, 0.0], [0.25, 0.75]], "n_wedge": 2}),
             SHAPE,
         )

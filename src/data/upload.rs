@@ -2,6 +2,7 @@
 //! continuous (vector states). JSON lines and CSV say which by their first row (`state` an
 //! array) or header (`state_0` columns); NPZ is always continuous.
 
+use crate::vocabulary::DatasetKind;
 use std::io::{BufRead, BufReader, Cursor, Read};
 
 use super::continuous::{self, ContinuousDataset};
@@ -43,10 +44,10 @@ pub enum UploadedDataset {
 }
 
 impl UploadedDataset {
-    pub fn kind(&self) -> &'static str {
+    pub fn kind(&self) -> DatasetKind {
         match self {
-            UploadedDataset::Tabular(_) => "tabular",
-            UploadedDataset::Continuous(_) => "continuous",
+            UploadedDataset::Tabular(_) => DatasetKind::Tabular,
+            UploadedDataset::Continuous(_) => DatasetKind::Continuous,
         }
     }
 }

@@ -18,7 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::data::continuous::ContinuousDataset;
-use crate::data::continuous_params::{default_centres, AlphaProfile, ContinuousAlgorithm, ContinuousJobSpec};
+use crate::data::continuous_params::{default_centres, ContinuousAlgorithm, ContinuousJobSpec, Profile};
 use crate::rl::continuous::ac_bopah::{
     AcBopah, AcBopahConfig, AlphaFeatures, HypergradientConfig, Transitions, ValidationTrajectory,
 };
@@ -274,12 +274,12 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
         },
         ..AcBopahConfig::default()
     };
-    let parameters = |profile: AlphaProfile, d: usize| match profile {
-        AlphaProfile::Paper => AlphaParameters::Log {
+    let parameters = |profile: Profile, d: usize| match profile {
+        Profile::Paper => AlphaParameters::Log {
             log_xi: vec![spec.alpha_init.unwrap_or(1e2).ln(); d],
             bounds: None,
         },
-        AlphaProfile::Reference => AlphaParameters::Reference {
+        Profile::Reference => AlphaParameters::Reference {
             log_dep: vec![0.0; d],
             log_ind: spec.alpha_init.unwrap_or(1.0).ln(),
         },

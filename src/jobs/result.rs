@@ -3,6 +3,8 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use crate::vocabulary::{Algorithm, DatasetKind};
+
 use super::tabular::TabularReport;
 
 /// The learned `alpha(s)` map.
@@ -49,7 +51,7 @@ pub struct OffPolicyView {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct JobResult {
     pub job_id: String,
-    pub algorithm: String,
+    pub algorithm: Algorithm,
     /// BOPAH's learned map; null for the baselines.
     pub alpha: Option<AlphaMap>,
     /// BOPAH: mean validation value over folds at the final alpha; baselines: the policy's
@@ -72,10 +74,10 @@ pub struct JobResult {
 }
 
 impl JobResult {
-    pub fn new(job_id: &str, algorithm: &str, policy_id: &str, r: &TabularReport, seconds: f64) -> JobResult {
+    pub fn new(job_id: &str, algorithm: Algorithm, policy_id: &str, r: &TabularReport, seconds: f64) -> JobResult {
         JobResult {
             job_id: job_id.into(),
-            algorithm: algorithm.into(),
+            algorithm,
             alpha: r.alpha.as_ref().map(|(p, v)| AlphaMap {
                 parameterisation: p.clone(),
                 values: v.clone(),
@@ -138,8 +140,8 @@ pub struct ContinuousAlphaView {
 pub struct ContinuousJobResult {
     pub job_id: String,
     /// Always `continuous`.
-    pub kind: String,
-    pub algorithm: String,
+    pub kind: DatasetKind,
+    pub algorithm: Algorithm,
     pub policy_id: String,
     pub seconds: f64,
     pub steps: u64,

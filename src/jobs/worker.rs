@@ -26,6 +26,7 @@ use crate::jobs::progress_rate::{Rate, RateEstimate};
 use crate::store::jobs::JobRow;
 use crate::store::policies::{Finished, PolicyRow};
 use crate::store::{self, files, StoreError};
+use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
 
 /// What one call of [`try_execute_job`] did.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -52,7 +53,7 @@ pub async fn work(queue: Arc<JobQueue>, index: usize) {
 /// Why a run ended without a policy.
 enum RunError {
     Canceled,
-    Failed { code: &'static str, message: String },
+    Failed { code: ErrorCode, message: String },
 }
 
 /// What a finished run produced.
@@ -72,18 +73,18 @@ fn run_blocking(
     checkpoint: &Path,
 ) -> Result<Outcome, RunError> {
     let fail = |code, message: String| RunError::Failed { code, message };
-    let file =
-        std::fs::File::open(path).map_err(|e| fail("dataset_missing", format!("cannot open the dataset file: {e}")))?;
+    let file = std::fs::File::open(path)
+        .map_err(|e| fail(ErrorCode::DatasetMissing, format!("cannot open the dataset file: {e}")))?;
     let format = UploadFormat::parse(format).unwrap_or(UploadFormat::Jsonl);
     // The limits were checked when the dataset was stored and again when the job was submitted.
     let dataset = parse_upload(file, format, dims, &DatasetLimits::NONE).map_err(|e| {
         fail(
-            "invalid_dataset",
+            ErrorCode::InvalidDataset,
             format!("the stored dataset no longer validates: {e}"),
         )
     })?;
     let params: serde_json::Value =
-        serde_json::from_str(&job.params).map_err(|e| fail("invalid_params", format!("stored params: {e}")))?;
+        serde_json::from_str(&job.params).map_err(|e| fail(ErrorCode::InvalidParams, format!("stored params: {e}")))?;
     let dataset = match dataset {
         UploadedDataset::Tabular(d) => d,
         UploadedDataset::Continuous(d) => return run_continuous(&d, &params, job, control, progress, checkpoint),
@@ -137,8 +138,8 @@ fn run_continuous(
     progress: &Mutex<Option<(i64, i64, String)>>,
     checkpoint: &Path,
 ) -> Result<Outcome, RunError> {
-    let spec = continuous_job_spec(&job.algorithm, params, dataset.episodes.len()).map_err(|e| RunError::Failed {
-        code: "invalid_params",
+    let spec = continuous_job_spec(job.algorithm, params, dataset.episodes.len()).map_err(|e| RunError::Failed {
+        code: ErrorCode::InvalidParams,
         message: e.to_string(),
     })?;
     let mut report = |p: super::continuous::ContinuousProgress| {
@@ -179,7 +180,8 @@ fn run_tabular(
         actions: dataset.actions,
         episodes: dataset.episodes.len(),
     };
-    let spec = tabular_job_spec(&job.algorithm, params, shape).map_err(|e| fail("invalid_params", e.to_string()))?;
+    let spec =
+        tabular_job_spec(job.algorithm, params, shape).map_err(|e| fail(ErrorCode::InvalidParams, e.to_string()))?;
     let mut report = |p: crate::rl::tabular::bopah::Progress| {
         *progress.lock().unwrap() = Some((
             p.iteration as i64,
@@ -220,7 +222,7 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     tracing::info!(attempt = job.attempts, "job started");
     let Some(dataset) = store::datasets::get(pool, &job.dataset_id).await? else {
         let msg = "the dataset was deleted before the job ran";
-        store::jobs::finish_unsuccessfully(pool, &job.id, "failed", "dataset_missing", msg).await?;
+        store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Failed, ErrorCode::DatasetMissing, msg).await?;
         return Ok(());
     };
     let progress = Arc::new(Mutex::new(None));
@@ -228,7 +230,7 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     let checkpoint = queue.store.path_of(&format!("checkpoints/{}.safetensors", job.id));
     let task = {
         let (path, format) = (queue.store.path_of(&dataset.path), dataset.format.clone());
-        let tabular = dataset.kind == "tabular";
+        let tabular = dataset.kind == DatasetKind::Tabular;
         let dims = Dimensions {
             states: tabular.then_some(dataset.states as usize),
             actions: tabular.then_some(dataset.actions as usize),
@@ -278,20 +280,20 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
         Ok(Err(RunError::Canceled)) if control.cancel.load(std::sync::atomic::Ordering::Relaxed) => {
             tracing::info!("job canceled");
             let msg = "canceled while running";
-            store::jobs::finish_unsuccessfully(pool, &job.id, "canceled", "canceled", msg).await
+            store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Canceled, ErrorCode::Canceled, msg).await
         }
         Ok(Err(RunError::Canceled)) => {
             tracing::info!("job interrupted by shutdown; requeued");
             store::jobs::requeue_after_shutdown(pool, &job.id).await
         }
         Ok(Err(RunError::Failed { code, message })) => {
-            tracing::warn!(code, %message, "job failed");
-            store::jobs::finish_unsuccessfully(pool, &job.id, "failed", code, &message).await
+            tracing::warn!(%code, %message, "job failed");
+            store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Failed, code, &message).await
         }
         Err(panic) => {
             tracing::error!(error = %panic, "job panicked");
             let msg = "the algorithm stopped on an internal error";
-            store::jobs::finish_unsuccessfully(pool, &job.id, "failed", "internal", msg).await
+            store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Failed, ErrorCode::Internal, msg).await
         }
     };
     if !interrupted && stored.is_ok() {
@@ -305,7 +307,7 @@ type Stored = (Vec<u8>, String, PolicyShape);
 
 /// What a policy row records of the policy's size: S and A (tabular), or the vector sizes.
 struct PolicyShape {
-    kind: &'static str,
+    kind: DatasetKind,
     states: i64,
     actions: i64,
     dims: Option<(i64, i64)>,
@@ -316,7 +318,7 @@ fn provenance(job: &JobRow, policy_id: &str, created_at: &str) -> Provenance {
         id: policy_id.into(),
         job_id: job.id.clone(),
         dataset_id: job.dataset_id.clone(),
-        algorithm: job.algorithm.clone(),
+        algorithm: job.algorithm.to_string(),
         params: serde_json::from_str(&job.params).unwrap_or(serde_json::Value::Null),
         seed: job.seed as u64,
         created_at: created_at.into(),
@@ -342,10 +344,10 @@ fn tabular_files(
         alpha: report.alpha.as_ref().map(|(_, v)| v.clone()),
     };
     let bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
-    let result = JobResult::new(&job.id, &job.algorithm, policy_id, report, seconds);
+    let result = JobResult::new(&job.id, job.algorithm, policy_id, report, seconds);
     let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let shape = PolicyShape {
-        kind: "tabular",
+        kind: DatasetKind::Tabular,
         states: report.states as i64,
         actions: report.actions as i64,
         dims: None,
@@ -380,7 +382,7 @@ fn continuous_files(
     let standardiser = &policy.observations;
     let alpha_view = alpha.as_ref().map(|a| {
         let values = &a.at_states.alpha;
-        let fixed = job.algorithm == "klac";
+        let fixed = job.algorithm == Algorithm::Klac;
         ContinuousAlphaView {
             parameterisation: if fixed {
                 "fixed".into()
@@ -409,8 +411,8 @@ fn continuous_files(
     });
     let result = ContinuousJobResult {
         job_id: job.id.clone(),
-        kind: "continuous".into(),
-        algorithm: job.algorithm.clone(),
+        kind: DatasetKind::Continuous,
+        algorithm: job.algorithm,
         policy_id: policy_id.into(),
         seconds,
         steps: report.steps,
@@ -424,7 +426,7 @@ fn continuous_files(
     };
     let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let shape = PolicyShape {
-        kind: "continuous",
+        kind: DatasetKind::Continuous,
         states: 0,
         actions: 0,
         dims: Some((od as i64, ad as i64)),
@@ -452,8 +454,8 @@ async fn store_success(queue: &Arc<JobQueue>, job: &JobRow, outcome: &Outcome, s
         id: policy_id,
         job_id: job.id.clone(),
         dataset_id: job.dataset_id.clone(),
-        kind: shape.kind.into(),
-        algorithm: job.algorithm.clone(),
+        kind: shape.kind,
+        algorithm: job.algorithm,
         states: shape.states,
         actions: shape.actions,
         path: relative,
@@ -463,7 +465,7 @@ async fn store_success(queue: &Arc<JobQueue>, job: &JobRow, outcome: &Outcome, s
         action_dim: shape.dims.map(|d| d.1),
     };
     match store::policies::finish_succeeded(&queue.store.pool, &row, &result_json).await? {
-        Finished::Succeeded => tracing::info!(seconds, kind = shape.kind, "job succeeded"),
+        Finished::Succeeded => tracing::info!(seconds, kind = %shape.kind, "job succeeded"),
         Finished::Canceled => {
             tracing::info!("job canceled as it finished; its result is discarded");
             let _ = std::fs::remove_file(&path);

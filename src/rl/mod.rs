@@ -5,5 +5,6 @@ pub mod envs;
 pub mod linalg;
 pub mod metrics;
 pub mod off_policy;
+pub mod profile;
 pub mod sparse_lu;
 pub mod tabular;

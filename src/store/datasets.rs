@@ -3,13 +3,14 @@
 use sqlx::SqlitePool;
 
 use super::StoreError;
+use crate::vocabulary::DatasetKind;
 
 /// A stored dataset's metadata.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
 pub struct DatasetRow {
     pub id: String,
     pub name: String,
-    pub kind: String,
+    pub kind: DatasetKind,
     pub format: String,
     pub episodes: i64,
     pub transitions: i64,
@@ -34,7 +35,7 @@ pub async fn insert(pool: &SqlitePool, row: &DatasetRow) -> Result<(), StoreErro
     )
     .bind(&row.id)
     .bind(&row.name)
-    .bind(&row.kind)
+    .bind(row.kind)
     .bind(&row.format)
     .bind(row.episodes)
     .bind(row.transitions)

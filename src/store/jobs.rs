@@ -7,9 +7,7 @@
 use sqlx::SqlitePool;
 
 use super::{now, StoreError};
-
-/// Job statuses as stored.
-pub const STATUSES: [&str; 5] = ["queued", "running", "succeeded", "failed", "canceled"];
+use crate::vocabulary::{Algorithm, ErrorCode, JobStatus};
 
 /// A job as stored.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
@@ -17,11 +15,11 @@ pub struct JobRow {
     pub seq: i64,
     pub id: String,
     pub dataset_id: String,
-    pub algorithm: String,
+    pub algorithm: Algorithm,
     /// JSON.
     pub params: String,
     pub seed: i64,
-    pub status: String,
+    pub status: JobStatus,
     pub progress_step: i64,
     pub progress_total: i64,
     pub progress_message: String,
@@ -39,7 +37,7 @@ pub struct JobRow {
 
 impl JobRow {
     pub fn is_finished(&self) -> bool {
-        matches!(self.status.as_str(), "succeeded" | "failed" | "canceled")
+        self.status.is_finished()
     }
 }
 
@@ -49,7 +47,7 @@ pub async fn insert(
     pool: &SqlitePool,
     id: &str,
     dataset_id: &str,
-    algorithm: &str,
+    algorithm: Algorithm,
     params: &str,
     seed: i64,
 ) -> Result<Option<JobRow>, StoreError> {
@@ -78,8 +76,8 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, StoreErr
 /// Filters of `GET /v1/jobs` (all optional) and the page.
 #[derive(Debug, Clone, Default)]
 pub struct JobFilter {
-    pub status: Option<String>,
-    pub algorithm: Option<String>,
+    pub status: Option<JobStatus>,
+    pub algorithm: Option<Algorithm>,
     pub dataset_id: Option<String>,
     pub limit: i64,
     pub offset: i64,
@@ -92,16 +90,16 @@ pub async fn list(pool: &SqlitePool, f: &JobFilter) -> Result<(Vec<JobRow>, i64)
     let rows = sqlx::query_as(&format!(
         "SELECT * FROM jobs {WHERE} ORDER BY seq DESC LIMIT ?4 OFFSET ?5"
     ))
-    .bind(&f.status)
-    .bind(&f.algorithm)
+    .bind(f.status)
+    .bind(f.algorithm)
     .bind(&f.dataset_id)
     .bind(f.limit)
     .bind(f.offset)
     .fetch_all(pool)
     .await?;
     let total = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM jobs {WHERE}"))
-        .bind(&f.status)
-        .bind(&f.algorithm)
+        .bind(f.status)
+        .bind(f.algorithm)
         .bind(&f.dataset_id)
         .fetch_one(pool)
         .await?;
@@ -109,16 +107,13 @@ pub async fn list(pool: &SqlitePool, f: &JobFilter) -> Result<(Vec<JobRow>, i64)
 }
 
 /// Number of jobs per status (every status, zero included).
-pub async fn count_by_status(pool: &SqlitePool) -> Result<Vec<(String, i64)>, StoreError> {
-    let rows: Vec<(String, i64)> = sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status")
+pub async fn count_by_status(pool: &SqlitePool) -> Result<Vec<(JobStatus, i64)>, StoreError> {
+    let rows: Vec<(JobStatus, i64)> = sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status")
         .fetch_all(pool)
         .await?;
-    Ok(STATUSES
+    Ok(JobStatus::ALL
         .iter()
-        .map(|s| {
-            let n = rows.iter().find(|(k, _)| k == s).map_or(0, |(_, n)| *n);
-            (s.to_string(), n)
-        })
+        .map(|&s| (s, rows.iter().find(|(k, _)| *k == s).map_or(0, |(_, n)| *n)))
         .collect())
 }
 
@@ -205,8 +200,8 @@ pub async fn cancel(pool: &SqlitePool, id: &str) -> Result<CancelOutcome, StoreE
 pub async fn finish_unsuccessfully(
     pool: &SqlitePool,
     id: &str,
-    status: &str,
-    code: &str,
+    status: JobStatus,
+    code: ErrorCode,
     message: &str,
 ) -> Result<(), StoreError> {
     sqlx::query(

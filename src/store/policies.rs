@@ -5,6 +5,7 @@
 use sqlx::SqlitePool;
 
 use super::{now, StoreError};
+use crate::vocabulary::{Algorithm, DatasetKind};
 
 /// A stored policy's metadata; the table itself is in the file at `path`.
 #[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
@@ -12,8 +13,8 @@ pub struct PolicyRow {
     pub id: String,
     pub job_id: String,
     pub dataset_id: String,
-    pub kind: String,
-    pub algorithm: String,
+    pub kind: DatasetKind,
+    pub algorithm: Algorithm,
     /// Tabular: S and A (0 for continuous policies).
     pub states: i64,
     pub actions: i64,
@@ -80,8 +81,8 @@ pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &st
     .bind(&policy.id)
     .bind(&policy.job_id)
     .bind(&policy.dataset_id)
-    .bind(&policy.kind)
-    .bind(&policy.algorithm)
+    .bind(policy.kind)
+    .bind(policy.algorithm)
     .bind(policy.states)
     .bind(policy.actions)
     .bind(&policy.path)

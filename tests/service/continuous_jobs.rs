@@ -126,7 +126,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         assert_eq!(file["format"], "bopah.continuous-policy");
 
         // The library run of the same job gives the same network and alpha, bit for bit.
-        let spec = continuous_job_spec(alg, params, dataset.episodes.len()).unwrap();
+        let spec = continuous_job_spec(alg.parse().unwrap(), params, dataset.episodes.len()).unwrap();
         let report = run_continuous_job(
             &dataset,
             &spec,

@@ -87,3 +87,36 @@ async fn every_documented_path_and_method_answers_with_a_documented_status() {
     assert!(sent >= 13, "only {sent} operations documented");
     app.stop().await;
 }
+
+/// docs/api.md's table of error codes lists exactly `ErrorCode`'s codes, each once.
+#[test]
+fn the_documented_error_codes_are_the_enums() {
+    use bopah::vocabulary::ErrorCode;
+    let docs = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/api.md")).unwrap();
+    let table = docs
+        .split_once("| code | status | when |")
+        .expect("docs/api.md has the table of error codes")
+        .1;
+    let documented: Vec<&str> = table
+        .lines()
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .filter_map(|l| l.strip_prefix("| `")?.split_once("` |").map(|(code, _)| code))
+        .collect();
+    let mut sorted = documented.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    assert_eq!(
+        sorted.len(),
+        documented.len(),
+        "a code documented twice: {documented:?}"
+    );
+    let mut expected: Vec<&str> = ErrorCode::ALL.iter().map(|c| c.as_str()).collect();
+    expected.sort_unstable();
+    let missing: Vec<_> = expected.iter().filter(|c| !sorted.contains(c)).collect();
+    let extra: Vec<_> = sorted.iter().filter(|c| !expected.contains(c)).collect();
+    assert!(
+        missing.is_empty() && extra.is_empty(),
+        "undocumented: {missing:?}; not codes: {extra:?}"
+    );
+}

@@ -152,7 +152,7 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
         actions: 4,
         episodes: data.episodes.len(),
     };
-    let spec = tabular_job_spec("bopah", &params, shape).unwrap();
+    let spec = tabular_job_spec(bopah::vocabulary::Algorithm::Bopah, &params, shape).unwrap();
     let direct = run_tabular_job(&data, &spec, 1, &mut |_| std::ops::ControlFlow::Continue(())).unwrap();
     let alpha: Vec<f64> = result["alpha"]["values"]
         .as_array()
@@ -239,7 +239,7 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
 
     // The same job straight through the library, never interrupted.
     let data = bopah::data::continuous::parse_jsonl(body.as_bytes(), &DatasetLimits::default()).unwrap();
-    let spec = continuous_job_spec("ac-bopah", &params, data.episodes.len()).unwrap();
+    let spec = continuous_job_spec(bopah::vocabulary::Algorithm::AcBopah, &params, data.episodes.len()).unwrap();
     let direct = run_continuous_job(
         &data,
         &spec,

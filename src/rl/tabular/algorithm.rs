@@ -30,9 +30,6 @@ pub enum TabularAlgorithm {
     },
 }
 
-/// Names used on the command line and in reports.
-pub const ALGORITHM_NAMES: [&str; 6] = ["bopah", "basic-rl", "ramdp", "robust-mdp", "spibb", "spibb-leq"];
-
 impl TabularAlgorithm {
     pub fn name(&self) -> &'static str {
         match self {

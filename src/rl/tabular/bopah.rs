@@ -22,22 +22,7 @@ use super::mdp::FiniteMdp;
 use super::model::{fold_bounds, Trajectory, TransitionCounts, UnseenPairs};
 
 /// Which BOPAH variant to run (see module docs).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Profile {
-    Reference,
-    Paper,
-}
-
-impl std::str::FromStr for Profile {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "reference" => Ok(Profile::Reference),
-            "paper" => Ok(Profile::Paper),
-            other => Err(format!("unknown profile '{other}' (expected reference or paper)")),
-        }
-    }
-}
+pub use crate::rl::profile::Profile;
 
 /// Hyperparameters of the outer (hypergradient) loop.
 #[derive(Debug, Clone, PartialEq)]
