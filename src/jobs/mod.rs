@@ -27,13 +27,31 @@ use crate::store::Store;
 /// How often a running job's progress reaches the store (and event streams).
 pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(200);
 
-/// Flags a running job's progress callback polls.
-#[derive(Debug, Default)]
+/// Called on the job's thread at every progress report, with the job's id and step, before
+/// the job looks at its flags: what the queue's owner injects to watch jobs step by step (the
+/// tests use it to place a cancel between two steps; nothing is installed by default).
+pub type ProgressObserver = Arc<dyn Fn(&str, u64) + Send + Sync>;
+
+/// Flags a running job's progress callback polls, and the observer it reports to.
+#[derive(Default)]
 pub struct JobControl {
     /// A client asked to cancel.
     pub cancel: AtomicBool,
     /// The server is stopping: requeue, do not cancel.
     pub shutdown: AtomicBool,
+    job_id: String,
+    observer: Option<ProgressObserver>,
+}
+
+impl std::fmt::Debug for JobControl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("JobControl")
+            .field("cancel", &self.cancel)
+            .field("shutdown", &self.shutdown)
+            .field("job_id", &self.job_id)
+            .field("observed", &self.observer.is_some())
+            .finish()
+    }
 }
 
 impl JobControl {
@@ -41,8 +59,12 @@ impl JobControl {
         self.cancel.load(Ordering::Relaxed) || self.shutdown.load(Ordering::Relaxed)
     }
 
-    /// What a progress callback answers the algorithm: stop on cancel or shutdown.
-    pub fn flow(&self) -> std::ops::ControlFlow<()> {
+    /// What a progress callback answers the algorithm at `step`: stop on cancel or shutdown
+    /// (after the observer, if any, has seen the step).
+    pub fn flow(&self, step: u64) -> std::ops::ControlFlow<()> {
+        if let Some(observe) = &self.observer {
+            observe(&self.job_id, step);
+        }
         if self.should_stop() {
             std::ops::ControlFlow::Break(())
         } else {
@@ -61,6 +83,21 @@ pub struct JobQueue {
     changes: broadcast::Sender<String>,
     running: Mutex<HashMap<String, Arc<JobControl>>>,
     stopping: watch::Sender<bool>,
+    observer: ObserverSlot,
+}
+
+/// The queue's progress observer, if one was installed.
+#[derive(Default)]
+struct ObserverSlot(Mutex<Option<ProgressObserver>>);
+
+impl std::fmt::Debug for ObserverSlot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.lock().unwrap().is_some() {
+            "Some(observer)"
+        } else {
+            "None"
+        })
+    }
 }
 
 impl JobQueue {
@@ -71,7 +108,13 @@ impl JobQueue {
             changes: broadcast::channel(1024).0,
             running: Mutex::new(HashMap::new()),
             stopping: watch::channel(false).0,
+            observer: ObserverSlot::default(),
         })
+    }
+
+    /// Report every progress step of the jobs started from now on to `observer`.
+    pub fn observe_progress(&self, observer: ProgressObserver) {
+        *self.observer.0.lock().unwrap() = Some(observer);
     }
 
     /// A job was enqueued: wake one idle worker.
@@ -111,7 +154,11 @@ impl JobQueue {
     }
 
     fn register(&self, id: &str) -> Arc<JobControl> {
-        let c = Arc::new(JobControl::default());
+        let c = Arc::new(JobControl {
+            job_id: id.to_string(),
+            observer: self.observer.0.lock().unwrap().clone(),
+            ..JobControl::default()
+        });
         if self.is_stopping() {
             c.shutdown.store(true, Ordering::Relaxed);
         }

@@ -144,7 +144,7 @@ fn run_continuous(
     })?;
     let mut report = |p: super::continuous::ContinuousProgress| {
         *progress.lock().unwrap() = Some((p.step as i64, p.steps as i64, p.message));
-        control.flow()
+        control.flow(p.step)
     };
     if control.should_stop() {
         return Err(RunError::Canceled);
@@ -191,7 +191,7 @@ fn run_tabular(
                 p.iteration, p.max_iterations, p.point.validation_return, p.point.alpha_mean
             ),
         ));
-        control.flow()
+        control.flow(p.iteration as u64)
     };
     if control.should_stop() {
         return Err(RunError::Canceled);

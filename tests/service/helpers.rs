@@ -153,6 +153,27 @@ impl TestApp {
         }
     }
 
+    /// The app's job queue.
+    pub fn queue(&self) -> std::sync::Arc<bopah::jobs::JobQueue> {
+        self.state.as_ref().expect("a running app").queue.clone()
+    }
+
+    /// Run every queued job to its end on this task, as a worker would (in an app spawned
+    /// with `workers = 0`, no worker competes for them); the ids in the order they ran.
+    pub async fn run_pending_jobs(&self) -> Vec<String> {
+        let queue = self.queue();
+        let mut ran = Vec::new();
+        loop {
+            match bopah::jobs::worker::try_execute_job(&queue)
+                .await
+                .expect("the store answers")
+            {
+                bopah::jobs::worker::Executed::Job(id) => ran.push(id),
+                bopah::jobs::worker::Executed::EmptyQueue => return ran,
+            }
+        }
+    }
+
     /// The app's router, to call without a socket (`tower::ServiceExt::oneshot`).
     pub fn router(&self) -> axum::Router {
         bopah::api::router(self.state.clone().expect("a running app"))

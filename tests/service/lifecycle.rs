@@ -1,7 +1,7 @@
 //! A job's life: cancel (queued and running), deleting a dataset in use, the event stream,
 //! filters, determinism by seed, metrics.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde_json::{json, Value};
 
@@ -12,9 +12,32 @@ fn long_bopah() -> Value {
     json!({"dof": "per-state", "max_iterations": 20000, "absorbing_state": 49})
 }
 
+/// The cancel point is the test's: the job's thread reports each progress step to an observer
+/// the test installed, and once armed the observer holds the job at a step until the test has
+/// sent the cancel. The job must then stop at that very check: no later step is reported.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_running_job_is_canceled_within_a_second_and_a_queued_one_at_once() {
+async fn a_running_job_stops_at_the_check_after_its_cancel_and_a_queued_one_at_once() {
+    use std::sync::atomic::{AtomicU8, Ordering};
+    use std::sync::{mpsc, Arc, Mutex};
+    const PASS: u8 = 0;
+    const HOLD: u8 = 1;
+    const RECORD: u8 = 2;
     let app = spawn_app_with(1, |_| {}).await;
+    let mode = Arc::new(AtomicU8::new(PASS));
+    let (step_tx, steps) = mpsc::channel::<u64>();
+    let (go, go_rx) = mpsc::channel::<()>();
+    let go_rx = Mutex::new(go_rx);
+    let observed = mode.clone();
+    app.queue()
+        .observe_progress(Arc::new(move |_, step| match observed.load(Ordering::SeqCst) {
+            HOLD => {
+                observed.store(RECORD, Ordering::SeqCst);
+                step_tx.send(step).unwrap();
+                go_rx.lock().unwrap().recv().unwrap();
+            }
+            RECORD => step_tx.send(step).unwrap(),
+            _ => {}
+        }));
     let ds = app.upload_fixture("N100").await;
     let running = app.submit(&ds, "bopah", long_bopah()).await.json()["id"]
         .as_str()
@@ -24,15 +47,11 @@ async fn a_running_job_is_canceled_within_a_second_and_a_queued_one_at_once() {
         .as_str()
         .unwrap()
         .to_string();
-    app.wait_for(&running, Duration::from_secs(60), |j| {
-        j["status"] == "running" && j["progress"]["step"].as_i64().unwrap_or(0) > 0
-    })
-    .await;
     // Its speed and expected end, once two progress reports give a rate: the ETA is the
     // remaining iterations at that speed.
     let job = app
         .wait_for(&running, Duration::from_secs(60), |j| {
-            j["progress"]["steps_per_second"].is_number()
+            j["status"] == "running" && j["progress"]["steps_per_second"].is_number()
         })
         .await;
     let p = &job["progress"];
@@ -54,20 +73,26 @@ async fn a_running_job_is_canceled_within_a_second_and_a_queued_one_at_once() {
         "{}",
         r.text()
     );
-    let start = Instant::now();
+    // Hold the running job at its next step, cancel it there, then let it go on.
+    mode.store(HOLD, Ordering::SeqCst);
+    let (held, steps) = tokio::task::spawn_blocking(move || (steps.recv_timeout(Duration::from_secs(60)), steps))
+        .await
+        .unwrap();
+    let held = held.expect("the job reaches another step");
     let r = app
         .client
         .post_json(&format!("/v1/jobs/{running}/cancel"), &json!({}))
         .await
         .unwrap();
     assert_eq!(r.status, 202, "{}", r.text());
+    go.send(()).unwrap();
     let job = app
-        .wait_for(&running, Duration::from_secs(5), |j| j["status"] != "running")
+        .wait_for(&running, Duration::from_secs(60), |j| j["status"] != "running")
         .await;
-    let took = start.elapsed();
     assert_eq!(job["status"], "canceled", "{job}");
     assert_eq!(job["error"]["code"], "canceled");
-    assert!(took < Duration::from_secs(1), "cancel took {took:?}");
+    let later: Vec<u64> = steps.try_iter().collect();
+    assert!(later.is_empty(), "held at step {held}, the job went on to {later:?}");
     assert!(job["policy_id"].is_null());
     let r = app.get(&format!("/v1/jobs/{running}/result")).await;
     assert_eq!((r.status, r.error_code().as_str()), (409, "no_result"));
@@ -77,8 +102,7 @@ async fn a_running_job_is_canceled_within_a_second_and_a_queued_one_at_once() {
         .await
         .unwrap();
     assert_eq!((again.status, again.error_code().as_str()), (409, "job_finished"));
-    // The canceled queued job never ran.
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // The canceled queued job never ran: the worker is idle and finds nothing to claim.
     let q = app.get(&format!("/v1/jobs/{queued}")).await.json();
     assert_eq!(
         (q["status"].as_str(), q["attempts"].as_i64()),
@@ -165,7 +189,8 @@ async fn events_stream_progress_then_the_final_status() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_same_dataset_params_and_seed_give_the_same_policy_and_alpha() {
-    let app = spawn_app().await;
+    // No workers: the test runs the queue itself, one job after the other.
+    let app = spawn_app_with(0, |_| {}).await;
     let ds = app.upload_fixture("N100").await;
     let params = json!({"dof": "per-state", "profile": "paper", "absorbing_state": 49});
     let a = app.submit(&ds, "bopah", params.clone()).await.json()["id"]
@@ -176,6 +201,7 @@ async fn the_same_dataset_params_and_seed_give_the_same_policy_and_alpha() {
         .as_str()
         .unwrap()
         .to_string();
+    assert_eq!(app.run_pending_jobs().await, [a.clone(), b.clone()]);
     let (ja, jb) = (app.wait_finished(&a).await, app.wait_finished(&b).await);
     let (ra, rb) = (
         app.get(&format!("/v1/jobs/{a}/result")).await.json(),
@@ -193,9 +219,15 @@ async fn the_same_dataset_params_and_seed_give_the_same_policy_and_alpha() {
         .json();
     assert_eq!(pa["probabilities"], pb["probabilities"]);
 
-    // Filters and the page.
+    // Filters and the page; a filter that is no status or algorithm is refused, naming it.
     let all = app.get("/v1/jobs?status=succeeded&algorithm=bopah").await.json();
     assert_eq!(all["total"], 2);
+    assert_eq!(app.get("/v1/jobs?algorithm=klac").await.json()["total"], 0);
+    for (query, field) in [("status=done", "status"), ("algorithm=ppo", "algorithm")] {
+        let r = app.get(&format!("/v1/jobs?{query}")).await;
+        assert_eq!((r.status, r.error_code().as_str()), (400, "invalid_query"), "{query}");
+        assert_eq!(r.json()["error"]["field"], field);
+    }
     let page = app.get("/v1/jobs?limit=1&offset=1").await.json();
     assert_eq!(
         (page["jobs"].as_array().unwrap().len(), page["jobs"][0]["id"].as_str()),
