@@ -132,24 +132,24 @@ struct AlphaSweepContinuousArgs {
     /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
     #[arg(long, default_value = "pendulum-v1")]
     env: String,
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = at_least_usize(2))]
     episodes: usize,
     /// SAC steps before collecting: 7,000 give a clearly sub-optimal behaviour (about -600).
     #[arg(long, default_value_t = 7_000)]
     behaviour_steps: usize,
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = positive_u64())]
     seeds: u64,
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, default_value_t = 100_000, value_parser = positive_u64())]
     steps: u64,
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = positive_u64())]
     eval_interval: u64,
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = positive_usize())]
     eval_episodes: usize,
     /// Extra job params as a JSON object, given to every run.
     #[arg(long, default_value = "{}")]
     params: String,
     /// Runs in parallel (one thread each).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = positive_usize())]
     jobs: usize,
     /// Train nothing: summarise the runs already kept in OUT/runs.
     #[arg(long)]
@@ -164,7 +164,7 @@ struct BehaviourDataArgs {
     /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
     #[arg(long, default_value = "pendulum-v1")]
     env: String,
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = positive_usize())]
     episodes: usize,
     /// SAC steps before collecting (the behaviour checkpoint; the paper: 10^4; fewer give a
     /// worse behaviour).
@@ -183,21 +183,21 @@ struct PendulumArgs {
         value_delimiter = ','
     )]
     algorithms: Vec<Algorithm>,
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = positive_u64())]
     seeds: u64,
     /// Training steps per run (the paper: 10^6).
-    #[arg(long, default_value_t = 1_000_000)]
+    #[arg(long, default_value_t = 1_000_000, value_parser = positive_u64())]
     steps: u64,
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = positive_u64())]
     eval_interval: u64,
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = positive_usize())]
     eval_episodes: usize,
     /// Extra job params as a JSON object (e.g. '{"hypergradient_warmup": 5000}'), given to
     /// each algorithm that takes them.
     #[arg(long, default_value = "{}")]
     params: String,
     /// Runs in parallel (one thread each).
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = positive_usize())]
     jobs: usize,
     /// Train nothing: summarise the runs already kept in OUT/runs for these settings, and
     /// list the missing ones in results.json.
@@ -210,10 +210,10 @@ struct PendulumArgs {
 #[derive(Args, Debug)]
 struct KlacStepArgs {
     /// Steps per timing.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, value_parser = positive_usize())]
     steps: usize,
     /// Timings (median reported).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = positive_usize())]
     repeats: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -235,17 +235,17 @@ struct PendulumDataArgs {
 
 #[derive(Args, Debug)]
 struct CriticStepArgs {
-    #[arg(long, default_value_t = 23)]
+    #[arg(long, default_value_t = 23, value_parser = positive_usize())]
     in_dim: usize,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = positive_usize())]
     hidden: usize,
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 64, value_parser = positive_usize())]
     batch: usize,
     /// Steps per timing.
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 2000, value_parser = positive_usize())]
     steps: usize,
     /// Timings (median reported).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = positive_usize())]
     repeats: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -254,19 +254,19 @@ struct CriticStepArgs {
 #[derive(Args, Debug)]
 struct LoadArgs {
     /// Rows of the upload file.
-    #[arg(long, default_value_t = 1_000_000)]
+    #[arg(long, default_value_t = 1_000_000, value_parser = positive_usize())]
     rows: usize,
     /// Upload repeats (median reported).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = positive_usize())]
     upload_repeats: usize,
     /// Concurrent connections of the closed-loop load.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32, value_parser = positive_usize())]
     connections: usize,
     /// Seconds of load per target and round.
     #[arg(long, default_value_t = 2.0)]
     seconds: f64,
     /// Rounds over the targets (each reports its median round).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = positive_usize())]
     rounds: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -306,7 +306,7 @@ struct AlphaSweepArgs {
     #[arg(long)]
     out: PathBuf,
     /// Trials averaged (the paper uses 300).
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = positive_usize())]
     trials: usize,
 }
 
@@ -314,7 +314,7 @@ struct AlphaSweepArgs {
 struct SpeedArgs {
     #[command(flatten)]
     problem: ProblemArgs,
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = positive_usize())]
     repeats: usize,
 }
 
@@ -343,6 +343,19 @@ pub enum CliError {
     Argument { field: String, message: String },
     #[error(transparent)]
     Other(#[from] anyhow::Error),
+}
+
+/// A count of at least 1 (clap refuses 0 naming the flag, with exit status 2).
+fn positive_u64() -> clap::builder::RangedU64ValueParser<u64> {
+    clap::value_parser!(u64).range(1..)
+}
+
+fn positive_usize() -> clap::builder::RangedU64ValueParser<usize> {
+    at_least_usize(1)
+}
+
+fn at_least_usize(min: u64) -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::new().range(min..)
 }
 
 fn arg_err(field: &str, message: impl Into<String>) -> CliError {
@@ -503,230 +516,222 @@ fn serve(config: crate::config::ServeConfig) -> Result<Option<serde_json::Value>
     Ok(None)
 }
 
+/// `bopah bench random-mdp`.
+fn bench_random_mdp(a: RandomMdpArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let seeds = parse_range(&a.seeds)?;
+    let protocol: Protocol = a.protocol.parse().map_err(|e: String| arg_err("--protocol", e))?;
+    if let Some(z) = a.zeta.iter().find(|z| !(0.0..=1.0).contains(*z)) {
+        return Err(arg_err("--zeta", format!("must be in [0, 1], got {z}")));
+    }
+    if a.trajectories.contains(&0) {
+        return Err(arg_err("--trajectories", "sizes must be positive"));
+    }
+    let cfg = bench::random_mdp::RandomMdpBench {
+        seeds,
+        zetas: a.zeta,
+        trajectories: a.trajectories,
+        protocol,
+        algorithms: a.algorithms,
+        out: a.out,
+        horizon: 50,
+        progress: !a.quiet,
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads.unwrap_or(0))
+        .build()
+        .map_err(anyhow::Error::from)?;
+    let t = Instant::now();
+    let rows = pool.install(|| bench::random_mdp::run(&cfg))?;
+    Ok(Some(
+        json!({ "new_rows": rows, "seconds": t.elapsed().as_secs_f64(), "out": cfg.out }),
+    ))
+}
+
+/// `bopah bench alpha-sweep`.
+fn bench_alpha_sweep(a: AlphaSweepArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let cfg = bench::alpha_sweep::AlphaSweep {
+        seed: a.seed,
+        trials: a.trials,
+        out: a.out,
+        grid_1d: 41,
+        grid_2d: 21,
+    };
+    bench::alpha_sweep::run(&cfg)?;
+    Ok(None)
+}
+
+/// `bopah bench speed`.
+fn bench_speed(a: SpeedArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let f = load(&a.problem)?;
+    let timings = bench::speed::bopah_timings(&f, a.repeats);
+    Ok(Some(
+        json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings }),
+    ))
+}
+
+/// `bopah bench klac-step`.
+fn bench_klac_step(a: KlacStepArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let r = bench::klac_step::run(a.steps, a.repeats, a.seed, a.vae_warm_steps);
+    Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
+}
+
+/// `bopah bench pendulum`.
+fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let params: serde_json::Value =
+        serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
+    if !params.is_object() {
+        return Err(arg_err("--params", "must be a JSON object"));
+    }
+    if a.data.episodes < 2 {
+        return Err(arg_err(
+            "--episodes",
+            "must be at least 2 (some are held out for validation)",
+        ));
+    }
+    for alg in &a.algorithms {
+        let own: serde_json::Map<String, serde_json::Value> = params
+            .as_object()
+            .into_iter()
+            .flatten()
+            .filter(|(k, _)| crate::data::continuous_params::takes_parameter(*alg, k))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        crate::data::continuous_params::continuous_job_spec(*alg, &serde_json::Value::Object(own), a.data.episodes)
+            .map_err(|e| arg_err("--algorithms", e.to_string()))?;
+    }
+    let cfg = bench::pendulum::PendulumBench {
+        version,
+        episodes: a.data.episodes,
+        behaviour_steps: a.data.behaviour_steps,
+        algorithms: a.algorithms.iter().map(|x| x.to_string()).collect(),
+        seeds: a.seeds,
+        steps: a.steps,
+        eval_interval: a.eval_interval,
+        eval_episodes: a.eval_episodes,
+        params,
+        variants: Vec::new(),
+        jobs: a.jobs,
+        out: a.out,
+        kept_only: a.kept_only,
+    };
+    let r = bench::pendulum::run(&cfg)?;
+    Ok(Some(r))
+}
+
+/// `bopah bench alpha-sweep-continuous`.
+fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let params: serde_json::Value =
+        serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
+    if !params.is_object() {
+        return Err(arg_err("--params", "must be a JSON object"));
+    }
+    let alphas: Vec<f64> = a
+        .alphas
+        .split(',')
+        .map(|s| s.trim().parse::<f64>().ok().filter(|x| x.is_finite() && *x > 0.0))
+        .collect::<Option<_>>()
+        .ok_or_else(|| arg_err("--alphas", "expected comma-separated positive numbers"))?;
+    let protocol = bench::pendulum::PendulumBench {
+        version,
+        episodes: a.episodes,
+        behaviour_steps: a.behaviour_steps,
+        algorithms: Vec::new(),
+        seeds: a.seeds,
+        steps: a.steps,
+        eval_interval: a.eval_interval,
+        eval_episodes: a.eval_episodes,
+        params,
+        variants: Vec::new(),
+        jobs: a.jobs,
+        out: a.out,
+        kept_only: a.kept_only,
+    };
+    // Every variant's job must be valid before hours of training start.
+    let probe = bench::pendulum::PendulumBench {
+        variants: bench::alpha_sweep_continuous::variants(&alphas, a.steps),
+        ..protocol.clone()
+    };
+    for alpha in &alphas {
+        bench::pendulum::job_spec(&probe, &bench::alpha_sweep_continuous::label(*alpha), a.episodes)
+            .map_err(|e| arg_err("--params", e.to_string()))?;
+    }
+    Ok(Some(bench::alpha_sweep_continuous::run(&protocol, &alphas)?))
+}
+
+/// `bopah bench pendulum-data`.
+fn bench_pendulum_data(a: PendulumDataArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if ext != "jsonl" && ext != "npz" {
+        return Err(arg_err("--out", "must end in .jsonl or .npz"));
+    }
+    let cfg = bench::pendulum_data::PendulumData {
+        version,
+        episodes: a.data.episodes,
+        behaviour_steps: a.data.behaviour_steps,
+        seed: a.seed,
+        out: a.out,
+    };
+    let r = bench::pendulum_data::run(&cfg)?;
+    Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
+}
+
+/// `bopah bench critic-step`.
+fn bench_critic_step(a: CriticStepArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let r = bench::critic_step::run(a.in_dim, a.hidden, a.batch, a.steps, a.repeats, a.seed)?;
+    Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
+}
+
+/// `bopah bench load`.
+fn bench_load(a: LoadArgs) -> Result<Option<serde_json::Value>, CliError> {
+    if !a.seconds.is_finite() || a.seconds <= 0.0 {
+        return Err(arg_err("--seconds", "must be a positive number of seconds"));
+    }
+    let cfg = bench::load::LoadBench {
+        rows: a.rows,
+        upload_repeats: a.upload_repeats,
+        connections: a.connections,
+        seconds: a.seconds,
+        rounds: a.rounds,
+        seed: a.seed,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(anyhow::Error::from)?;
+    let report = runtime.block_on(bench::load::run(&cfg))?;
+    Ok(Some(serde_json::to_value(report).map_err(anyhow::Error::from)?))
+}
+
+/// `bopah bench scale-problem`.
+fn bench_scale_problem(a: ScaleArgs) -> Result<Option<serde_json::Value>, CliError> {
+    if a.states < 2 || a.actions < 1 || a.transitions < 1 || a.horizon < 1 {
+        return Err(arg_err(
+            "--states",
+            "need states >= 2, actions, transitions and horizon >= 1",
+        ));
+    }
+    bench::speed::write_scale_problem(&a.out, a.states, a.actions, a.transitions, a.horizon, a.seed)?;
+    Ok(None)
+}
+
 fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
     match cli.command {
         Command::Serve(config) => serve(config),
         Command::Tabular(TabularCommand::Solve(a)) => solve(&a).map(Some),
         Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),
-        Command::Bench(BenchCommand::RandomMdp(a)) => {
-            let seeds = parse_range(&a.seeds)?;
-            let protocol: Protocol = a.protocol.parse().map_err(|e: String| arg_err("--protocol", e))?;
-            if let Some(z) = a.zeta.iter().find(|z| !(0.0..=1.0).contains(*z)) {
-                return Err(arg_err("--zeta", format!("must be in [0, 1], got {z}")));
-            }
-            if a.trajectories.contains(&0) {
-                return Err(arg_err("--trajectories", "sizes must be positive"));
-            }
-            let cfg = bench::random_mdp::RandomMdpBench {
-                seeds,
-                zetas: a.zeta,
-                trajectories: a.trajectories,
-                protocol,
-                algorithms: a.algorithms,
-                out: a.out,
-                horizon: 50,
-                progress: !a.quiet,
-            };
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(a.threads.unwrap_or(0))
-                .build()
-                .map_err(anyhow::Error::from)?;
-            let t = Instant::now();
-            let rows = pool.install(|| bench::random_mdp::run(&cfg))?;
-            Ok(Some(
-                json!({ "new_rows": rows, "seconds": t.elapsed().as_secs_f64(), "out": cfg.out }),
-            ))
-        }
-        Command::Bench(BenchCommand::AlphaSweep(a)) => {
-            if a.trials == 0 {
-                return Err(arg_err("--trials", "must be at least 1"));
-            }
-            let cfg = bench::alpha_sweep::AlphaSweep {
-                seed: a.seed,
-                trials: a.trials,
-                out: a.out,
-                grid_1d: 41,
-                grid_2d: 21,
-            };
-            bench::alpha_sweep::run(&cfg)?;
-            Ok(None)
-        }
-        Command::Bench(BenchCommand::Speed(a)) => {
-            let f = load(&a.problem)?;
-            let timings = bench::speed::bopah_timings(&f, a.repeats);
-            Ok(Some(
-                json!({ "states": f.states, "trajectories": f.trajectories.len(), "timings": timings }),
-            ))
-        }
-        Command::Bench(BenchCommand::KlacStep(a)) => {
-            if a.steps == 0 {
-                return Err(arg_err("--steps", "must be at least 1"));
-            }
-            let r = bench::klac_step::run(a.steps, a.repeats, a.seed, a.vae_warm_steps);
-            Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
-        }
-        Command::Bench(BenchCommand::Pendulum(a)) => {
-            let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-            let params: serde_json::Value =
-                serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
-            if !params.is_object() {
-                return Err(arg_err("--params", "must be a JSON object"));
-            }
-            for (flag, ok) in [
-                ("--seeds", a.seeds > 0),
-                ("--steps", a.steps > 0),
-                ("--episodes", a.data.episodes >= 2),
-                ("--eval-interval", a.eval_interval > 0),
-            ] {
-                if !ok {
-                    return Err(arg_err(flag, "must be positive (episodes at least 2)"));
-                }
-            }
-            for alg in &a.algorithms {
-                let own: serde_json::Map<String, serde_json::Value> = params
-                    .as_object()
-                    .into_iter()
-                    .flatten()
-                    .filter(|(k, _)| crate::data::continuous_params::takes_parameter(*alg, k))
-                    .map(|(k, v)| (k.clone(), v.clone()))
-                    .collect();
-                crate::data::continuous_params::continuous_job_spec(
-                    *alg,
-                    &serde_json::Value::Object(own),
-                    a.data.episodes,
-                )
-                .map_err(|e| arg_err("--algorithms", e.to_string()))?;
-            }
-            let cfg = bench::pendulum::PendulumBench {
-                version,
-                episodes: a.data.episodes,
-                behaviour_steps: a.data.behaviour_steps,
-                algorithms: a.algorithms.iter().map(|x| x.to_string()).collect(),
-                seeds: a.seeds,
-                steps: a.steps,
-                eval_interval: a.eval_interval,
-                eval_episodes: a.eval_episodes,
-                params,
-                variants: Vec::new(),
-                jobs: a.jobs,
-                out: a.out,
-                kept_only: a.kept_only,
-            };
-            let r = bench::pendulum::run(&cfg)?;
-            Ok(Some(r))
-        }
-        Command::Bench(BenchCommand::AlphaSweepContinuous(a)) => {
-            let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
-            let params: serde_json::Value =
-                serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
-            if !params.is_object() {
-                return Err(arg_err("--params", "must be a JSON object"));
-            }
-            let alphas: Vec<f64> = a
-                .alphas
-                .split(',')
-                .map(|s| s.trim().parse::<f64>().ok().filter(|x| x.is_finite() && *x > 0.0))
-                .collect::<Option<_>>()
-                .ok_or_else(|| arg_err("--alphas", "expected comma-separated positive numbers"))?;
-            for (flag, ok) in [
-                ("--seeds", a.seeds > 0),
-                ("--steps", a.steps > 0),
-                ("--episodes", a.episodes >= 2),
-                ("--eval-interval", a.eval_interval > 0),
-                ("--eval-episodes", a.eval_episodes > 0),
-            ] {
-                if !ok {
-                    return Err(arg_err(flag, "must be positive (episodes at least 2)"));
-                }
-            }
-            let protocol = bench::pendulum::PendulumBench {
-                version,
-                episodes: a.episodes,
-                behaviour_steps: a.behaviour_steps,
-                algorithms: Vec::new(),
-                seeds: a.seeds,
-                steps: a.steps,
-                eval_interval: a.eval_interval,
-                eval_episodes: a.eval_episodes,
-                params,
-                variants: Vec::new(),
-                jobs: a.jobs,
-                out: a.out,
-                kept_only: a.kept_only,
-            };
-            // Every variant's job must be valid before hours of training start.
-            let probe = bench::pendulum::PendulumBench {
-                variants: bench::alpha_sweep_continuous::variants(&alphas, a.steps),
-                ..protocol.clone()
-            };
-            for alpha in &alphas {
-                bench::pendulum::job_spec(&probe, &bench::alpha_sweep_continuous::label(*alpha), a.episodes)
-                    .map_err(|e| arg_err("--params", e.to_string()))?;
-            }
-            Ok(Some(bench::alpha_sweep_continuous::run(&protocol, &alphas)?))
-        }
-        Command::Bench(BenchCommand::PendulumData(a)) => {
-            let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-            if a.data.episodes == 0 {
-                return Err(arg_err("--episodes", "must be at least 1"));
-            }
-            let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
-            if ext != "jsonl" && ext != "npz" {
-                return Err(arg_err("--out", "must end in .jsonl or .npz"));
-            }
-            let cfg = bench::pendulum_data::PendulumData {
-                version,
-                episodes: a.data.episodes,
-                behaviour_steps: a.data.behaviour_steps,
-                seed: a.seed,
-                out: a.out,
-            };
-            let r = bench::pendulum_data::run(&cfg)?;
-            Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
-        }
-        Command::Bench(BenchCommand::CriticStep(a)) => {
-            for (flag, value) in [
-                ("--in-dim", a.in_dim),
-                ("--hidden", a.hidden),
-                ("--batch", a.batch),
-                ("--steps", a.steps),
-            ] {
-                if value == 0 {
-                    return Err(arg_err(flag, "must be positive"));
-                }
-            }
-            let r = bench::critic_step::run(a.in_dim, a.hidden, a.batch, a.steps, a.repeats, a.seed)?;
-            Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
-        }
-        Command::Bench(BenchCommand::Load(a)) => {
-            if a.rows == 0 || a.connections == 0 || !a.seconds.is_finite() || a.seconds <= 0.0 {
-                return Err(arg_err("--rows", "rows, connections and seconds must be positive"));
-            }
-            let cfg = bench::load::LoadBench {
-                rows: a.rows,
-                upload_repeats: a.upload_repeats,
-                connections: a.connections,
-                seconds: a.seconds,
-                rounds: a.rounds,
-                seed: a.seed,
-            };
-            let runtime = tokio::runtime::Builder::new_multi_thread()
-                .enable_all()
-                .build()
-                .map_err(anyhow::Error::from)?;
-            let report = runtime.block_on(bench::load::run(&cfg))?;
-            Ok(Some(serde_json::to_value(report).map_err(anyhow::Error::from)?))
-        }
-        Command::Bench(BenchCommand::ScaleProblem(a)) => {
-            if a.states < 2 || a.actions < 1 || a.transitions < 1 || a.horizon < 1 {
-                return Err(arg_err(
-                    "--states",
-                    "need states >= 2, actions, transitions and horizon >= 1",
-                ));
-            }
-            bench::speed::write_scale_problem(&a.out, a.states, a.actions, a.transitions, a.horizon, a.seed)?;
-            Ok(None)
-        }
+        Command::Bench(BenchCommand::RandomMdp(a)) => bench_random_mdp(a),
+        Command::Bench(BenchCommand::AlphaSweep(a)) => bench_alpha_sweep(a),
+        Command::Bench(BenchCommand::Speed(a)) => bench_speed(a),
+        Command::Bench(BenchCommand::KlacStep(a)) => bench_klac_step(a),
+        Command::Bench(BenchCommand::Pendulum(a)) => bench_pendulum(a),
+        Command::Bench(BenchCommand::AlphaSweepContinuous(a)) => bench_alpha_sweep_continuous(a),
+        Command::Bench(BenchCommand::PendulumData(a)) => bench_pendulum_data(a),
+        Command::Bench(BenchCommand::CriticStep(a)) => bench_critic_step(a),
+        Command::Bench(BenchCommand::Load(a)) => bench_load(a),
+        Command::Bench(BenchCommand::ScaleProblem(a)) => bench_scale_problem(a),
     }
 }
 
@@ -741,7 +746,8 @@ pub fn main() -> ExitCode {
         Ok(None) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::from(2)
+            // 2 for a usage error (as clap's own), 1 for a failure while running.
+            ExitCode::from(if matches!(e, CliError::Argument { .. }) { 2 } else { 1 })
         }
     }
 }

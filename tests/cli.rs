@@ -135,7 +135,10 @@ fn small_problem() -> Value {
 fn assert_rejected(name: &str, v: &Value, field: &str) {
     let path = write_problem(name, v);
     let (code, stdout, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "bopah"]);
-    assert_ne!(code, 0, "{name} accepted: {stdout}");
+    assert_eq!(
+        code, 1,
+        "{name}: a bad file is a runtime failure, not a usage error: {stdout}"
+    );
     assert!(stdout.is_empty());
     assert!(stderr.contains(field), "{name}: stderr does not name {field}: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
@@ -178,8 +181,15 @@ fn bad_problem_files_exit_non_zero_naming_the_field() {
     assert_rejected("empty.json", &v, "trajectories");
 
     let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "nope"]);
-    assert_ne!(code, 0);
-    assert!(stderr.contains("--algorithm"));
+    assert_eq!(code, 2, "a usage error");
+    assert!(
+        stderr.contains("--algorithm") && stderr.contains("spibb-leq"),
+        "{stderr}"
+    );
+    // A continuous algorithm is one of the choices, but not one `tabular solve` runs.
+    let (code, _, stderr) = bopah(&["tabular", "solve", "--problem", &path, "--algorithm", "klac"]);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("--algorithm"), "{stderr}");
     let (code, _, stderr) = bopah(&[
         "tabular",
         "solve",
@@ -269,7 +279,7 @@ fn bench_argument_errors_name_the_flag_at_fault() {
         (vec!["bench", "critic-step", "--hidden", "0"], "--hidden"),
     ] {
         let (code, _, stderr) = bopah(&args);
-        assert_ne!(code, 0, "{args:?}");
+        assert_eq!(code, 2, "{args:?}: a usage error");
         assert!(stderr.contains(flag), "{args:?}: {stderr}");
         for other in ["--seeds", "--in-dim", "--steps", "--episodes", "--batch", "--hidden"] {
             if other != flag {
