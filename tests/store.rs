@@ -170,17 +170,20 @@ async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies
             .await
             .unwrap();
         bopah::store::datasets::insert(&pool, &dataset_row("d")).await.unwrap();
-        for (job, kind, states, actions) in [("jc", "continuous", 3, 1), ("jt", "tabular", 50, 4)] {
+        for (job, kind, algorithm, states, actions) in
+            [("jc", "continuous", "klac", 3, 1), ("jt", "tabular", "bopah", 50, 4)]
+        {
             bopah::store::jobs::insert(&pool, job, "d", Algorithm::Bopah, "{}", 0)
                 .await
                 .unwrap();
             sqlx::query(
                 "INSERT INTO policies (id, job_id, dataset_id, kind, algorithm, states, actions, path, sha256, created_at)
-                 VALUES (?, ?, 'd', ?, 'x', ?, ?, 'policies/p.json', '0', 'then')",
+                 VALUES (?, ?, 'd', ?, ?, ?, ?, 'policies/p.json', '0', 'then')",
             )
             .bind(format!("p-{job}"))
             .bind(job)
             .bind(kind)
+            .bind(algorithm)
             .bind(states)
             .bind(actions)
             .execute(&pool)

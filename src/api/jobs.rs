@@ -18,9 +18,10 @@ use utoipa::ToSchema;
 use super::body::{canonical_uuid, json_kind, only_fields, parse_id, JsonObject, UUID_FORM};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
-use crate::data::continuous_params::continuous_job_spec;
-use crate::data::params::{parse_algorithm, tabular_job_spec, DatasetShape};
+use crate::data::params::parse_algorithm;
 use crate::jobs::result::JobResultView;
+use crate::jobs::trainer::{DatasetFacts, JobSpec};
+use crate::store::datasets::DatasetRow;
 use crate::store::jobs::{CancelOutcome, JobFilter, JobRow};
 use crate::store::{self, StoreError};
 use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
@@ -136,6 +137,19 @@ pub struct JobRequest {
     pub seed: Option<u64>,
 }
 
+/// What a job on this dataset is checked against.
+fn facts_of(d: &DatasetRow) -> DatasetFacts {
+    let dim = |x: Option<i64>| x.unwrap_or(0) as usize;
+    DatasetFacts {
+        kind: d.kind,
+        episodes: d.episodes as usize,
+        states: d.states as usize,
+        actions: d.actions as usize,
+        observation_dim: dim(d.observation_dim),
+        action_dim: dim(d.action_dim),
+    }
+}
+
 fn not_found(id: String) -> ApiError {
     ApiError::NotFound {
         resource: "job",
@@ -195,15 +209,11 @@ pub async fn submit_job(
     let dataset = store::datasets::get(&state.store.pool, &dataset_id)
         .await?
         .ok_or_else(dataset_missing)?;
+    let facts = facts_of(&dataset);
     // The dataset passed the limits when it was stored; they may have been lowered since.
-    let within = if dataset.kind == DatasetKind::Continuous {
-        let dim = |d: Option<i64>| d.unwrap_or(0) as usize;
-        state
-            .limits
-            .check_continuous(dim(dataset.observation_dim), dim(dataset.action_dim))
-    } else {
-        let (s, a) = (dataset.states as usize, dataset.actions as usize);
-        state.limits.check_tabular(Some(s), Some(a))
+    let within = match facts.kind {
+        DatasetKind::Continuous => state.limits.check_continuous(facts.observation_dim, facts.action_dim),
+        DatasetKind::Tabular => state.limits.check_tabular(Some(facts.states), Some(facts.actions)),
     };
     within.map_err(|e| ApiError::Unprocessable {
         code: super::error::limit_code(e.kind),
@@ -211,30 +221,7 @@ pub async fn submit_job(
         row: None,
         message: format!("dataset {dataset_id}: {e}"),
     })?;
-    if dataset.kind == DatasetKind::Continuous {
-        let spec = continuous_job_spec(algorithm, &params, dataset.episodes as usize)?;
-        // Pendulum's observations are [cos, sin, theta-dot] and its action a torque.
-        let dims = (dataset.observation_dim, dataset.action_dim);
-        if spec.environment.is_some() && dims != (Some(3), Some(1)) {
-            return Err(ApiError::Unprocessable {
-                code: ErrorCode::InvalidParams,
-                field: Some("params.environment".into()),
-                row: None,
-                message: format!(
-                    "Pendulum evaluates policies with 3-dimensional observations and 1-dimensional actions; dataset {dataset_id} has {} and {}",
-                    dims.0.unwrap_or(0),
-                    dims.1.unwrap_or(0)
-                ),
-            });
-        }
-    } else {
-        let shape = DatasetShape {
-            states: dataset.states as usize,
-            actions: dataset.actions as usize,
-            episodes: dataset.episodes as usize,
-        };
-        tabular_job_spec(algorithm, &params, shape)?;
-    }
+    JobSpec::parse(algorithm, &params, facts)?;
     if state.queue.is_stopping() {
         return Err(ApiError::ShuttingDown);
     }

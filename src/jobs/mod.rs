@@ -10,9 +10,12 @@
 //! next start (or fails them with code `interrupted` after `max_attempts`).
 
 pub mod continuous;
+pub mod continuous_trainer;
 pub mod progress_rate;
 pub mod result;
 pub mod tabular;
+pub mod tabular_trainer;
+pub mod trainer;
 pub mod worker;
 
 use std::collections::HashMap;

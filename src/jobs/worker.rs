@@ -8,25 +8,17 @@ use std::time::Instant;
 
 use tracing::Instrument;
 
-use super::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
-use super::result::{ContinuousAlphaView, ContinuousJobResult, JobResult};
-use super::tabular::{run_tabular_job, TabularReport};
+use super::trainer::{trainer_for, DatasetFacts, JobSpec, Origin, StoredPolicy, TrainError, TrainProgress, Trained};
 use super::{JobControl, JobQueue, PROGRESS_INTERVAL};
-use crate::data::continuous::ContinuousDataset;
-use crate::data::continuous_params::continuous_job_spec;
-use crate::data::continuous_policy_file::{
-    ActorNetwork, AlphaAtStates, ContinuousPolicyFile, LearnedAlphaFile, RankingFile, CONTINUOUS_POLICY_FORMAT,
-};
-use crate::data::dataset::{Dimensions, TabularDataset};
+use crate::data::dataset::Dimensions;
 use crate::data::limits::DatasetLimits;
-use crate::data::params::{tabular_job_spec, DatasetShape};
-use crate::data::policy_file::{PolicyFile, Provenance, POLICY_FORMAT};
-use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
+use crate::data::policy_file::Provenance;
+use crate::data::upload::{parse_upload, UploadFormat};
 use crate::jobs::progress_rate::{Rate, RateEstimate};
 use crate::store::jobs::JobRow;
 use crate::store::policies::{Finished, PolicyRow};
 use crate::store::{self, files, StoreError};
-use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
+use crate::vocabulary::{DatasetKind, ErrorCode, JobStatus};
 
 /// What one call of [`try_execute_job`] did.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -50,19 +42,7 @@ pub async fn work(queue: Arc<JobQueue>, index: usize) {
     }
 }
 
-/// Why a run ended without a policy.
-enum RunError {
-    Canceled,
-    Failed { code: ErrorCode, message: String },
-}
-
-/// What a finished run produced.
-enum Outcome {
-    Tabular(TabularReport),
-    Continuous(Box<ContinuousReport>, Option<LearnedAlphaFile>),
-}
-
-/// Read and validate the job's dataset file, and run the job.
+/// Read and validate the job's dataset file, parse the job against it, and train.
 fn run_blocking(
     path: &Path,
     format: &str,
@@ -71,8 +51,8 @@ fn run_blocking(
     control: &JobControl,
     progress: &Mutex<Option<(i64, i64, String)>>,
     checkpoint: &Path,
-) -> Result<Outcome, RunError> {
-    let fail = |code, message: String| RunError::Failed { code, message };
+) -> Result<Box<dyn Trained>, TrainError> {
+    let fail = |code, message: String| TrainError::Failed { code, message };
     let file = std::fs::File::open(path)
         .map_err(|e| fail(ErrorCode::DatasetMissing, format!("cannot open the dataset file: {e}")))?;
     let format = UploadFormat::parse(format).unwrap_or(UploadFormat::Jsonl);
@@ -85,118 +65,18 @@ fn run_blocking(
     })?;
     let params: serde_json::Value =
         serde_json::from_str(&job.params).map_err(|e| fail(ErrorCode::InvalidParams, format!("stored params: {e}")))?;
-    let dataset = match dataset {
-        UploadedDataset::Tabular(d) => d,
-        UploadedDataset::Continuous(d) => return run_continuous(&d, &params, job, control, progress, checkpoint),
-    };
-    run_tabular(&dataset, &params, job, control, progress).map(Outcome::Tabular)
-}
-
-/// `alpha(s)` at the dataset's distinct states, with the features and `xi`.
-fn alpha_file(dataset: &ContinuousDataset, report: &ContinuousReport) -> Option<LearnedAlphaFile> {
-    let alpha = report.alpha.as_ref()?;
-    let mut seen = std::collections::HashSet::new();
-    let (mut observations, mut values) = (Vec::new(), Vec::new());
-    let standardiser = &report.policy.observations;
-    for s in dataset.episodes.iter().flat_map(|e| &e.steps) {
-        if seen.insert(s.state.iter().map(|x| x.to_bits()).collect::<Vec<u32>>()) {
-            let phi = match &alpha.features {
-                Some(f) => f.features(
-                    &standardiser
-                        .apply(&s.state)
-                        .iter()
-                        .map(|&x| f64::from(x))
-                        .collect::<Vec<_>>(),
-                ),
-                None => vec![1.0],
-            };
-            values.push(crate::rl::continuous::alpha::alpha_at(&alpha.xi, &phi));
-            observations.push(s.state.clone());
-        }
+    let spec = JobSpec::parse(job.algorithm, &params, DatasetFacts::of(&dataset))
+        .map_err(|e| fail(ErrorCode::InvalidParams, e.to_string()))?;
+    let trainer = trainer_for(dataset, spec)
+        .ok_or_else(|| fail(ErrorCode::InvalidParams, "the job's kind is not its dataset's".into()))?;
+    if control.should_stop() {
+        return Err(TrainError::Canceled);
     }
-    Some(LearnedAlphaFile {
-        parameterisation: if alpha.features.is_some() { "rbf" } else { "global" }.into(),
-        xi: alpha.xi.clone(),
-        centres: alpha
-            .features
-            .as_ref()
-            .map(|f| f.centres.chunks(f.dim).map(<[f64]>::to_vec).collect())
-            .unwrap_or_default(),
-        bandwidth: alpha.features.as_ref().map(|f| f.bandwidth),
-        at_states: AlphaAtStates {
-            observations,
-            alpha: values,
-        },
-    })
-}
-
-fn run_continuous(
-    dataset: &ContinuousDataset,
-    params: &serde_json::Value,
-    job: &JobRow,
-    control: &JobControl,
-    progress: &Mutex<Option<(i64, i64, String)>>,
-    checkpoint: &Path,
-) -> Result<Outcome, RunError> {
-    let spec = continuous_job_spec(job.algorithm, params, dataset.episodes.len()).map_err(|e| RunError::Failed {
-        code: ErrorCode::InvalidParams,
-        message: e.to_string(),
-    })?;
-    let mut report = |p: super::continuous::ContinuousProgress| {
-        *progress.lock().unwrap() = Some((p.step as i64, p.steps as i64, p.message));
+    let mut report = |p: TrainProgress| {
+        *progress.lock().unwrap() = Some((p.step as i64, p.total as i64, p.message));
         control.flow(p.step)
     };
-    if control.should_stop() {
-        return Err(RunError::Canceled);
-    }
-    let mut sink = |step: u64, bytes: Vec<u8>| match store::files::write_atomically(checkpoint, &bytes) {
-        Ok(_) => tracing::debug!(step, "checkpoint written"),
-        Err(e) => tracing::warn!(step, error = %e, "could not write a checkpoint"),
-    };
-    let resume = std::fs::read(checkpoint).ok();
-    if resume.is_some() {
-        tracing::info!(path = %checkpoint.display(), "resuming from a checkpoint");
-    }
-    let checkpoints = Checkpointing {
-        resume,
-        sink: Some(&mut sink),
-    };
-    let report = run_continuous_job(dataset, &spec, job.seed as u64, &mut report, checkpoints)
-        .map_err(|_| RunError::Canceled)?;
-    let alpha = alpha_file(dataset, &report);
-    Ok(Outcome::Continuous(Box::new(report), alpha))
-}
-
-fn run_tabular(
-    dataset: &TabularDataset,
-    params: &serde_json::Value,
-    job: &JobRow,
-    control: &JobControl,
-    progress: &Mutex<Option<(i64, i64, String)>>,
-) -> Result<TabularReport, RunError> {
-    let fail = |code, message: String| RunError::Failed { code, message };
-    let shape = DatasetShape {
-        states: dataset.states,
-        actions: dataset.actions,
-        episodes: dataset.episodes.len(),
-    };
-    let spec =
-        tabular_job_spec(job.algorithm, params, shape).map_err(|e| fail(ErrorCode::InvalidParams, e.to_string()))?;
-    let mut report = |p: crate::rl::tabular::bopah::Progress| {
-        *progress.lock().unwrap() = Some((
-            p.iteration as i64,
-            p.max_iterations as i64,
-            format!(
-                "iteration {}/{}: validation return {:.6}, mean alpha {:.6}",
-                p.iteration, p.max_iterations, p.point.validation_return, p.point.alpha_mean
-            ),
-        ));
-        control.flow(p.iteration as u64)
-    };
-    if control.should_stop() {
-        return Err(RunError::Canceled);
-    }
-    run_tabular_job(dataset, &spec, job.seed as u64, &mut report).map_err(|_| RunError::Canceled)
+    trainer.train(job.seed as u64, &mut report, checkpoint)
 }
 
 /// Claim and run the oldest queued job, if any.
@@ -274,19 +154,19 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     let seconds = started.elapsed().as_secs_f64();
     // A job interrupted by shutdown keeps its checkpoint to resume from; any other end drops it.
     let interrupted =
-        matches!(joined, Ok(Err(RunError::Canceled))) && !control.cancel.load(std::sync::atomic::Ordering::Relaxed);
+        matches!(joined, Ok(Err(TrainError::Canceled))) && !control.cancel.load(std::sync::atomic::Ordering::Relaxed);
     let stored = match joined {
-        Ok(Ok(outcome)) => store_success(queue, &job, &outcome, seconds).await,
-        Ok(Err(RunError::Canceled)) if control.cancel.load(std::sync::atomic::Ordering::Relaxed) => {
+        Ok(Ok(trained)) => store_success(queue, &job, trained.as_ref(), seconds).await,
+        Ok(Err(TrainError::Canceled)) if control.cancel.load(std::sync::atomic::Ordering::Relaxed) => {
             tracing::info!("job canceled");
             let msg = "canceled while running";
             store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Canceled, ErrorCode::Canceled, msg).await
         }
-        Ok(Err(RunError::Canceled)) => {
+        Ok(Err(TrainError::Canceled)) => {
             tracing::info!("job interrupted by shutdown; requeued");
             store::jobs::requeue_after_shutdown(pool, &job.id).await
         }
-        Ok(Err(RunError::Failed { code, message })) => {
+        Ok(Err(TrainError::Failed { code, message })) => {
             tracing::warn!(%code, %message, "job failed");
             store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Failed, code, &message).await
         }
@@ -302,17 +182,6 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     stored
 }
 
-/// The policy file's bytes, the result JSON and the policy row's shape.
-type Stored = (Vec<u8>, String, PolicyShape);
-
-/// What a policy row records of the policy's size: S and A (tabular), or the vector sizes.
-struct PolicyShape {
-    kind: DatasetKind,
-    states: i64,
-    actions: i64,
-    dims: Option<(i64, i64)>,
-}
-
 fn provenance(job: &JobRow, policy_id: &str, created_at: &str) -> Provenance {
     Provenance {
         id: policy_id.into(),
@@ -325,123 +194,27 @@ fn provenance(job: &JobRow, policy_id: &str, created_at: &str) -> Provenance {
     }
 }
 
-fn tabular_files(
-    job: &JobRow,
-    report: &TabularReport,
-    policy_id: &str,
-    created_at: &str,
-    seconds: f64,
-) -> Result<Stored, StoreError> {
-    let file = PolicyFile {
-        format: POLICY_FORMAT.into(),
-        version: 1,
-        provenance: provenance(job, policy_id, created_at),
-        states: report.states,
-        actions: report.actions,
-        gamma: report.gamma,
-        initial_state: report.initial_state,
-        probabilities: report.policy.chunks(report.actions).map(<[f64]>::to_vec).collect(),
-        alpha: report.alpha.as_ref().map(|(_, v)| v.clone()),
-    };
-    let bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
-    let result = JobResult::new(&job.id, job.algorithm, policy_id, report, seconds);
-    let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
-    let shape = PolicyShape {
-        kind: DatasetKind::Tabular,
-        states: report.states as i64,
-        actions: report.actions as i64,
-        dims: None,
-    };
-    Ok((bytes, result_json, shape))
-}
-
-fn continuous_files(
-    job: &JobRow,
-    report: &ContinuousReport,
-    alpha: &Option<LearnedAlphaFile>,
-    policy_id: &str,
-    created_at: &str,
-    seconds: f64,
-) -> Result<Stored, StoreError> {
-    let policy = &report.policy;
-    let (od, ad) = (policy.observation_dim(), policy.action_dim());
-    let file = ContinuousPolicyFile {
-        format: CONTINUOUS_POLICY_FORMAT.into(),
-        version: 1,
-        provenance: provenance(job, policy_id, created_at),
-        observation_dim: od,
-        action_dim: ad,
-        max_action: policy.max_action,
-        observation_mean: policy.observations.mean.clone(),
-        observation_std: policy.observations.std.clone(),
-        actor: ActorNetwork::of(policy),
-        alpha: alpha.clone(),
-        ranking: policy.ranking.as_ref().map(RankingFile::of),
-    };
-    let bytes = serde_json::to_vec(&file).map_err(|e| StoreError::Corrupt(e.to_string()))?;
-    let standardiser = &policy.observations;
-    let alpha_view = alpha.as_ref().map(|a| {
-        let values = &a.at_states.alpha;
-        let fixed = job.algorithm == Algorithm::Klac;
-        ContinuousAlphaView {
-            parameterisation: if fixed {
-                "fixed".into()
-            } else {
-                a.parameterisation.clone()
-            },
-            xi: a.xi.clone(),
-            centres: a
-                .centres
-                .iter()
-                .map(|c| {
-                    c.iter()
-                        .zip(standardiser.mean.iter().zip(&standardiser.std))
-                        .map(|(x, (m, s))| x * f64::from(*s) + f64::from(*m))
-                        .collect()
-                })
-                .collect(),
-            bandwidth: a.bandwidth,
-            min: values.iter().copied().fold(f64::INFINITY, f64::min),
-            mean: values.iter().sum::<f64>() / values.len().max(1) as f64,
-            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-            distinct_states: values.len(),
-            download: format!("/v1/policies/{policy_id}/download"),
-            hypergradient_steps: report.alpha.as_ref().map_or(0, |l| l.hypergradient_steps),
-        }
-    });
-    let result = ContinuousJobResult {
-        job_id: job.id.clone(),
-        kind: DatasetKind::Continuous,
-        algorithm: job.algorithm,
-        policy_id: policy_id.into(),
-        seconds,
-        steps: report.steps,
-        train_episodes: report.train_episodes,
-        validation_episodes: report.validation_episodes,
-        behaviour_validation_return: report.behaviour_validation_return,
-        alpha: alpha_view,
-        validation_curve: report.validation_curve.clone(),
-        evaluations: report.evaluations.clone(),
-        resumed_from_step: report.resumed_from,
-    };
-    let result_json = serde_json::to_string(&result).map_err(|e| StoreError::Corrupt(e.to_string()))?;
-    let shape = PolicyShape {
-        kind: DatasetKind::Continuous,
-        states: 0,
-        actions: 0,
-        dims: Some((od as i64, ad as i64)),
-    };
-    Ok((bytes, result_json, shape))
-}
-
 /// Write the policy file, then the policy row, result row and final status in one transaction.
-async fn store_success(queue: &Arc<JobQueue>, job: &JobRow, outcome: &Outcome, seconds: f64) -> Result<(), StoreError> {
+async fn store_success(
+    queue: &Arc<JobQueue>,
+    job: &JobRow,
+    trained: &dyn Trained,
+    seconds: f64,
+) -> Result<(), StoreError> {
     let policy_id = uuid::Uuid::new_v4().to_string();
     let created_at = store::now();
-    let (bytes, result_json, shape) = match outcome {
-        Outcome::Tabular(r) => tabular_files(job, r, &policy_id, &created_at, seconds)?,
-        Outcome::Continuous(r, alpha) => continuous_files(job, r, alpha, &policy_id, &created_at, seconds)?,
+    let origin = Origin {
+        provenance: provenance(job, &policy_id, &created_at),
+        algorithm: job.algorithm,
+        seconds,
     };
+    let StoredPolicy {
+        file: bytes,
+        result_json,
+        shape,
+    } = trained
+        .stored(&origin)
+        .map_err(|e| StoreError::Corrupt(e.to_string()))?;
     let relative = format!("policies/{policy_id}.json");
     let path = queue.store.path_of(&relative);
     let sha256 = {
