@@ -81,7 +81,7 @@ fn policy_row(job_id: &str) -> bopah::store::policies::PolicyRow {
 
 /// A running job, claimed.
 async fn running_job(store: &Store, id: &str) {
-    bopah::store::jobs::insert(&store.pool, id, "d", Algorithm::Bopah, "{}", 0)
+    bopah::store::jobs::insert(&store.pool, id, "d", Algorithm::Bopah, "{}", 0, None)
         .await
         .unwrap()
         .expect("the dataset exists");
@@ -173,9 +173,16 @@ async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies
         for (job, kind, algorithm, states, actions) in
             [("jc", "continuous", "klac", 3, 1), ("jt", "tabular", "bopah", 50, 4)]
         {
-            bopah::store::jobs::insert(&pool, job, "d", Algorithm::Bopah, "{}", 0)
-                .await
-                .unwrap();
+            // The schema of 0003: no spec column yet.
+            sqlx::query(
+                "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at)
+                 VALUES (?, 'd', ?, '{}', 0, 'queued', 'then')",
+            )
+            .bind(job)
+            .bind(algorithm)
+            .execute(&pool)
+            .await
+            .unwrap();
             sqlx::query(
                 "INSERT INTO policies (id, job_id, dataset_id, kind, algorithm, states, actions, path, sha256, created_at)
                  VALUES (?, ?, 'd', ?, ?, ?, ?, 'policies/p.json', '0', 'then')",

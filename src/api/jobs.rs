@@ -58,6 +58,11 @@ pub struct JobView {
     pub dataset_id: String,
     #[schema(value_type = Object)]
     pub params: Value,
+    /// What the job runs: its params validated against the dataset, every default resolved
+    /// (`{"tabular": {...}}` or `{"continuous": {...}}`); null for jobs stored before specs
+    /// were kept.
+    #[schema(value_type = Option<Object>)]
+    pub spec: Option<Value>,
     pub seed: u64,
     pub progress: ProgressView,
     pub enqueued_at: String,
@@ -95,6 +100,7 @@ impl JobView {
                 eta_seconds: row.progress_eta_seconds.filter(|_| !finished),
             },
             params: serde_json::from_str(&row.params).unwrap_or(Value::Null),
+            spec: row.spec.as_deref().and_then(|s| serde_json::from_str(s).ok()),
             id: row.id,
             status: row.status,
             algorithm: row.algorithm,
@@ -221,7 +227,8 @@ pub async fn submit_job(
         row: None,
         message: format!("dataset {dataset_id}: {e}"),
     })?;
-    JobSpec::parse(algorithm, &params, facts)?;
+    let spec = JobSpec::parse(algorithm, &params, facts)?;
+    let spec = serde_json::to_string(&spec).map_err(|e| ApiError::Internal(e.into()))?;
     if state.queue.is_stopping() {
         return Err(ApiError::ShuttingDown);
     }
@@ -238,6 +245,7 @@ pub async fn submit_job(
         algorithm,
         &params.to_string(),
         seed as i64,
+        Some(&spec),
     )
     .await?
     .ok_or_else(dataset_missing)?;

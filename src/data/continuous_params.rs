@@ -23,7 +23,7 @@ use crate::vocabulary::{Algorithm, DatasetKind};
 pub use crate::rl::profile::Profile;
 
 /// Which algorithm.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ContinuousAlgorithm {
     /// State-dependent alpha over `centres` RBFs plus the remainder feature; `None`: 10 for
@@ -86,7 +86,7 @@ impl ContinuousAlgorithm {
 
 /// A validated continuous job. Its JSON form ([`ContinuousJobSpec::fingerprint`]) is the
 /// stable identity a checkpoint is matched on.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ContinuousJobSpec {
     pub algorithm: ContinuousAlgorithm,
     pub steps: u64,

@@ -56,7 +56,8 @@ pub struct DatasetShape {
 }
 
 /// Where the behaviour policy `mu(a|s)` comes from.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum BehaviourSource {
     /// `mu(a|s) = N(s, a) / N(s)` from the dataset's counts (uniform in unvisited states).
     Estimated,
@@ -65,7 +66,7 @@ pub enum BehaviourSource {
 }
 
 /// A validated tabular job.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TabularJobSpec {
     pub algorithm: TabularAlgorithm,
     pub gamma: f64,

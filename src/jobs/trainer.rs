@@ -55,8 +55,11 @@ impl DatasetFacts {
     }
 }
 
-/// A validated job: the engine's parameters.
-#[derive(Debug, Clone, PartialEq)]
+/// A validated job: the engine's parameters, every default resolved. Its JSON (`{"tabular":
+/// {...}}` or `{"continuous": {...}}`) is stored with the job at submission, so that a queued
+/// job runs what was accepted even if a later version changes a default.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum JobSpec {
     Tabular(TabularJobSpec),
     Continuous(ContinuousJobSpec),
@@ -165,5 +168,57 @@ pub fn trainer_for(dataset: UploadedDataset, spec: JobSpec) -> Option<Box<dyn Tr
             Some(Box::new(ContinuousTrainer { dataset: d, spec: s }))
         }
         _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    /// Every algorithm's spec, both profiles included, reads back from its stored JSON as it
+    /// was (infinities too: JSON writes them as null).
+    #[test]
+    fn every_spec_reads_back_from_its_json() {
+        let tabular = DatasetFacts {
+            kind: DatasetKind::Tabular,
+            episodes: 10,
+            states: 5,
+            actions: 3,
+            observation_dim: 0,
+            action_dim: 0,
+        };
+        let continuous = DatasetFacts {
+            kind: DatasetKind::Continuous,
+            observation_dim: 3,
+            action_dim: 1,
+            ..tabular
+        };
+        for algorithm in Algorithm::ALL.iter().copied() {
+            let facts = if algorithm.kind() == DatasetKind::Tabular {
+                tabular
+            } else {
+                continuous
+            };
+            let mut variants = vec![json!({})];
+            if matches!(
+                algorithm,
+                Algorithm::Bopah | Algorithm::AcBopah | Algorithm::AcBopahSingle
+            ) {
+                variants.push(json!({"profile": "paper"}));
+            }
+            if algorithm.kind() == DatasetKind::Continuous {
+                variants.push(json!({"environment": "pendulum-v1", "max_action": 2.0}));
+            }
+            for params in variants {
+                let spec = JobSpec::parse(algorithm, &params, facts).unwrap();
+                let text = serde_json::to_string(&spec).unwrap();
+                let back: JobSpec = serde_json::from_str(&text).unwrap();
+                assert_eq!(back, spec, "{algorithm} {params}: {text}");
+            }
+        }
+        // A spec checked against the wrong kind of dataset is refused.
+        assert!(JobSpec::parse(Algorithm::Klac, &json!({}), tabular).is_err());
+        assert!(JobSpec::parse(Algorithm::Bopah, &json!({}), continuous).is_err());
     }
 }

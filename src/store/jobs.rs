@@ -33,6 +33,8 @@ pub struct JobRow {
     pub policy_id: Option<String>,
     pub progress_steps_per_second: Option<f64>,
     pub progress_eta_seconds: Option<f64>,
+    /// The validated spec as JSON (NULL for jobs stored before it was kept).
+    pub spec: Option<String>,
 }
 
 impl JobRow {
@@ -50,10 +52,11 @@ pub async fn insert(
     algorithm: Algorithm,
     params: &str,
     seed: i64,
+    spec: Option<&str>,
 ) -> Result<Option<JobRow>, StoreError> {
     Ok(sqlx::query_as(
-        "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at)
-         SELECT ?1, ?2, ?3, ?4, ?5, 'queued', ?6 WHERE EXISTS (SELECT 1 FROM datasets WHERE id = ?2)
+        "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at, spec)
+         SELECT ?1, ?2, ?3, ?4, ?5, 'queued', ?6, ?7 WHERE EXISTS (SELECT 1 FROM datasets WHERE id = ?2)
          RETURNING *",
     )
     .bind(id)
@@ -62,6 +65,7 @@ pub async fn insert(
     .bind(params)
     .bind(seed)
     .bind(now())
+    .bind(spec)
     .fetch_optional(pool)
     .await?)
 }

@@ -153,6 +153,11 @@ impl TestApp {
         }
     }
 
+    /// The app's database.
+    pub fn pool(&self) -> sqlx::SqlitePool {
+        self.state.as_ref().expect("a running app").store.pool.clone()
+    }
+
     /// The app's job queue.
     pub fn queue(&self) -> std::sync::Arc<bopah::jobs::JobQueue> {
         self.state.as_ref().expect("a running app").queue.clone()

@@ -203,6 +203,7 @@ async fn the_same_dataset_params_and_seed_give_the_same_policy_and_alpha() {
         .to_string();
     assert_eq!(app.run_pending_jobs().await, [a.clone(), b.clone()]);
     let (ja, jb) = (app.wait_finished(&a).await, app.wait_finished(&b).await);
+    assert_eq!(ja["status"], "succeeded", "{ja}");
     let (ra, rb) = (
         app.get(&format!("/v1/jobs/{a}/result")).await.json(),
         app.get(&format!("/v1/jobs/{b}/result")).await.json(),
@@ -312,4 +313,38 @@ async fn a_second_server_on_the_same_data_directory_is_refused() {
     assert!(matches!(second, Err(bopah::store::StoreError::InUse(_))), "{second:?}");
     let TestAppParts { dir } = app.stop_keeping_dir().await;
     assert!(reopen_store(dir.path()).await.is_ok(), "free again once stopped");
+}
+
+/// A job runs the spec accepted at submission (its params validated, every default resolved
+/// and shown in the job), not its params parsed again: a spec changed in the store after
+/// submission is what the worker runs.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_runs_the_spec_stored_at_submission() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let ds = app.upload_fixture("N10").await;
+    let submitted = app.submit(&ds, "bopah", json!({"absorbing_state": 49})).await.json();
+    let id = submitted["id"].as_str().unwrap().to_string();
+    let spec = &submitted["spec"]["tabular"];
+    assert_eq!(spec["gamma"], 0.95, "{submitted}");
+    assert_eq!(spec["absorbing_state"], 49);
+    let config = &spec["algorithm"]["bopah"]["config"];
+    assert_eq!(
+        (config["profile"].as_str(), config["max_iterations"].as_u64()),
+        (Some("reference"), Some(3000))
+    );
+    // The stored spec, changed behind the API's back: at most 2 hypergradient steps.
+    let mut changed = submitted["spec"].clone();
+    changed["tabular"]["algorithm"]["bopah"]["config"]["max_iterations"] = json!(2);
+    sqlx::query("UPDATE jobs SET spec = ? WHERE id = ?")
+        .bind(changed.to_string())
+        .bind(&id)
+        .execute(&app.pool())
+        .await
+        .unwrap();
+    assert_eq!(app.run_pending_jobs().await, std::slice::from_ref(&id));
+    let result = app.get(&format!("/v1/jobs/{id}/result")).await.json();
+    let iterations = result["iterations"].as_u64().unwrap();
+    assert!(iterations <= 2, "ran {iterations} steps: {result}");
+    assert_eq!(app.get(&format!("/v1/jobs/{id}")).await.json()["spec"], changed);
+    app.stop().await;
 }

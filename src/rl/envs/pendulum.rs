@@ -21,7 +21,7 @@ pub const LENGTH: f64 = 1.0;
 pub const HORIZON: usize = 200;
 
 /// Which dynamics.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PendulumVersion {
     V0,

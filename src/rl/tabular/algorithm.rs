@@ -9,7 +9,8 @@ use super::bopah::{bopah_with, BopahConfig, Canceled, CurvePoint, FoldMap, Progr
 use super::model::TransitionCounts;
 
 /// A tabular algorithm with its hyperparameter.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum TabularAlgorithm {
     Bopah {
         parameterisation: AlphaParameterisation,

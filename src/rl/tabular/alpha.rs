@@ -3,7 +3,8 @@
 //! `D = S` one alpha per state) or linear in given state features (`alpha(s) = xi . phi(s)`).
 
 /// How `alpha(s)` depends on the parameters `psi in R^D`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum AlphaParameterisation {
     /// `alpha(s) = psi[s mod dof]`, the reference code's scheme.
     Tied { states: usize, dof: usize },

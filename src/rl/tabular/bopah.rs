@@ -25,7 +25,7 @@ use super::model::{fold_bounds, Trajectory, TransitionCounts, UnseenPairs};
 pub use crate::rl::profile::Profile;
 
 /// Hyperparameters of the outer (hypergradient) loop.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BopahConfig {
     pub profile: Profile,
     /// Number of folds `K` (2: the halves swap roles; more: train on 1/K, validate on the rest).
@@ -35,7 +35,8 @@ pub struct BopahConfig {
     pub learning_rate: f64,
     /// Lower bound on `psi` (reference profile).
     pub alpha_floor: f64,
-    /// Per-fold gradient clip (reference profile).
+    /// Per-fold gradient clip (reference profile); infinite (JSON null) for none.
+    #[serde(deserialize_with = "null_is_infinite")]
     pub gradient_clip: f64,
     /// Stop when `max |g| <` this.
     pub gradient_tolerance: f64,
@@ -43,6 +44,11 @@ pub struct BopahConfig {
     pub patience: usize,
     /// Initial `psi`; `None` means `max(1 / N_trajectories, floor)`.
     pub initial_alpha: Option<f64>,
+}
+
+/// JSON has no infinity: serde_json writes it as null, and null reads back as infinity.
+fn null_is_infinite<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::INFINITY))
 }
 
 impl BopahConfig {
