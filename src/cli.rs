@@ -358,6 +358,16 @@ fn at_least_usize(min: u64) -> clap::builder::RangedU64ValueParser<usize> {
     clap::builder::RangedU64ValueParser::new().range(min..)
 }
 
+/// `--params`: extra job params, a JSON object.
+fn extra_params(text: &str) -> Result<serde_json::Value, CliError> {
+    let params: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
+    if !params.is_object() {
+        return Err(arg_err("--params", "must be a JSON object"));
+    }
+    Ok(params)
+}
+
 fn arg_err(field: &str, message: impl Into<String>) -> CliError {
     CliError::Argument {
         field: field.into(),
@@ -578,11 +588,7 @@ fn bench_klac_step(a: KlacStepArgs) -> Result<Option<serde_json::Value>, CliErro
 /// `bopah bench pendulum`.
 fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError> {
     let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    let params: serde_json::Value =
-        serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
-    if !params.is_object() {
-        return Err(arg_err("--params", "must be a JSON object"));
-    }
+    let params = extra_params(&a.params)?;
     if a.data.episodes < 2 {
         return Err(arg_err(
             "--episodes",
@@ -622,11 +628,7 @@ fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError
 /// `bopah bench alpha-sweep-continuous`.
 fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<serde_json::Value>, CliError> {
     let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    let params: serde_json::Value =
-        serde_json::from_str(&a.params).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
-    if !params.is_object() {
-        return Err(arg_err("--params", "must be a JSON object"));
-    }
+    let params = extra_params(&a.params)?;
     let alphas: Vec<f64> = a
         .alphas
         .split(',')

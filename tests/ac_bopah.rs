@@ -142,14 +142,10 @@ fn the_same_seed_gives_the_same_alpha_and_actor() {
     assert!(a.0.iter().all(|x| *x != 100.0), "xi was trained");
 }
 
-/// The trainer's estimator against eq. 18 written out: chi at every state from
-/// `state_hypergradient`, summed by `trajectory_hypergradient` with the same importance weights;
-/// and the state-subsampled estimator is unbiased for it: its mean over many draws agrees with
-/// the full one's within their standard errors, and drawing every state gives the full one.
-#[test]
-fn the_hypergradient_is_eq_18_and_its_state_subsample_is_unbiased() {
-    use bopah::rl::continuous::hypergradient::trajectory_hypergradient;
-    let mut rng = ChaCha8Rng::seed_from_u64(13);
+/// A reference-profile agent with three RBF centres after 40 steps (alpha not yet moved), and
+/// its validation trajectories, for the estimator tests.
+fn trained_agent(seed: u64) -> (AcBopah, Vec<ValidationTrajectory>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (train, _) = episodes(20, 10, &mut rng);
     let (valid, trajectories) = episodes(4, 12, &mut rng);
     let features = rbf(&train, 3);
@@ -165,6 +161,18 @@ fn the_hypergradient_is_eq_18_and_its_state_subsample_is_unbiased() {
     for _ in 0..40 {
         agent.step(&train, &valid, &trajectories, &mut rng);
     }
+    (agent, trajectories)
+}
+
+/// The trainer's estimator against eq. 18 written out: chi at every state from
+/// `state_hypergradient`, summed by `trajectory_hypergradient` with the same importance weights;
+/// and the state-subsampled estimator is unbiased for it: its mean over many draws agrees with
+/// the full one's within their standard errors, and drawing every state gives the full one.
+#[test]
+fn the_hypergradient_is_eq_18_and_its_state_subsample_is_unbiased() {
+    use bopah::rl::continuous::hypergradient::trajectory_hypergradient;
+    let (agent, trajectories) = trained_agent(13);
+    let d = agent.features.len();
     // With two actions per state the covariances are noisy; many repeats average it out.
     let draws = 400;
     let estimate = |agent: &AcBopah, seed: u64| {
@@ -224,22 +232,7 @@ fn the_hypergradient_is_eq_18_and_its_state_subsample_is_unbiased() {
 #[test]
 fn the_validation_probe_reads_the_trainers_hypergradient_and_a_linear_lcb() {
     use bopah::rl::off_policy::weighted_per_decision_estimate;
-    let mut rng = ChaCha8Rng::seed_from_u64(17);
-    let (train, _) = episodes(20, 10, &mut rng);
-    let (valid, trajectories) = episodes(4, 12, &mut rng);
-    let features = rbf(&train, 3);
-    let d = features.len();
-    let alpha = AlphaParameters::Reference {
-        log_dep: vec![0.0; d],
-        log_ind: 0.5,
-    };
-    let mut cfg = config();
-    cfg.hypergradient.trajectories = None;
-    cfg.hypergradient.warmup = 1_000;
-    let mut agent = AcBopah::new(2, 1, features, alpha, cfg, &mut rng);
-    for _ in 0..40 {
-        agent.step(&train, &valid, &trajectories, &mut rng);
-    }
+    let (agent, trajectories) = trained_agent(17);
     let probe = agent.validation_probe(&trajectories, &mut ChaCha8Rng::seed_from_u64(3));
     let own = agent.hypergradient(&trajectories, &mut ChaCha8Rng::seed_from_u64(3));
     assert_eq!(probe.at(agent.config.lcb_kappa).unwrap().hypergradient, own);
