@@ -236,6 +236,7 @@ fn the_validation_probe_reads_the_trainers_hypergradient_and_a_linear_lcb() {
     let probe = agent.validation_probe(&trajectories, &mut ChaCha8Rng::seed_from_u64(3));
     let own = agent.hypergradient(&trajectories, &mut ChaCha8Rng::seed_from_u64(3));
     assert_eq!(probe.at(agent.config.lcb_kappa).unwrap().hypergradient, own);
+    assert_eq!(probe.trainer_hypergradient(), Some(own.as_slice()));
     let value = |k: f32| probe.at(k).unwrap().value;
     let (v0, v2, v4) = (value(0.0), value(2.0), value(4.0));
     assert!(v0 > v2 && v2 > v4, "{v0} {v2} {v4}");

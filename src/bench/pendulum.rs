@@ -586,7 +586,11 @@ fn run_or_load(
             final_best_of_n_return: report.evaluations.last().and_then(|e| e.best_of_n_return),
             final_critic_estimate: report.validation_curve.last().and_then(|c| c.critic_estimate),
             final_is_estimate: report.validation_curve.last().and_then(|c| c.is_estimate),
-            final_hypergradient: report.final_hypergradient.clone(),
+            final_hypergradient: report
+                .validation_probe
+                .as_ref()
+                .and_then(|p| p.trainer_hypergradient())
+                .map(<[f64]>::to_vec),
             final_validation_probe: report.validation_probe.clone(),
         },
         alpha_map: AlphaMap::of(&report),

@@ -115,11 +115,10 @@ pub struct ContinuousReport {
     pub steps: u64,
     /// The checkpoint step this run resumed from.
     pub resumed_from: Option<u64>,
-    /// AC-BOPAH: `d rho_valid / d xi` (eq. 18) at the final alpha, over every validation
-    /// trajectory and state (computed once more after the last step, not ascended).
-    pub final_hypergradient: Option<Vec<f64>>,
     /// AC-BOPAH: the validation signal read after the last step (valid critic and
-    /// hypergradient at several LCB widths, weighted IS, effective trajectories).
+    /// hypergradient at several LCB widths, weighted IS, effective trajectories); its
+    /// [`ValidationProbe::trainer_hypergradient`] is eq. 18 at the final alpha, over every
+    /// validation trajectory and state (not ascended).
     pub validation_probe: Option<ValidationProbe>,
 }
 
@@ -677,17 +676,10 @@ pub fn run_continuous_job(
             }
         }
     }
-    let (final_hypergradient, validation_probe) = match trainee
+    let validation_probe = trainee
         .agent()
         .filter(|a| a.alpha.is_learned() && !prepared.trajectories.is_empty())
-    {
-        Some(a) => {
-            let probe = a.validation_probe(&prepared.trajectories, &mut rng);
-            let own = probe.at(a.config.lcb_kappa).map(|r| r.hypergradient.clone());
-            (own, Some(probe))
-        }
-        None => (None, None),
-    };
+        .map(|a| a.validation_probe(&prepared.trajectories, &mut rng));
     let alpha = trainee.agent().map(|a| LearnedAlpha {
         xi: a.alpha.xi(),
         features: match &a.features {
@@ -715,7 +707,6 @@ pub fn run_continuous_job(
         },
         steps: spec.steps,
         resumed_from,
-        final_hypergradient,
         validation_probe,
     })
 }

@@ -63,14 +63,16 @@ fn run_blocking(
             format!("the stored dataset no longer validates: {e}"),
         )
     })?;
-    let params: serde_json::Value =
-        serde_json::from_str(&job.params).map_err(|e| fail(ErrorCode::InvalidParams, format!("stored params: {e}")))?;
     // The spec accepted at submission; a job stored before specs were kept is parsed again.
     let spec = match &job.spec {
         Some(text) => serde_json::from_str::<JobSpec>(text)
             .map_err(|e| fail(ErrorCode::InvalidParams, format!("stored spec: {e}")))?,
-        None => JobSpec::parse(job.algorithm, &params, DatasetFacts::of(&dataset))
-            .map_err(|e| fail(ErrorCode::InvalidParams, e.to_string()))?,
+        None => {
+            let params: serde_json::Value = serde_json::from_str(&job.params)
+                .map_err(|e| fail(ErrorCode::InvalidParams, format!("stored params: {e}")))?;
+            JobSpec::parse(job.algorithm, &params, DatasetFacts::of(&dataset))
+                .map_err(|e| fail(ErrorCode::InvalidParams, e.to_string()))?
+        }
     };
     let trainer = trainer_for(dataset, spec)
         .ok_or_else(|| fail(ErrorCode::InvalidParams, "the job's kind is not its dataset's".into()))?;

@@ -41,6 +41,10 @@ pub struct ValidCriticReading {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValidationProbe {
     pub readings: Vec<ValidCriticReading>,
+    /// The trainer's own LCB width: its reading is the trainer's hypergradient (records kept
+    /// before this field existed ran at the default, 1).
+    #[serde(default = "default_kappa")]
+    pub trainer_kappa: f32,
     /// Weighted per-decision IS estimate of the discounted validation return (unclipped).
     pub weighted_is: f64,
     /// Effective sample size of the full-trajectory importance weights.
@@ -48,10 +52,19 @@ pub struct ValidationProbe {
     pub trajectories: usize,
 }
 
+fn default_kappa() -> f32 {
+    1.0
+}
+
 impl ValidationProbe {
     /// The reading at LCB width `kappa`, if the probe took it.
     pub fn at(&self, kappa: f32) -> Option<&ValidCriticReading> {
         self.readings.iter().find(|r| r.kappa == kappa)
+    }
+
+    /// Eq. 18's `d rho_valid / d xi` as the trainer computes it (at its own LCB width).
+    pub fn trainer_hypergradient(&self) -> Option<&[f64]> {
+        self.at(self.trainer_kappa).map(|r| r.hypergradient.as_slice())
     }
 }
 
@@ -101,6 +114,7 @@ impl AcBopah {
                     hypergradient: g.into_iter().map(|x| x / n).collect(),
                 })
                 .collect(),
+            trainer_kappa: self.config.lcb_kappa,
             weighted_is,
             effective_trajectories,
             trajectories: trajectories.len(),
