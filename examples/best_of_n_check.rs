@@ -9,10 +9,10 @@
 
 use std::ops::ControlFlow;
 
-use bopah::jobs::continuous::{run_continuous_job, Checkpointing};
 use bopah::rl::continuous::mlp::MlpTape;
 use bopah::rl::continuous::policy::ContinuousPolicy;
 use bopah::rl::envs::pendulum::{Pendulum, PendulumVersion};
+use bopah::training::continuous::{run_continuous_job, Checkpointing};
 use bopah::vocabulary::Algorithm;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -44,14 +44,15 @@ fn rollout(policy: &ContinuousPolicy, mut env: Pendulum, first: f32, rng: &mut C
 
 fn main() {
     let steps: u64 = std::env::args().nth(1).map_or(10_000, |s| s.parse().expect("STEPS"));
-    let data = bopah::bench::pendulum_data::behaviour_episodes(PendulumVersion::V1, 7000, 200, 0);
-    let dataset = bopah::bench::pendulum::as_dataset(&data.episodes);
+    let data = bopah::rl::continuous::behaviour_data::behaviour_episodes(PendulumVersion::V1, 7000, 200, 0);
+    let dataset = bopah::data::continuous::ContinuousDataset::from_collected(&data.episodes);
     let params = json!({"alpha": 10, "steps": steps, "environment": "pendulum-v1", "max_action": 2.0,
                         "eval_interval": steps, "eval_episodes": 10});
     let spec = bopah::data::continuous_params::continuous_job_spec(Algorithm::Klac, &params, 200).unwrap();
     let checkpoints = Checkpointing {
         resume: None,
         sink: None,
+        ..Default::default()
     };
     let report = run_continuous_job(&dataset, &spec, 0, &mut |_| ControlFlow::Continue(()), checkpoints).unwrap();
     let last = report.evaluations.last().unwrap();

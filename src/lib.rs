@@ -1,10 +1,11 @@
 //! bopah: offline reinforcement learning with BOPAH (Lee et al., ICML 2020).
 //!
 //! A short tour:
-//! * [`rl`] holds the algorithms, with no I/O: [`rl::tabular`] (exact model-based BOPAH and its
-//!   baselines), [`rl::envs`] (random MDPs), [`rl::metrics`].
-//! * [`data`] parses and validates problem files and trajectory data.
-//! * [`bench`] drives the paper's experiments (Figures 1 and 3) and the speed benchmarks.
+//! * The algorithm crate `bopah-rl` (re-exported here as [`rl`], [`data`] and [`training`]) holds
+//!   the algorithms, the data formats they read and what one job computes, with no I/O; it
+//!   depends on no tokio, sqlx, axum or tracing.
+//! * [`bench`] (cargo feature `bench`) drives the paper's experiments (Figures 1–3) and the speed
+//!   benchmarks; only it links plotters, resvg and candle.
 //! * [`store`] (SQLite through sqlx, plus payload files), [`jobs`] (the queue and its workers)
 //!   and [`api`] (axum routes, the one error type, OpenAPI) make the HTTP service that
 //!   [`app`] starts with a [`config::ServeConfig`].
@@ -16,11 +17,13 @@
 
 pub mod api;
 pub mod app;
+#[cfg(feature = "bench")]
 pub mod bench;
 pub mod cli;
 pub mod config;
-pub mod data;
+pub mod http_client;
 pub mod jobs;
-pub mod rl;
 pub mod store;
 pub mod vocabulary;
+
+pub use bopah_rl::{data, rl, training};

@@ -196,12 +196,11 @@ fn the_pendulum_bench_resumes_run_by_run() {
 /// with the uninterrupted run's numbers; a checkpoint noted with other settings is ignored.
 #[test]
 fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
-    use bopah::bench::pendulum::{
-        as_dataset, checkpoint_paths, job_spec, run as pendulum, run_settings, PendulumBench,
-    };
-    use bopah::bench::pendulum_data::behaviour_episodes;
-    use bopah::jobs::continuous::{run_continuous_job, Checkpointing};
+    use bopah::bench::pendulum::{checkpoint_paths, job_spec, run as pendulum, run_settings, PendulumBench};
+    use bopah::data::continuous::ContinuousDataset;
+    use bopah::rl::continuous::behaviour_data::behaviour_episodes;
     use bopah::rl::envs::pendulum::PendulumVersion;
+    use bopah::training::continuous::{run_continuous_job, Checkpointing};
     use std::ops::ControlFlow;
     let cfg = |out: &std::path::Path| PendulumBench {
         version: PendulumVersion::V1,
@@ -231,7 +230,7 @@ fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
     let c = cfg(dir.path());
     let episodes = behaviour_episodes(c.version, c.behaviour_steps, c.episodes, 0).episodes;
-    let data = as_dataset(&episodes);
+    let data = ContinuousDataset::from_collected(&episodes);
     let spec = job_spec(&c, "ac-bopah", data.episodes.len()).unwrap();
     let mut kept = Vec::new();
     let mut sink = |step: u64, bytes: Vec<u8>| kept.push((step, bytes));
@@ -249,6 +248,7 @@ fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
         Checkpointing {
             resume: None,
             sink: Some(&mut sink),
+            ..Default::default()
         },
     );
     assert!(stopped.is_err());

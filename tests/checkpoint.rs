@@ -5,21 +5,20 @@
 
 use std::ops::ControlFlow;
 
-use bopah::bench::pendulum::as_dataset;
-use bopah::bench::pendulum_data::behaviour_episodes;
 use bopah::data::continuous::ContinuousDataset;
 use bopah::data::continuous_params::continuous_job_spec;
-use bopah::jobs::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
+use bopah::rl::continuous::behaviour_data::behaviour_episodes;
 use bopah::rl::continuous::checkpoint::{restore, save, CheckpointError};
 use bopah::rl::continuous::mlp::Mlp;
 use bopah::rl::envs::pendulum::PendulumVersion;
+use bopah::training::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
 fn dataset() -> ContinuousDataset {
     let episodes = behaviour_episodes(PendulumVersion::V1, 200, 5, 3).episodes;
-    as_dataset(&episodes)
+    ContinuousDataset::from_collected(&episodes)
 }
 
 fn params(alg: &str) -> Value {
@@ -65,6 +64,7 @@ fn run(
         Checkpointing {
             resume,
             sink: Some(&mut sink),
+            ..Default::default()
         },
     )
     .unwrap();

@@ -213,78 +213,97 @@ fn bad_problem_files_exit_non_zero_naming_the_field() {
     assert!(stderr.contains("--problem"));
 }
 
-#[test]
-fn pendulum_data_writes_upload_rows_with_timeouts_apart_from_terminals() {
-    let dir = std::env::temp_dir().join(format!("bopah-pendulum-{}", std::process::id()));
-    let out = dir.join("data.jsonl");
-    let (code, stdout, stderr) = bopah(&[
-        "bench",
-        "pendulum-data",
-        "--episodes",
-        "2",
-        "--behaviour-steps",
-        "1200",
-        "--seed",
-        "3",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{stderr}");
-    let report: Value = serde_json::from_str(&stdout).unwrap();
-    let rows: Vec<Value> = std::fs::read_to_string(&out)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    assert_eq!((rows.len(), report["transitions"].as_u64()), (400, Some(400)));
-    let mut total = 0.0;
-    for (i, r) in rows.iter().enumerate() {
-        assert_eq!(r["episode"].as_u64(), Some((i / 200) as u64));
-        assert_eq!(r["step"].as_u64(), Some((i % 200) as u64));
-        assert_eq!(r["state"].as_array().unwrap().len(), 3);
-        assert!(r["action"][0].as_f64().unwrap().abs() <= 2.0);
-        assert_eq!(r["terminal"], false);
-        assert_eq!(r["timeout"], i % 200 == 199);
-        if i % 200 > 0 {
-            assert_eq!(r["state"], rows[i - 1]["next_state"], "episodes are contiguous");
-        }
-        total += r["reward"].as_f64().unwrap();
-    }
-    assert!((total / 2.0 - report["behaviour_return_mean"].as_f64().unwrap()).abs() < 1e-3);
-    let (code, _, stderr) = bopah(&["bench", "pendulum-data", "--out", "x.txt"]);
-    assert_eq!(code, 2);
-    assert!(stderr.contains("--out"));
-}
+/// The `bench` commands, in a binary built with the `bench` feature.
+#[cfg(feature = "bench")]
+mod bench_commands {
+    use super::*;
 
-#[test]
-fn bench_argument_errors_name_the_flag_at_fault() {
-    let out = std::env::temp_dir().join(format!("bopah-cli-flags-{}", std::process::id()));
-    let out = out.to_string_lossy();
-    for (args, flag) in [
-        (vec!["bench", "pendulum", "--steps", "0", "--out", &out], "--steps"),
-        (
-            vec!["bench", "pendulum", "--episodes", "1", "--out", &out],
+    #[test]
+    fn pendulum_data_writes_upload_rows_with_timeouts_apart_from_terminals() {
+        let dir = std::env::temp_dir().join(format!("bopah-pendulum-{}", std::process::id()));
+        let out = dir.join("data.jsonl");
+        let (code, stdout, stderr) = bopah(&[
+            "bench",
+            "pendulum-data",
             "--episodes",
-        ),
-        (vec!["bench", "pendulum", "--seeds", "0", "--out", &out], "--seeds"),
-        (
-            vec!["bench", "alpha-sweep-continuous", "--steps", "0", "--out", &out],
-            "--steps",
-        ),
-        (
-            vec!["bench", "alpha-sweep-continuous", "--alphas", "1,-3", "--out", &out],
-            "--alphas",
-        ),
-        (vec!["bench", "critic-step", "--batch", "0"], "--batch"),
-        (vec!["bench", "critic-step", "--hidden", "0"], "--hidden"),
-    ] {
-        let (code, _, stderr) = bopah(&args);
-        assert_eq!(code, 2, "{args:?}: a usage error");
-        assert!(stderr.contains(flag), "{args:?}: {stderr}");
-        for other in ["--seeds", "--in-dim", "--steps", "--episodes", "--batch", "--hidden"] {
-            if other != flag {
-                assert!(!stderr.contains(other), "{args:?} blames {other}: {stderr}");
+            "2",
+            "--behaviour-steps",
+            "1200",
+            "--seed",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{stderr}");
+        let report: Value = serde_json::from_str(&stdout).unwrap();
+        let rows: Vec<Value> = std::fs::read_to_string(&out)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!((rows.len(), report["transitions"].as_u64()), (400, Some(400)));
+        let mut total = 0.0;
+        for (i, r) in rows.iter().enumerate() {
+            assert_eq!(r["episode"].as_u64(), Some((i / 200) as u64));
+            assert_eq!(r["step"].as_u64(), Some((i % 200) as u64));
+            assert_eq!(r["state"].as_array().unwrap().len(), 3);
+            assert!(r["action"][0].as_f64().unwrap().abs() <= 2.0);
+            assert_eq!(r["terminal"], false);
+            assert_eq!(r["timeout"], i % 200 == 199);
+            if i % 200 > 0 {
+                assert_eq!(r["state"], rows[i - 1]["next_state"], "episodes are contiguous");
+            }
+            total += r["reward"].as_f64().unwrap();
+        }
+        assert!((total / 2.0 - report["behaviour_return_mean"].as_f64().unwrap()).abs() < 1e-3);
+        let (code, _, stderr) = bopah(&["bench", "pendulum-data", "--out", "x.txt"]);
+        assert_eq!(code, 2);
+        assert!(stderr.contains("--out"));
+    }
+
+    #[test]
+    fn bench_argument_errors_name_the_flag_at_fault() {
+        let out = std::env::temp_dir().join(format!("bopah-cli-flags-{}", std::process::id()));
+        let out = out.to_string_lossy();
+        for (args, flag) in [
+            (vec!["bench", "pendulum", "--steps", "0", "--out", &out], "--steps"),
+            (
+                vec!["bench", "pendulum", "--episodes", "1", "--out", &out],
+                "--episodes",
+            ),
+            (vec!["bench", "pendulum", "--seeds", "0", "--out", &out], "--seeds"),
+            (
+                vec!["bench", "alpha-sweep-continuous", "--steps", "0", "--out", &out],
+                "--steps",
+            ),
+            (
+                vec!["bench", "alpha-sweep-continuous", "--alphas", "1,-3", "--out", &out],
+                "--alphas",
+            ),
+            (vec!["bench", "critic-step", "--batch", "0"], "--batch"),
+            (vec!["bench", "critic-step", "--hidden", "0"], "--hidden"),
+        ] {
+            let (code, _, stderr) = bopah(&args);
+            assert_eq!(code, 2, "{args:?}: a usage error");
+            assert!(stderr.contains(flag), "{args:?}: {stderr}");
+            for other in ["--seeds", "--in-dim", "--steps", "--episodes", "--batch", "--hidden"] {
+                if other != flag {
+                    assert!(!stderr.contains(other), "{args:?} blames {other}: {stderr}");
+                }
             }
         }
     }
+}
+
+/// Without the `bench` feature, `bench` is a usage error that says how to build it.
+#[cfg(not(feature = "bench"))]
+#[test]
+fn bench_without_the_feature_is_a_usage_error_naming_it() {
+    let (code, stdout, stderr) = bopah(&["bench", "pendulum-data", "--out", "x.jsonl"]);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stdout.is_empty());
+    assert!(
+        stderr.contains("bench pendulum-data") && stderr.contains("--features bench"),
+        "{stderr}"
+    );
 }

@@ -1,7 +1,7 @@
 //! Bootstrapped critic ensembles: resample counts, the lower confidence bound, and the weighted
 //! head loss against a plain regression step and finite differences.
 
-use bopah::rl::continuous::adam::AdamW;
+use bopah::rl::adam::Adam;
 use bopah::rl::continuous::ensemble::{bootstrap_weights, lower_confidence_bound, Ensemble};
 use bopah::rl::continuous::mlp::{squared_error_gradient, MlpTape};
 use bopah::rl::continuous::standard_normal;
@@ -35,21 +35,14 @@ fn unit_weights_give_each_head_a_plain_regression_step_and_gradients_match_finit
     let y: Vec<f32> = (0..batch).map(|_| standard_normal(&mut rng)).collect();
     // Independent copies trained with the plain squared-error step.
     let mut plain: Vec<_> = ens.heads.clone();
-    let mut opts: Vec<AdamW> = plain
-        .iter()
-        .map(|h| {
-            let mut o = AdamW::new(h.params.len(), 1e-2);
-            o.weight_decay = 0.0;
-            o
-        })
-        .collect();
+    let mut opts: Vec<Adam<f32>> = plain.iter().map(|h| Adam::new(h.params.len(), 1e-2)).collect();
     let ones = vec![1.0f32; batch * heads];
     let mut grad = Vec::new();
     ens.regression_step(&x, &y, &ones, &mut grad);
     for (h, o) in plain.iter_mut().zip(&mut opts) {
         let (mut t, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; h.params.len()]);
         squared_error_gradient(h, &x, &y, batch, &mut t, &mut d, &mut g);
-        o.update(&mut h.params, &g);
+        o.descend(&mut h.params, &g);
     }
     for (a, b) in ens.heads.iter().zip(&plain) {
         for (p, q) in a.params.iter().zip(&b.params) {

@@ -3,7 +3,7 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use bopah::rl::continuous::adam::AdamW;
+use bopah::rl::adam::Adam;
 use bopah::rl::continuous::mlp::{squared_error_gradient, Mlp, MlpTape};
 use candle_core::{Device, Tensor, Var};
 use rand::SeedableRng;
@@ -91,10 +91,10 @@ fn fused_mlp_gradients_match_candle_autograd_and_finite_differences() {
 
 #[test]
 fn adamw_first_step_is_the_sign_step_plus_decay() {
-    let mut opt = AdamW::new(3, 0.1);
+    let mut opt = Adam::new(3, 0.1f32).with_weight_decay(1e-4);
     let mut p = vec![1.0f32, -2.0, 0.5];
     let g = [0.3f32, -4.0, 1e-3];
-    opt.update(&mut p, &g);
+    opt.descend(&mut p, &g);
     // m_hat = g and v_hat = g^2 after one step, so the update is g / (|g| + eps) + wd * p.
     let want = [
         1.0 - 0.1 * (0.3 / (0.3 + 1e-8) + 1e-4 * 1.0),
@@ -113,13 +113,13 @@ fn regression_steps_drive_the_loss_down() {
     let mut net = Mlp::new(&[4, 16, 16, 1], &mut rng);
     let x = data(batch * 4, &mut rng);
     let y: Vec<f32> = x.chunks(4).map(|r| r[0] * r[1] - r[2]).collect();
-    let mut opt = AdamW::new(net.params.len(), 1e-2);
+    let mut opt = Adam::new(net.params.len(), 1e-2f32).with_weight_decay(1e-4);
     let (mut tape, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; net.params.len()]);
     let first = squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d, &mut g);
     let mut last = first;
     for _ in 0..300 {
         last = squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d, &mut g);
-        opt.update(&mut net.params, &g);
+        opt.descend(&mut net.params, &g);
     }
     assert!(last < 0.05 * first, "loss {first} -> {last}");
 }

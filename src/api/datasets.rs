@@ -2,11 +2,10 @@
 //! row by row; nothing is stored unless every row passes), list, show with summary statistics,
 //! delete.
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 
 use axum::body::Body;
-use axum::extract::{Path, Query, State};
+use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::IntoResponse;
 use axum::Json;
@@ -18,6 +17,7 @@ use utoipa::ToSchema;
 
 use super::body::{media_type, parse_id};
 use super::error::{ApiError, ErrorBody};
+use super::query::{QueryParameters, QueryParams};
 use super::AppState;
 use crate::data::dataset::Dimensions;
 use crate::data::summary::{ContinuousSummary, DatasetSummary};
@@ -101,31 +101,49 @@ pub struct DatasetList {
     pub datasets: Vec<DatasetView>,
 }
 
-/// Upload query parameters, checked by hand so every error names its parameter.
-struct UploadQuery {
-    name: String,
-    format: UploadFormat,
-    dims: Dimensions,
+/// An upload's query parameters.
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct UploadQuery {
+    /// A name for the dataset, 1 to 200 characters.
+    pub name: String,
+    /// jsonl, csv or npz; implied by the Content-Type when absent.
+    pub format: Option<UploadFormat>,
+    /// Tabular: the number of states S (default: the largest id + 1).
+    #[param(value_type = Option<u32>, minimum = 1)]
+    pub states: Option<Count>,
+    /// Tabular: the number of actions A (default: the largest id + 1).
+    #[param(value_type = Option<u32>, minimum = 1)]
+    pub actions: Option<Count>,
 }
 
-fn upload_query(q: &HashMap<String, String>, headers: &HeaderMap) -> Result<UploadQuery, ApiError> {
-    if let Some(k) = q
-        .keys()
-        .find(|k| !["name", "format", "states", "actions"].contains(&k.as_str()))
-    {
-        return Err(ApiError::bad_query(
-            k,
-            format!("unknown parameter '{k}' (expected name, format, states, actions)"),
-        ));
+impl QueryParameters for UploadQuery {}
+
+/// A declared count: 1 to 2^32 - 1 (what it may then allocate is bounded by the limits).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(try_from = "u64")]
+pub struct Count(pub usize);
+
+impl TryFrom<u64> for Count {
+    type Error = String;
+    fn try_from(n: u64) -> Result<Count, String> {
+        match u32::try_from(n) {
+            Ok(c) if c >= 1 => Ok(Count(c as usize)),
+            _ => Err(format!("expected a positive integer below 2^32, got {n}")),
+        }
     }
-    let name = q.get("name").map(|s| s.trim()).unwrap_or("");
+}
+
+/// What an upload's query and content type settle: the format and declared dimensions.
+fn upload_format(q: &UploadQuery, headers: &HeaderMap) -> Result<(UploadFormat, Dimensions), ApiError> {
+    let name = q.name.trim();
     if name.is_empty() || name.len() > 200 {
         return Err(ApiError::bad_query("name", "required: 1 to 200 characters"));
     }
     let media = media_type(headers);
-    let format = match q.get("format").map(String::as_str) {
-        Some(f) => UploadFormat::parse(f)
-            .ok_or_else(|| ApiError::bad_query("format", format!("expected jsonl, csv or npz, got '{f}'")))?,
+    let format = match q.format {
+        Some(f) => f,
         None => match media.as_deref() {
             Some("text/csv") => UploadFormat::Csv,
             Some("application/x-ndjson" | "application/jsonl" | "application/jsonlines") => UploadFormat::Jsonl,
@@ -155,32 +173,19 @@ fn upload_query(q: &HashMap<String, String>, headers: &HeaderMap) -> Result<Uplo
             return Err(ApiError::UnsupportedMediaType {
                 message: format!(
                     "a {} upload takes Content-Type {}; got {m}",
-                    format.name(),
+                    format.as_str(),
                     accepted.join(", ")
                 ),
             });
         }
     }
-    let count = |field: &str| -> Result<Option<usize>, ApiError> {
-        match q.get(field) {
-            None => Ok(None),
-            Some(t) => match t.parse::<u32>() {
-                Ok(n) if n >= 1 => Ok(Some(n as usize)),
-                _ => Err(ApiError::bad_query(
-                    field,
-                    format!("expected a positive integer, got '{t}'"),
-                )),
-            },
-        }
-    };
-    Ok(UploadQuery {
-        name: name.to_string(),
+    Ok((
         format,
-        dims: Dimensions {
-            states: count("states")?,
-            actions: count("actions")?,
+        Dimensions {
+            states: q.states.map(|c| c.0),
+            actions: q.actions.map(|c| c.0),
         },
-    })
+    ))
 }
 
 /// Removes a file when dropped, unless disarmed: no upload is left half-stored.
@@ -206,13 +211,13 @@ impl Drop for RemoveOnDrop {
     post,
     path = "/v1/datasets",
     tag = "datasets",
-    params(
-        ("name" = String, Query, description = "A name for the dataset"),
-        ("format" = Option<String>, Query, description = "jsonl, csv or npz (or implied by Content-Type)"),
-        ("states" = Option<u32>, Query, description = "Number of states S (default: max id + 1)"),
-        ("actions" = Option<u32>, Query, description = "Number of actions A (default: max id + 1)"),
-    ),
-    request_body(content = String, description = "The file: JSON lines or CSV", content_type = "application/x-ndjson"),
+    params(UploadQuery),
+    request_body(description = "The file itself: JSON lines (one row per transition), CSV with a header, or a D4RL-style NPZ",
+        content(
+            (String = "application/x-ndjson"),
+            (String = "text/csv"),
+            (Vec<u8> = "application/x-npz"),
+        )),
     responses(
         (status = 201, description = "Stored", body = DatasetView),
         (status = 400, description = "Bad query or malformed rows", body = ErrorBody),
@@ -223,11 +228,11 @@ impl Drop for RemoveOnDrop {
 )]
 pub async fn upload_dataset(
     State(state): State<AppState>,
-    Query(q): Query<HashMap<String, String>>,
+    QueryParams(query): QueryParams<UploadQuery>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<impl IntoResponse, ApiError> {
-    let query = upload_query(&q, &headers)?;
+    let (format, dims) = upload_format(&query, &headers)?;
     let limit = state.max_upload_bytes;
     if let Some(len) = headers
         .get(header::CONTENT_LENGTH)
@@ -271,7 +276,7 @@ pub async fn upload_dataset(
         });
     }
     let sha256 = files::hex(&hasher.finalize());
-    let (format, dims, limits) = (query.format, query.dims, state.limits);
+    let limits = state.limits;
     let parse_path = part.clone();
     let (dataset, summary) = tokio::task::spawn_blocking(move || {
         let f = std::fs::File::open(&parse_path)?;
@@ -286,7 +291,7 @@ pub async fn upload_dataset(
     .await
     .map_err(|e| ApiError::Internal(e.into()))?
     .map_err(|e| ApiError::Internal(e.into()))??;
-    let relative = format!("datasets/{id}.{}", query.format.name());
+    let relative = format!("datasets/{id}.{}", format.as_str());
     let final_path = state.store.path_of(&relative);
     tokio::fs::rename(&part, &final_path)
         .await
@@ -304,9 +309,9 @@ pub async fn upload_dataset(
     };
     let row = DatasetRow {
         id,
-        name: query.name,
+        name: query.name.trim().to_string(),
         kind: dataset.kind(),
-        format: query.format.name().into(),
+        format: format.as_str().into(),
         episodes: episodes as i64,
         transitions: transitions as i64,
         states: states as i64,

@@ -1,11 +1,10 @@
 //! `/v1/jobs`: submit (validated against the dataset before it is queued), list with filters,
 //! show, follow as server-sent events, cancel, and fetch the result.
 
-use std::collections::HashMap;
 use std::convert::Infallible;
 use std::time::Duration;
 
-use axum::extract::{Path, Query, State};
+use axum::extract::{Path, State};
 use axum::http::{header, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::IntoResponse;
@@ -15,10 +14,10 @@ use serde::Serialize;
 use serde_json::Value;
 use utoipa::ToSchema;
 
-use super::body::{canonical_uuid, json_kind, only_fields, parse_id, JsonObject, UUID_FORM};
+use super::body::{parse_id, BodyId, Failure, JsonBody, RequestBody, Seed};
 use super::error::{ApiError, ErrorBody};
+use super::query::{Limit, Offset, QueryParameters, QueryParams};
 use super::AppState;
-use crate::data::params::parse_algorithm;
 use crate::jobs::result::JobResultView;
 use crate::jobs::trainer::{DatasetFacts, JobSpec};
 use crate::store::datasets::DatasetRow;
@@ -126,21 +125,37 @@ pub struct JobList {
     pub offset: i64,
 }
 
-/// A job submission (documentation schema; the handler validates the JSON by hand).
-#[derive(Debug, Serialize, ToSchema)]
+/// A job submission.
+#[derive(Debug, serde::Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"dataset_id": "67e55044-10b1-426f-9247-bb680e5fe0c8", "algorithm": "bopah", "params": {"dof": "per-state"}, "seed": 0}))]
 pub struct JobRequest {
-    pub dataset_id: String,
+    #[schema(value_type = String, format = Uuid)]
+    pub dataset_id: BodyId,
     /// Tabular datasets take bopah, basic-rl, ramdp, robust-mdp, spibb and spibb-leq;
     /// continuous ones ac-bopah, ac-bopah-single, klac, bc, vae-bc, bcq and bear.
     pub algorithm: Algorithm,
+    /// The algorithm's parameters (docs/api.md lists them); every one has a default. Tabular
     /// bopah: dof (1 | "per-state" | D), profile ("reference" | "paper"), folds,
-    /// max_iterations; ramdp: kappa; robust-mdp: delta; spibb / spibb-leq: n_wedge; all:
+    /// max_iterations; ramdp: kappa; robust-mdp: delta; spibb / spibb-leq: n_wedge; all tabular:
     /// behaviour_policy ("estimated" | S x A table), gamma (0.95), initial_state,
-    /// absorbing_state.
-    #[schema(value_type = Object)]
+    /// absorbing_state. Continuous: steps, batch_size, hidden, alpha_init, ... (docs/api.md).
+    #[serde(default)]
+    #[schema(value_type = Option<Object>)]
     pub params: Option<Value>,
-    /// Default 0.
-    pub seed: Option<u64>,
+    /// Default 0; at most 2^63 - 1.
+    #[serde(default)]
+    #[schema(value_type = Option<u64>, maximum = 9223372036854775807_u64)]
+    pub seed: Option<Seed>,
+}
+
+impl RequestBody for JobRequest {
+    fn code_of(field: &str, failure: &Failure) -> ErrorCode {
+        match (field, failure) {
+            ("algorithm", Failure::UnknownVariant) => ErrorCode::UnknownAlgorithm,
+            _ => ErrorCode::InvalidRequest,
+        }
+    }
 }
 
 /// What a job on this dataset is checked against.
@@ -183,30 +198,11 @@ async fn job_or_404(state: &AppState, id: &str) -> Result<JobRow, ApiError> {
     ))]
 pub async fn submit_job(
     State(state): State<AppState>,
-    JsonObject(body): JsonObject,
+    JsonBody(request): JsonBody<JobRequest>,
 ) -> Result<impl IntoResponse, ApiError> {
-    only_fields(&body, &["dataset_id", "algorithm", "params", "seed"])?;
-    let text = |field: &str| -> Result<&str, ApiError> {
-        match body.get(field) {
-            Some(Value::String(s)) => Ok(s),
-            None => Err(ApiError::invalid_request(field, "missing")),
-            Some(v) => Err(ApiError::invalid_request(
-                field,
-                format!("expected a string, got {}", json_kind(v)),
-            )),
-        }
-    };
-    let dataset_id = canonical_uuid(text("dataset_id")?)
-        .ok_or_else(|| ApiError::invalid_request("dataset_id", format!("not a uuid {UUID_FORM}")))?;
-    let algorithm = parse_algorithm(text("algorithm")?)?;
-    let seed = match body.get("seed") {
-        None | Some(Value::Null) => 0,
-        Some(v) => v
-            .as_u64()
-            .filter(|s| *s <= i64::MAX as u64)
-            .ok_or_else(|| ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}")))?,
-    };
-    let params = body.get("params").cloned().unwrap_or(Value::Null);
+    let (dataset_id, algorithm) = (request.dataset_id.0, request.algorithm);
+    let seed = request.seed.map_or(0, |s| s.0);
+    let params = request.params.unwrap_or(Value::Null);
     let dataset_missing = || ApiError::NotFound {
         resource: "dataset",
         id: dataset_id.clone(),
@@ -258,53 +254,49 @@ pub async fn submit_job(
     ))
 }
 
+/// The filters and page of a job listing.
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct JobsQuery {
+    /// Only jobs with this status.
+    pub status: Option<JobStatus>,
+    /// Only jobs of this algorithm.
+    pub algorithm: Option<Algorithm>,
+    /// Only jobs on this dataset.
+    #[param(value_type = Option<String>, format = Uuid)]
+    pub dataset_id: Option<BodyId>,
+    /// Page size, 1 to 1000 (default 50).
+    #[param(value_type = Option<u64>, minimum = 1, maximum = 1000)]
+    pub limit: Option<Limit>,
+    /// Jobs to skip (default 0).
+    #[param(value_type = Option<u64>)]
+    pub offset: Option<Offset>,
+}
+
+impl QueryParameters for JobsQuery {
+    fn code_of(field: &str, _failure: &Failure) -> ErrorCode {
+        match field {
+            "dataset_id" => ErrorCode::InvalidId,
+            _ => ErrorCode::InvalidQuery,
+        }
+    }
+}
+
 /// List jobs, newest first, filtered and paged.
 #[utoipa::path(get, path = "/v1/jobs", tag = "jobs",
-    params(
-        ("status" = Option<String>, Query, description = "queued, running, succeeded, failed or canceled"),
-        ("algorithm" = Option<String>, Query),
-        ("dataset_id" = Option<String>, Query),
-        ("limit" = Option<i64>, Query, description = "1..=1000, default 50"),
-        ("offset" = Option<i64>, Query, description = "default 0"),
-    ),
+    params(JobsQuery),
     responses((status = 200, body = JobList), (status = 400, body = ErrorBody)))]
 pub async fn list_jobs(
     State(state): State<AppState>,
-    Query(q): Query<HashMap<String, String>>,
+    QueryParams(q): QueryParams<JobsQuery>,
 ) -> Result<Json<JobList>, ApiError> {
-    let known = ["status", "algorithm", "dataset_id", "limit", "offset"];
-    if let Some(k) = q.keys().find(|k| !known.contains(&k.as_str())) {
-        return Err(ApiError::bad_query(
-            k,
-            format!("unknown parameter (expected {})", known.join(", ")),
-        ));
-    }
-    let status = q
-        .get("status")
-        .map(|s| s.parse::<JobStatus>())
-        .transpose()
-        .map_err(|e| ApiError::bad_query("status", e.to_string()))?;
-    let algorithm = q
-        .get("algorithm")
-        .map(|s| s.parse::<Algorithm>())
-        .transpose()
-        .map_err(|e| ApiError::bad_query("algorithm", e.to_string()))?;
-    let number =
-        |field: &str, default: i64, lo: i64, hi: i64| -> Result<i64, ApiError> {
-            match q.get(field) {
-                None => Ok(default),
-                Some(t) => t.parse::<i64>().ok().filter(|x| (lo..=hi).contains(x)).ok_or_else(|| {
-                    ApiError::bad_query(field, format!("expected an integer in [{lo}, {hi}], got '{t}'"))
-                }),
-            }
-        };
-    let dataset_id = q.get("dataset_id").map(|d| parse_id("dataset_id", d)).transpose()?;
     let filter = JobFilter {
-        status,
-        algorithm,
-        dataset_id,
-        limit: number("limit", 50, 1, 1000)?,
-        offset: number("offset", 0, 0, i64::MAX)?,
+        status: q.status,
+        algorithm: q.algorithm,
+        dataset_id: q.dataset_id.map(|d| d.0),
+        limit: q.limit.map_or(50, |l| l.0),
+        offset: q.offset.map_or(0, |o| o.0),
     };
     let (rows, total) = store::jobs::list(&state.store.pool, &filter).await?;
     Ok(Json(JobList {

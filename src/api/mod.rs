@@ -9,6 +9,7 @@ pub mod error;
 pub mod jobs;
 pub mod metrics;
 pub mod policies;
+pub mod query;
 pub mod refusals;
 pub mod system;
 

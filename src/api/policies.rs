@@ -13,10 +13,9 @@ use axum::Json;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use serde_json::Value;
 use utoipa::ToSchema;
 
-use super::body::{json_kind, only_fields, parse_id, JsonBytes, JsonObject};
+use super::body::{parse_id, JsonBody, JsonBytes, RequestBody};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::data::continuous_policy_file::ContinuousPolicyFile;
@@ -102,33 +101,66 @@ pub struct PolicyView {
     pub download: String,
 }
 
-/// An action query (documentation schema; validated by hand).
-#[derive(Debug, Serialize, ToSchema)]
+/// How a tabular policy answers: draw from `pi(.|s)`, take its most likely action, or also
+/// report the whole row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, Serialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum TabularActMode {
+    #[default]
+    Sample,
+    Greedy,
+    Distribution,
+}
+
+/// An action query to a tabular policy.
+#[derive(Debug, serde::Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"states": [0, 3, 7], "mode": "greedy"}))]
 pub struct ActRequest {
-    /// State ids, each in [0, S).
+    /// State ids, each in [0, S); 1 to 65,536 of them.
     pub states: Vec<u64>,
     /// sample (default) | greedy | distribution.
-    pub mode: Option<String>,
+    #[serde(default)]
+    pub mode: Option<TabularActMode>,
     /// Seed of the sampler (sample mode); random if absent, and returned either way.
+    #[serde(default)]
     pub seed: Option<u64>,
 }
 
-/// An action query to a continuous policy (documentation schema; validated by hand).
-#[derive(Debug, Serialize, ToSchema)]
+impl RequestBody for ActRequest {}
+
+/// How a continuous policy answers. For BCQ and BEAR, sample is their own rule (the best of
+/// their candidates ranked by their first Q head) and mean the generator's deterministic action
+/// (BCQ: the decoded z = 0, perturbed). VAE-decoder policies (VAE-BC, BCQ) have no
+/// distribution. best-of-n (KLAC, AC-BOPAH, BCQ, BEAR): the best of the policy's candidates by
+/// its own critic (KLAC and AC-BOPAH: 10 draws from pi ranked by the mean of the reward
+/// critic's Q heads, as the authors' code acts); BC and VAE-BC have no critic to rank by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, Serialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContinuousActMode {
+    #[default]
+    Sample,
+    Mean,
+    Distribution,
+    BestOfN,
+}
+
+/// An action query to a continuous policy.
+#[derive(Debug, serde::Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"observations": [[1.0, 0.0, 0.5]], "mode": "mean"}))]
 pub struct ContinuousActRequest {
-    /// Raw observations, each of the policy's `observation_dim` finite numbers.
+    /// Raw observations, each of the policy's `observation_dim` finite numbers; 1 to 65,536.
     pub observations: Vec<Vec<f64>>,
-    /// sample (default) | mean | distribution | best-of-n. For BCQ and BEAR, sample is their own
-    /// rule (the best of their candidates ranked by their first Q head) and mean the generator's
-    /// deterministic action (BCQ: the decoded z = 0, perturbed). VAE-decoder policies (VAE-BC,
-    /// BCQ) have no distribution. best-of-n (KLAC, AC-BOPAH, BCQ, BEAR): the best of the
-    /// policy's candidates by its own critic (KLAC and AC-BOPAH: 10 draws from pi ranked by the
-    /// mean of the reward critic's Q heads, as the authors' code acts); BC and VAE-BC have no
-    /// critic to rank by.
-    pub mode: Option<String>,
+    /// sample (default) | mean | distribution | best-of-n.
+    #[serde(default)]
+    pub mode: Option<ContinuousActMode>,
     /// Seed of the sampler (sample and best-of-n modes); random if absent, and returned either way.
+    #[serde(default)]
     pub seed: Option<u64>,
 }
+
+impl RequestBody for ContinuousActRequest {}
 
 /// Either kind of act query.
 #[derive(Debug, Serialize, ToSchema)]
@@ -180,79 +212,6 @@ pub struct ActResponse {
     pub seed: Option<u64>,
 }
 
-/// The act body as the fast path reads it.
-#[derive(Debug, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ActBody {
-    states: Vec<u64>,
-    #[serde(default)]
-    mode: Option<String>,
-    #[serde(default)]
-    seed: Option<u64>,
-}
-
-fn parse_mode(mode: Option<&str>) -> Result<ActMode, ApiError> {
-    match mode {
-        None | Some("sample") => Ok(ActMode::Sample),
-        Some("greedy") => Ok(ActMode::Greedy),
-        Some("distribution") => Ok(ActMode::Distribution),
-        Some(other) => Err(ApiError::invalid_request(
-            "mode",
-            format!("expected sample, greedy or distribution, got '{other}'"),
-        )),
-    }
-}
-
-/// The optional `seed` of an act body.
-fn optional_seed(body: &serde_json::Map<String, Value>) -> Result<Option<u64>, ApiError> {
-    match body.get("seed") {
-        None | Some(Value::Null) => Ok(None),
-        Some(v) => v
-            .as_u64()
-            .map(Some)
-            .ok_or_else(|| ApiError::invalid_request("seed", format!("expected a non-negative integer, got {v}"))),
-    }
-}
-
-/// Validate an act body field by field, naming the first bad one.
-fn act_body_slowly(bytes: &[u8]) -> Result<ActBody, ApiError> {
-    let JsonObject(body) = JsonObject::parse(bytes)?;
-    only_fields(&body, &["states", "mode", "seed"])?;
-    let mode = match body.get("mode") {
-        None | Some(Value::Null) => None,
-        Some(Value::String(m)) => Some(m.clone()),
-        Some(v) => {
-            return Err(ApiError::invalid_request(
-                "mode",
-                format!("expected a string, got {}", json_kind(v)),
-            ))
-        }
-    };
-    let seed = optional_seed(&body)?;
-    let states = match body.get("states") {
-        Some(Value::Array(a)) => a
-            .iter()
-            .enumerate()
-            .map(|(i, v)| {
-                v.as_u64().ok_or_else(|| {
-                    ApiError::invalid_request(
-                        &format!("states[{i}]"),
-                        format!("expected a non-negative integer state id, got {v}"),
-                    )
-                })
-            })
-            .collect::<Result<Vec<u64>, ApiError>>()?,
-        None => return Err(ApiError::invalid_request("states", "missing")),
-        Some(v) => {
-            return Err(ApiError::invalid_request(
-                "states",
-                format!("expected an array, got {}", json_kind(v)),
-            ))
-        }
-    };
-    Ok(ActBody { states, mode, seed })
-}
-
 async fn policy_or_404(state: &AppState, id: &str) -> Result<PolicyRow, ApiError> {
     store::policies::get(&state.store.pool, id)
         .await?
@@ -287,10 +246,21 @@ pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -
     }))
 }
 
-/// The policy file: a self-describing JSON document (format `bopah.tabular-policy`).
+/// Either kind of policy file.
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(untagged)]
+#[allow(clippy::large_enum_variant)] // a documentation schema, never built
+pub enum AnyPolicyFile {
+    Tabular(PolicyFile),
+    Continuous(ContinuousPolicyFile),
+}
+
+/// The policy file: a self-describing JSON document (`format`: `bopah.tabular-policy`, or
+/// `bopah.continuous-policy` with the networks, the observation standardiser and, for AC-BOPAH,
+/// the learned alpha).
 #[utoipa::path(get, path = "/v1/policies/{id}/download", tag = "policies",
     params(("id" = String, Path, description = "Policy id (uuid)")),
-    responses((status = 200, body = PolicyFile), (status = 404, body = ErrorBody)))]
+    responses((status = 200, body = AnyPolicyFile), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 pub async fn download_policy(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -337,12 +307,12 @@ pub async fn act(
             return Ok(([(header::CONTENT_TYPE, "application/json")], body));
         }
     };
-    let query = match serde_json::from_slice::<ActBody>(&bytes) {
-        Ok(typed) => typed,
-        // The typed parse failed: find the exact field and reason on the slow path.
-        Err(_) => act_body_slowly(&bytes)?,
+    let query = JsonBody::<ActRequest>::parse(&bytes)?;
+    let mode = match query.mode.unwrap_or_default() {
+        TabularActMode::Sample => ActMode::Sample,
+        TabularActMode::Greedy => ActMode::Greedy,
+        TabularActMode::Distribution => ActMode::Distribution,
     };
-    let mode = parse_mode(query.mode.as_deref())?;
     if query.states.is_empty() || query.states.len() > MAX_ACT_BATCH {
         return Err(ApiError::invalid_request(
             "states",
@@ -395,23 +365,15 @@ pub async fn act(
     Ok(([(header::CONTENT_TYPE, "application/json")], out))
 }
 
-/// Validate a continuous act body field by field and answer it.
+/// Answer a continuous act body.
 fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, ApiError> {
-    let JsonObject(body) = JsonObject::parse(bytes)?;
-    only_fields(&body, &["observations", "mode", "seed"])?;
+    let query = JsonBody::<ContinuousActRequest>::parse(bytes)?;
     // (draws randomly, reports the Gaussian, ranks candidates)
-    let (sample, distribution, best_of_n) = match body.get("mode") {
-        None | Some(Value::Null) => (true, false, false),
-        Some(Value::String(m)) if m == "sample" => (true, false, false),
-        Some(Value::String(m)) if m == "mean" => (false, false, false),
-        Some(Value::String(m)) if m == "distribution" => (false, true, false),
-        Some(Value::String(m)) if m == "best-of-n" => (true, false, true),
-        Some(v) => {
-            return Err(ApiError::invalid_request(
-                "mode",
-                format!("expected sample, mean, distribution or best-of-n, got {v}"),
-            ))
-        }
+    let (sample, distribution, best_of_n) = match query.mode.unwrap_or_default() {
+        ContinuousActMode::Sample => (true, false, false),
+        ContinuousActMode::Mean => (false, false, false),
+        ContinuousActMode::Distribution => (false, true, false),
+        ContinuousActMode::BestOfN => (true, false, true),
     };
     if best_of_n && policy.ranking.is_none() {
         return Err(ApiError::invalid_request(
@@ -419,30 +381,18 @@ fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, Api
             "this policy (BC or VAE-BC) has no critic to rank candidates by: use sample or mean",
         ));
     }
-    let seed = optional_seed(&body)?;
-    let rows = match body.get("observations") {
-        Some(Value::Array(a)) if !a.is_empty() && a.len() <= MAX_ACT_BATCH => a,
-        Some(Value::Array(a)) => {
-            return Err(ApiError::invalid_request(
-                "observations",
-                format!("expected 1 to {MAX_ACT_BATCH} observations, got {}", a.len()),
-            ))
-        }
-        None => return Err(ApiError::invalid_request("observations", "missing")),
-        Some(v) => {
-            return Err(ApiError::invalid_request(
-                "observations",
-                format!("expected an array of observations, got {}", json_kind(v)),
-            ))
-        }
-    };
+    let (seed, rows) = (query.seed, query.observations);
+    if rows.is_empty() || rows.len() > MAX_ACT_BATCH {
+        return Err(ApiError::invalid_request(
+            "observations",
+            format!("expected 1 to {MAX_ACT_BATCH} observations, got {}", rows.len()),
+        ));
+    }
     let od = policy.observation_dim();
     let mut observations = Vec::with_capacity(rows.len());
     for (i, row) in rows.iter().enumerate() {
         let field = format!("observations[{i}]");
-        let values = row
-            .as_array()
-            .ok_or_else(|| ApiError::invalid_request(&field, format!("expected an array, got {}", json_kind(row))))?;
+        let values = row;
         if values.len() != od {
             return Err(ApiError::Unprocessable {
                 code: ErrorCode::ObservationShape,
@@ -456,12 +406,12 @@ fn act_continuous(policy: &ContinuousPolicy, bytes: &[u8]) -> Result<String, Api
         }
         let mut obs = Vec::with_capacity(od);
         for (j, v) in values.iter().enumerate() {
-            match v.as_f64().map(|x| x as f32) {
-                Some(x) if x.is_finite() => obs.push(x),
+            match *v as f32 {
+                x if x.is_finite() => obs.push(x),
                 _ => {
                     return Err(ApiError::invalid_request(
                         &format!("observations[{i}][{j}]"),
-                        format!("expected a finite number, got {v}"),
+                        format!("expected a finite number within f32 range, got {v}"),
                     ))
                 }
             }

@@ -46,17 +46,16 @@ pub async fn method_not_allowed(method: Method, uri: Uri) -> ApiError {
 /// The code of a refusal the framework made with this status.
 fn code_of(status: StatusCode) -> ErrorCode {
     match status {
-        StatusCode::BAD_REQUEST => ErrorCode::BadRequest,
         StatusCode::NOT_FOUND => ErrorCode::NotFound,
         StatusCode::METHOD_NOT_ALLOWED => ErrorCode::MethodNotAllowed,
-        StatusCode::REQUEST_TIMEOUT => ErrorCode::RequestTimeout,
         StatusCode::PAYLOAD_TOO_LARGE => ErrorCode::PayloadTooLarge,
         StatusCode::URI_TOO_LONG => ErrorCode::UriTooLong,
         StatusCode::UNSUPPORTED_MEDIA_TYPE => ErrorCode::UnsupportedMediaType,
         StatusCode::UNPROCESSABLE_ENTITY => ErrorCode::InvalidRequest,
         StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE => ErrorCode::HeadersTooLarge,
         s if s.is_server_error() => ErrorCode::Internal,
-        _ => ErrorCode::Refused,
+        // 400 and any other refusal the framework makes (none is known besides those above).
+        _ => ErrorCode::BadRequest,
     }
 }
 

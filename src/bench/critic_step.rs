@@ -12,7 +12,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::rl::continuous::adam::AdamW;
+use crate::rl::adam::Adam;
 use crate::rl::continuous::mlp::{squared_error_gradient, Mlp, MlpTape};
 use crate::rl::continuous::standard_normal;
 
@@ -61,13 +61,13 @@ pub fn run(
     let y = normal(batch, &mut rng);
 
     let mut net = Mlp::new(&[in_dim, hidden, hidden, 1], &mut rng);
-    let mut opt = AdamW::new(net.params.len(), 3e-4);
+    let mut opt = Adam::new(net.params.len(), 3e-4).with_weight_decay(1e-4);
     let (mut tape, mut d_out, mut grad) = (MlpTape::default(), Vec::new(), vec![0.0; net.params.len()]);
     let mut fused_loss = 0.0;
     let fused = median_rate(repeats, steps, |n| {
         for _ in 0..n {
             fused_loss = squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d_out, &mut grad);
-            opt.update(&mut net.params, &grad);
+            opt.descend(&mut net.params, &grad);
         }
         Ok(())
     })?;

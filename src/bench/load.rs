@@ -15,9 +15,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use serde_json::json;
 
-use super::http::Client;
 use crate::app::Application;
 use crate::config::ServeConfig;
+use crate::http_client::Client;
 
 /// Settings of one benchmark run.
 #[derive(Debug, Clone)]

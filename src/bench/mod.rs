@@ -3,7 +3,6 @@
 pub mod alpha_sweep;
 pub mod alpha_sweep_continuous;
 pub mod critic_step;
-pub mod http;
 pub mod klac_step;
 pub mod load;
 pub mod pendulum;

@@ -19,18 +19,17 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use super::pendulum_data::{behaviour_episodes, MEAN_ACTION_EPISODES};
 use super::plot::{heat_map, line_panels, Panel, Series};
-use crate::data::continuous::{ContinuousDataset, ContinuousStep};
+use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
-use crate::data::episodes::Episode;
-use crate::jobs::continuous::{run_continuous_job, Checkpointing, ContinuousReport, EvaluationPoint};
 use crate::rl::continuous::alpha::alpha_at;
+use crate::rl::continuous::behaviour_data::{behaviour_episodes, MEAN_ACTION_EPISODES};
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::policy::Standardiser;
 use crate::rl::continuous::validation_probe::ValidationProbe;
 use crate::rl::envs::pendulum::PendulumVersion;
 use crate::rl::metrics::summarise;
+use crate::training::continuous::{run_continuous_job, Checkpointing, ContinuousReport, EvaluationPoint};
 use crate::vocabulary::Algorithm;
 
 /// Settings.
@@ -94,34 +93,6 @@ pub struct RunSummary {
     /// it existed have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_validation_probe: Option<ValidationProbe>,
-}
-
-/// The dataset as an upload would give it.
-pub fn as_dataset(episodes: &[Vec<crate::rl::continuous::collect::ContinuousStep>]) -> ContinuousDataset {
-    ContinuousDataset {
-        observation_dim: episodes[0][0].state.len(),
-        action_dim: episodes[0][0].action.len(),
-        episodes: episodes
-            .iter()
-            .enumerate()
-            .map(|(e, steps)| Episode {
-                id: e.to_string(),
-                steps: steps
-                    .iter()
-                    .enumerate()
-                    .map(|(t, s)| ContinuousStep {
-                        step: Some(t as i64),
-                        state: s.state.clone(),
-                        action: s.action.clone(),
-                        reward: f64::from(s.reward),
-                        next_state: s.next_state.clone(),
-                        terminal: s.terminal,
-                        timeout: s.timeout,
-                    })
-                    .collect(),
-            })
-            .collect(),
-    }
 }
 
 fn env_name(v: PendulumVersion) -> &'static str {
@@ -222,7 +193,7 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
     let t = Instant::now();
     let behaviour = behaviour_episodes(cfg.version, cfg.behaviour_steps, cfg.episodes, 0);
     let (behaviour_mean, behaviour_std) = (behaviour.return_mean, behaviour.return_std);
-    let dataset = as_dataset(&behaviour.episodes);
+    let dataset = ContinuousDataset::from_collected(&behaviour.episodes);
     let data_seconds = t.elapsed().as_secs_f64();
     let mut runs: Vec<(String, u64)> = Vec::new();
     for a in &cfg.algorithms {
@@ -555,6 +526,7 @@ fn run_or_load(
         Checkpointing {
             resume: earlier.map(|(bytes, _)| bytes),
             sink: Some(&mut sink),
+            problems: Some(&mut |p| eprintln!("{algorithm} seed {seed}: {p:?}")),
         },
     )
     .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;

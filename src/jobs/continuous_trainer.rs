@@ -6,7 +6,6 @@
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use super::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
 use super::result::{ContinuousAlphaView, ContinuousJobResult};
 use super::trainer::{Origin, PolicyShape, StoredPolicy, TrainError, TrainProgress, Trained, Trainer};
 use crate::data::continuous::ContinuousDataset;
@@ -15,6 +14,7 @@ use crate::data::continuous_policy_file::{
     ActorNetwork, AlphaAtStates, ContinuousPolicyFile, LearnedAlphaFile, RankingFile, CONTINUOUS_POLICY_FORMAT,
 };
 use crate::store::files;
+use crate::training::continuous::{run_continuous_job, CheckpointProblem, Checkpointing, ContinuousReport};
 use crate::vocabulary::{Algorithm, DatasetKind};
 
 /// A continuous job: the dataset and its validated spec.
@@ -36,7 +36,7 @@ impl Trainer for ContinuousTrainer {
         progress: &mut dyn FnMut(TrainProgress) -> ControlFlow<()>,
         checkpoint: &Path,
     ) -> Result<Box<dyn Trained>, TrainError> {
-        let mut report = |p: super::continuous::ContinuousProgress| {
+        let mut report = |p: crate::training::continuous::ContinuousProgress| {
             progress(TrainProgress {
                 step: p.step,
                 total: p.steps,
@@ -51,9 +51,18 @@ impl Trainer for ContinuousTrainer {
         if resume.is_some() {
             tracing::info!(path = %checkpoint.display(), "resuming from a checkpoint");
         }
+        let mut problems = |p: CheckpointProblem| match p {
+            CheckpointProblem::Refused(e) => {
+                tracing::warn!(error = %e, "ignoring a checkpoint that does not fit this job; starting over")
+            }
+            CheckpointProblem::NotWritten { step, error } => {
+                tracing::warn!(step, error = %error, "could not write a checkpoint")
+            }
+        };
         let checkpoints = Checkpointing {
             resume,
             sink: Some(&mut sink),
+            problems: Some(&mut problems),
         };
         let report = run_continuous_job(&self.dataset, &self.spec, seed, &mut report, checkpoints)
             .map_err(|_| TrainError::Canceled)?;

@@ -9,11 +9,9 @@
 //! leaves its jobs `running`; [`crate::store::jobs::recover_interrupted`] requeues them at the
 //! next start (or fails them with code `interrupted` after `max_attempts`).
 
-pub mod continuous;
 pub mod continuous_trainer;
 pub mod progress_rate;
 pub mod result;
-pub mod tabular;
 pub mod tabular_trainer;
 pub mod trainer;
 pub mod worker;

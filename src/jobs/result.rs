@@ -5,7 +5,7 @@ use utoipa::ToSchema;
 
 use crate::vocabulary::{Algorithm, DatasetKind};
 
-use super::tabular::TabularReport;
+use crate::training::tabular::TabularReport;
 
 /// The learned `alpha(s)` map.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -151,9 +151,9 @@ pub struct ContinuousJobResult {
     pub behaviour_validation_return: f64,
     pub alpha: Option<ContinuousAlphaView>,
     /// Every `eval_interval` steps: the valid critic's and the clipped-IS estimates.
-    pub validation_curve: Vec<super::continuous::ContinuousCurvePoint>,
+    pub validation_curve: Vec<crate::training::continuous::ContinuousCurvePoint>,
     /// True returns in the environment (datasets with `environment` given).
-    pub evaluations: Vec<super::continuous::EvaluationPoint>,
+    pub evaluations: Vec<crate::training::continuous::EvaluationPoint>,
     /// The checkpoint step the last attempt resumed from (null: it ran from step 0).
     pub resumed_from_step: Option<u64>,
 }

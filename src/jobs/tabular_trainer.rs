@@ -5,11 +5,11 @@ use std::ops::ControlFlow;
 use std::path::Path;
 
 use super::result::JobResult;
-use super::tabular::{run_tabular_job, TabularReport};
 use super::trainer::{Origin, PolicyShape, StoredPolicy, TrainError, TrainProgress, Trained, Trainer};
 use crate::data::dataset::TabularDataset;
 use crate::data::params::TabularJobSpec;
 use crate::data::policy_file::{PolicyFile, POLICY_FORMAT};
+use crate::training::tabular::{run_tabular_job, TabularReport};
 use crate::vocabulary::DatasetKind;
 
 /// A tabular job: the dataset and its validated spec.

@@ -55,7 +55,7 @@ fn run_blocking(
     let fail = |code, message: String| TrainError::Failed { code, message };
     let file = std::fs::File::open(path)
         .map_err(|e| fail(ErrorCode::DatasetMissing, format!("cannot open the dataset file: {e}")))?;
-    let format = UploadFormat::parse(format).unwrap_or(UploadFormat::Jsonl);
+    let format = format.parse().unwrap_or(UploadFormat::Jsonl);
     // The limits were checked when the dataset was stored and again when the job was submitted.
     let dataset = parse_upload(file, format, dims, &DatasetLimits::NONE).map_err(|e| {
         fail(

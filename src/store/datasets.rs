@@ -10,6 +10,7 @@ use crate::vocabulary::DatasetKind;
 pub struct DatasetRow {
     pub id: String,
     pub name: String,
+    #[sqlx(try_from = "String")]
     pub kind: DatasetKind,
     pub format: String,
     pub episodes: i64,
@@ -35,7 +36,7 @@ pub async fn insert(pool: &SqlitePool, row: &DatasetRow) -> Result<(), StoreErro
     )
     .bind(&row.id)
     .bind(&row.name)
-    .bind(row.kind)
+    .bind(row.kind.as_str())
     .bind(&row.format)
     .bind(row.episodes)
     .bind(row.transitions)

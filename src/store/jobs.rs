@@ -15,6 +15,7 @@ pub struct JobRow {
     pub seq: i64,
     pub id: String,
     pub dataset_id: String,
+    #[sqlx(try_from = "String")]
     pub algorithm: Algorithm,
     /// JSON.
     pub params: String,
@@ -61,7 +62,7 @@ pub async fn insert(
     )
     .bind(id)
     .bind(dataset_id)
-    .bind(algorithm)
+    .bind(algorithm.as_str())
     .bind(params)
     .bind(seed)
     .bind(now())
@@ -95,7 +96,7 @@ pub async fn list(pool: &SqlitePool, f: &JobFilter) -> Result<(Vec<JobRow>, i64)
         "SELECT * FROM jobs {WHERE} ORDER BY seq DESC LIMIT ?4 OFFSET ?5"
     ))
     .bind(f.status)
-    .bind(f.algorithm)
+    .bind(f.algorithm.map(Algorithm::as_str))
     .bind(&f.dataset_id)
     .bind(f.limit)
     .bind(f.offset)
@@ -103,7 +104,7 @@ pub async fn list(pool: &SqlitePool, f: &JobFilter) -> Result<(Vec<JobRow>, i64)
     .await?;
     let total = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM jobs {WHERE}"))
         .bind(f.status)
-        .bind(f.algorithm)
+        .bind(f.algorithm.map(Algorithm::as_str))
         .bind(&f.dataset_id)
         .fetch_one(pool)
         .await?;

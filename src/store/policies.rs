@@ -13,7 +13,9 @@ pub struct PolicyRow {
     pub id: String,
     pub job_id: String,
     pub dataset_id: String,
+    #[sqlx(try_from = "String")]
     pub kind: DatasetKind,
+    #[sqlx(try_from = "String")]
     pub algorithm: Algorithm,
     /// Tabular: S and A (0 for continuous policies).
     pub states: i64,
@@ -81,8 +83,8 @@ pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &st
     .bind(&policy.id)
     .bind(&policy.job_id)
     .bind(&policy.dataset_id)
-    .bind(policy.kind)
-    .bind(policy.algorithm)
+    .bind(policy.kind.as_str())
+    .bind(policy.algorithm.as_str())
     .bind(policy.states)
     .bind(policy.actions)
     .bind(&policy.path)

@@ -7,7 +7,7 @@
 use bopah::data::continuous::parse_jsonl;
 use bopah::data::continuous_params::continuous_job_spec;
 use bopah::data::limits::DatasetLimits;
-use bopah::jobs::continuous::run_continuous_job;
+use bopah::training::continuous::run_continuous_job;
 use rand::SeedableRng;
 use serde_json::{json, Value};
 

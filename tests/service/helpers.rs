@@ -3,8 +3,8 @@
 use std::time::{Duration, Instant};
 
 use bopah::app::Application;
-use bopah::bench::http::{Client, Reply};
 use bopah::config::ServeConfig;
+use bopah::http_client::{Client, Reply};
 use hyper::http::Method;
 use serde_json::{json, Value};
 
@@ -38,7 +38,7 @@ pub fn fixture_rows(key: &str) -> Vec<Value> {
 
 /// Upload rows of `episodes` Pendulum-v1 episodes of a SAC trained for `behaviour_steps`.
 pub fn pendulum_rows(behaviour_steps: usize, episodes: usize, seed: u64) -> Vec<Value> {
-    let episodes = bopah::bench::pendulum_data::behaviour_episodes(
+    let episodes = bopah::rl::continuous::behaviour_data::behaviour_episodes(
         bopah::rl::envs::pendulum::PendulumVersion::V1,
         behaviour_steps,
         episodes,
@@ -251,4 +251,19 @@ impl TestApp {
             .sum();
         (datasets, jobs, files)
     }
+}
+
+/// A socket-free request to the app's router: status, headers and the JSON body (null if none).
+pub async fn oneshot(
+    app: &TestApp,
+    req: axum::http::Request<axum::body::Body>,
+) -> (axum::http::StatusCode, axum::http::HeaderMap, Value) {
+    use tower::ServiceExt;
+    let res = app.router().oneshot(req).await.unwrap();
+    let (status, headers) = (res.status(), res.headers().clone());
+    let bytes = http_body_util::BodyExt::collect(res.into_body())
+        .await
+        .unwrap()
+        .to_bytes();
+    (status, headers, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
 }

@@ -6,12 +6,11 @@
 //! nothing was stored.
 
 use axum::body::Body;
-use axum::http::{Request, StatusCode};
+use axum::http::Request;
 use bopah::data::npz::{write_npz, NpyArray};
-use serde_json::{json, Value};
-use tower::ServiceExt;
+use serde_json::json;
 
-use crate::helpers::{spawn_app_with, spawn_app_with_dir, TestApp};
+use crate::helpers::{oneshot, spawn_app_with, spawn_app_with_dir, TestApp};
 
 const ND: Option<&str> = Some("application/x-ndjson");
 
@@ -26,7 +25,7 @@ fn five_rows() -> String {
 }
 
 /// Status, code, field (and row) of an error reply, and that nothing is stored.
-async fn assert_refused(app: &TestApp, r: &bopah::bench::http::Reply, status: u16, code: &str, field: &str) {
+async fn assert_refused(app: &TestApp, r: &bopah::http_client::Reply, status: u16, code: &str, field: &str) {
     assert_eq!(r.status, status, "{}", r.text());
     let e = &r.json()["error"];
     assert_eq!(e["code"], code, "{}", r.text());
@@ -204,17 +203,6 @@ async fn a_job_on_a_dataset_past_a_since_lowered_limit_is_refused_at_submission(
     app.stop().await;
 }
 
-/// A socket-free request to the app's router.
-async fn oneshot(app: &TestApp, req: Request<Body>) -> (StatusCode, axum::http::HeaderMap, Value) {
-    let res = app.router().oneshot(req).await.unwrap();
-    let (status, headers) = (res.status(), res.headers().clone());
-    let bytes = http_body_util::BodyExt::collect(res.into_body())
-        .await
-        .unwrap()
-        .to_bytes();
-    (status, headers, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_frameworks_own_refusals_carry_the_error_body() {
     let app = spawn_app_with(0, |_| {}).await;
@@ -333,7 +321,7 @@ async fn a_jsonl_upload_may_start_with_a_byte_order_mark_as_a_csv_one_may() {
     let plain = app.upload("name=plain&format=jsonl", ND, rows.clone()).await;
     let marked = app.upload("name=bom&format=jsonl", ND, format!("\u{feff}{rows}")).await;
     assert_eq!((plain.status, marked.status), (201, 201), "{}", marked.text());
-    let id = |r: &bopah::bench::http::Reply| r.json()["id"].as_str().unwrap().to_string();
+    let id = |r: &bopah::http_client::Reply| r.json()["id"].as_str().unwrap().to_string();
     let a = app.get(&format!("/v1/datasets/{}", id(&plain))).await.json();
     let b = app.get(&format!("/v1/datasets/{}", id(&marked))).await.json();
     assert_eq!(a["summary"], b["summary"]);

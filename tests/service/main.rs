@@ -4,6 +4,7 @@
 mod bad_input;
 mod continuous;
 mod continuous_jobs;
+mod documented;
 mod full_path;
 mod helpers;
 mod hostile;

@@ -5,11 +5,11 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bopah::bench::http::Client;
 use bopah::data::dataset::{parse_jsonl, Dimensions};
 use bopah::data::limits::DatasetLimits;
 use bopah::data::params::{tabular_job_spec, DatasetShape};
-use bopah::jobs::tabular::run_tabular_job;
+use bopah::http_client::Client;
+use bopah::training::tabular::run_tabular_job;
 use serde_json::json;
 
 use crate::helpers::{fixture_rows, jsonl, pendulum_rows};
@@ -167,7 +167,7 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
     use bopah::data::continuous_params::continuous_job_spec;
-    use bopah::jobs::continuous::run_continuous_job;
+    use bopah::training::continuous::run_continuous_job;
 
     let dir = tempfile::tempdir().unwrap();
     let rows = pendulum_rows(300, 5, 2);

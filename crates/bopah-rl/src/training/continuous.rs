@@ -500,6 +500,18 @@ pub struct Checkpointing<'a> {
     pub resume: Option<Vec<u8>>,
     /// Receives `(step, checkpoint)` every `checkpoint_interval` steps.
     pub sink: Option<&'a mut dyn FnMut(u64, Vec<u8>)>,
+    /// Told of a checkpoint to resume from that does not fit this job (the run starts over), or
+    /// of one that could not be written (the run goes on).
+    pub problems: Option<&'a mut dyn FnMut(CheckpointProblem)>,
+}
+
+/// What went wrong with a checkpoint, for the caller to log.
+#[derive(Debug)]
+pub enum CheckpointProblem {
+    /// The checkpoint given to resume from does not fit; the run started from step 0.
+    Refused(CheckpointError),
+    /// The checkpoint at this step could not be serialised.
+    NotWritten { step: u64, error: CheckpointError },
 }
 
 /// Run the job to the end (from its checkpoint, if one is given and fits), or until
@@ -578,7 +590,11 @@ pub fn run_continuous_job(
                 resumed_from = Some(s.step);
                 state = s;
             }
-            Err(e) => tracing::warn!(error = %e, "ignoring a checkpoint that does not fit this job; starting over"),
+            Err(e) => {
+                if let Some(tell) = checkpoints.problems.as_mut() {
+                    tell(CheckpointProblem::Refused(e));
+                }
+            }
         }
     }
     let policy_of = |t: &Trainee| {
@@ -648,7 +664,11 @@ pub fn run_continuous_job(
             if spec.checkpoint_interval > 0 && step % spec.checkpoint_interval == 0 && step < spec.steps {
                 match save_checkpoint(&mut trainee, &state, (&rng, &eval_rng), &fingerprint) {
                     Ok(bytes) => sink(step, bytes),
-                    Err(e) => tracing::warn!(error = %e, "could not write a checkpoint"),
+                    Err(error) => {
+                        if let Some(tell) = checkpoints.problems.as_mut() {
+                            tell(CheckpointProblem::NotWritten { step, error });
+                        }
+                    }
                 }
             }
         }

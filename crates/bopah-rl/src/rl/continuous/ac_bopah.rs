@@ -23,7 +23,6 @@
 use rand::seq::index::sample as sample_indices;
 use rand::Rng;
 
-use super::adam::AdamW;
 use super::alpha::{alpha_at, AlphaAscent, AlphaParameters};
 use super::behaviour_model::BehaviourModel;
 use super::ensemble::{vector_lower_confidence_bound, Ensemble};
@@ -34,6 +33,7 @@ use super::mlp::{polyak, squared_error_gradient, total_squared_error_gradient, M
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, log_prob_of, sample};
 pub use super::transitions::Transitions;
+use crate::rl::adam::Adam;
 
 /// When and how the hypergradient is taken (the authors' defaults).
 #[derive(Debug, Clone, PartialEq)]
@@ -178,7 +178,7 @@ pub struct HypergradientStep {
 pub(crate) struct ValueNet {
     pub(crate) net: Mlp,
     pub(crate) target: Mlp,
-    pub(crate) opt: AdamW,
+    pub(crate) opt: Adam<f32>,
     /// Regress with [`total_squared_error_gradient`] (the KL critic's vector V net).
     total_loss: bool,
 }
@@ -186,7 +186,7 @@ pub(crate) struct ValueNet {
 impl ValueNet {
     fn new(sizes: &[usize], lr: f32, rng: &mut impl Rng) -> ValueNet {
         let net = Mlp::new(sizes, rng);
-        let opt = AdamW::adam(net.params.len(), lr);
+        let opt = Adam::new(net.params.len(), lr);
         ValueNet {
             target: net.clone(),
             net,
@@ -216,7 +216,7 @@ impl ValueNet {
                 *a += p;
             }
         }
-        self.opt.update(&mut self.net.params, &g);
+        self.opt.descend(&mut self.net.params, &g);
         loss
     }
 
@@ -292,7 +292,7 @@ pub struct AcBopah {
     pub alpha: AlphaParameters,
     pub ascent: AlphaAscent,
     pub actor: Mlp,
-    pub(crate) actor_opt: AdamW,
+    pub(crate) actor_opt: Adam<f32>,
     pub behaviour: BehaviourModel,
     pub reward: Critic,
     pub kl: Critic,
@@ -326,7 +326,7 @@ impl AcBopah {
             .kl_hidden
             .unwrap_or_else(|| (h as f64 * (d as f64).sqrt()) as usize);
         let actor = Mlp::new(&[od, h, h, 2 * ad], rng);
-        let actor_opt = AdamW::adam(actor.params.len(), lr);
+        let actor_opt = Adam::new(actor.params.len(), lr);
         AcBopah {
             behaviour: BehaviourModel::new(od, ad, h, lr, rng),
             reward: Critic::new(od, ad, h, 1, &config, rng),
@@ -502,7 +502,7 @@ impl AcBopah {
             &eps,
             &mut grad,
         );
-        self.actor_opt.update(&mut self.actor.params, &grad);
+        self.actor_opt.descend(&mut self.actor.params, &grad);
         for critic in [&mut self.reward, &mut self.kl, &mut self.valid] {
             critic.v.polyak(c.tau);
         }

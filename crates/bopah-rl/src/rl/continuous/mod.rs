@@ -9,10 +9,10 @@
 //! floats to zero while a job trains.
 
 pub mod ac_bopah;
-pub mod adam;
 pub mod alpha;
 pub mod bcq;
 pub mod bear;
+pub mod behaviour_data;
 pub mod behaviour_model;
 pub mod checkpoint;
 pub mod collect;

@@ -9,30 +9,13 @@ use super::continuous::{self, ContinuousDataset};
 use super::dataset::{self, err, malformed, DatasetError, Dimensions, TabularDataset};
 use super::limits::DatasetLimits;
 
-/// The file format of an upload.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum UploadFormat {
-    Jsonl,
-    Csv,
-    Npz,
-}
-
-impl UploadFormat {
-    pub fn name(self) -> &'static str {
-        match self {
-            UploadFormat::Jsonl => "jsonl",
-            UploadFormat::Csv => "csv",
-            UploadFormat::Npz => "npz",
-        }
-    }
-
-    pub fn parse(text: &str) -> Option<UploadFormat> {
-        match text {
-            "jsonl" => Some(UploadFormat::Jsonl),
-            "csv" => Some(UploadFormat::Csv),
-            "npz" => Some(UploadFormat::Npz),
-            _ => None,
-        }
+crate::word! {
+    /// The file format of an upload.
+    "format",
+    pub enum UploadFormat {
+        Jsonl = "jsonl",
+        Csv = "csv",
+        Npz = "npz",
     }
 }
 

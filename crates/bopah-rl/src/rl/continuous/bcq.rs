@@ -10,7 +10,6 @@
 
 use rand::Rng;
 
-use super::adam::AdamW;
 use super::concat_rows;
 use super::mlp::{polyak, Mlp, MlpTape};
 use super::q_critics::{
@@ -18,6 +17,7 @@ use super::q_critics::{
 };
 use super::transitions::Transitions;
 use super::vae::{decode_pre_tanh, latent_sample, VaeBc};
+use crate::rl::adam::Adam;
 
 /// BCQ's hyperparameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,7 +58,7 @@ pub struct Bcq {
     /// `[s, a] -> f (A)`; the perturbation is `Phi tanh(f)`.
     pub perturbation: Mlp,
     pub perturbation_target: Mlp,
-    pub(crate) perturbation_opt: AdamW,
+    pub(crate) perturbation_opt: Adam<f32>,
     pub critics: QCritics,
     batch: Transitions,
 }
@@ -123,7 +123,7 @@ impl Bcq {
         let perturbation = Mlp::new(&[od + ad, c.hidden, c.hidden, ad], rng);
         let critics = QCritics::new(c.heads, od, ad, c.hidden, c.learning_rate, rng);
         Bcq {
-            perturbation_opt: AdamW::adam(perturbation.params.len(), c.learning_rate),
+            perturbation_opt: Adam::new(perturbation.params.len(), c.learning_rate),
             perturbation_target: perturbation.clone(),
             perturbation,
             critics,
@@ -190,7 +190,7 @@ impl Bcq {
             self.config.phi,
             &mut grad,
         );
-        self.perturbation_opt.update(&mut self.perturbation.params, &grad);
+        self.perturbation_opt.descend(&mut self.perturbation.params, &grad);
         self.critics.polyak(self.config.shared.tau);
         polyak(
             &mut self.perturbation_target,

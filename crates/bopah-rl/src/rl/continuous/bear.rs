@@ -16,7 +16,6 @@
 
 use rand::Rng;
 
-use super::adam::AdamW;
 use super::concat_rows;
 use super::ensemble::bootstrap_weights;
 use super::mlp::{polyak, Mlp, MlpTape};
@@ -27,6 +26,7 @@ use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, sample};
 use super::transitions::Transitions;
 use super::vae::{decode_pre_tanh, latent_sample, VaeBc};
+use crate::rl::adam::Adam;
 
 /// BEAR-QL's hyperparameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,12 +75,12 @@ pub struct Bear {
     /// Outputs `[means (A), raw log stds (A)]`.
     pub actor: Mlp,
     pub actor_target: Mlp,
-    pub(crate) actor_opt: AdamW,
+    pub(crate) actor_opt: Adam<f32>,
     pub vae: VaeBc,
     pub critics: QCritics,
     /// `[log lambda]` (one number, in the shape the optimiser and the checkpoint take).
     pub log_lagrange: Vec<f32>,
-    pub(crate) lagrange_opt: AdamW,
+    pub(crate) lagrange_opt: Adam<f32>,
     /// Training steps taken.
     pub steps: u64,
     batch: Transitions,
@@ -215,13 +215,13 @@ impl Bear {
         let vae = VaeBc::new(od, ad, c.vae_hidden, c.learning_rate, rng);
         let critics = QCritics::new(c.heads, od, ad, h, c.learning_rate, rng);
         Bear {
-            actor_opt: AdamW::adam(actor.params.len(), c.learning_rate),
+            actor_opt: Adam::new(actor.params.len(), c.learning_rate),
             actor_target: actor.clone(),
             actor,
             vae,
             critics,
             log_lagrange: vec![0.0],
-            lagrange_opt: AdamW::adam(1, config.lagrange_learning_rate),
+            lagrange_opt: Adam::new(1, config.lagrange_learning_rate),
             steps: 0,
             observation_dim: od,
             action_dim: ad,
@@ -286,10 +286,10 @@ impl Bear {
             with_q,
             &mut grad,
         );
-        self.actor_opt.update(&mut self.actor.params, &grad);
+        self.actor_opt.descend(&mut self.actor.params, &grad);
         // Ascent on lambda (MMD - epsilon) in log lambda: descend its negative.
         let lagrange_grad = [-lagrange * (mmd - c.mmd_threshold)];
-        self.lagrange_opt.update(&mut self.log_lagrange, &lagrange_grad);
+        self.lagrange_opt.descend(&mut self.log_lagrange, &lagrange_grad);
         self.log_lagrange[0] = self.log_lagrange[0].clamp(c.log_lagrange_bounds.0, c.log_lagrange_bounds.1);
         self.critics.polyak(c.shared.tau);
         polyak(&mut self.actor_target, &self.actor, c.shared.tau);

@@ -5,9 +5,9 @@
 
 use rand::Rng;
 
-use super::adam::AdamW;
 use super::mlp::{Mlp, MlpTape};
 use super::tanh_gaussian::{clamp_log_std, log_prob_of};
+use crate::rl::adam::Adam;
 
 /// The fitted behaviour policy.
 #[derive(Debug, Clone)]
@@ -16,7 +16,7 @@ pub struct BehaviourModel {
     pub action_dim: usize,
     /// Outputs `[means (A), raw log stds (A)]`.
     pub net: Mlp,
-    pub(crate) opt: AdamW,
+    pub(crate) opt: Adam<f32>,
     tape: MlpTape,
 }
 
@@ -29,7 +29,7 @@ impl BehaviourModel {
         rng: &mut impl Rng,
     ) -> Self {
         let net = Mlp::new(&[observation_dim, hidden, hidden, 2 * action_dim], rng);
-        let opt = AdamW::adam(net.params.len(), learning_rate);
+        let opt = Adam::new(net.params.len(), learning_rate);
         BehaviourModel {
             observation_dim,
             action_dim,
@@ -70,7 +70,7 @@ impl BehaviourModel {
     /// One maximum-likelihood step on a batch; returns the batch's NLL.
     pub fn train_step(&mut self, obs: &[f32], actions: &[f32], grad: &mut Vec<f32>) -> f32 {
         let nll = self.nll_gradient(obs, actions, grad);
-        self.opt.update(&mut self.net.params, grad);
+        self.opt.descend(&mut self.net.params, grad);
         nll
     }
 

@@ -15,6 +15,8 @@
 //! authors' code feeds Adam the per-feature part scaled by [`REFERENCE_DEP_GRADIENT_SCALE`]
 //! (0.1) and the shared part unscaled, and so does [`AlphaAscent::ascend`].
 
+use crate::rl::adam::Adam;
+
 /// How `xi` is parameterised.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum AlphaParameters {
@@ -134,22 +136,18 @@ pub fn alpha_at(xi: &[f64], phi: &[f64]) -> f64 {
     xi.iter().zip(phi).map(|(x, p)| x * p).sum()
 }
 
-/// Adam (in f64) ascending the log-parameters.
+/// The ascent of alpha's log-parameters: [`Adam`] (in f64) up eq. 17's hypergradient, then the
+/// profile's clip. Serialised as its Adam state (checkpoints keep it).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(transparent)]
 pub struct AlphaAscent {
-    pub learning_rate: f64,
-    pub step: u64,
-    pub m: Vec<f64>,
-    pub v: Vec<f64>,
+    pub adam: Adam<f64>,
 }
 
 impl AlphaAscent {
     pub fn new(parameters: usize, learning_rate: f64) -> Self {
         AlphaAscent {
-            learning_rate,
-            step: 0,
-            m: vec![0.0; parameters],
-            v: vec![0.0; parameters],
+            adam: Adam::new(parameters, learning_rate),
         }
     }
 
@@ -160,14 +158,7 @@ impl AlphaAscent {
         }
         let g = alpha.ascent_direction(d_xi);
         let mut p = alpha.log_parameters();
-        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
-        self.step += 1;
-        let (c1, c2) = (1.0 - b1.powi(self.step as i32), 1.0 - b2.powi(self.step as i32));
-        for i in 0..p.len() {
-            self.m[i] = b1 * self.m[i] + (1.0 - b1) * g[i];
-            self.v[i] = b2 * self.v[i] + (1.0 - b2) * g[i] * g[i];
-            p[i] += self.learning_rate * (self.m[i] / c1) / ((self.v[i] / c2).sqrt() + eps);
-        }
+        self.adam.ascend(&mut p, &g);
         alpha.set_log_parameters(&p);
     }
 }

@@ -1,5 +1,6 @@
 //! The algorithms. Pure functions and types: no HTTP, SQL, threads or file I/O in here.
 
+pub mod adam;
 pub mod continuous;
 pub mod envs;
 pub mod linalg;

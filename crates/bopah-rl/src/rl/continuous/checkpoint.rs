@@ -10,7 +10,6 @@ use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 
 use super::ac_bopah::{AcBopah, Critic, ValueNet};
-use super::adam::AdamW;
 use super::bcq::Bcq;
 use super::bear::Bear;
 use super::behaviour_model::BehaviourModel;
@@ -18,6 +17,7 @@ use super::ensemble::Ensemble;
 use super::mlp::Mlp;
 use super::q_critics::QCritics;
 use super::vae::VaeBc;
+use crate::rl::adam::Adam;
 
 /// A checkpoint that does not fit the trainer it is restored into.
 #[derive(Debug, thiserror::Error)]
@@ -54,7 +54,7 @@ impl Checkpointed for Mlp {
     }
 }
 
-impl Checkpointed for AdamW {
+impl Checkpointed for Adam<f32> {
     fn views<'a>(&'a mut self, prefix: &str, out: &mut StateViews<'a>) {
         out.tensors.push((format!("{prefix}.m"), &mut self.m));
         out.tensors.push((format!("{prefix}.v"), &mut self.v));

@@ -7,11 +7,11 @@
 
 use rand::Rng;
 
-use super::adam::AdamW;
 use super::mlp::{polyak, Mlp, MlpTape};
 use super::tanh_gaussian::{clamp_log_std, sample};
 use super::transitions::Transitions;
 use super::{concat_rows, standard_normal};
+use crate::rl::adam::Adam;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
 
 /// SAC's hyperparameters.
@@ -66,9 +66,9 @@ pub struct Sac {
     pub targets: [Mlp; 2],
     pub log_alpha: f32,
     pub target_entropy: f32,
-    actor_opt: AdamW,
-    critic_opts: [AdamW; 2],
-    alpha_opt: AdamW,
+    actor_opt: Adam<f32>,
+    critic_opts: [Adam<f32>; 2],
+    alpha_opt: Adam<f32>,
     scratch: Scratch,
 }
 
@@ -91,7 +91,7 @@ impl Sac {
         let sizes = [observation_dim + action_dim, h, h, 1];
         let critics = [Mlp::new(&sizes, rng), Mlp::new(&sizes, rng)];
         let lr = config.learning_rate;
-        let opt = |n| AdamW::adam(n, lr);
+        let opt = |n| Adam::new(n, lr);
         Sac {
             actor_opt: opt(actor.params.len()),
             critic_opts: [opt(critics[0].params.len()), opt(critics[1].params.len())],
@@ -231,7 +231,7 @@ impl Sac {
             }
             s.grad.resize(self.critics[k].params.len(), 0.0);
             self.critics[k].backward(&mut s.critic_tape, &s.d_out, &mut s.grad, false);
-            self.critic_opts[k].update(&mut self.critics[k].params, &s.grad);
+            self.critic_opts[k].descend(&mut self.critics[k].params, &s.grad);
         }
 
         // Actor: mean(alpha log pi(a|s) - min_k Q_k(s, a)), a reparameterised.
@@ -240,13 +240,13 @@ impl Sac {
         let (obs, eps) = (std::mem::take(&mut s.batch.observations), std::mem::take(&mut s.eps));
         let mut grad = std::mem::take(&mut s.grad);
         let (actor_loss, mean_logp) = self.actor_loss_gradient(&obs, &eps, &mut grad);
-        self.actor_opt.update(&mut self.actor.params, &grad);
+        self.actor_opt.descend(&mut self.actor.params, &grad);
         (self.scratch.batch.observations, self.scratch.eps, self.scratch.grad) = (obs, eps, grad);
 
         // Entropy coefficient: loss -log_alpha * mean(log pi + target entropy).
         let g = -(mean_logp + self.target_entropy);
         let mut la = [self.log_alpha];
-        self.alpha_opt.update(&mut la, &[g]);
+        self.alpha_opt.descend(&mut la, &[g]);
         self.log_alpha = la[0];
 
         for k in 0..2 {

@@ -56,6 +56,35 @@ pub struct ContinuousDataset {
 }
 
 impl ContinuousDataset {
+    /// The dataset an upload of these collected episodes would give (episode ids `0, 1, ...`,
+    /// steps numbered from 0).
+    pub fn from_collected(episodes: &[Vec<crate::rl::continuous::collect::ContinuousStep>]) -> ContinuousDataset {
+        ContinuousDataset {
+            observation_dim: episodes[0][0].state.len(),
+            action_dim: episodes[0][0].action.len(),
+            episodes: episodes
+                .iter()
+                .enumerate()
+                .map(|(e, steps)| Episode {
+                    id: e.to_string(),
+                    steps: steps
+                        .iter()
+                        .enumerate()
+                        .map(|(t, s)| ContinuousStep {
+                            step: Some(t as i64),
+                            state: s.state.clone(),
+                            action: s.action.clone(),
+                            reward: f64::from(s.reward),
+                            next_state: s.next_state.clone(),
+                            terminal: s.terminal,
+                            timeout: s.timeout,
+                        })
+                        .collect(),
+                })
+                .collect(),
+        }
+    }
+
     pub fn transitions(&self) -> usize {
         self.episodes.iter().map(|e| e.steps.len()).sum()
     }

@@ -5,8 +5,8 @@
 
 use rand::Rng;
 
-use super::adam::AdamW;
 use super::mlp::{Mlp, MlpTape};
+use crate::rl::adam::Adam;
 
 /// Multinomial bootstrap counts: for each of `heads` heads, `batch` draws with replacement
 /// from the batch; `weights[b * heads + k]` is how often head `k` drew sample `b`.
@@ -53,7 +53,7 @@ pub struct Ensemble {
     /// error of the outputs' sum ([`Ensemble::head_loss_gradient`]).
     pub total_loss: bool,
     penalty_grad: Vec<f32>,
-    pub(crate) opts: Vec<AdamW>,
+    pub(crate) opts: Vec<Adam<f32>>,
     tapes: Vec<MlpTape>,
 }
 
@@ -62,10 +62,7 @@ impl Ensemble {
         let outputs = *sizes.last().expect("layer sizes");
         let heads: Vec<Mlp> = (0..heads).map(|_| Mlp::new(sizes, rng)).collect();
         Ensemble {
-            opts: heads
-                .iter()
-                .map(|h| AdamW::adam(h.params.len(), learning_rate))
-                .collect(),
+            opts: heads.iter().map(|h| Adam::new(h.params.len(), learning_rate)).collect(),
             tapes: vec![MlpTape::default(); heads.len()],
             heads,
             outputs,
@@ -151,7 +148,7 @@ impl Ensemble {
                     }
                 }
             }
-            self.opts[k].update(&mut self.heads[k].params, grad);
+            self.opts[k].descend(&mut self.heads[k].params, grad);
         }
         total / self.heads.len() as f32
     }

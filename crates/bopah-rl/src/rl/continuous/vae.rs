@@ -6,9 +6,9 @@
 
 use rand::Rng;
 
-use super::adam::AdamW;
 use super::mlp::{Mlp, MlpTape};
 use super::standard_normal;
+use crate::rl::adam::Adam;
 
 /// Clamp range of the encoder's log standard deviation.
 pub const VAE_LOG_STD: (f32, f32) = (-4.0, 15.0);
@@ -27,8 +27,8 @@ pub struct VaeBc {
     pub encoder: Mlp,
     /// `[s, z] -> pre-tanh action (A)`.
     pub decoder: Mlp,
-    pub(crate) encoder_opt: AdamW,
-    pub(crate) decoder_opt: AdamW,
+    pub encoder_opt: Adam<f32>,
+    pub decoder_opt: Adam<f32>,
     /// The last step's gradients, kept so a step allocates (and zeroes) none.
     gradients: (Vec<f32>, Vec<f32>),
 }
@@ -52,7 +52,7 @@ impl VaeBc {
         let latent = 2 * ad;
         let encoder = Mlp::new(&[od + ad, hidden, hidden, 2 * latent], rng);
         let decoder = Mlp::new(&[od + latent, hidden, hidden, ad], rng);
-        let opt = |n: usize| AdamW::adam(n, learning_rate);
+        let opt = |n: usize| Adam::new(n, learning_rate);
         VaeBc {
             observation_dim: od,
             action_dim: ad,
@@ -138,8 +138,8 @@ impl VaeBc {
         let eps: Vec<f32> = (0..b * self.latent_dim).map(|_| standard_normal(rng)).collect();
         let (mut ge, mut gd) = std::mem::take(&mut self.gradients);
         let losses = self.loss_gradient(obs, actions, &eps, &mut ge, &mut gd);
-        self.encoder_opt.update(&mut self.encoder.params, &ge);
-        self.decoder_opt.update(&mut self.decoder.params, &gd);
+        self.encoder_opt.descend(&mut self.encoder.params, &ge);
+        self.decoder_opt.descend(&mut self.decoder.params, &gd);
         self.gradients = (ge, gd);
         losses
     }

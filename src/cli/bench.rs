@@ -1,105 +1,42 @@
-//! The command line: `tabular solve`, `tabular hypergradient`, and `bench ...` (see README).
+//! `bopah bench ...`: one function per command, each turning its flags into a benchmark's
+//! settings and running it (the benchmarks themselves are in [`crate::bench`]).
 
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::time::Instant;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Subcommand};
 use serde_json::json;
 
+use super::{arg_err, load, CliError, ProblemArgs};
 use crate::bench;
-use crate::data::params::{tabular_job_spec, DatasetShape};
-use crate::data::TabularProblemFile;
 use crate::rl::envs::random_mdp::Protocol;
-use crate::rl::profile::Profile;
-use crate::rl::tabular::algorithm::{solve_with, TabularAlgorithm, DEFAULT_DELTA, DEFAULT_KAPPA, DEFAULT_N_WEDGE};
-use crate::rl::tabular::bopah::FoldMap;
-use crate::rl::tabular::kl_policy_iteration::{Start, POLICY_TOLERANCE};
-use crate::rl::tabular::{hypergradient, kl_regularised_policy_iteration, rho, AlphaParameterisation, BehaviourPolicy};
 use crate::vocabulary::Algorithm;
 
-#[derive(Parser, Debug)]
-#[command(name = "bopah", version, about = "Offline RL with BOPAH (Lee et al., ICML 2020)")]
-pub struct Cli {
-    #[command(subcommand)]
-    command: Command,
+/// A count of at least 1 (clap refuses 0 naming the flag, with exit status 2).
+fn positive_u64() -> clap::builder::RangedU64ValueParser<u64> {
+    clap::value_parser!(u64).range(1..)
+}
+
+fn positive_usize() -> clap::builder::RangedU64ValueParser<usize> {
+    at_least_usize(1)
+}
+
+fn at_least_usize(min: u64) -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::new().range(min..)
+}
+
+/// `--params`: extra job params, a JSON object.
+fn extra_params(text: &str) -> Result<serde_json::Value, CliError> {
+    let params: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
+    if !params.is_object() {
+        return Err(arg_err("--params", "must be a JSON object"));
+    }
+    Ok(params)
 }
 
 #[derive(Subcommand, Debug)]
-enum Command {
-    /// Run the HTTP service (see README for the API).
-    Serve(crate::config::ServeConfig),
-    /// Tabular (model-based) algorithms on a problem file.
-    #[command(subcommand)]
-    Tabular(TabularCommand),
-    /// Experiments and benchmarks.
-    #[command(subcommand)]
-    Bench(BenchCommand),
-}
-
-#[derive(Subcommand, Debug)]
-enum TabularCommand {
-    /// Learn a policy and print it as JSON.
-    Solve(SolveArgs),
-    /// Print fold 0's validation value and per-state hypergradient at a given alpha.
-    Hypergradient(HypergradientArgs),
-}
-
-#[derive(Args, Debug)]
-struct ProblemArgs {
-    /// Problem file (JSON: S, A, gamma, initial_state, absorbing_state, R, pi_b, optional T).
-    #[arg(long)]
-    problem: PathBuf,
-    /// Dotted key of the trajectories inside the file.
-    #[arg(long, default_value = "trajectories")]
-    trajectories_key: String,
-}
-
-#[derive(Args, Debug)]
-struct SolveArgs {
-    #[command(flatten)]
-    problem: ProblemArgs,
-    /// A tabular algorithm: bopah, basic-rl, ramdp, robust-mdp, spibb or spibb-leq.
-    #[arg(long)]
-    algorithm: Algorithm,
-    /// RaMDP penalty (default 0.003).
-    #[arg(long)]
-    kappa: Option<f64>,
-    /// Robust MDP confidence (default 0.1).
-    #[arg(long)]
-    delta: Option<f64>,
-    /// SPIBB count threshold (default 5).
-    #[arg(long)]
-    n_wedge: Option<f64>,
-    /// Number of alpha parameters D (alpha(s) = psi[s mod D]): 1 (global) or S (per state; `S`
-    /// or `per-state` also accepted).
-    #[arg(long, default_value = "1")]
-    dof: String,
-    /// reference (the authors' code) or paper.
-    #[arg(long, default_value = "reference")]
-    profile: Profile,
-    /// Number of folds.
-    #[arg(long, default_value_t = 2)]
-    folds: usize,
-    /// Maximum hypergradient steps (default: the profile's).
-    #[arg(long)]
-    max_iterations: Option<usize>,
-    /// Seed (the tabular algorithms are deterministic; recorded for reproducibility).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-}
-
-#[derive(Args, Debug)]
-struct HypergradientArgs {
-    #[command(flatten)]
-    problem: ProblemArgs,
-    /// alpha per state, comma-separated; one value means every state.
-    #[arg(long)]
-    alpha: String,
-}
-
-#[derive(Subcommand, Debug)]
-enum BenchCommand {
+pub enum BenchCommand {
     /// Figure 3: BOPAH and the baselines on random MDPs.
     RandomMdp(RandomMdpArgs),
     /// Figure 1: validation and true value against alpha.
@@ -125,7 +62,7 @@ enum BenchCommand {
 }
 
 #[derive(Args, Debug)]
-struct AlphaSweepContinuousArgs {
+pub struct AlphaSweepContinuousArgs {
     /// Comma-separated frozen alphas.
     #[arg(long, default_value = "0.3,1,3,10,30,100")]
     alphas: String,
@@ -160,7 +97,7 @@ struct AlphaSweepContinuousArgs {
 
 /// The Pendulum behaviour data both Pendulum benches start from.
 #[derive(Args, Debug)]
-struct BehaviourDataArgs {
+pub struct BehaviourDataArgs {
     /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
     #[arg(long, default_value = "pendulum-v1")]
     env: String,
@@ -173,7 +110,7 @@ struct BehaviourDataArgs {
 }
 
 #[derive(Args, Debug)]
-struct PendulumArgs {
+pub struct PendulumArgs {
     #[command(flatten)]
     data: BehaviourDataArgs,
     /// Comma-separated continuous algorithms.
@@ -208,7 +145,7 @@ struct PendulumArgs {
 }
 
 #[derive(Args, Debug)]
-struct KlacStepArgs {
+pub struct KlacStepArgs {
     /// Steps per timing.
     #[arg(long, default_value_t = 500, value_parser = positive_usize())]
     steps: usize,
@@ -223,7 +160,7 @@ struct KlacStepArgs {
 }
 
 #[derive(Args, Debug)]
-struct PendulumDataArgs {
+pub struct PendulumDataArgs {
     #[command(flatten)]
     data: BehaviourDataArgs,
     #[arg(long, default_value_t = 0)]
@@ -234,7 +171,7 @@ struct PendulumDataArgs {
 }
 
 #[derive(Args, Debug)]
-struct CriticStepArgs {
+pub struct CriticStepArgs {
     #[arg(long, default_value_t = 23, value_parser = positive_usize())]
     in_dim: usize,
     #[arg(long, default_value_t = 100, value_parser = positive_usize())]
@@ -252,7 +189,7 @@ struct CriticStepArgs {
 }
 
 #[derive(Args, Debug)]
-struct LoadArgs {
+pub struct LoadArgs {
     /// Rows of the upload file.
     #[arg(long, default_value_t = 1_000_000, value_parser = positive_usize())]
     rows: usize,
@@ -273,7 +210,7 @@ struct LoadArgs {
 }
 
 #[derive(Args, Debug)]
-struct RandomMdpArgs {
+pub struct RandomMdpArgs {
     /// Seed range `A..B` (B exclusive).
     #[arg(long, default_value = "0..100")]
     seeds: String,
@@ -300,7 +237,7 @@ struct RandomMdpArgs {
 }
 
 #[derive(Args, Debug)]
-struct AlphaSweepArgs {
+pub struct AlphaSweepArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long)]
@@ -311,7 +248,7 @@ struct AlphaSweepArgs {
 }
 
 #[derive(Args, Debug)]
-struct SpeedArgs {
+pub struct SpeedArgs {
     #[command(flatten)]
     problem: ProblemArgs,
     #[arg(long, default_value_t = 5, value_parser = positive_usize())]
@@ -319,7 +256,7 @@ struct SpeedArgs {
 }
 
 #[derive(Args, Debug)]
-struct ScaleArgs {
+pub struct ScaleArgs {
     #[arg(long, default_value_t = 10_000)]
     states: usize,
     #[arg(long, default_value_t = 10)]
@@ -334,173 +271,6 @@ struct ScaleArgs {
     out: PathBuf,
 }
 
-/// A command-line error: what went wrong, for stderr.
-#[derive(Debug, thiserror::Error)]
-pub enum CliError {
-    #[error("{0}")]
-    Problem(#[from] crate::data::ProblemError),
-    #[error("{field}: {message}")]
-    Argument { field: String, message: String },
-    #[error(transparent)]
-    Other(#[from] anyhow::Error),
-}
-
-/// A count of at least 1 (clap refuses 0 naming the flag, with exit status 2).
-fn positive_u64() -> clap::builder::RangedU64ValueParser<u64> {
-    clap::value_parser!(u64).range(1..)
-}
-
-fn positive_usize() -> clap::builder::RangedU64ValueParser<usize> {
-    at_least_usize(1)
-}
-
-fn at_least_usize(min: u64) -> clap::builder::RangedU64ValueParser<usize> {
-    clap::builder::RangedU64ValueParser::new().range(min..)
-}
-
-/// `--params`: extra job params, a JSON object.
-fn extra_params(text: &str) -> Result<serde_json::Value, CliError> {
-    let params: serde_json::Value =
-        serde_json::from_str(text).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
-    if !params.is_object() {
-        return Err(arg_err("--params", "must be a JSON object"));
-    }
-    Ok(params)
-}
-
-fn arg_err(field: &str, message: impl Into<String>) -> CliError {
-    CliError::Argument {
-        field: field.into(),
-        message: message.into(),
-    }
-}
-
-fn load(args: &ProblemArgs) -> Result<TabularProblemFile, CliError> {
-    let text = std::fs::read_to_string(&args.problem)
-        .map_err(|e| arg_err("--problem", format!("cannot read {}: {e}", args.problem.display())))?;
-    Ok(TabularProblemFile::parse(&text, &args.trajectories_key)?)
-}
-
-/// The flags of `tabular solve` as a job's `params` object, validated by the same function the
-/// service uses (so a flag and a job parameter mean the same thing).
-fn algorithm(args: &SolveArgs, f: &TabularProblemFile) -> Result<TabularAlgorithm, CliError> {
-    // JSON has no NaN or infinity: refuse them here rather than let them become null (default).
-    for (flag, v) in [
-        ("--kappa", args.kappa),
-        ("--delta", args.delta),
-        ("--n-wedge", args.n_wedge),
-    ] {
-        if v.is_some_and(|x| !x.is_finite()) {
-            return Err(arg_err(flag, "must be a positive finite number"));
-        }
-    }
-    let mut params = serde_json::Map::new();
-    let mut put = |key: &str, v: serde_json::Value| {
-        params.insert(key.to_string(), v);
-    };
-    match args.algorithm {
-        Algorithm::Bopah => {
-            put("profile", json!(args.profile));
-            put("folds", json!(args.folds));
-            if let Some(m) = args.max_iterations {
-                put("max_iterations", json!(m));
-            }
-            put(
-                "dof",
-                args.dof.parse::<u64>().map_or_else(|_| json!(args.dof), |d| json!(d)),
-            );
-        }
-        Algorithm::Ramdp => put("kappa", json!(args.kappa.unwrap_or(DEFAULT_KAPPA))),
-        Algorithm::RobustMdp => put("delta", json!(args.delta.unwrap_or(DEFAULT_DELTA))),
-        Algorithm::Spibb | Algorithm::SpibbLeq => put("n_wedge", json!(args.n_wedge.unwrap_or(DEFAULT_N_WEDGE))),
-        _ => {}
-    }
-    let shape = DatasetShape {
-        states: f.states,
-        actions: f.actions,
-        episodes: f.trajectories.len(),
-    };
-    tabular_job_spec(args.algorithm, &serde_json::Value::Object(params), shape)
-        .map(|spec| spec.algorithm)
-        .map_err(|e| arg_err(&format!("--{}", e.field.replace('_', "-")), e.message))
-}
-
-/// BOPAH's folds on rayon's pool: a one-off solve may use every core.
-struct RayonFolds;
-
-impl FoldMap for RayonFolds {
-    fn map<T: Send, R: Send>(&self, items: &mut [T], f: &(dyn Fn(&mut T) -> R + Sync)) -> Vec<R> {
-        use rayon::prelude::*;
-        items.par_iter_mut().map(f).collect()
-    }
-}
-
-fn solve(args: &SolveArgs) -> Result<serde_json::Value, CliError> {
-    let f = load(&args.problem)?;
-    let alg = algorithm(args, &f)?;
-    let t = Instant::now();
-    let out = solve_with(
-        &f.problem(),
-        &alg,
-        &mut |_| std::ops::ControlFlow::Continue(()),
-        &RayonFolds,
-    )
-    .expect("never canceled");
-    let seconds = t.elapsed().as_secs_f64();
-    let policy: Vec<&[f64]> = out.policy.chunks(f.actions).collect();
-    let value = f.true_mdp.as_ref().map(|m| rho(m, &out.policy));
-    Ok(json!({
-        "algorithm": alg.name(),
-        "policy": policy,
-        "value": value,
-        "alpha": out.alpha,
-        "initial_hypergradient": out.initial_hypergradient,
-        "iterations": out.iterations,
-        "seconds": seconds,
-        "validation_return": out.validation_return,
-        "seed": args.seed,
-    }))
-}
-
-fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliError> {
-    let f = load(&args.problem)?;
-    let values: Vec<f64> = args
-        .alpha
-        .split(',')
-        .map(|x| x.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|e| arg_err("--alpha", format!("not a list of numbers: {e}")))?;
-    if let Some(i) = values.iter().position(|x| !x.is_finite() || *x <= 0.0) {
-        return Err(arg_err(
-            "--alpha",
-            format!("entry {i} must be a positive finite number, got {}", values[i]),
-        ));
-    }
-    let alpha = match values.len() {
-        1 => vec![values[0]; f.states],
-        n if n == f.states => values,
-        n => {
-            return Err(arg_err(
-                "--alpha",
-                format!("expected 1 or S = {} values, got {n}", f.states),
-            ))
-        }
-    };
-    if f.trajectories.len() < 2 {
-        return Err(arg_err(
-            "trajectories",
-            "at least two trajectories are needed for a train/valid split",
-        ));
-    }
-    let problem = f.problem();
-    let (train, valid) = problem.fold_models(2).swap_remove(0);
-    let param = AlphaParameterisation::per_state(f.states);
-    let mu = BehaviourPolicy::new(f.behaviour_policy.clone());
-    let sol = kl_regularised_policy_iteration(&train, &mu, &alpha, Start::Uniform, POLICY_TOLERANCE);
-    let hg = hypergradient(&train, &valid, &mu, &param, &alpha, &sol);
-    Ok(json!({ "valid_value": hg.valid_value, "hypergradient": hg.per_state }))
-}
-
 fn parse_range(text: &str) -> Result<std::ops::Range<u64>, CliError> {
     let bad = || arg_err("--seeds", format!("expected A..B with A < B, got '{text}'"));
     let (a, b) = text.split_once("..").ok_or_else(bad)?;
@@ -512,18 +282,6 @@ fn parse_range(text: &str) -> Result<std::ops::Range<u64>, CliError> {
         return Err(bad());
     }
     Ok(a..b)
-}
-
-fn serve(config: crate::config::ServeConfig) -> Result<Option<serde_json::Value>, CliError> {
-    let filter = tracing_subscriber::EnvFilter::try_new(&config.log)
-        .map_err(|e| arg_err("--log", format!("not a log filter: {e}")))?;
-    tracing_subscriber::fmt().with_env_filter(filter).init();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(anyhow::Error::from)?;
-    runtime.block_on(async { crate::app::Application::build(config).await?.run_until_signal().await })?;
-    Ok(None)
 }
 
 /// `bopah bench random-mdp`.
@@ -719,37 +477,18 @@ fn bench_scale_problem(a: ScaleArgs) -> Result<Option<serde_json::Value>, CliErr
     Ok(None)
 }
 
-fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
-    match cli.command {
-        Command::Serve(config) => serve(config),
-        Command::Tabular(TabularCommand::Solve(a)) => solve(&a).map(Some),
-        Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),
-        Command::Bench(BenchCommand::RandomMdp(a)) => bench_random_mdp(a),
-        Command::Bench(BenchCommand::AlphaSweep(a)) => bench_alpha_sweep(a),
-        Command::Bench(BenchCommand::Speed(a)) => bench_speed(a),
-        Command::Bench(BenchCommand::KlacStep(a)) => bench_klac_step(a),
-        Command::Bench(BenchCommand::Pendulum(a)) => bench_pendulum(a),
-        Command::Bench(BenchCommand::AlphaSweepContinuous(a)) => bench_alpha_sweep_continuous(a),
-        Command::Bench(BenchCommand::PendulumData(a)) => bench_pendulum_data(a),
-        Command::Bench(BenchCommand::CriticStep(a)) => bench_critic_step(a),
-        Command::Bench(BenchCommand::Load(a)) => bench_load(a),
-        Command::Bench(BenchCommand::ScaleProblem(a)) => bench_scale_problem(a),
-    }
-}
-
-/// Parse arguments, run, print JSON to stdout or the error to stderr.
-pub fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match run(cli) {
-        Ok(Some(v)) => {
-            println!("{v}");
-            ExitCode::SUCCESS
-        }
-        Ok(None) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            // 2 for a usage error (as clap's own), 1 for a failure while running.
-            ExitCode::from(if matches!(e, CliError::Argument { .. }) { 2 } else { 1 })
-        }
+/// Run one `bench` command.
+pub fn run(command: BenchCommand) -> Result<Option<serde_json::Value>, CliError> {
+    match command {
+        BenchCommand::RandomMdp(a) => bench_random_mdp(a),
+        BenchCommand::AlphaSweep(a) => bench_alpha_sweep(a),
+        BenchCommand::Speed(a) => bench_speed(a),
+        BenchCommand::KlacStep(a) => bench_klac_step(a),
+        BenchCommand::Pendulum(a) => bench_pendulum(a),
+        BenchCommand::AlphaSweepContinuous(a) => bench_alpha_sweep_continuous(a),
+        BenchCommand::PendulumData(a) => bench_pendulum_data(a),
+        BenchCommand::CriticStep(a) => bench_critic_step(a),
+        BenchCommand::Load(a) => bench_load(a),
+        BenchCommand::ScaleProblem(a) => bench_scale_problem(a),
     }
 }

@@ -14,6 +14,8 @@
 
 use std::ops::ControlFlow;
 
+use crate::rl::adam::Adam;
+
 use super::alpha::AlphaParameterisation;
 use super::behaviour::BehaviourPolicy;
 use super::hypergradient::{hypergradient_with, AdjointWarmStart, HypergradientForm, HypergradientOptions};
@@ -263,10 +265,8 @@ pub fn bopah_with(
     let mut first = None;
     let mut curve = Vec::new();
     let mut iterations = 0;
-    // Adam state (paper profile).
-    let (b1, b2, eps) = (0.9, 0.999, 1e-8);
-    let mut m1 = vec![0.0; psi.len()];
-    let mut m2 = vec![0.0; psi.len()];
+    // Adam on `log psi` (paper profile).
+    let mut adam = Adam::new(psi.len(), config.learning_rate);
     let mut best = (f64::NEG_INFINITY, psi.clone());
     let mut since_best = 0;
     let mut last_value;
@@ -321,17 +321,12 @@ pub fn bopah_with(
                 if max_g < config.gradient_tolerance || since_best >= config.patience {
                     break;
                 }
-                let t = (iterations + 1) as i32;
-                for i in 0..psi.len() {
-                    // d rho / d log psi = psi * d rho / d psi.
-                    let gl = g[i] * psi[i];
-                    m1[i] = b1 * m1[i] + (1.0 - b1) * gl;
-                    m2[i] = b2 * m2[i] + (1.0 - b2) * gl * gl;
-                    let mh = m1[i] / (1.0 - b1.powi(t));
-                    let vh = m2[i] / (1.0 - b2.powi(t));
-                    psi[i] = (psi[i].ln() + config.learning_rate * mh / (vh.sqrt() + eps))
-                        .exp()
-                        .max(config.alpha_floor);
+                // d rho / d log psi = psi * d rho / d psi.
+                let log_gradient: Vec<f64> = g.iter().zip(&psi).map(|(gi, p)| gi * p).collect();
+                let mut log_psi: Vec<f64> = psi.iter().map(|p| p.ln()).collect();
+                adam.ascend(&mut log_psi, &log_gradient);
+                for (p, l) in psi.iter_mut().zip(&log_psi) {
+                    *p = l.exp().max(config.alpha_floor);
                 }
             }
         }

@@ -1,0 +1,143 @@
+//! Adam (Kingma and Ba), with optional decoupled weight decay (AdamW; Loshchilov and Hutter), on a
+//! flat parameter vector. It is the one optimiser of the project: every network's weights (f32),
+//! the continuous alpha's log-parameters (f64, eq. 17's hypergradient) and the tabular paper
+//! profile's `log psi` (f64). Hyperparameters are optax's and the authors' defaults:
+//! `b1 = 0.9`, `b2 = 0.999`, `eps = 1e-8`.
+//!
+//! One step, with `t` the step count after the increment:
+//! `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
+//! `u = (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps)` (each bias correction applied as a
+//! multiplication by its reciprocal), then `p <- p - lr (u + wd p)` to descend or
+//! `p <- p + lr u` to ascend.
+
+use num_traits::Float;
+use serde::{Deserialize, Serialize};
+
+/// Optimiser state and hyperparameters. The state (`step`, `m`, `v`) is what checkpoints keep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(bound(deserialize = "F: Float + Deserialize<'de>"))]
+pub struct Adam<F> {
+    pub learning_rate: F,
+    /// Decoupled weight decay of [`Adam::descend`]; 0 (plain Adam) unless set.
+    #[serde(default = "zero")]
+    pub weight_decay: F,
+    pub step: u64,
+    pub m: Vec<F>,
+    pub v: Vec<F>,
+}
+
+fn zero<F: Float>() -> F {
+    F::zero()
+}
+
+fn constant<F: Float>(x: f64) -> F {
+    F::from(x).expect("a float constant")
+}
+
+impl<F: Float> Adam<F> {
+    /// Plain Adam over `parameters` values.
+    pub fn new(parameters: usize, learning_rate: F) -> Self {
+        Adam {
+            learning_rate,
+            weight_decay: F::zero(),
+            step: 0,
+            m: vec![F::zero(); parameters],
+            v: vec![F::zero(); parameters],
+        }
+    }
+
+    /// AdamW: the same, with decoupled weight decay `weight_decay` in [`Adam::descend`].
+    pub fn with_weight_decay(self, weight_decay: F) -> Self {
+        Adam { weight_decay, ..self }
+    }
+
+    /// Advance the moments by `grad` and call `apply(i, u_i)` with each bias-corrected step.
+    fn advance(&mut self, grad: &[F], mut apply: impl FnMut(usize, F)) {
+        assert_eq!(grad.len(), self.m.len(), "Adam: gradient length");
+        let (b1, b2, eps) = (constant::<F>(0.9), constant::<F>(0.999), constant::<F>(1e-8));
+        let one = F::one();
+        self.step += 1;
+        let t = i32::try_from(self.step).unwrap_or(i32::MAX);
+        let c1 = one / (one - b1.powi(t));
+        let c2 = one / (one - b2.powi(t));
+        for (i, ((&g, m), v)) in grad.iter().zip(&mut self.m).zip(&mut self.v).enumerate() {
+            *m = b1 * *m + (one - b1) * g;
+            *v = b2 * *v + (one - b2) * g * g;
+            apply(i, (*m * c1) / ((*v * c2).sqrt() + eps));
+        }
+    }
+
+    /// One step down `grad` (a loss gradient), with the weight decay.
+    pub fn descend(&mut self, params: &mut [F], grad: &[F]) {
+        assert_eq!(params.len(), grad.len(), "Adam: parameter length");
+        let (lr, wd) = (self.learning_rate, self.weight_decay);
+        self.advance(grad, |i, u| params[i] = params[i] - lr * (u + wd * params[i]));
+    }
+
+    /// One step up `grad` (an objective's gradient, such as a hypergradient), without decay.
+    pub fn ascend(&mut self, params: &mut [F], grad: &[F]) {
+        assert_eq!(params.len(), grad.len(), "Adam: parameter length");
+        let lr = self.learning_rate;
+        self.advance(grad, |i, u| params[i] = params[i] + lr * u);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn constants_are_the_literals_in_both_precisions() {
+        assert_eq!(constant::<f32>(0.9), 0.9f32);
+        assert_eq!(constant::<f32>(0.999), 0.999f32);
+        assert_eq!(constant::<f32>(1e-8), 1e-8f32);
+        assert_eq!(constant::<f64>(0.999), 0.999f64);
+    }
+
+    /// Two steps against the closed form, written out independently.
+    #[test]
+    fn two_steps_match_the_closed_form() {
+        let (lr, g1, g2, p0) = (0.1f64, 2.0f64, -1.0f64, 0.5f64);
+        let mut adam = Adam::new(1, lr);
+        let mut p = [p0];
+        adam.descend(&mut p, &[g1]);
+        // Step 1: m = 0.1 g, v = 0.001 g^2, both corrections exact: u = g / (|g| + eps).
+        let u1 = g1 / (g1.abs() + 1e-8);
+        assert!((p[0] - (p0 - lr * u1)).abs() < 1e-15);
+        adam.descend(&mut p, &[g2]);
+        let m = 0.9 * 0.1 * g1 + 0.1 * g2;
+        let v = 0.999 * 0.001 * g1 * g1 + 0.001 * g2 * g2;
+        let u2 = (m / (1.0 - 0.81)) / ((v / (1.0 - 0.999f64 * 0.999)).sqrt() + 1e-8);
+        assert!(
+            (p[0] - (p0 - lr * u1 - lr * u2)).abs() < 1e-14,
+            "{} vs {}",
+            p[0],
+            p0 - lr * u1 - lr * u2
+        );
+        assert_eq!(adam.step, 2);
+    }
+
+    #[test]
+    fn ascent_mirrors_descent_and_decay_shrinks() {
+        let mut up = Adam::new(3, 0.01f32);
+        let mut down = Adam::new(3, 0.01f32);
+        let (mut a, mut b) = ([1.0f32, -2.0, 3.0], [1.0f32, -2.0, 3.0]);
+        let g = [0.3f32, -0.7, 0.0];
+        up.ascend(&mut a, &g);
+        let neg: Vec<f32> = g.iter().map(|x| -x).collect();
+        down.descend(&mut b, &neg);
+        assert_eq!(a, b);
+        // Zero gradient with decay: p shrinks by lr * wd * p exactly.
+        let mut decayed = Adam::new(1, 0.5f32).with_weight_decay(0.1);
+        let mut p = [4.0f32];
+        decayed.descend(&mut p, &[0.0]);
+        assert_eq!(p[0], 4.0 - 0.5 * (0.0 + 0.1 * 4.0));
+    }
+
+    #[test]
+    fn old_state_without_weight_decay_deserialises() {
+        let adam: Adam<f64> = serde_json::from_str(r#"{"learning_rate":0.01,"step":3,"m":[1.0],"v":[2.0]}"#).unwrap();
+        assert_eq!(adam.weight_decay, 0.0);
+        assert_eq!(adam.step, 3);
+    }
+}
