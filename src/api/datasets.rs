@@ -206,7 +206,8 @@ impl Drop for RemoveOnDrop {
 /// `next_state`, `terminal`, `timeout` (optional), `behaviour_prob` (optional, the logged
 /// mu(a|s)). Integer states and actions make a tabular dataset (S and A inferred as max + 1
 /// unless given); arrays (CSV: `state_0..` columns) make a continuous one. NPZ keys:
-/// observations, actions, rewards, next_observations, terminals, timeouts.
+/// observations, actions, rewards, terminals, and optionally next_observations and timeouts
+/// (`np.savez` or `np.savez_compressed`; float32 or float64; flags as bool, float or int).
 #[utoipa::path(
     post,
     path = "/v1/datasets",

@@ -363,9 +363,15 @@ pub async fn get_result(
     let job = job_or_404(&state, &id).await?;
     let text = store::policies::result_of(&state.store.pool, &id).await?;
     match text {
-        Some(t) => Ok(Json(
-            serde_json::from_str(&t).map_err(|e| ApiError::Internal(e.into()))?,
-        )),
+        Some(t) => {
+            let mut result: JobResultView = serde_json::from_str(&t).map_err(|e| ApiError::Internal(e.into()))?;
+            if let JobResultView::Continuous(r) = &mut result {
+                if let Some(alpha) = &mut r.alpha {
+                    alpha.download = super::policies::download_url(&r.policy_id);
+                }
+            }
+            Ok(Json(result))
+        }
         None => Err(ApiError::Conflict {
             code: ErrorCode::NoResult,
             message: format!("job {id} is {}; only a succeeded job has a result", job.status),

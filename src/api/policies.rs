@@ -231,7 +231,7 @@ pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -
     let row = policy_or_404(&state, &id).await?;
     let tabular = row.kind == DatasetKind::Tabular;
     Ok(Json(PolicyView {
-        download: format!("/v1/policies/{}/download", row.id),
+        download: download_url(&row.id),
         id: row.id,
         job_id: row.job_id,
         dataset_id: row.dataset_id,
@@ -244,6 +244,11 @@ pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -
         sha256: row.sha256,
         created_at: row.created_at,
     }))
+}
+
+/// Where a policy's file is downloaded from.
+pub fn download_url(policy_id: &str) -> String {
+    format!("/v1/policies/{policy_id}/download")
 }
 
 /// Either kind of policy file.

@@ -154,7 +154,7 @@ impl Trained for ContinuousOutcome {
                 mean: values.iter().sum::<f64>() / values.len().max(1) as f64,
                 max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
                 distinct_states: values.len(),
-                download: format!("/v1/policies/{policy_id}/download"),
+                download: String::new(),
                 hypergradient_steps: report.alpha.as_ref().map_or(0, |l| l.hypergradient_steps),
             }
         });

@@ -130,7 +130,9 @@ pub struct ContinuousAlphaView {
     pub mean: f64,
     pub max: f64,
     pub distinct_states: usize,
-    /// Where `alpha(s)` at every distinct state is: the policy file's `alpha.at_states`.
+    /// Where `alpha(s)` at every distinct state is: the policy file's `alpha.at_states` (a URL
+    /// the API fills in when it serves the result; results are stored without it).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub download: String,
     pub hypergradient_steps: usize,
 }

@@ -316,10 +316,7 @@ async fn bad_job_requests_are_refused_and_queue_nothing() {
         .await;
     assert_eq!(r.status, 201, "{}", r.text());
     let ds = r.json()["id"].as_str().unwrap().to_string();
-    let post = |ct: Option<&'static str>, body: String| {
-        let c = app.client.clone();
-        async move { c.send(hyper::http::Method::POST, "/v1/jobs", ct, body).await.unwrap() }
-    };
+    let post = |ct: Option<&'static str>, body: String| app.send(hyper::http::Method::POST, "/v1/jobs", ct, body);
     let json_ct = Some("application/json");
     /// (case, content type, body, status, code, field)
     type Case<'a> = (&'a str, Option<&'static str>, String, u16, &'a str, Option<&'a str>);

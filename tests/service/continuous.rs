@@ -234,13 +234,13 @@ async fn bad_continuous_uploads_name_the_field_and_store_nothing() {
             "states",
         ),
         (
-            "NPZ without next_observations",
+            "NPZ without rewards",
             "name=c&format=npz",
             "application/octet-stream",
-            npz_body(Some("next_observations"), false),
+            npz_body(Some("rewards"), false),
             422,
             "invalid_dataset",
-            "next_observations",
+            "rewards",
         ),
         (
             "NPZ rewards of the wrong length",
@@ -281,5 +281,68 @@ async fn bad_continuous_uploads_name_the_field_and_store_nothing() {
         assert_eq!(r.json()["error"]["field"], field, "{name}: {}", r.text());
         assert_eq!(app.stored().await, (0, 0, 0), "{name}: something was stored");
     }
+    app.stop().await;
+}
+
+/// Files numpy wrote (`tests/fixtures/npz/`): a compressed one is stored whole, D4RL's raw
+/// `get_dataset()` dump (no `next_observations`) is stored with its two rows that have no
+/// next observation left out and counted in the summary, and a truncated archive is a 400 that
+/// says so, storing nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn npz_files_numpy_wrote_are_stored_with_what_was_dropped_counted() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let file =
+        |name: &str| std::fs::read(format!("{}/tests/fixtures/npz/{name}.npz", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    let r = app
+        .upload(
+            "name=d4rl&format=npz",
+            Some("application/octet-stream"),
+            file("compressed_float32"),
+        )
+        .await;
+    assert_eq!(r.status, 201, "{}", r.text());
+    assert_eq!(
+        (r.json()["transitions"].as_u64(), r.json()["episodes"].as_u64()),
+        (Some(9), Some(3))
+    );
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        app.get(&format!("/v1/datasets/{id}")).await.json()["summary"]["dropped_rows"],
+        0
+    );
+    let r = app
+        .upload(
+            "name=raw&format=npz",
+            Some("application/octet-stream"),
+            file("get_dataset"),
+        )
+        .await;
+    assert_eq!(r.status, 201, "{}", r.text());
+    assert_eq!(r.json()["transitions"].as_u64(), Some(7));
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        app.get(&format!("/v1/datasets/{id}")).await.json()["summary"]["dropped_rows"],
+        2
+    );
+    let before = app.stored().await;
+    let r = app
+        .upload(
+            "name=cut&format=npz",
+            Some("application/octet-stream"),
+            file("truncated"),
+        )
+        .await;
+    assert_eq!(
+        (r.status, r.error_code().as_str()),
+        (400, "malformed_body"),
+        "{}",
+        r.text()
+    );
+    assert!(
+        !r.json()["error"]["message"].as_str().unwrap().contains("missing"),
+        "{}",
+        r.text()
+    );
+    assert_eq!(app.stored().await, before, "nothing stored");
     app.stop().await;
 }

@@ -246,9 +246,8 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         if let Some(s) = seed {
             body["seed"] = json!(s);
         }
-        let client = &app.client;
-        let path = format!("/v1/policies/{policy_id}/act");
-        async move { client.post_json(&path, &body).await.unwrap() }
+        let (app, path) = (&app, format!("/v1/policies/{policy_id}/act"));
+        async move { app.post_json(&path, &body).await }
     };
     let mean = act("mean", None).await;
     assert_eq!(mean.status, 200, "{}", mean.text());
@@ -315,7 +314,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     let vae_file = app.get(&format!("/v1/policies/{vae_policy}/download")).await.json();
     let vae_path = format!("/v1/policies/{vae_policy}/act");
     let body = json!({"observations": observations, "mode": "mean"});
-    let r = app.client.post_json(&vae_path, &body).await.unwrap().json();
+    let r = app.post_json(&vae_path, &body).await.json();
     for (i, o) in observations.iter().enumerate() {
         let u = forward(&vae_file, o, &[0.0, 0.0])[0];
         let a = r["actions"][i][0].as_f64().unwrap();
@@ -326,10 +325,10 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         assert!(r["log_probs"][i].is_null());
     }
     let body = json!({"observations": observations, "mode": "distribution"});
-    let r = app.client.post_json(&vae_path, &body).await.unwrap();
+    let r = app.post_json(&vae_path, &body).await;
     assert_eq!((r.status, r.json()["error"]["field"].as_str()), (422, Some("mode")));
     let body = json!({"observations": observations, "mode": "best-of-n"});
-    let r = app.client.post_json(&vae_path, &body).await.unwrap();
+    let r = app.post_json(&vae_path, &body).await;
     assert_eq!(
         (r.status, r.json()["error"]["field"].as_str()),
         (422, Some("mode")),
@@ -343,7 +342,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     let bcq_path = format!("/v1/policies/{bcq_policy}/act");
     let bcq_max = bcq_file["max_action"].as_f64().unwrap();
     let body = json!({"observations": observations, "mode": "mean"});
-    let r = app.client.post_json(&bcq_path, &body).await.unwrap().json();
+    let r = app.post_json(&bcq_path, &body).await.json();
     for (i, o) in observations.iter().enumerate() {
         let generated = forward(&bcq_file, o, &[0.0, 0.0])[0].tanh();
         let mut x = standardised(&bcq_file, o);
@@ -357,8 +356,8 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
     // and has no density.
     let body = json!({"observations": observations, "mode": "sample", "seed": 5});
     let (r1, r2) = (
-        app.client.post_json(&bcq_path, &body).await.unwrap().json(),
-        app.client.post_json(&bcq_path, &body).await.unwrap().json(),
+        app.post_json(&bcq_path, &body).await.json(),
+        app.post_json(&bcq_path, &body).await.json(),
     );
     assert_eq!(r1, r2);
     assert!(floats(&r1["actions"][0]).iter().all(|a| a.abs() <= bcq_max));
@@ -389,7 +388,7 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         (json!({"states": [0]}), 422, "invalid_request", "states"),
     ];
     for (body, status, code, field) in cases {
-        let r = app.client.post_json(&path, &body).await.unwrap();
+        let r = app.post_json(&path, &body).await;
         assert_eq!(
             (r.status, r.error_code().as_str()),
             (status, code),

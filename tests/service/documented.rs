@@ -112,10 +112,8 @@ fn fill(text: &str, names: &[(&str, &str)]) -> String {
 async fn send(app: &TestApp, c: &Curl, names: &[(&str, &str)]) -> bopah::http_client::Reply {
     let target = fill(&c.target, names);
     let body = c.body.as_deref().map(|b| fill(b, names)).unwrap_or_default();
-    app.client
-        .send(c.method.clone(), &target, c.content_type.as_deref(), body)
+    app.send(c.method.clone(), &target, c.content_type.as_deref(), body)
         .await
-        .unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -140,15 +138,13 @@ async fn the_readme_walk_through_runs_as_written() {
     // 1. Upload: the answer shows what it says.
     let upload = find(Method::POST, "/v1/datasets");
     let r = app
-        .client
         .send(
             Method::POST,
             &upload.target,
             upload.content_type.as_deref(),
             rows + "\n",
         )
-        .await
-        .unwrap();
+        .await;
     assert_eq!(r.status, 201, "{}", r.text());
     let shown = readme
         .split_once("# -> 201 ")
@@ -271,7 +267,7 @@ async fn every_request_body_in_the_api_docs_and_the_openapi_examples_is_accepted
     let example = |name: &str| schemas[name]["example"].clone();
     let mut job_example = example("JobRequest");
     job_example["dataset_id"] = json!(tabular);
-    let r = app.client.post_json("/v1/jobs", &job_example).await.unwrap();
+    let r = app.post_json("/v1/jobs", &job_example).await;
     assert_eq!(r.status, 202, "{}", r.text());
     for (name, policy) in [
         ("ActRequest", &tabular_policy),
@@ -279,11 +275,7 @@ async fn every_request_body_in_the_api_docs_and_the_openapi_examples_is_accepted
     ] {
         let body = example(name);
         assert!(body.is_object(), "{name} has an example");
-        let r = app
-            .client
-            .post_json(&format!("/v1/policies/{policy}/act"), &body)
-            .await
-            .unwrap();
+        let r = app.post_json(&format!("/v1/policies/{policy}/act"), &body).await;
         assert_eq!(r.status, 200, "{name}: {}", r.text());
     }
     app.stop().await;
@@ -345,8 +337,8 @@ async fn every_documented_error_code_can_be_produced() {
         "no such job",
     );
     let post = |path: &str, ct: Option<&'static str>, body: String| {
-        let (c, path) = (app.client.clone(), path.to_string());
-        async move { c.send(Method::POST, &path, ct, body).await.unwrap() }
+        let (app, path) = (&app, path.to_string());
+        async move { app.send(Method::POST, &path, ct, body).await }
     };
     saw(
         &post("/v1/jobs", Some("application/json"), "{".into())
@@ -426,8 +418,8 @@ async fn every_documented_error_code_can_be_produced() {
     let (pendulum, continuous_policy) = continuous_policy(&app).await;
     let submit = |dataset: &str, algorithm: &str, params: Value| {
         let body = json!({"dataset_id": dataset, "algorithm": algorithm, "params": params});
-        let c = app.client.clone();
-        async move { c.post_json("/v1/jobs", &body).await.unwrap() }
+        let app = &app;
+        async move { app.post_json("/v1/jobs", &body).await }
     };
     saw(
         &submit(&tabular, "dqn", json!({})).await.error_code(),
@@ -464,11 +456,7 @@ async fn every_documented_error_code_can_be_produced() {
         "no result yet",
     );
     saw(
-        &app.client
-            .delete(&format!("/v1/datasets/{tabular}"))
-            .await
-            .unwrap()
-            .error_code(),
+        &app.delete(&format!("/v1/datasets/{tabular}")).await.error_code(),
         "dataset in use",
     );
     app.run_pending_jobs().await;
@@ -483,22 +471,18 @@ async fn every_documented_error_code_can_be_produced() {
         .unwrap()
         .to_string();
     saw(
-        &app.client
-            .post_json(&format!("/v1/policies/{policy}/act"), &json!({"states": [99]}))
+        &app.post_json(&format!("/v1/policies/{policy}/act"), &json!({"states": [99]}))
             .await
-            .unwrap()
             .error_code(),
         "state out of range",
     );
     saw(
-        &app.client
-            .post_json(
-                &format!("/v1/policies/{continuous_policy}/act"),
-                &json!({"observations": [[1.0, 2.0]]}),
-            )
-            .await
-            .unwrap()
-            .error_code(),
+        &app.post_json(
+            &format!("/v1/policies/{continuous_policy}/act"),
+            &json!({"observations": [[1.0, 2.0]]}),
+        )
+        .await
+        .error_code(),
         "observation of the wrong length",
     );
 

@@ -144,9 +144,8 @@ async fn every_algorithm_trained_through_the_service_matches_the_command_line() 
         if let Some(s) = seed {
             body["seed"] = json!(s);
         }
-        let c = app.client.clone();
-        let path = format!("/v1/policies/{policy_id}/act");
-        async move { c.post_json(&path, &body).await.unwrap().json() }
+        let (app, path) = (&app, format!("/v1/policies/{policy_id}/act"));
+        async move { app.post_json(&path, &body).await.json() }
     };
     let greedy = act("greedy", None).await;
     let dist = act("distribution", None).await;
@@ -177,13 +176,11 @@ async fn every_algorithm_trained_through_the_service_matches_the_command_line() 
     }
     assert!(c["actions"].is_array());
     let out_of_range = app
-        .client
         .post_json(
             &format!("/v1/policies/{policy_id}/act"),
             &json!({"states": [0, 50], "mode": "greedy"}),
         )
-        .await
-        .unwrap();
+        .await;
     assert_eq!(
         (out_of_range.status, out_of_range.error_code()),
         (422, "state_out_of_range".into())

@@ -184,11 +184,42 @@ impl TestApp {
         bopah::api::router(self.state.clone().expect("a running app"))
     }
 
-    pub async fn upload(&self, query: &str, content_type: Option<&str>, body: impl Into<axum::body::Bytes>) -> Reply {
-        self.client
-            .send(Method::POST, &format!("/v1/datasets?{query}"), content_type, body)
+    /// A request through the router, without a socket (what validation tests use; SSE, restart
+    /// and kill tests go over TCP through [`TestApp::client`]).
+    pub async fn send(
+        &self,
+        method: Method,
+        path: &str,
+        content_type: Option<&str>,
+        body: impl Into<axum::body::Bytes>,
+    ) -> Reply {
+        use tower::ServiceExt;
+        let mut req = axum::http::Request::builder().method(method).uri(path);
+        if let Some(ct) = content_type {
+            req = req.header("content-type", ct);
+        }
+        let req = req.body(axum::body::Body::from(body.into())).unwrap();
+        let res = self.router().oneshot(req).await.unwrap();
+        let (status, headers) = (res.status().as_u16(), res.headers().clone());
+        let body = http_body_util::BodyExt::collect(res.into_body())
             .await
             .unwrap()
+            .to_bytes();
+        Reply { status, headers, body }
+    }
+
+    pub async fn post_json(&self, path: &str, body: &Value) -> Reply {
+        self.send(Method::POST, path, Some("application/json"), body.to_string())
+            .await
+    }
+
+    pub async fn delete(&self, path: &str) -> Reply {
+        self.send(Method::DELETE, path, None, axum::body::Bytes::new()).await
+    }
+
+    pub async fn upload(&self, query: &str, content_type: Option<&str>, body: impl Into<axum::body::Bytes>) -> Reply {
+        self.send(Method::POST, &format!("/v1/datasets?{query}"), content_type, body)
+            .await
     }
 
     /// Upload the fixture's `N100` trajectories (S = 50, A = 4) and return the dataset id.
@@ -205,17 +236,15 @@ impl TestApp {
     }
 
     pub async fn submit(&self, dataset_id: &str, algorithm: &str, params: Value) -> Reply {
-        self.client
-            .post_json(
-                "/v1/jobs",
-                &json!({"dataset_id": dataset_id, "algorithm": algorithm, "params": params, "seed": 7}),
-            )
-            .await
-            .unwrap()
+        self.post_json(
+            "/v1/jobs",
+            &json!({"dataset_id": dataset_id, "algorithm": algorithm, "params": params, "seed": 7}),
+        )
+        .await
     }
 
     pub async fn get(&self, path: &str) -> Reply {
-        self.client.get(path).await.unwrap()
+        self.send(Method::GET, path, None, axum::body::Bytes::new()).await
     }
 
     /// Poll the job until `done(job)` or panic after `timeout`.

@@ -243,9 +243,9 @@ async fn the_frameworks_own_refusals_carry_the_error_body() {
         (431, Some("headers_too_large"))
     );
     // The same over TCP, through hyper: an unknown route and a long URI.
-    let r = app.get("/v1/nothing-here").await;
+    let r = app.client.get("/v1/nothing-here").await.unwrap();
     assert_eq!((r.status, r.error_code().as_str()), (404, "unknown_route"));
-    let r = app.get(&long).await;
+    let r = app.client.get(&long).await.unwrap();
     assert_eq!((r.status, r.error_code().as_str()), (414, "uri_too_long"));
     // Ordinary requests are untouched.
     let (status, _, body) = oneshot(&app, get("/healthz")).await;

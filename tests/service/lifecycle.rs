@@ -62,11 +62,7 @@ async fn a_running_job_stops_at_the_check_after_its_cancel_and_a_queued_one_at_o
     let left = (p["total"].as_i64().unwrap() - p["step"].as_i64().unwrap()) as f64;
     assert!(rate > 0.0 && (eta - left / rate).abs() < 1e-6 * (1.0 + eta), "{p}");
     // The single worker is busy, so the second job is still queued: canceled at once.
-    let r = app
-        .client
-        .post_json(&format!("/v1/jobs/{queued}/cancel"), &json!({}))
-        .await
-        .unwrap();
+    let r = app.post_json(&format!("/v1/jobs/{queued}/cancel"), &json!({})).await;
     assert_eq!(
         (r.status, r.json()["status"].as_str()),
         (200, Some("canceled")),
@@ -79,11 +75,7 @@ async fn a_running_job_stops_at_the_check_after_its_cancel_and_a_queued_one_at_o
         .await
         .unwrap();
     let held = held.expect("the job reaches another step");
-    let r = app
-        .client
-        .post_json(&format!("/v1/jobs/{running}/cancel"), &json!({}))
-        .await
-        .unwrap();
+    let r = app.post_json(&format!("/v1/jobs/{running}/cancel"), &json!({})).await;
     assert_eq!(r.status, 202, "{}", r.text());
     go.send(()).unwrap();
     let job = app
@@ -96,11 +88,7 @@ async fn a_running_job_stops_at_the_check_after_its_cancel_and_a_queued_one_at_o
     assert!(job["policy_id"].is_null());
     let r = app.get(&format!("/v1/jobs/{running}/result")).await;
     assert_eq!((r.status, r.error_code().as_str()), (409, "no_result"));
-    let again = app
-        .client
-        .post_json(&format!("/v1/jobs/{running}/cancel"), &json!({}))
-        .await
-        .unwrap();
+    let again = app.post_json(&format!("/v1/jobs/{running}/cancel"), &json!({})).await;
     assert_eq!((again.status, again.error_code().as_str()), (409, "job_finished"));
     // The canceled queued job never ran: the worker is idle and finds nothing to claim.
     let q = app.get(&format!("/v1/jobs/{queued}")).await.json();
@@ -119,14 +107,11 @@ async fn a_dataset_in_use_cannot_be_deleted_and_finished_jobs_outlive_it() {
         .as_str()
         .unwrap()
         .to_string();
-    let r = app.client.delete(&format!("/v1/datasets/{ds}")).await.unwrap();
+    let r = app.delete(&format!("/v1/datasets/{ds}")).await;
     assert_eq!((r.status, r.error_code().as_str()), (409, "dataset_in_use"));
     assert_eq!(app.get(&format!("/v1/datasets/{ds}")).await.status, 200);
-    app.client
-        .post_json(&format!("/v1/jobs/{job}/cancel"), &json!({}))
-        .await
-        .unwrap();
-    let r = app.client.delete(&format!("/v1/datasets/{ds}")).await.unwrap();
+    app.post_json(&format!("/v1/jobs/{job}/cancel"), &json!({})).await;
+    let r = app.delete(&format!("/v1/datasets/{ds}")).await;
     assert_eq!(r.status, 204, "{}", r.text());
     assert_eq!(app.get(&format!("/v1/datasets/{ds}")).await.status, 404);
     assert_eq!(std::fs::read_dir(app.dir.path().join("datasets")).unwrap().count(), 0);

@@ -55,17 +55,16 @@ async fn every_documented_path_and_method_answers_with_a_documented_status() {
                     .await
                 }
                 ("post", "/v1/jobs") => app.submit(&ds, "basic-rl", json!({})).await,
-                ("post", p) if p.ends_with("/act") => app
-                    .client
-                    .post_json(&concrete, &json!({"states": [0, 1], "mode": "greedy"}))
-                    .await
-                    .unwrap(),
-                ("post", _) => app.client.post_json(&concrete, &json!({})).await.unwrap(),
+                ("post", p) if p.ends_with("/act") => {
+                    app.post_json(&concrete, &json!({"states": [0, 1], "mode": "greedy"}))
+                        .await
+                }
+                ("post", _) => app.post_json(&concrete, &json!({})).await,
                 ("get", _) => app.get(&concrete).await,
                 // Delete last would remove the dataset other requests use: delete a fresh one.
                 ("delete", _) => {
                     let other = app.upload_fixture("N10").await;
-                    app.client.delete(&format!("/v1/datasets/{other}")).await.unwrap()
+                    app.delete(&format!("/v1/datasets/{other}")).await
                 }
                 (m, _) => panic!("undocumented method {m}"),
             };

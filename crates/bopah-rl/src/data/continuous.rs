@@ -53,6 +53,9 @@ pub struct ContinuousDataset {
     pub observation_dim: usize,
     pub action_dim: usize,
     pub episodes: Vec<Episode<ContinuousStep>>,
+    /// Rows left out because their next observation is not in the data: in an NPZ without
+    /// `next_observations`, a row cut by a timeout or by the end of the file (0 otherwise).
+    pub dropped_rows: usize,
 }
 
 impl ContinuousDataset {
@@ -82,6 +85,7 @@ impl ContinuousDataset {
                         .collect(),
                 })
                 .collect(),
+            dropped_rows: 0,
         }
     }
 
@@ -149,6 +153,7 @@ impl Builder {
             observation_dim: od,
             action_dim: ad,
             episodes: self.grouper.episodes,
+            dropped_rows: 0,
         })
     }
 }
@@ -393,29 +398,40 @@ fn parse_npy(name: &str, bytes: &[u8]) -> Result<Npy, DatasetError> {
     Ok(Npy { shape, values })
 }
 
-/// Parse a D4RL-style `.npz`: episodes end at each terminal or timeout (rows after the last end
-/// form a final open episode).
+/// The arrays of a D4RL-style `.npz` that the service reads (any others, such as D4RL's
+/// `infos/*`, are ignored).
+pub const NPZ_KEYS: &str = "observations, actions, rewards, terminals, and optionally next_observations and timeouts";
+
+/// Parse a D4RL-style `.npz`, compressed (`np.savez_compressed`) or not (`np.savez`), float32
+/// or float64, flags as bool, float or int. Episodes end at each terminal or timeout (rows after
+/// the last end form a final open episode). Without `timeouts` there are none. Without
+/// `next_observations` (D4RL's raw `env.get_dataset()`), a row's next observation is the next
+/// row's, within its episode; a terminal row keeps its own (nothing bootstraps from it); a row
+/// cut by a timeout or by the end of the file has none in the data and is dropped (counted in
+/// [`ContinuousDataset::dropped_rows`]; the row before a dropped timeout row ends its episode
+/// by timeout in its place).
 pub fn parse_npz(reader: impl Read + Seek, limits: &DatasetLimits) -> Result<ContinuousDataset, DatasetError> {
-    let mut zip =
-        zip::ZipArchive::new(reader).map_err(|e| malformed(0, "body", format!("not an .npz (zip) archive: {e}")))?;
-    let mut read = |key: &str| -> Result<Npy, DatasetError> {
-        let mut f = zip.by_name(&format!("{key}.npy")).map_err(|_| {
-            err(
-                0,
-                key,
-                "missing array (D4RL keys: observations, actions, rewards, next_observations, terminals, timeouts)",
-            )
-        })?;
+    let mut zip = zip::ZipArchive::new(reader)
+        .map_err(|e| malformed(0, "body", format!("not a readable .npz (zip) archive: {e}")))?;
+    let mut read = |key: &str| -> Result<Option<Npy>, DatasetError> {
+        let mut f = match zip.by_name(&format!("{key}.npy")) {
+            Ok(f) => f,
+            Err(zip::result::ZipError::FileNotFound) => return Ok(None),
+            Err(e) => return Err(malformed(0, key, format!("cannot open {key}.npy in the archive: {e}"))),
+        };
         let mut bytes = Vec::new();
         f.read_to_end(&mut bytes)
-            .map_err(|e| malformed(0, key, format!("cannot read: {e}")))?;
-        parse_npy(key, &bytes)
+            .map_err(|e| malformed(0, key, format!("cannot read {key}.npy from the archive: {e}")))?;
+        parse_npy(key, &bytes).map(Some)
     };
-    let obs = read("observations")?;
-    let act = read("actions")?;
-    let rew = read("rewards")?;
+    let mut required = |key: &str| -> Result<Npy, DatasetError> {
+        read(key)?.ok_or_else(|| err(0, key, format!("missing array {key}.npy (the arrays: {NPZ_KEYS})")))
+    };
+    let obs = required("observations")?;
+    let act = required("actions")?;
+    let rew = required("rewards")?;
+    let term = required("terminals")?;
     let next = read("next_observations")?;
-    let term = read("terminals")?;
     let tout = read("timeouts")?;
     let n = *obs.shape.first().unwrap_or(&0);
     let width = |a: &Npy, key: &str| -> Result<usize, DatasetError> {
@@ -430,16 +446,24 @@ pub fn parse_npz(reader: impl Read + Seek, limits: &DatasetLimits) -> Result<Con
         .check_observation_dim(od)
         .map_err(|e| too_large(0, "observations", e))?;
     limits.check_action_dim(ad).map_err(|e| too_large(0, "actions", e))?;
-    if width(&next, "next_observations")? != od {
-        return Err(err(
-            0,
-            "next_observations",
-            format!("expected {od} columns like observations"),
-        ));
+    if let Some(next) = &next {
+        if width(next, "next_observations")? != od {
+            return Err(err(
+                0,
+                "next_observations",
+                format!("expected {od} columns like observations"),
+            ));
+        }
     }
-    for (a, key) in [(&rew, "rewards"), (&term, "terminals"), (&tout, "timeouts")] {
-        if a.shape != [n] {
-            return Err(err(0, key, format!("shape {:?} is not ({n},)", a.shape)));
+    for (a, key) in [
+        (Some(&rew), "rewards"),
+        (Some(&term), "terminals"),
+        (tout.as_ref(), "timeouts"),
+    ] {
+        if let Some(a) = a {
+            if a.shape != [n] {
+                return Err(err(0, key, format!("shape {:?} is not ({n},)", a.shape)));
+            }
         }
     }
     let finite = |a: &Npy, key: &str, w: usize, i: usize| -> Result<Vec<f32>, DatasetError> {
@@ -459,8 +483,10 @@ pub fn parse_npz(reader: impl Read + Seek, limits: &DatasetLimits) -> Result<Con
             })
             .collect()
     };
+    let timeout_at = |i: usize| tout.as_ref().is_some_and(|t| t.values[i] != 0.0);
     let mut b = Builder::new(limits);
-    let mut episode = 0usize;
+    let (mut episode, mut dropped) = (0usize, 0usize);
+    let mut held: Option<(usize, ContinuousStep)> = None;
     for i in 0..n {
         if !rew.values[i].is_finite() {
             return Err(err(
@@ -469,20 +495,53 @@ pub fn parse_npz(reader: impl Read + Seek, limits: &DatasetLimits) -> Result<Con
                 format!("not a finite number ({})", rew.values[i]),
             ));
         }
-        let s = ContinuousStep {
-            step: None,
-            state: finite(&obs, "observations", od, i)?,
-            action: finite(&act, "actions", ad, i)?,
-            reward: rew.values[i],
-            next_state: finite(&next, "next_observations", od, i)?,
-            terminal: term.values[i] != 0.0,
-            timeout: tout.values[i] != 0.0,
+        let (terminal, timeout) = (term.values[i] != 0.0, timeout_at(i));
+        let ends = terminal || timeout;
+        let state = finite(&obs, "observations", od, i)?;
+        let next_state = match &next {
+            Some(next) => Some(finite(next, "next_observations", od, i)?),
+            None if terminal => Some(state.clone()),
+            None if !ends && i + 1 < n => Some(finite(&obs, "observations", od, i + 1)?),
+            None => None,
         };
-        let ends = s.terminal || s.timeout;
-        b.push(i + 1, episode.to_string(), s)?;
+        // A row is pushed once the next is known, so that a dropped timeout row can end its
+        // episode on the row before.
+        match next_state {
+            Some(next_state) => {
+                if let Some((row, s)) = held.take() {
+                    b.push(row, episode.to_string(), s)?;
+                }
+                held = Some((
+                    i + 1,
+                    ContinuousStep {
+                        step: None,
+                        state,
+                        action: finite(&act, "actions", ad, i)?,
+                        reward: rew.values[i],
+                        next_state,
+                        terminal,
+                        timeout,
+                    },
+                ));
+            }
+            None => {
+                dropped += 1;
+                if let (Some((_, s)), true) = (held.as_mut(), ends) {
+                    s.timeout = true;
+                }
+            }
+        }
         if ends {
+            if let Some((row, s)) = held.take() {
+                b.push(row, episode.to_string(), s)?;
+            }
             episode += 1;
         }
     }
-    b.finish()
+    if let Some((row, s)) = held.take() {
+        b.push(row, episode.to_string(), s)?;
+    }
+    let mut dataset = b.finish()?;
+    dataset.dropped_rows = dropped;
+    Ok(dataset)
 }

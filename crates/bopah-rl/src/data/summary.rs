@@ -168,6 +168,10 @@ pub struct ContinuousSummary {
     pub episodes: EpisodeStats,
     pub observations: VectorStats,
     pub actions: VectorStats,
+    /// Rows left out because their next observation is not in the data (an NPZ without
+    /// `next_observations`: a row cut by a timeout or by the end of the file).
+    #[serde(default)]
+    pub dropped_rows: usize,
 }
 
 impl ContinuousSummary {
@@ -177,6 +181,7 @@ impl ContinuousSummary {
             episodes: EpisodeStats::of(&d.episodes),
             observations: VectorStats::of(d.observation_dim, steps().map(|s| s.state.as_slice())),
             actions: VectorStats::of(d.action_dim, steps().map(|s| s.action.as_slice())),
+            dropped_rows: d.dropped_rows,
         }
     }
 }

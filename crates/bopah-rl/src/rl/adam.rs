@@ -6,9 +6,11 @@
 //!
 //! One step, with `t` the step count after the increment:
 //! `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
-//! `u = (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps)` (each bias correction applied as a
-//! multiplication by its reciprocal), then `p <- p - lr (u + wd p)` to descend or
-//! `p <- p + lr u` to ascend.
+//! `m_hat = m / (1 - b1^t)`, `v_hat = v / (1 - b2^t)` (optax's bias correction, a division),
+//! then `p <- p - lr (m_hat / (sqrt(v_hat) + eps) + wd p)` to descend, or
+//! `p <- p + lr m_hat / (sqrt(v_hat) + eps)` to ascend. The tabular and continuous alpha ascents
+//! compute exactly what they computed before this one type replaced their own loops (the
+//! networks' optimiser multiplied by the reciprocals before, so its results moved by rounding).
 
 use num_traits::Float;
 use serde::{Deserialize, Serialize};
@@ -51,19 +53,18 @@ impl<F: Float> Adam<F> {
         Adam { weight_decay, ..self }
     }
 
-    /// Advance the moments by `grad` and call `apply(i, u_i)` with each bias-corrected step.
-    fn advance(&mut self, grad: &[F], mut apply: impl FnMut(usize, F)) {
+    /// Advance the moments by `grad` and call `apply(i, m_hat_i, sqrt(v_hat_i) + eps)`.
+    fn advance(&mut self, grad: &[F], mut apply: impl FnMut(usize, F, F)) {
         assert_eq!(grad.len(), self.m.len(), "Adam: gradient length");
         let (b1, b2, eps) = (constant::<F>(0.9), constant::<F>(0.999), constant::<F>(1e-8));
         let one = F::one();
         self.step += 1;
         let t = i32::try_from(self.step).unwrap_or(i32::MAX);
-        let c1 = one / (one - b1.powi(t));
-        let c2 = one / (one - b2.powi(t));
+        let (c1, c2) = (one - b1.powi(t), one - b2.powi(t));
         for (i, ((&g, m), v)) in grad.iter().zip(&mut self.m).zip(&mut self.v).enumerate() {
             *m = b1 * *m + (one - b1) * g;
             *v = b2 * *v + (one - b2) * g * g;
-            apply(i, (*m * c1) / ((*v * c2).sqrt() + eps));
+            apply(i, *m / c1, (*v / c2).sqrt() + eps);
         }
     }
 
@@ -71,14 +72,18 @@ impl<F: Float> Adam<F> {
     pub fn descend(&mut self, params: &mut [F], grad: &[F]) {
         assert_eq!(params.len(), grad.len(), "Adam: parameter length");
         let (lr, wd) = (self.learning_rate, self.weight_decay);
-        self.advance(grad, |i, u| params[i] = params[i] - lr * (u + wd * params[i]));
+        self.advance(grad, |i, m_hat, denominator| {
+            params[i] = params[i] - lr * (m_hat / denominator + wd * params[i])
+        });
     }
 
     /// One step up `grad` (an objective's gradient, such as a hypergradient), without decay.
     pub fn ascend(&mut self, params: &mut [F], grad: &[F]) {
         assert_eq!(params.len(), grad.len(), "Adam: parameter length");
         let lr = self.learning_rate;
-        self.advance(grad, |i, u| params[i] = params[i] + lr * u);
+        self.advance(grad, |i, m_hat, denominator| {
+            params[i] = params[i] + lr * m_hat / denominator
+        });
     }
 }
 
