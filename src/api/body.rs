@@ -4,10 +4,10 @@
 //!
 //! A body is parsed straight into its type. Only when that fails is it read again, through
 //! `serde_path_to_error`, to name the field at fault: the path of the value that failed
-//! (`states[3]`, `params`), or the name of a missing or unknown field. serde reports those two
-//! only in its messages (`missing field `x``, `unknown field `x`, expected ...`, `duplicate
-//! field `x``), whose form
-//! serde itself defines in `serde::de::Error`; [`Failure`] reads them back.
+//! (`states[3]`, `params`), or the name of a missing, unknown or repeated field. serde reports
+//! those only in its messages (`missing field `x``, `unknown field `x`, expected ...`,
+//! `duplicate field `x``), whose form serde itself defines in `serde::de::Error`; [`locate`]
+//! reads them back into a field and a [`Failure`].
 
 use crate::vocabulary::ErrorCode;
 use axum::body::Bytes;

@@ -17,7 +17,7 @@ use utoipa::ToSchema;
 
 use super::body::{media_type, parse_id};
 use super::error::{ApiError, ErrorBody};
-use super::query::{QueryParameters, QueryParams};
+use super::query::{PageQuery, QueryParameters, QueryParams};
 use super::AppState;
 use crate::data::dataset::Dimensions;
 use crate::data::summary::{ContinuousSummary, DatasetSummary};
@@ -99,6 +99,10 @@ impl DatasetView {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct DatasetList {
     pub datasets: Vec<DatasetView>,
+    /// Datasets in all.
+    pub total: i64,
+    pub limit: i64,
+    pub offset: i64,
 }
 
 /// An upload's query parameters.
@@ -336,16 +340,24 @@ pub async fn upload_dataset(
     ))
 }
 
-/// List datasets, newest first.
+/// List datasets, newest first, paged like jobs.
 #[utoipa::path(get, path = "/v1/datasets", tag = "datasets",
-    responses((status = 200, body = DatasetList)))]
-pub async fn list_datasets(State(state): State<AppState>) -> Result<Json<DatasetList>, ApiError> {
-    let rows = store::datasets::list(&state.store.pool).await?;
+    params(PageQuery),
+    responses((status = 200, body = DatasetList), (status = 400, body = ErrorBody)))]
+pub async fn list_datasets(
+    State(state): State<AppState>,
+    QueryParams(page): QueryParams<PageQuery>,
+) -> Result<Json<DatasetList>, ApiError> {
+    let (limit, offset) = page.resolve();
+    let rows = store::datasets::list(&state.store.pool, limit, offset).await?;
     Ok(Json(DatasetList {
         datasets: rows
             .into_iter()
             .map(|r| DatasetView::of(r, false))
             .collect::<Result<_, _>>()?,
+        total: store::datasets::count(&state.store.pool).await?,
+        limit,
+        offset,
     }))
 }
 
@@ -367,6 +379,60 @@ pub async fn get_dataset(State(state): State<AppState>, Path(id): Path<String>) 
             field: Some("id".into()),
         })?;
     Ok(Json(DatasetView::of(row, true)?))
+}
+
+/// The uploaded file as it came, byte for byte, with its SHA-256 as the `ETag` (a request whose
+/// `If-None-Match` names it is answered 304 with no body).
+#[utoipa::path(get, path = "/v1/datasets/{id}/download", tag = "datasets",
+    params(("id" = String, Path, description = "Dataset id (uuid)")),
+    responses(
+        (status = 200, description = "The upload as it came (JSON lines, CSV or NPZ)",
+            content(("application/x-ndjson"), ("text/csv"), ("application/x-npz"))),
+        (status = 304, description = "Not modified: the client's copy has this ETag"),
+        (status = 400, description = "Not a uuid", body = ErrorBody),
+        (status = 404, body = ErrorBody),
+    ))]
+pub async fn download_dataset(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+) -> Result<axum::response::Response, ApiError> {
+    let id = parse_id("id", &id)?;
+    let row = store::datasets::get(&state.store.pool, &id)
+        .await?
+        .ok_or(ApiError::NotFound {
+            resource: "dataset",
+            id: id.clone(),
+            field: Some("id".into()),
+        })?;
+    let etag = format!("\"{}\"", row.sha256);
+    let matches = headers
+        .get(header::IF_NONE_MATCH)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.split(',').any(|t| t.trim() == etag || t.trim() == "*"));
+    if matches {
+        return Ok((StatusCode::NOT_MODIFIED, [(header::ETAG, etag)]).into_response());
+    }
+    let bytes = tokio::fs::read(state.store.path_of(&row.path))
+        .await
+        .map_err(|e| ApiError::Internal(e.into()))?;
+    let media = match row.format.parse::<UploadFormat>() {
+        Ok(UploadFormat::Csv) => "text/csv",
+        Ok(UploadFormat::Npz) => "application/x-npz",
+        _ => "application/x-ndjson",
+    };
+    Ok((
+        [
+            (header::CONTENT_TYPE, media.to_string()),
+            (header::ETAG, etag),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{}.{}\"", id, row.format),
+            ),
+        ],
+        bytes,
+    )
+        .into_response())
 }
 
 /// Delete a dataset and its file (409 while a queued or running job uses it). Finished jobs

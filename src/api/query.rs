@@ -80,6 +80,28 @@ impl TryFrom<u64> for Offset {
     }
 }
 
+/// A page of a listing: `limit` 1 to 1000 (default 50) and `offset` (default 0).
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct PageQuery {
+    /// Page size, 1 to 1000 (default 50).
+    #[param(value_type = Option<u64>, minimum = 1, maximum = 1000)]
+    pub limit: Option<Limit>,
+    /// Items to skip (default 0).
+    #[param(value_type = Option<u64>)]
+    pub offset: Option<Offset>,
+}
+
+impl QueryParameters for PageQuery {}
+
+impl PageQuery {
+    /// `(limit, offset)` with the defaults.
+    pub fn resolve(&self) -> (i64, i64) {
+        (self.limit.map_or(50, |l| l.0), self.offset.map_or(0, |o| o.0))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -62,10 +62,15 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<DatasetRow>, Stor
 }
 
 /// All datasets, newest first.
-pub async fn list(pool: &SqlitePool) -> Result<Vec<DatasetRow>, StoreError> {
-    Ok(sqlx::query_as("SELECT * FROM datasets ORDER BY created_at DESC, id")
-        .fetch_all(pool)
-        .await?)
+/// A page of datasets, newest first.
+pub async fn list(pool: &SqlitePool, limit: i64, offset: i64) -> Result<Vec<DatasetRow>, StoreError> {
+    Ok(
+        sqlx::query_as("SELECT * FROM datasets ORDER BY created_at DESC, id LIMIT ?1 OFFSET ?2")
+            .bind(limit)
+            .bind(offset)
+            .fetch_all(pool)
+            .await?,
+    )
 }
 
 pub async fn count(pool: &SqlitePool) -> Result<i64, StoreError> {

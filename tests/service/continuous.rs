@@ -346,3 +346,56 @@ async fn npz_files_numpy_wrote_are_stored_with_what_was_dropped_counted() {
     assert_eq!(app.stored().await, before, "nothing stored");
     app.stop().await;
 }
+
+/// `GET /v1/datasets/{id}/download` gives the upload back byte for byte, its SHA-256 (computed
+/// here) as the ETag, a 304 to a client that has it, and a 404 for an unknown id.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_download_returns_the_upload_as_it_came() {
+    use sha2::{Digest, Sha256};
+    let app = spawn_app_with(0, |_| {}).await;
+    let npz = std::fs::read(format!(
+        "{}/tests/fixtures/npz/compressed_float32.npz",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap();
+    let lines = jsonl(&rows());
+    for (query, ct, body, media) in [
+        (
+            "name=n&format=npz",
+            "application/octet-stream",
+            npz,
+            "application/x-npz",
+        ),
+        (
+            "name=j&format=jsonl",
+            "application/x-ndjson",
+            lines.into_bytes(),
+            "application/x-ndjson",
+        ),
+    ] {
+        let r = app.upload(query, Some(ct), body.clone()).await;
+        assert_eq!(r.status, 201, "{}", r.text());
+        let id = r.json()["id"].as_str().unwrap().to_string();
+        let d = app.get(&format!("/v1/datasets/{id}/download")).await;
+        assert_eq!(d.status, 200);
+        assert_eq!(d.body.as_ref(), body.as_slice(), "{query}: the bytes as uploaded");
+        let sha: String = Sha256::digest(&body).iter().map(|b| format!("{b:02x}")).collect();
+        let etag = d.headers["etag"].to_str().unwrap().to_string();
+        assert_eq!(etag, format!("\"{sha}\""));
+        assert_eq!(d.headers["content-type"], media);
+        let req = axum::http::Request::get(format!("/v1/datasets/{id}/download"))
+            .header("if-none-match", &etag)
+            .body(axum::body::Body::empty())
+            .unwrap();
+        let (status, headers, _) = crate::helpers::oneshot(&app, req).await;
+        assert_eq!(
+            (status.as_u16(), headers["etag"].to_str().unwrap()),
+            (304, etag.as_str())
+        );
+    }
+    let missing = app
+        .get(&format!("/v1/datasets/{}/download", uuid::Uuid::new_v4()))
+        .await;
+    assert_eq!((missing.status, missing.error_code().as_str()), (404, "not_found"));
+    app.stop().await;
+}

@@ -333,3 +333,50 @@ async fn a_job_runs_the_spec_stored_at_submission() {
     assert_eq!(app.get(&format!("/v1/jobs/{id}")).await.json()["spec"], changed);
     app.stop().await;
 }
+
+/// Datasets are listed newest first and paged like jobs: `limit` and `offset` pick the page,
+/// `total` counts them all, and a bad page is a 400 naming its parameter.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn datasets_are_listed_in_pages() {
+    let app = crate::helpers::spawn_app_with(0, |_| {}).await;
+    let mut ids = Vec::new();
+    for _ in 0..3 {
+        ids.push(app.upload_fixture("N10").await);
+    }
+    let page = |q: &str| {
+        let app = &app;
+        let q = q.to_string();
+        async move { app.get(&format!("/v1/datasets?{q}")).await }
+    };
+    let listed = |r: &bopah::http_client::Reply| -> Vec<String> {
+        r.json()["datasets"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| d["id"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let all = page("").await;
+    assert_eq!(
+        (all.json()["total"].as_i64(), all.json()["limit"].as_i64()),
+        (Some(3), Some(50))
+    );
+    let mut sorted = listed(&all);
+    sorted.sort();
+    ids.sort();
+    assert_eq!(sorted, ids);
+    let first = page("limit=2").await;
+    let rest = page("limit=2&offset=2").await;
+    assert_eq!((listed(&first).len(), listed(&rest).len()), (2, 1));
+    assert_eq!(
+        [listed(&first), listed(&rest)].concat(),
+        listed(&all),
+        "pages in the same order"
+    );
+    for (q, field) in [("limit=0", "limit"), ("offset=-1", "offset"), ("sort=name", "sort")] {
+        let r = page(q).await;
+        assert_eq!((r.status, r.error_code().as_str()), (400, "invalid_query"), "{q}");
+        assert_eq!(r.json()["error"]["field"], field, "{q}");
+    }
+    app.stop().await;
+}
