@@ -8,7 +8,9 @@
 //! observations; for KLAC and AC-BOPAH, the critics' bootstrap weights, one per sample and head
 //! for the whole split. Every `eval_interval` steps: the validation-return estimates (valid critic and
 //! clipped IS) and, for a known environment, the mean true return of `eval_episodes` episodes
-//! with the policy's mean action.
+//! under both yardsticks from the same start states (the mean action, and the best of n by the
+//! policy's own critic where it has one). A checkpoint to resume from is taken in, new ones and
+//! any checkpoint problems are handed out to the caller.
 
 use std::collections::HashMap;
 use std::ops::ControlFlow;
