@@ -44,6 +44,31 @@ pub struct ServeConfig {
     /// Log filter in `tracing` EnvFilter syntax (e.g. `info`, `bopah=debug`).
     #[arg(long, env = "BOPAH_LOG", default_value = "info")]
     pub log: String,
+    /// Browser origins allowed to call the API (CORS), e.g. `https://app.example:8443`; repeat
+    /// the flag or separate with commas; `*` allows any. None by default: no CORS headers.
+    #[arg(long = "cors-origin", env = "BOPAH_CORS_ORIGIN", value_delimiter = ',', value_parser = cors_origin)]
+    pub cors_origins: Vec<String>,
+}
+
+/// A CORS origin as the `Origin` header spells it (`scheme://host[:port]`, no path), or `*`.
+fn cors_origin(text: &str) -> Result<String, String> {
+    let text = text.trim();
+    if text == "*" {
+        return Ok(text.to_string());
+    }
+    let rest = text
+        .strip_prefix("https://")
+        .or_else(|| text.strip_prefix("http://"))
+        .ok_or_else(|| format!("'{text}': an origin starts with http:// or https://"))?;
+    let valid = !rest.is_empty()
+        && rest
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | ':' | '[' | ']'));
+    if valid {
+        Ok(text.to_string())
+    } else {
+        Err(format!("'{text}': an origin is scheme://host[:port], with no path"))
+    }
 }
 
 impl ServeConfig {
@@ -63,6 +88,7 @@ impl ServeConfig {
             max_attempts: 3,
             shutdown_grace_seconds: 10,
             log: "info".into(),
+            cors_origins: Vec::new(),
         }
     }
 
@@ -81,5 +107,31 @@ impl ServeConfig {
     pub fn worker_count(&self) -> usize {
         self.workers
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cors_origin;
+
+    #[test]
+    fn cors_origins_are_spelled_as_browsers_send_them() {
+        for ok in [
+            "*",
+            "https://app.example",
+            "http://localhost:3000",
+            "https://[::1]:8443",
+        ] {
+            assert_eq!(cors_origin(ok).as_deref(), Ok(ok));
+        }
+        for bad in [
+            "app.example",
+            "https://app.example/path",
+            "ftp://x",
+            "https://",
+            "https://a b",
+        ] {
+            assert!(cors_origin(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -43,6 +43,8 @@ pub struct Shared {
     pub max_upload_bytes: u64,
     /// The largest dataset (states, actions, vector lengths) uploads and jobs may have.
     pub limits: DatasetLimits,
+    /// Browser origins allowed to call the API (`*`: any); empty, no CORS headers at all.
+    pub cors_origins: Vec<String>,
 }
 
 impl AppState {
@@ -54,6 +56,16 @@ impl AppState {
             metrics: metrics::Metrics::default(),
             max_upload_bytes,
             limits,
+            cors_origins: Vec::new(),
+        }))
+    }
+
+    /// The same state, with these browser origins allowed (CORS).
+    pub fn with_cors_origins(self, origins: Vec<String>) -> AppState {
+        let shared = Arc::try_unwrap(self.0).expect("configured before it is shared");
+        AppState(Arc::new(Shared {
+            cors_origins: origins,
+            ..shared
         }))
     }
 }
@@ -113,7 +125,7 @@ pub fn openapi_text() -> &'static str {
 /// The whole application: routes, per-route metrics, request ids and a trace span per request.
 pub fn router(state: AppState) -> Router {
     let (router, _) = routes().split_for_parts();
-    router
+    let router = router
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
         .fallback(refusals::unknown_route)
         .method_not_allowed_fallback(refusals::method_not_allowed)
@@ -128,6 +140,36 @@ pub fn router(state: AppState) -> Router {
             tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
         }))
         .layer(PropagateRequestIdLayer::x_request_id())
-        .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
-        .with_state(state)
+        .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid));
+    let router = match cors(&state.cors_origins) {
+        Some(layer) => router.layer(layer),
+        None => router,
+    };
+    router.with_state(state)
+}
+
+/// The CORS layer for these origins (none when the list is empty): the API's methods, JSON and
+/// upload content types, and the headers a client reads back (`Location`, `ETag`, the request id).
+fn cors(origins: &[String]) -> Option<tower_http::cors::CorsLayer> {
+    use axum::http::{header, HeaderValue, Method};
+    use tower_http::cors::{AllowOrigin, CorsLayer};
+    if origins.is_empty() {
+        return None;
+    }
+    let allow = if origins.iter().any(|o| o == "*") {
+        AllowOrigin::any()
+    } else {
+        AllowOrigin::list(origins.iter().filter_map(|o| HeaderValue::from_str(o).ok()))
+    };
+    Some(
+        CorsLayer::new()
+            .allow_origin(allow)
+            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_headers([header::CONTENT_TYPE, header::IF_NONE_MATCH])
+            .expose_headers([
+                header::LOCATION,
+                header::ETAG,
+                header::HeaderName::from_static("x-request-id"),
+            ]),
+    )
 }

@@ -353,3 +353,53 @@ async fn ids_are_taken_only_as_the_api_writes_them() {
     assert_eq!(app.get("/v1/jobs").await.json()["total"], 0);
     app.stop().await;
 }
+
+/// CORS is off unless origins are configured: then a preflight from a listed origin is answered
+/// with it, a request from another origin gets no allow header, and a default server sends none.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cors_answers_only_the_configured_origins() {
+    let preflight = |origin: &str| {
+        Request::builder()
+            .method("OPTIONS")
+            .uri("/v1/jobs")
+            .header("origin", origin)
+            .header("access-control-request-method", "POST")
+            .header("access-control-request-headers", "content-type")
+            .body(Body::empty())
+            .unwrap()
+    };
+    let get = |origin: &str| {
+        Request::get("/v1/jobs")
+            .header("origin", origin)
+            .body(Body::empty())
+            .unwrap()
+    };
+    let allowed = |h: &axum::http::HeaderMap| {
+        h.get("access-control-allow-origin")
+            .map(|v| v.to_str().unwrap().to_string())
+    };
+    let app = spawn_app_with(0, |c| c.cors_origins = vec!["https://app.example:8443".into()]).await;
+    let (status, headers, _) = oneshot(&app, preflight("https://app.example:8443")).await;
+    assert!(status.is_success(), "{status}");
+    assert_eq!(allowed(&headers).as_deref(), Some("https://app.example:8443"));
+    let methods = headers["access-control-allow-methods"].to_str().unwrap().to_string();
+    assert!(methods.contains("POST") && methods.contains("DELETE"), "{methods}");
+    let (status, headers, _) = oneshot(&app, get("https://app.example:8443")).await;
+    assert_eq!(
+        (status.as_u16(), allowed(&headers).as_deref()),
+        (200, Some("https://app.example:8443"))
+    );
+    assert!(headers["access-control-expose-headers"]
+        .to_str()
+        .unwrap()
+        .contains("etag"));
+    let (_, headers, _) = oneshot(&app, get("https://evil.example")).await;
+    assert_eq!(allowed(&headers), None, "another origin is not allowed");
+    app.stop().await;
+    let plain = spawn_app_with(0, |_| {}).await;
+    let (_, headers, _) = oneshot(&plain, get("https://app.example:8443")).await;
+    assert_eq!(allowed(&headers), None, "no CORS by default");
+    let (status, _, _) = oneshot(&plain, preflight("https://app.example:8443")).await;
+    assert_eq!(status.as_u16(), 405, "no preflight answered by default");
+    plain.stop().await;
+}
