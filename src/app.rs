@@ -41,8 +41,8 @@ impl Application {
             JobQueue::new(store),
             config.max_upload_bytes,
             config.limits(),
-        )
-        .with_cors_origins(config.cors_origins.clone());
+            config.cors_origins.clone(),
+        );
         Ok(Application {
             listener,
             state,

@@ -195,7 +195,7 @@ pub fn canonical_uuid(text: &str) -> Option<String> {
 }
 
 /// A resource id in a request body, as the API writes ids (see [`UUID_FORM`]).
-#[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize)]
 #[serde(try_from = "String")]
 pub struct BodyId(pub String);
 
@@ -209,7 +209,7 @@ impl TryFrom<String> for BodyId {
 }
 
 /// A seed: a non-negative integer that fits the store's signed 64-bit integers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
 #[serde(try_from = "u64")]
 pub struct Seed(pub u64);
 

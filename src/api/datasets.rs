@@ -139,6 +139,23 @@ impl TryFrom<u64> for Count {
     }
 }
 
+/// The content types an upload of `format` may be sent as; the first is the one a download
+/// of it is served as.
+fn media_types(format: UploadFormat) -> &'static [&'static str] {
+    match format {
+        UploadFormat::Csv => &["text/csv", "text/plain", "application/octet-stream"],
+        UploadFormat::Npz => &["application/x-npz", "application/zip", "application/octet-stream"],
+        UploadFormat::Jsonl => &[
+            "application/x-ndjson",
+            "application/jsonl",
+            "application/jsonlines",
+            "application/json",
+            "text/plain",
+            "application/octet-stream",
+        ],
+    }
+}
+
 /// What an upload's query and content type settle: the format and declared dimensions.
 fn upload_format(q: &UploadQuery, headers: &HeaderMap) -> Result<(UploadFormat, Dimensions), ApiError> {
     let name = q.name.trim();
@@ -160,18 +177,7 @@ fn upload_format(q: &UploadQuery, headers: &HeaderMap) -> Result<(UploadFormat, 
             }
         },
     };
-    let accepted: &[&str] = match format {
-        UploadFormat::Csv => &["text/csv", "text/plain", "application/octet-stream"],
-        UploadFormat::Npz => &["application/x-npz", "application/zip", "application/octet-stream"],
-        UploadFormat::Jsonl => &[
-            "application/x-ndjson",
-            "application/jsonl",
-            "application/jsonlines",
-            "application/json",
-            "text/plain",
-            "application/octet-stream",
-        ],
-    };
+    let accepted = media_types(format);
     if let Some(m) = &media {
         if !accepted.contains(&m.as_str()) {
             return Err(ApiError::UnsupportedMediaType {
@@ -416,11 +422,7 @@ pub async fn download_dataset(
     let bytes = tokio::fs::read(state.store.path_of(&row.path))
         .await
         .map_err(|e| ApiError::Internal(e.into()))?;
-    let media = match row.format.parse::<UploadFormat>() {
-        Ok(UploadFormat::Csv) => "text/csv",
-        Ok(UploadFormat::Npz) => "application/x-npz",
-        _ => "application/x-ndjson",
-    };
+    let media = media_types(row.format.parse().unwrap_or(UploadFormat::Jsonl))[0];
     Ok((
         [
             (header::CONTENT_TYPE, media.to_string()),

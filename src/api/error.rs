@@ -238,7 +238,6 @@ impl From<ParamError> for ApiError {
         };
         ApiError::Unprocessable {
             code: match e.kind {
-                ParamErrorKind::UnknownAlgorithm => ErrorCode::UnknownAlgorithm,
                 ParamErrorKind::UnsupportedAlgorithm => ErrorCode::UnsupportedAlgorithm,
                 ParamErrorKind::UnsupportedKind => ErrorCode::UnsupportedKind,
                 ParamErrorKind::InvalidParams => ErrorCode::InvalidParams,

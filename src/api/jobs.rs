@@ -16,7 +16,7 @@ use utoipa::ToSchema;
 
 use super::body::{parse_id, BodyId, Failure, JsonBody, RequestBody, Seed};
 use super::error::{ApiError, ErrorBody};
-use super::query::{Limit, Offset, QueryParameters, QueryParams};
+use super::query::{Limit, Offset, PageQuery, QueryParameters, QueryParams};
 use super::AppState;
 use crate::jobs::result::JobResultView;
 use crate::jobs::trainer::{DatasetFacts, JobSpec};
@@ -126,7 +126,7 @@ pub struct JobList {
 }
 
 /// A job submission.
-#[derive(Debug, serde::Deserialize, Serialize, ToSchema)]
+#[derive(Debug, serde::Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 #[schema(example = json!({"dataset_id": "67e55044-10b1-426f-9247-bb680e5fe0c8", "algorithm": "bopah", "params": {"dof": "per-state"}, "seed": 0}))]
 pub struct JobRequest {
@@ -291,12 +291,17 @@ pub async fn list_jobs(
     State(state): State<AppState>,
     QueryParams(q): QueryParams<JobsQuery>,
 ) -> Result<Json<JobList>, ApiError> {
+    let (limit, offset) = PageQuery {
+        limit: q.limit,
+        offset: q.offset,
+    }
+    .resolve();
     let filter = JobFilter {
         status: q.status,
         algorithm: q.algorithm,
         dataset_id: q.dataset_id.map(|d| d.0),
-        limit: q.limit.map_or(50, |l| l.0),
-        offset: q.offset.map_or(0, |o| o.0),
+        limit,
+        offset,
     };
     let (rows, total) = store::jobs::list(&state.store.pool, &filter).await?;
     Ok(Json(JobList {

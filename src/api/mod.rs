@@ -48,7 +48,13 @@ pub struct Shared {
 }
 
 impl AppState {
-    pub fn new(store: Store, queue: Arc<JobQueue>, max_upload_bytes: u64, limits: DatasetLimits) -> AppState {
+    pub fn new(
+        store: Store,
+        queue: Arc<JobQueue>,
+        max_upload_bytes: u64,
+        limits: DatasetLimits,
+        cors_origins: Vec<String>,
+    ) -> AppState {
         AppState(Arc::new(Shared {
             store,
             queue,
@@ -56,16 +62,7 @@ impl AppState {
             metrics: metrics::Metrics::default(),
             max_upload_bytes,
             limits,
-            cors_origins: Vec::new(),
-        }))
-    }
-
-    /// The same state, with these browser origins allowed (CORS).
-    pub fn with_cors_origins(self, origins: Vec<String>) -> AppState {
-        let shared = Arc::try_unwrap(self.0).expect("configured before it is shared");
-        AppState(Arc::new(Shared {
-            cors_origins: origins,
-            ..shared
+            cors_origins,
         }))
     }
 }

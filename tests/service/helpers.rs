@@ -186,19 +186,8 @@ impl TestApp {
 
     /// A request through the router, without a socket (what validation tests use; SSE, restart
     /// and kill tests go over TCP through [`TestApp::client`]).
-    pub async fn send(
-        &self,
-        method: Method,
-        path: &str,
-        content_type: Option<&str>,
-        body: impl Into<axum::body::Bytes>,
-    ) -> Reply {
+    pub async fn request(&self, req: axum::http::Request<axum::body::Body>) -> Reply {
         use tower::ServiceExt;
-        let mut req = axum::http::Request::builder().method(method).uri(path);
-        if let Some(ct) = content_type {
-            req = req.header("content-type", ct);
-        }
-        let req = req.body(axum::body::Body::from(body.into())).unwrap();
         let res = self.router().oneshot(req).await.unwrap();
         let (status, headers) = (res.status().as_u16(), res.headers().clone());
         let body = http_body_util::BodyExt::collect(res.into_body())
@@ -206,6 +195,22 @@ impl TestApp {
             .unwrap()
             .to_bytes();
         Reply { status, headers, body }
+    }
+
+    /// [`TestApp::request`] of a method, path, optional content type and body.
+    pub async fn send(
+        &self,
+        method: Method,
+        path: &str,
+        content_type: Option<&str>,
+        body: impl Into<axum::body::Bytes>,
+    ) -> Reply {
+        let mut req = axum::http::Request::builder().method(method).uri(path);
+        if let Some(ct) = content_type {
+            req = req.header("content-type", ct);
+        }
+        self.request(req.body(axum::body::Body::from(body.into())).unwrap())
+            .await
     }
 
     pub async fn post_json(&self, path: &str, body: &Value) -> Reply {
@@ -282,17 +287,12 @@ impl TestApp {
     }
 }
 
-/// A socket-free request to the app's router: status, headers and the JSON body (null if none).
+/// [`TestApp::request`] as status, headers and the JSON body (null if none).
 pub async fn oneshot(
     app: &TestApp,
     req: axum::http::Request<axum::body::Body>,
 ) -> (axum::http::StatusCode, axum::http::HeaderMap, Value) {
-    use tower::ServiceExt;
-    let res = app.router().oneshot(req).await.unwrap();
-    let (status, headers) = (res.status(), res.headers().clone());
-    let bytes = http_body_util::BodyExt::collect(res.into_body())
-        .await
-        .unwrap()
-        .to_bytes();
-    (status, headers, serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+    let r = app.request(req).await;
+    let json = r.json();
+    (axum::http::StatusCode::from_u16(r.status).unwrap(), r.headers, json)
 }

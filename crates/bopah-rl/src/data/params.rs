@@ -31,7 +31,6 @@ pub struct ParamError {
 /// Why a job was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ParamErrorKind {
-    UnknownAlgorithm,
     /// A continuous algorithm on a tabular dataset.
     UnsupportedAlgorithm,
     /// A tabular algorithm on a continuous dataset.
@@ -78,15 +77,6 @@ pub struct TabularJobSpec {
 }
 
 const COMMON: [&str; 4] = ["gamma", "initial_state", "absorbing_state", "behaviour_policy"];
-
-/// An algorithm named by a client: one of the thirteen, else `unknown_algorithm`.
-pub fn parse_algorithm(name: &str) -> Result<Algorithm, ParamError> {
-    name.parse().map_err(|e: crate::vocabulary::UnknownWord| ParamError {
-        field: "algorithm".into(),
-        message: e.to_string(),
-        kind: ParamErrorKind::UnknownAlgorithm,
-    })
-}
 
 fn allowed(algorithm: Algorithm) -> &'static [&'static str] {
     match algorithm {
@@ -344,10 +334,11 @@ mod tests {
             assert_eq!(e.field, field, "{alg} {params}: {e}");
             assert_eq!(e.kind, ParamErrorKind::InvalidParams);
         }
-        assert_eq!(
-            parse_algorithm("nope").unwrap_err().kind,
-            ParamErrorKind::UnknownAlgorithm
-        );
+        assert!("nope"
+            .parse::<Algorithm>()
+            .unwrap_err()
+            .to_string()
+            .contains("unknown algorithm 'nope'"));
         assert_eq!(
             tabular_job_spec(a("klac"), &Value::Null, SHAPE).unwrap_err().kind,
             ParamErrorKind::UnsupportedAlgorithm

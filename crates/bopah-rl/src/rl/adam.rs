@@ -53,37 +53,34 @@ impl<F: Float> Adam<F> {
         Adam { weight_decay, ..self }
     }
 
-    /// Advance the moments by `grad` and call `apply(i, m_hat_i, sqrt(v_hat_i) + eps)`.
-    fn advance(&mut self, grad: &[F], mut apply: impl FnMut(usize, F, F)) {
+    /// Advance the moments by `grad` and set each parameter to `update(p, m_hat, sqrt(v_hat) + eps)`.
+    fn advance(&mut self, params: &mut [F], grad: &[F], update: impl Fn(F, F, F) -> F) {
         assert_eq!(grad.len(), self.m.len(), "Adam: gradient length");
+        assert_eq!(params.len(), grad.len(), "Adam: parameter length");
         let (b1, b2, eps) = (constant::<F>(0.9), constant::<F>(0.999), constant::<F>(1e-8));
         let one = F::one();
         self.step += 1;
         let t = i32::try_from(self.step).unwrap_or(i32::MAX);
         let (c1, c2) = (one - b1.powi(t), one - b2.powi(t));
-        for (i, ((&g, m), v)) in grad.iter().zip(&mut self.m).zip(&mut self.v).enumerate() {
+        for (((p, &g), m), v) in params.iter_mut().zip(grad).zip(&mut self.m).zip(&mut self.v) {
             *m = b1 * *m + (one - b1) * g;
             *v = b2 * *v + (one - b2) * g * g;
-            apply(i, *m / c1, (*v / c2).sqrt() + eps);
+            *p = update(*p, *m / c1, (*v / c2).sqrt() + eps);
         }
     }
 
     /// One step down `grad` (a loss gradient), with the weight decay.
     pub fn descend(&mut self, params: &mut [F], grad: &[F]) {
-        assert_eq!(params.len(), grad.len(), "Adam: parameter length");
         let (lr, wd) = (self.learning_rate, self.weight_decay);
-        self.advance(grad, |i, m_hat, denominator| {
-            params[i] = params[i] - lr * (m_hat / denominator + wd * params[i])
+        self.advance(params, grad, |p, m_hat, denominator| {
+            p - lr * (m_hat / denominator + wd * p)
         });
     }
 
     /// One step up `grad` (an objective's gradient, such as a hypergradient), without decay.
     pub fn ascend(&mut self, params: &mut [F], grad: &[F]) {
-        assert_eq!(params.len(), grad.len(), "Adam: parameter length");
         let lr = self.learning_rate;
-        self.advance(grad, |i, m_hat, denominator| {
-            params[i] = params[i] + lr * m_hat / denominator
-        });
+        self.advance(params, grad, |p, m_hat, denominator| p + lr * m_hat / denominator);
     }
 }
 
