@@ -261,6 +261,49 @@ mod bench_commands {
         assert!(stderr.contains("--out"));
     }
 
+    /// `--klac-alphas 3`: a KLAC run labelled `klac-alpha-3` that trains at alpha 3 (its
+    /// reported xi), beside the plain `klac` at its default alpha of 100.
+    #[test]
+    fn pendulum_klac_alphas_add_labelled_fixed_alpha_runs() {
+        let dir = std::env::temp_dir().join(format!("bopah-klac-alphas-{}", std::process::id()));
+        let (code, stdout, stderr) = bopah(&[
+            "bench",
+            "pendulum",
+            "--episodes",
+            "10",
+            "--behaviour-steps",
+            "300",
+            "--algorithms",
+            "klac",
+            "--klac-alphas",
+            "3",
+            "--seeds",
+            "1",
+            "--steps",
+            "20",
+            "--eval-interval",
+            "20",
+            "--eval-episodes",
+            "1",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{stderr}");
+        let report: Value = serde_json::from_str(&stdout).unwrap();
+        let xi = |label: &str| {
+            report["runs"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|r| r["algorithm"] == label)
+                .map(|r| r["xi"].clone())
+        };
+        assert_eq!(xi("klac-alpha-3"), Some(serde_json::json!([3.0])));
+        assert_eq!(xi("klac"), Some(serde_json::json!([100.0])));
+        assert!(dir.join("runs/klac-alpha-3-seed0.json").exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     #[test]
     fn bench_argument_errors_name_the_flag_at_fault() {
         let out = std::env::temp_dir().join(format!("bopah-cli-flags-{}", std::process::id()));
@@ -272,6 +315,10 @@ mod bench_commands {
                 "--episodes",
             ),
             (vec!["bench", "pendulum", "--seeds", "0", "--out", &out], "--seeds"),
+            (
+                vec!["bench", "pendulum", "--klac-alphas", "1,-3", "--out", &out],
+                "--klac-alphas",
+            ),
             (
                 vec!["bench", "alpha-sweep-continuous", "--steps", "0", "--out", &out],
                 "--steps",

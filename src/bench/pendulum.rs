@@ -63,6 +63,18 @@ pub struct RunVariant {
     pub params: Value,
 }
 
+/// KLAC at each fixed alpha, labelled `klac-alpha-A`.
+pub fn klac_variants(alphas: &[f64]) -> Vec<RunVariant> {
+    alphas
+        .iter()
+        .map(|&a| RunVariant {
+            label: format!("klac-alpha-{a}"),
+            algorithm: Algorithm::Klac,
+            params: json!({ "alpha": a }),
+        })
+        .collect()
+}
+
 /// One run's outcome.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunSummary {

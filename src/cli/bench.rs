@@ -120,6 +120,10 @@ pub struct PendulumArgs {
         value_delimiter = ','
     )]
     algorithms: Vec<Algorithm>,
+    /// Comma-separated fixed alphas: one more KLAC per value, labelled `klac-alpha-A`, beside
+    /// the plain `klac` at its default (Figure 2's KLAC at 1, 100 and the hindsight best).
+    #[arg(long, value_delimiter = ',')]
+    klac_alphas: Vec<f64>,
     #[arg(long, default_value_t = 5, value_parser = positive_u64())]
     seeds: u64,
     /// Training steps per run (the paper: 10^6).
@@ -364,17 +368,23 @@ fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError
         crate::data::continuous_params::continuous_job_spec(*alg, &serde_json::Value::Object(own), a.data.episodes)
             .map_err(|e| arg_err("--algorithms", e.to_string()))?;
     }
+    if let Some(bad) = a.klac_alphas.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
+        return Err(arg_err("--klac-alphas", format!("{bad} is not a positive number")));
+    }
+    let variants = bench::pendulum::klac_variants(&a.klac_alphas);
+    let mut algorithms: Vec<String> = a.algorithms.iter().map(|x| x.to_string()).collect();
+    algorithms.extend(variants.iter().map(|v| v.label.clone()));
     let cfg = bench::pendulum::PendulumBench {
         version,
         episodes: a.data.episodes,
         behaviour_steps: a.data.behaviour_steps,
-        algorithms: a.algorithms.iter().map(|x| x.to_string()).collect(),
+        algorithms,
         seeds: a.seeds,
         steps: a.steps,
         eval_interval: a.eval_interval,
         eval_episodes: a.eval_episodes,
         params,
-        variants: Vec::new(),
+        variants,
         jobs: a.jobs,
         out: a.out,
         kept_only: a.kept_only,
