@@ -19,6 +19,7 @@ use super::body::{parse_id, JsonBody, JsonBytes, RequestBody};
 use super::error::{ApiError, ErrorBody};
 use super::AppState;
 use crate::data::continuous_policy_file::ContinuousPolicyFile;
+use crate::data::onnx::{continuous_policy_model, tabular_policy_model, ModelInfo};
 use crate::data::policy_file::PolicyFile;
 use crate::rl::continuous::policy::{ContinuousAction, ContinuousPolicy, PolicyHead};
 use crate::rl::tabular::{ActMode, TabularPolicy};
@@ -99,6 +100,8 @@ pub struct PolicyView {
     pub created_at: String,
     /// Where to download the file.
     pub download: String,
+    /// Where to download the policy as an ONNX model (its mean action, or a tabular table).
+    pub onnx: String,
 }
 
 /// How a tabular policy answers: draw from `pi(.|s)`, take its most likely action, or also
@@ -232,6 +235,7 @@ pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -
     let tabular = row.kind == DatasetKind::Tabular;
     Ok(Json(PolicyView {
         download: download_url(&row.id),
+        onnx: format!("/v1/policies/{}/onnx", row.id),
         id: row.id,
         job_id: row.job_id,
         dataset_id: row.dataset_id,
@@ -281,6 +285,44 @@ pub async fn download_policy(
             (
                 header::CONTENT_DISPOSITION,
                 format!("attachment; filename=\"policy-{id}.json\""),
+            ),
+        ],
+        bytes,
+    ))
+}
+
+/// The policy as an ONNX model (opset 17): a continuous policy's mean action (input
+/// `observations`, float32 `[batch, observation_dim]`; output `actions`, environment units), or
+/// a tabular policy's table (input `states`, int64 `[batch]`; outputs `probabilities` and the
+/// greedy `actions`). The graphs are described in `data::onnx`.
+#[utoipa::path(get, path = "/v1/policies/{id}/onnx", tag = "policies",
+    params(("id" = String, Path, description = "Policy id (uuid)")),
+    responses(
+        (status = 200, description = "An ONNX model", content_type = "application/onnx", body = Vec<u8>),
+        (status = 400, body = ErrorBody),
+        (status = 404, body = ErrorBody),
+    ))]
+pub async fn download_onnx(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<impl IntoResponse, ApiError> {
+    let id = parse_id("id", &id)?;
+    let row = policy_or_404(&state, &id).await?;
+    let (policy, _) = state.policies.get(&state, &id).await?;
+    let info = ModelInfo {
+        policy_id: id.clone(),
+        algorithm: row.algorithm.to_string(),
+    };
+    let bytes = match policy.as_ref() {
+        LoadedPolicy::Tabular { policy, .. } => tabular_policy_model(policy, &info),
+        LoadedPolicy::Continuous(policy) => continuous_policy_model(policy, &info),
+    };
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/onnx".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"policy-{id}.onnx\""),
             ),
         ],
         bytes,

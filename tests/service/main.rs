@@ -9,5 +9,6 @@ mod full_path;
 mod helpers;
 mod hostile;
 mod lifecycle;
+mod onnx;
 mod openapi;
 mod restart;

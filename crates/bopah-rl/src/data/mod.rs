@@ -10,6 +10,7 @@ pub mod episodes;
 pub mod json_row;
 pub mod limits;
 pub mod npz;
+pub mod onnx;
 pub mod params;
 pub mod policy_file;
 pub mod problem;
