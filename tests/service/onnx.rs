@@ -43,7 +43,10 @@ async fn a_tabular_policy_exports_its_table_and_a_missing_one_is_404() {
         .iter()
         .flat_map(|row| row.as_array().unwrap().iter().map(|p| p.as_f64().unwrap()))
         .collect();
-    assert_eq!(table.double_data, expected, "the table is the policy file's, bit for bit");
+    assert_eq!(
+        table.double_data, expected,
+        "the table is the policy file's, bit for bit"
+    );
 
     let missing = app.get("/v1/policies/00000000-0000-4000-8000-000000000000/onnx").await;
     assert_eq!((missing.status, missing.error_code()), (404, "not_found".into()));

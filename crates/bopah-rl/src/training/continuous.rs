@@ -45,6 +45,9 @@ pub const AGENT_CANDIDATES: usize = 10;
 /// Observations the cover tree sees at most.
 pub const COVER_TREE_POINTS: usize = 10_000;
 
+/// Longest wall time between two progress reports of a continuous run, in seconds.
+pub const REPORT_SECONDS: f64 = 0.25;
+
 /// A point of the validation-return curve.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct ContinuousCurvePoint {
@@ -518,6 +521,9 @@ pub enum CheckpointProblem {
 
 /// Run the job to the end (from its checkpoint, if one is given and fits), or until
 /// `progress` breaks.
+///
+/// `progress` is called every `steps / 200` steps (at most 1,000) and at least every
+/// [`REPORT_SECONDS`].
 pub fn run_continuous_job(
     dataset: &ContinuousDataset,
     spec: &ContinuousJobSpec,
@@ -611,7 +617,11 @@ pub fn run_continuous_job(
     };
     let mut batch = Transitions::default();
     let mut grad = Vec::new();
+    // Progress (and the caller's chance to stop the run) every `report_every` steps, and at
+    // least every `REPORT_SECONDS` of wall time, so that a slow step size still gives a moving
+    // bar and a prompt cancel. Only the reports depend on the clock, never the arithmetic.
     let report_every = (spec.steps / 200).clamp(1, 1000);
+    let mut last_report = std::time::Instant::now();
     while state.step < spec.steps {
         state.step += 1;
         let step = state.step;
@@ -674,7 +684,8 @@ pub fn run_continuous_job(
                 }
             }
         }
-        if step % report_every == 0 || step == spec.steps {
+        if step % report_every == 0 || step == spec.steps || last_report.elapsed().as_secs_f64() >= REPORT_SECONDS {
+            last_report = std::time::Instant::now();
             let last_eval = state
                 .last_return
                 .map(|r| format!(", return {r:.1}"))

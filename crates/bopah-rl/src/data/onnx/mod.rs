@@ -55,7 +55,12 @@ pub fn continuous_policy_model(policy: &ContinuousPolicy, info: &ModelInfo) -> V
             g.ints("mean_starts", &[0]);
             g.ints("mean_ends", &[ad as i64]);
             g.ints("mean_axes", &[1]);
-            g.node("Slice", &[&out, "mean_starts", "mean_ends", "mean_axes"], "mean", vec![]);
+            g.node(
+                "Slice",
+                &[&out, "mean_starts", "mean_ends", "mean_axes"],
+                "mean",
+                vec![],
+            );
             g.node("Tanh", &["mean"], "squashed", vec![]);
             "squashed".to_string()
         }
@@ -67,7 +72,12 @@ pub fn continuous_policy_model(policy: &ContinuousPolicy, info: &ModelInfo) -> V
     };
     let squashed = match policy.ranking.as_ref().and_then(|r| r.perturbation.as_ref()) {
         Some((net, phi)) => {
-            g.node("Concat", &["standardised", &squashed], "perturbation_input", vec![int("axis", 1)]);
+            g.node(
+                "Concat",
+                &["standardised", &squashed],
+                "perturbation_input",
+                vec![int("axis", 1)],
+            );
             let raw = g.mlp("perturbation", net, "perturbation_input", None);
             g.node("Tanh", &[&raw], "perturbation_tanh", vec![]);
             g.floats("phi", &[], &[*phi]);

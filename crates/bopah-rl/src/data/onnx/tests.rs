@@ -36,7 +36,11 @@ fn tensor(t: &TensorProto) -> T {
 /// Numpy-style broadcasting of a binary elementwise operator (shapes here: equal, a scalar, or
 /// a trailing vector).
 fn broadcast(a: &T, b: &T, f: impl Fn(f64, f64) -> f64) -> T {
-    let (big, n) = if a.data.len() >= b.data.len() { (a, a.data.len()) } else { (b, b.data.len()) };
+    let (big, n) = if a.data.len() >= b.data.len() {
+        (a, a.data.len())
+    } else {
+        (b, b.data.len())
+    };
     let at = |t: &T, i: usize| t.data[i % t.data.len()];
     T {
         dims: big.dims.clone(),
@@ -56,7 +60,15 @@ fn run(bytes: &[u8], input: T) -> HashMap<String, T> {
     let graph = model.graph.expect("a graph");
     let mut values: HashMap<String, T> = graph.initializer.iter().map(|t| (t.name.clone(), tensor(t))).collect();
     let input_name = graph.input[0].name.clone();
-    let float = graph.input[0].r#type.as_ref().unwrap().tensor_type.as_ref().unwrap().elem_type == FLOAT;
+    let float = graph.input[0]
+        .r#type
+        .as_ref()
+        .unwrap()
+        .tensor_type
+        .as_ref()
+        .unwrap()
+        .elem_type
+        == FLOAT;
     values.insert(input_name, input);
     let round = |t: T| {
         if float {
@@ -138,7 +150,11 @@ fn run(bytes: &[u8], input: T) -> HashMap<String, T> {
                 let data = a
                     .data
                     .chunks(a.dims[1])
-                    .map(|r| r.iter().enumerate().fold(0, |best, (j, v)| if *v > r[best] { j } else { best }) as f64)
+                    .map(|r| {
+                        r.iter()
+                            .enumerate()
+                            .fold(0, |best, (j, v)| if *v > r[best] { j } else { best }) as f64
+                    })
                     .collect();
                 T {
                     dims: vec![a.dims[0]],
@@ -147,10 +163,18 @@ fn run(bytes: &[u8], input: T) -> HashMap<String, T> {
             }
             other => panic!("operator {other} is not one the exporter uses"),
         };
-        let out = if node.op_type == "ArgMax" || node.op_type == "Gather" { out } else { round(out) };
+        let out = if node.op_type == "ArgMax" || node.op_type == "Gather" {
+            out
+        } else {
+            round(out)
+        };
         values.insert(node.output[0].clone(), out);
     }
-    graph.output.iter().map(|o| (o.name.clone(), values[&o.name].clone())).collect()
+    graph
+        .output
+        .iter()
+        .map(|o| (o.name.clone(), values[&o.name].clone()))
+        .collect()
 }
 
 fn info() -> ModelInfo {
@@ -258,7 +282,10 @@ fn tabular_graph_gives_the_table_rows_and_the_first_most_probable_action() {
     for (i, &s) in states.iter().enumerate() {
         let s = s as usize;
         assert_eq!(&out["probabilities"].data[i * 3..(i + 1) * 3], p.row(s));
-        assert_eq!(out["actions"].data[i] as usize, p.act(s, ActMode::Greedy, &mut rng).action);
+        assert_eq!(
+            out["actions"].data[i] as usize,
+            p.act(s, ActMode::Greedy, &mut rng).action
+        );
     }
 }
 
@@ -267,8 +294,15 @@ fn metadata_names_the_format_policy_and_sizes() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let p = policy(PolicyHead::TanhGaussian, 3, 1, false, &mut rng);
     let model = ModelProto::decode(&continuous_policy_model(&p, &info())[..]).unwrap();
-    let meta: HashMap<_, _> = model.metadata_props.iter().map(|e| (e.key.as_str(), e.value.as_str())).collect();
+    let meta: HashMap<_, _> = model
+        .metadata_props
+        .iter()
+        .map(|e| (e.key.as_str(), e.value.as_str()))
+        .collect();
     assert_eq!(meta["format"], "bopah.onnx-policy");
     assert_eq!(meta["policy_id"], info().policy_id);
-    assert_eq!((meta["observation_dim"], meta["action_dim"], meta["max_action"]), ("3", "1", "2"));
+    assert_eq!(
+        (meta["observation_dim"], meta["action_dim"], meta["max_action"]),
+        ("3", "1", "2")
+    );
 }
