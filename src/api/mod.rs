@@ -102,7 +102,6 @@ fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(jobs::get_result))
         .routes(routes!(policies::get_policy))
         .routes(routes!(policies::download_policy))
-        .routes(routes!(policies::download_onnx))
         .routes(routes!(policies::act))
         .routes(routes!(system::healthz))
         .routes(routes!(system::metrics))

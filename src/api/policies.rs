@@ -17,6 +17,7 @@ use utoipa::ToSchema;
 
 use super::body::{parse_id, JsonBody, JsonBytes, RequestBody};
 use super::error::{ApiError, ErrorBody};
+use super::query::{QueryParameters, QueryParams};
 use super::AppState;
 use crate::data::continuous_policy_file::ContinuousPolicyFile;
 use crate::data::onnx::{continuous_policy_model, tabular_policy_model, ModelInfo};
@@ -100,7 +101,7 @@ pub struct PolicyView {
     pub created_at: String,
     /// Where to download the file.
     pub download: String,
-    /// Where to download the policy as an ONNX model (its mean action, or a tabular table).
+    /// Where to download the policy as an ONNX model.
     pub onnx: String,
 }
 
@@ -235,7 +236,7 @@ pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -
     let tabular = row.kind == DatasetKind::Tabular;
     Ok(Json(PolicyView {
         download: download_url(&row.id),
-        onnx: format!("/v1/policies/{}/onnx", row.id),
+        onnx: format!("{}?format=onnx", download_url(&row.id)),
         id: row.id,
         job_id: row.job_id,
         dataset_id: row.dataset_id,
@@ -264,65 +265,77 @@ pub enum AnyPolicyFile {
     Continuous(ContinuousPolicyFile),
 }
 
-/// The policy file: a self-describing JSON document (`format`: `bopah.tabular-policy`, or
-/// `bopah.continuous-policy` with the networks, the observation standardiser and, for AC-BOPAH,
-/// the learned alpha).
-#[utoipa::path(get, path = "/v1/policies/{id}/download", tag = "policies",
-    params(("id" = String, Path, description = "Policy id (uuid)")),
-    responses((status = 200, body = AnyPolicyFile), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
-pub async fn download_policy(
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-) -> Result<impl IntoResponse, ApiError> {
-    let id = parse_id("id", &id)?;
-    let row = policy_or_404(&state, &id).await?;
-    let bytes = tokio::fs::read(state.store.path_of(&row.path))
-        .await
-        .map_err(|e| ApiError::Internal(e.into()))?;
-    Ok((
-        [
-            (header::CONTENT_TYPE, "application/json".to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"policy-{id}.json\""),
-            ),
-        ],
-        bytes,
-    ))
+/// What `download` serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyFormat {
+    /// The self-describing policy file.
+    #[default]
+    Json,
+    /// An ONNX model (opset 17) of the policy (see `data::onnx`).
+    Onnx,
 }
 
-/// The policy as an ONNX model (opset 17): a continuous policy's mean action (input
-/// `observations`, float32 `[batch, observation_dim]`; output `actions`, environment units), or
-/// a tabular policy's table (input `states`, int64 `[batch]`; outputs `probabilities` and the
-/// greedy `actions`). The graphs are described in `data::onnx`.
-#[utoipa::path(get, path = "/v1/policies/{id}/onnx", tag = "policies",
-    params(("id" = String, Path, description = "Policy id (uuid)")),
+/// A policy download's query parameters.
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct PolicyDownloadQuery {
+    /// `json` (default) or `onnx`.
+    pub format: Option<PolicyFormat>,
+}
+
+impl QueryParameters for PolicyDownloadQuery {}
+
+/// The policy file: a self-describing JSON document (`format`: `bopah.tabular-policy`, or
+/// `bopah.continuous-policy` with the networks, the observation standardiser and, for AC-BOPAH,
+/// the learned alpha). With `?format=onnx`, an ONNX model (opset 17): a tanh-Gaussian actor
+/// (AC-BOPAH, KLAC, BC, BEAR) takes `observation` and standard normal `noise` and gives
+/// `action = max_action tanh(mean + exp(log_std) noise)`, `mean` and `log_std` (zero noise: the
+/// mean action); a VAE decoder (VAE-BC, BCQ, with BCQ's perturbation) takes the latent as
+/// `noise` and gives `action`; a tabular policy takes `state` and gives `probabilities` and the
+/// greedy `action`.
+#[utoipa::path(get, path = "/v1/policies/{id}/download", tag = "policies",
+    params(("id" = String, Path, description = "Policy id (uuid)"), PolicyDownloadQuery),
     responses(
-        (status = 200, description = "An ONNX model", content_type = "application/onnx", body = Vec<u8>),
+        (status = 200, description = "The policy file (format=json), or its ONNX model (format=onnx)",
+            content((AnyPolicyFile = "application/json"), (Vec<u8> = "application/onnx"))),
         (status = 400, body = ErrorBody),
         (status = 404, body = ErrorBody),
     ))]
-pub async fn download_onnx(
+pub async fn download_policy(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    QueryParams(query): QueryParams<PolicyDownloadQuery>,
 ) -> Result<impl IntoResponse, ApiError> {
     let id = parse_id("id", &id)?;
     let row = policy_or_404(&state, &id).await?;
-    let (policy, _) = state.policies.get(&state, &id).await?;
-    let info = ModelInfo {
-        policy_id: id.clone(),
-        algorithm: row.algorithm.to_string(),
-    };
-    let bytes = match policy.as_ref() {
-        LoadedPolicy::Tabular { policy, .. } => tabular_policy_model(policy, &info),
-        LoadedPolicy::Continuous(policy) => continuous_policy_model(policy, &info),
+    let (bytes, content_type, extension) = match query.format.unwrap_or_default() {
+        PolicyFormat::Json => {
+            let bytes = tokio::fs::read(state.store.path_of(&row.path))
+                .await
+                .map_err(|e| ApiError::Internal(e.into()))?;
+            (bytes, "application/json", "json")
+        }
+        PolicyFormat::Onnx => {
+            let (policy, _) = state.policies.get(&state, &id).await?;
+            let info = ModelInfo {
+                policy_id: id.clone(),
+                algorithm: row.algorithm.to_string(),
+            };
+            let bytes = match policy.as_ref() {
+                LoadedPolicy::Tabular { policy, .. } => tabular_policy_model(policy, &info),
+                LoadedPolicy::Continuous(policy) => continuous_policy_model(policy, &info),
+            };
+            (bytes, "application/onnx", "onnx")
+        }
     };
     Ok((
         [
-            (header::CONTENT_TYPE, "application/onnx".to_string()),
+            (header::CONTENT_TYPE, content_type.to_string()),
             (
                 header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"policy-{id}.onnx\""),
+                format!("attachment; filename=\"policy-{id}.{extension}\""),
             ),
         ],
         bytes,

@@ -1,4 +1,4 @@
-//! `GET /v1/policies/{id}/onnx`: the served policy as an ONNX model. The graphs' arithmetic is
+//! `GET /v1/policies/{id}/download?format=onnx`: the served policy as an ONNX model. The graphs' arithmetic is
 //! checked by the exporter's own tests and by onnxruntime in the Python client's tests; here,
 //! that the route serves the model of the right policy, with the table the download has.
 
@@ -18,9 +18,9 @@ async fn a_tabular_policy_exports_its_table_and_a_missing_one_is_404() {
     let done = app.wait_finished(&job).await;
     let policy_id = done["policy_id"].as_str().expect("a policy").to_string();
     let view = app.get(&format!("/v1/policies/{policy_id}")).await.json();
-    assert_eq!(view["onnx"], format!("/v1/policies/{policy_id}/onnx"));
+    assert_eq!(view["onnx"], format!("/v1/policies/{policy_id}/download?format=onnx"));
 
-    let reply = app.get(&format!("/v1/policies/{policy_id}/onnx")).await;
+    let reply = app.get(&format!("/v1/policies/{policy_id}/download?format=onnx")).await;
     assert_eq!(reply.status, 200);
     assert_eq!(reply.headers["content-type"], "application/onnx");
     let model = read_model(&reply.body).expect("an ONNX model");
@@ -48,9 +48,14 @@ async fn a_tabular_policy_exports_its_table_and_a_missing_one_is_404() {
         "the table is the policy file's, bit for bit"
     );
 
-    let missing = app.get("/v1/policies/00000000-0000-4000-8000-000000000000/onnx").await;
+    let missing = app
+        .get("/v1/policies/00000000-0000-4000-8000-000000000000/download?format=onnx")
+        .await;
     assert_eq!((missing.status, missing.error_code()), (404, "not_found".into()));
-    let bad = app.get("/v1/policies/NOT-AN-ID/onnx").await;
-    assert_eq!((bad.status, bad.error_code()), (400, "invalid_id".into()));
+    let bad = app
+        .get(&format!("/v1/policies/{policy_id}/download?format=tflite"))
+        .await;
+    assert_eq!((bad.status, bad.error_code()), (400, "invalid_query".into()));
+    assert_eq!(bad.json()["error"]["field"], "format");
     app.stop().await;
 }

@@ -65,12 +65,23 @@ def test_pendulum_arrays_to_ac_bopah_to_a_gymnasium_rollout(client, capsys):
     se = math.hypot(mine.std_error, service.mean_action_std_error)
     assert abs(mine.mean - service.mean_action_return) < 3 * se, (mine.mean, service)
 
-    # The ONNX model acts as the service does, to float32 rounding.
-    batch = data["observations"][::50]
-    http = policy.act(batch)
-    onnx = policy.onnx_session().act(batch)
-    assert onnx.shape == http.shape == (len(batch), 1)
-    assert np.max(np.abs(onnx - http)) < 1e-5
+    # The ONNX model answers as the service does, to float32 rounding, on 1,000 random
+    # observations: the mean action, and the pre-tanh Gaussian of mode distribution.
+    rng = np.random.default_rng(7)
+    batch = np.column_stack([rng.uniform(-1, 1, 1000), rng.uniform(-1, 1, 1000), rng.uniform(-8, 8, 1000)])
+    served = policy.act_raw(batch, mode="distribution")
+    session = policy.onnx_session()
+    out = session.run(batch.astype(np.float32))
+    assert out["action"].shape == (1000, 1)
+    assert np.max(np.abs(out["action"] - np.asarray(served["actions"]))) < 1e-5
+    assert np.max(np.abs(out["mean"] - np.asarray(served["mean"]))) < 1e-5
+    assert np.max(np.abs(np.exp(out["log_std"]) - np.asarray(served["std"]))) < 1e-5
+    assert np.max(np.abs(session.act(batch[:50]) - policy.act(batch[:50]))) < 1e-5
+    # With noise, the graph is the reparameterised draw max_action tanh(mean + std eps).
+    eps = rng.standard_normal((1000, 1))
+    drawn = session.run(batch.astype(np.float32), eps)["action"]
+    expected = 2.0 * np.tanh(np.asarray(served["mean"]) + np.asarray(served["std"]) * eps)
+    assert np.max(np.abs(drawn - expected)) < 1e-5
     through_onnx = evaluate("Pendulum-v1", policy, episodes=10, seed=10_000, backend="onnx")
     se = math.hypot(through_onnx.std_error, mine.std_error)
     assert abs(through_onnx.mean - mine.mean) < 3 * se

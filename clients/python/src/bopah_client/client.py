@@ -351,9 +351,12 @@ class Policy:
         return self.client._json("GET", f"/v1/policies/{self.id}/download")
 
     def onnx(self, path: Optional[str] = None) -> bytes:
-        """The policy as an ONNX model (the mean action, or a tabular table and greedy action);
-        written to ``path`` too when given."""
-        content = self.client._request("GET", f"/v1/policies/{self.id}/onnx").content
+        """The policy as an ONNX model (``download?format=onnx``), written to ``path`` too when
+        given. Continuous: inputs ``observation`` and ``noise`` (standard normal for a
+        tanh-Gaussian actor, the latent for a VAE decoder; zeros give the mean action), outputs
+        ``action`` (and ``mean``, ``log_std`` for a tanh-Gaussian actor). Tabular: input
+        ``state``, outputs ``probabilities`` and the greedy ``action``."""
+        content = self.client._request("GET", f"/v1/policies/{self.id}/download", params={"format": "onnx"}).content
         if path is not None:
             with open(path, "wb") as f:
                 f.write(content)
@@ -368,25 +371,46 @@ class Policy:
 
 
 class OnnxPolicy:
-    """A downloaded ONNX policy run by onnxruntime: the mean action (continuous) or the greedy
-    action (tabular), as :meth:`Policy.act` gives them."""
+    """A downloaded ONNX policy run by onnxruntime. ``act`` gives the mean action (continuous,
+    zero noise) or the greedy action (tabular), as :meth:`Policy.act` does by default;
+    ``sample`` draws with the graph's ``noise`` input; ``run`` returns every output."""
 
     def __init__(self, model: bytes, kind: str) -> None:
         import onnxruntime
 
         self.kind = kind
         self.session = onnxruntime.InferenceSession(model, providers=["CPUExecutionProvider"])
+        self.outputs = [o.name for o in self.session.get_outputs()]
+        inputs = {i.name: i for i in self.session.get_inputs()}
+        self.noise_dim = int(inputs["noise"].shape[1]) if "noise" in inputs else 0
+
+    def run(self, x: Any, noise: Any = None) -> Dict[str, np.ndarray]:
+        """Every output for a batch (``noise`` defaults to zeros)."""
+        if self.kind == "tabular":
+            values = self.session.run(self.outputs, {"state": np.asarray(x, dtype=np.int64).reshape(-1)})
+            return dict(zip(self.outputs, values))
+        batch = np.asarray(x, dtype=np.float32)
+        if noise is None:
+            noise = np.zeros((len(batch), self.noise_dim), dtype=np.float32)
+        values = self.session.run(self.outputs, {"observation": batch, "noise": np.asarray(noise, dtype=np.float32)})
+        return dict(zip(self.outputs, values))
 
     def act(self, x: Any) -> Any:
         if self.kind == "tabular":
             states = np.asarray(x, dtype=np.int64)
-            (actions,) = self.session.run(["actions"], {"states": states.reshape(-1)})
+            actions = self.run(states)["action"]
             return int(actions[0]) if states.ndim == 0 else actions
         batch, single = formats.as_batch(np.asarray(x, dtype=np.float32), 2)
-        (actions,) = self.session.run(["actions"], {"observations": batch})
+        actions = self.run(batch)["action"]
+        return actions[0] if single else actions
+
+    def sample(self, x: Any, rng: np.random.Generator) -> np.ndarray:
+        """A draw for each observation: standard normal noise (a VAE decoder clips it to its
+        latent range inside the graph; its own sampler clips a standard normal the same way)."""
+        batch, single = formats.as_batch(np.asarray(x, dtype=np.float32), 2)
+        actions = self.run(batch, rng.standard_normal((len(batch), self.noise_dim)))["action"]
         return actions[0] if single else actions
 
     def probabilities(self, states: Any) -> np.ndarray:
         """A tabular policy's ``pi(.|s)`` rows."""
-        (p,) = self.session.run(["probabilities"], {"states": np.asarray(states, dtype=np.int64).reshape(-1)})
-        return p
+        return self.run(states)["probabilities"]

@@ -1,16 +1,22 @@
 //! A trained policy as an ONNX model (opset 17), so that it runs where the service does not:
 //! onnxruntime in Python, C++, the browser, or an embedded controller.
 //!
-//! - A continuous policy computes its deterministic action, `act`'s `mode: "mean"`: the
-//!   observation standardised with the train split's statistics, the actor's MLP (`MatMul`,
-//!   `Add`, `Relu`), then `max_action * tanh(mean)` (§6.2's tanh-Gaussian head; AC-BOPAH,
-//!   KLAC, BC, BEAR). VAE-BC's decoder is taken at `z = 0`, which drops the latent's rows of
-//!   its first weight matrix; BCQ's perturbation follows, `clip(a + Phi tanh(f(s, a)), -1, 1)`.
-//!   Input `observations` (float32, `[batch, observation_dim]`), output `actions` (float32,
-//!   `[batch, action_dim]`, environment units).
-//! - A tabular policy is its table: input `states` (int64, `[batch]`), outputs `probabilities`
-//!   (float64 `pi(.|s)`, `[batch, A]`) and `actions` (int64, the most probable action, the
-//!   first on ties, as `mode: "greedy"`).
+//! - A tanh-Gaussian actor (AC-BOPAH, KLAC, BC, BEAR; §6.2): inputs `observation` (float32,
+//!   `[batch, observation_dim]`, raw units) and `noise` (float32, `[batch, action_dim]`,
+//!   standard normal draws); the graph standardises the observation with the train split's
+//!   statistics, runs the actor's MLP (`MatMul`, `Add`, `Relu`), and outputs `mean` and
+//!   `log_std` (the pre-tanh Gaussian, the log-std clamped to [-20, 2] as the trainer does) and
+//!   `action = max_action * tanh(mean + exp(log_std) * noise)`. Zero noise gives `act`'s
+//!   `mean` mode; standard normal noise a draw of `sample` mode (for BEAR, a draw from its
+//!   actor rather than its best-of-10 rule).
+//! - A VAE decoder (VAE-BC, BCQ): `noise` is the latent (`[batch, latent_dim]`, clipped to
+//!   [-0.5, 0.5] inside the graph, as the decoder is sampled), `action = max_action *
+//!   tanh(D(s, z))`; BCQ's perturbation follows, `clip(a + Phi tanh(f(s, a)), -1, 1)`. Zero noise
+//!   gives the `mean` mode. There is no density, so no `mean` or `log_std` output; BCQ's
+//!   best-of-10 rule needs its critic and is not part of the graph.
+//! - A tabular policy is its table: input `state` (int64, `[batch]`), outputs `probabilities`
+//!   (float64 `pi(.|s)`, `[batch, A]`) and `action` (int64, the most probable action, the first
+//!   on ties, as `mode: "greedy"`).
 //!
 //! The model's metadata names the format (`bopah.onnx-policy`), the algorithm, the policy id
 //! and the sizes.
@@ -21,6 +27,8 @@ use prost::Message;
 
 use crate::rl::continuous::mlp::Mlp;
 use crate::rl::continuous::policy::{ContinuousPolicy, PolicyHead};
+use crate::rl::continuous::tanh_gaussian::{LOG_STD_MAX, LOG_STD_MIN};
+use crate::rl::continuous::vae::VAE_LATENT_CLIP;
 use crate::rl::tabular::policy::TabularPolicy;
 use proto::*;
 
@@ -41,33 +49,63 @@ pub struct ModelInfo {
     pub algorithm: String,
 }
 
-/// The ONNX model of a continuous policy's mean action, serialised.
+/// The ONNX model of a continuous policy, serialised.
 pub fn continuous_policy_model(policy: &ContinuousPolicy, info: &ModelInfo) -> Vec<u8> {
     let (od, ad) = (policy.observation_dim(), policy.action_dim());
     let mut g = Graph::default();
     g.floats("observation_mean", &[od as i64], &policy.observations.mean);
     g.floats("observation_std", &[od as i64], &policy.observations.std);
-    g.node("Sub", &["observations", "observation_mean"], "centred", vec![]);
+    g.node("Sub", &["observation", "observation_mean"], "centred", vec![]);
     g.node("Div", &["centred", "observation_std"], "standardised", vec![]);
-    let squashed = match policy.head {
+    let mut outputs = vec![value_info("action", FLOAT, &[None, Some(ad as i64)])];
+    let (squashed, noise_dim) = match policy.head {
         PolicyHead::TanhGaussian => {
-            let out = g.mlp("actor", &policy.actor, "standardised", None);
+            let out = g.mlp("actor", &policy.actor, "standardised");
             g.ints("mean_starts", &[0]);
             g.ints("mean_ends", &[ad as i64]);
-            g.ints("mean_axes", &[1]);
+            g.ints("log_std_ends", &[2 * ad as i64]);
+            g.ints("slice_axes", &[1]);
             g.node(
                 "Slice",
-                &[&out, "mean_starts", "mean_ends", "mean_axes"],
+                &[&out, "mean_starts", "mean_ends", "slice_axes"],
                 "mean",
                 vec![],
             );
-            g.node("Tanh", &["mean"], "squashed", vec![]);
-            "squashed".to_string()
+            g.node(
+                "Slice",
+                &[&out, "mean_ends", "log_std_ends", "slice_axes"],
+                "raw_log_std",
+                vec![],
+            );
+            g.floats("log_std_min", &[], &[LOG_STD_MIN]);
+            g.floats("log_std_max", &[], &[LOG_STD_MAX]);
+            g.node(
+                "Clip",
+                &["raw_log_std", "log_std_min", "log_std_max"],
+                "log_std",
+                vec![],
+            );
+            g.node("Exp", &["log_std"], "std", vec![]);
+            g.node("Mul", &["std", "noise"], "scaled_noise", vec![]);
+            g.node("Add", &["mean", "scaled_noise"], "pre_tanh", vec![]);
+            g.node("Tanh", &["pre_tanh"], "squashed", vec![]);
+            outputs.push(value_info("mean", FLOAT, &[None, Some(ad as i64)]));
+            outputs.push(value_info("log_std", FLOAT, &[None, Some(ad as i64)]));
+            ("squashed".to_string(), ad)
         }
-        PolicyHead::VaeDecoder { .. } => {
-            let out = g.mlp("decoder", &policy.actor, "standardised", Some(od));
+        PolicyHead::VaeDecoder { latent_dim } => {
+            g.floats("latent_min", &[], &[-VAE_LATENT_CLIP]);
+            g.floats("latent_max", &[], &[VAE_LATENT_CLIP]);
+            g.node("Clip", &["noise", "latent_min", "latent_max"], "latent", vec![]);
+            g.node(
+                "Concat",
+                &["standardised", "latent"],
+                "decoder_input",
+                vec![int("axis", 1)],
+            );
+            let out = g.mlp("decoder", &policy.actor, "decoder_input");
             g.node("Tanh", &[&out], "decoded", vec![]);
-            "decoded".to_string()
+            ("decoded".to_string(), latent_dim)
         }
     };
     let squashed = match policy.ranking.as_ref().and_then(|r| r.perturbation.as_ref()) {
@@ -78,7 +116,7 @@ pub fn continuous_policy_model(policy: &ContinuousPolicy, info: &ModelInfo) -> V
                 "perturbation_input",
                 vec![int("axis", 1)],
             );
-            let raw = g.mlp("perturbation", net, "perturbation_input", None);
+            let raw = g.mlp("perturbation", net, "perturbation_input");
             g.node("Tanh", &[&raw], "perturbation_tanh", vec![]);
             g.floats("phi", &[], &[*phi]);
             g.node("Mul", &["perturbation_tanh", "phi"], "perturbation", vec![]);
@@ -91,11 +129,13 @@ pub fn continuous_policy_model(policy: &ContinuousPolicy, info: &ModelInfo) -> V
         None => squashed,
     };
     g.floats("max_action", &[], &[policy.max_action]);
-    g.node("Mul", &[&squashed, "max_action"], "actions", vec![]);
-    let inputs = vec![value_info("observations", FLOAT, &[None, Some(od as i64)])];
-    let outputs = vec![value_info("actions", FLOAT, &[None, Some(ad as i64)])];
-    let sizes = [("observation_dim", od), ("action_dim", ad)];
-    model(g, inputs, outputs, info, "mean", &sizes, policy.max_action)
+    g.node("Mul", &[&squashed, "max_action"], "action", vec![]);
+    let inputs = vec![
+        value_info("observation", FLOAT, &[None, Some(od as i64)]),
+        value_info("noise", FLOAT, &[None, Some(noise_dim as i64)]),
+    ];
+    let sizes = [("observation_dim", od), ("action_dim", ad), ("noise_dim", noise_dim)];
+    model(g, inputs, outputs, info, &sizes, policy.max_action)
 }
 
 /// The ONNX model of a tabular policy's table and its greedy action, serialised.
@@ -109,20 +149,20 @@ pub fn tabular_policy_model(policy: &TabularPolicy, info: &ModelInfo) -> Vec<u8>
         name: "pi".into(),
         ..Default::default()
     });
-    g.node("Gather", &["pi", "states"], "probabilities", vec![int("axis", 0)]);
+    g.node("Gather", &["pi", "state"], "probabilities", vec![int("axis", 0)]);
     g.node(
         "ArgMax",
         &["probabilities"],
-        "actions",
+        "action",
         vec![int("axis", 1), int("keepdims", 0)],
     );
-    let inputs = vec![value_info("states", INT64, &[None])];
+    let inputs = vec![value_info("state", INT64, &[None])];
     let outputs = vec![
         value_info("probabilities", DOUBLE, &[None, Some(a)]),
-        value_info("actions", INT64, &[None]),
+        value_info("action", INT64, &[None]),
     ];
     let sizes = [("states", policy.states), ("actions", policy.actions)];
-    model(g, inputs, outputs, info, "greedy", &sizes, 0.0)
+    model(g, inputs, outputs, info, &sizes, 0.0)
 }
 
 fn model(
@@ -130,7 +170,6 @@ fn model(
     input: Vec<ValueInfoProto>,
     output: Vec<ValueInfoProto>,
     info: &ModelInfo,
-    mode: &str,
     sizes: &[(&str, usize)],
     max_action: f32,
 ) -> Vec<u8> {
@@ -138,7 +177,6 @@ fn model(
         ("format", "bopah.onnx-policy".to_string()),
         ("policy_id", info.policy_id.clone()),
         ("algorithm", info.algorithm.clone()),
-        ("mode", mode.to_string()),
     ];
     metadata.extend(sizes.iter().map(|(k, v)| (*k, v.to_string())));
     if max_action > 0.0 {
@@ -148,7 +186,7 @@ fn model(
         ir_version: IR_VERSION,
         producer_name: "bopah".into(),
         producer_version: env!("CARGO_PKG_VERSION").into(),
-        doc_string: format!("bopah {} policy {} ({mode} action)", info.algorithm, info.policy_id),
+        doc_string: format!("bopah {} policy {}", info.algorithm, info.policy_id),
         graph: Some(GraphProto {
             node: g.nodes,
             name: "policy".into(),
@@ -207,21 +245,19 @@ impl Graph {
         });
     }
 
-    /// `net` applied to `input` (`x W + b`, ReLU between layers, as [`Mlp::forward`]); with
-    /// `first_rows`, only that many leading inputs of the first layer (the rest are zero).
+    /// `net` applied to `input` (`x W + b`, ReLU between layers, as [`Mlp::forward`]).
     /// Returns the output's name.
-    fn mlp(&mut self, prefix: &str, net: &Mlp, input: &str, first_rows: Option<usize>) -> String {
+    fn mlp(&mut self, prefix: &str, net: &Mlp, input: &str) -> String {
         let layers = net.sizes.len() - 1;
         let mut x = input.to_string();
         let mut offset = 0;
         for l in 0..layers {
             let (fan_in, fan_out) = (net.sizes[l], net.sizes[l + 1]);
-            let rows = if l == 0 { first_rows.unwrap_or(fan_in) } else { fan_in };
-            let weights = &net.params[offset..offset + rows * fan_out];
+            let weights = &net.params[offset..offset + fan_in * fan_out];
             let bias = &net.params[offset + fan_in * fan_out..offset + fan_in * fan_out + fan_out];
             offset += fan_in * fan_out + fan_out;
             let (w, b) = (format!("{prefix}_w{l}"), format!("{prefix}_b{l}"));
-            self.floats(&w, &[rows as i64, fan_out as i64], weights);
+            self.floats(&w, &[fan_in as i64, fan_out as i64], weights);
             self.floats(&b, &[fan_out as i64], bias);
             let product = format!("{prefix}_product{l}");
             let affine = format!("{prefix}_affine{l}");

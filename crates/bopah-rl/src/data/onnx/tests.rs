@@ -1,6 +1,7 @@
 //! The exported graphs, read back from their bytes and run by a small interpreter of the ONNX
 //! operators they use (written from the operator specifications, not from the policy code),
-//! against the policy's own `mean_action` and greedy answers. onnxruntime checks the same
+//! against the policy's own answers: the mean action, the Gaussian, a reparameterised draw,
+//! the decoded latent, the greedy action. onnxruntime checks the same
 //! files from Python (`clients/python/tests`).
 
 use std::collections::HashMap;
@@ -11,6 +12,8 @@ use rand_chacha::ChaCha8Rng;
 use super::proto::*;
 use super::*;
 use crate::rl::continuous::policy::{CandidateRanking, RankingRule, Standardiser};
+use crate::rl::continuous::tanh_gaussian::{sample as squashed_sample, LOG_STD_MAX, LOG_STD_MIN};
+use crate::rl::continuous::vae::{decode, VAE_LATENT_CLIP};
 use crate::rl::tabular::policy::ActMode;
 
 /// A dense row-major tensor of f64 (every element type the graphs use fits).
@@ -52,14 +55,13 @@ fn attr(node: &NodeProto, name: &str) -> Option<i64> {
     node.attribute.iter().find(|a| a.name == name).map(|a| a.i)
 }
 
-/// Runs the graph on one input, rounding to f32 after each float operator as a float32
+/// Runs the graph on its inputs, rounding to f32 after each float operator as a float32
 /// runtime does.
-fn run(bytes: &[u8], input: T) -> HashMap<String, T> {
+fn run(bytes: &[u8], inputs: Vec<(&str, T)>) -> HashMap<String, T> {
     let model = ModelProto::decode(bytes).expect("the model decodes");
     assert_eq!((model.ir_version, model.opset_import[0].version), (IR_VERSION, OPSET));
     let graph = model.graph.expect("a graph");
     let mut values: HashMap<String, T> = graph.initializer.iter().map(|t| (t.name.clone(), tensor(t))).collect();
-    let input_name = graph.input[0].name.clone();
     let float = graph.input[0]
         .r#type
         .as_ref()
@@ -69,7 +71,15 @@ fn run(bytes: &[u8], input: T) -> HashMap<String, T> {
         .unwrap()
         .elem_type
         == FLOAT;
-    values.insert(input_name, input);
+    let declared: Vec<&str> = graph.input.iter().map(|i| i.name.as_str()).collect();
+    assert_eq!(
+        declared,
+        inputs.iter().map(|(n, _)| *n).collect::<Vec<_>>(),
+        "the graph's inputs"
+    );
+    for (name, t) in inputs {
+        values.insert(name.to_string(), t);
+    }
     let round = |t: T| {
         if float {
             T {
@@ -89,6 +99,7 @@ fn run(bytes: &[u8], input: T) -> HashMap<String, T> {
             "Mul" => broadcast(&x(0), &x(1), |a, b| a * b),
             "Relu" => broadcast(&x(0), &x(0), |a, _| a.max(0.0)),
             "Tanh" => broadcast(&x(0), &x(0), |a, _| a.tanh()),
+            "Exp" => broadcast(&x(0), &x(0), |a, _| a.exp()),
             "Clip" => {
                 let (lo, hi) = (x(1).data[0], x(2).data[0]);
                 broadcast(&x(0), &x(0), |a, _| a.clamp(lo, hi))
@@ -218,40 +229,107 @@ fn policy(head: PolicyHead, od: usize, ad: usize, perturbation: bool, rng: &mut 
     }
 }
 
-fn assert_mean_actions_match(policy: &ContinuousPolicy, rng: &mut ChaCha8Rng) {
-    let (od, ad, rows) = (policy.observation_dim(), policy.action_dim(), 7);
-    let obs = observations(rng, rows, od);
-    let out = run(
-        &continuous_policy_model(policy, &info()),
-        T {
-            dims: vec![rows, od],
-            data: obs.iter().map(|&x| f64::from(x)).collect(),
-        },
-    );
-    let actions = &out["actions"];
-    assert_eq!(actions.dims, vec![rows, ad]);
-    let mut worst = 0.0f64;
-    for (r, o) in obs.chunks(od).enumerate() {
-        let expected = policy.mean_action(o, rng);
-        for (j, e) in expected.iter().enumerate() {
-            worst = worst.max((actions.data[r * ad + j] - f64::from(*e)).abs());
-        }
+fn floats(rows: usize, cols: usize, data: &[f32]) -> T {
+    T {
+        dims: vec![rows, cols],
+        data: data.iter().map(|&x| f64::from(x)).collect(),
     }
+}
+
+fn largest_difference(got: &T, expected: &[f32]) -> f64 {
+    assert_eq!(got.data.len(), expected.len());
+    got.data
+        .iter()
+        .zip(expected)
+        .map(|(g, e)| (g - f64::from(*e)).abs())
+        .fold(0.0, f64::max)
+}
+
+/// The graph's outputs for `obs` (`rows` of them) and `noise`.
+fn outputs(policy: &ContinuousPolicy, obs: &[f32], noise: &[f32]) -> HashMap<String, T> {
+    let (od, rows) = (policy.observation_dim(), obs.len() / policy.observation_dim());
+    run(
+        &continuous_policy_model(policy, &info()),
+        vec![
+            ("observation", floats(rows, od, obs)),
+            ("noise", floats(rows, noise.len() / rows, noise)),
+        ],
+    )
+}
+
+/// Zero noise gives `act`'s mean mode.
+fn assert_zero_noise_is_the_mean_action(policy: &ContinuousPolicy, noise_dim: usize, rng: &mut ChaCha8Rng) {
+    let (od, rows) = (policy.observation_dim(), 7);
+    let obs = observations(rng, rows, od);
+    let out = outputs(policy, &obs, &vec![0.0; rows * noise_dim]);
+    assert_eq!(out["action"].dims, vec![rows, policy.action_dim()]);
+    let expected: Vec<f32> = obs.chunks(od).flat_map(|o| policy.mean_action(o, rng)).collect();
+    let worst = largest_difference(&out["action"], &expected);
     assert!(worst < 1e-5, "largest difference {worst}");
 }
 
-#[test]
-fn tanh_gaussian_graph_computes_the_mean_action() {
-    let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let p = policy(PolicyHead::TanhGaussian, 3, 2, false, &mut rng);
-    assert_mean_actions_match(&p, &mut rng);
+fn noise(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|_| 1.5 * crate::rl::continuous::standard_normal(rng))
+        .collect()
 }
 
 #[test]
-fn vae_decoder_graph_computes_the_decoder_at_zero_latent() {
+fn tanh_gaussian_graph_gives_the_gaussian_and_the_reparameterised_action() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let (od, ad, rows) = (3, 2, 9);
+    let mut p = policy(PolicyHead::TanhGaussian, od, ad, false, &mut rng);
+    // Push some raw log-stds past the clamp, so that the Clip shows.
+    let last_bias = p.actor.params.len() - 2 * ad;
+    p.actor.params[last_bias + ad] = 4.0;
+    p.actor.params[last_bias + ad + 1] = -30.0;
+    assert_zero_noise_is_the_mean_action(&p, ad, &mut rng);
+    let obs = observations(&mut rng, rows, od);
+    let eps = noise(&mut rng, rows * ad);
+    let out = outputs(&p, &obs, &eps);
+    let (mut mean, mut log_std, mut action) = (Vec::new(), Vec::new(), Vec::new());
+    for (o, e) in obs.chunks(od).zip(eps.chunks(ad)) {
+        let (m, ls) = p.gaussian(o);
+        for j in 0..ad {
+            action.push(p.max_action * squashed_sample(m[j], ls[j], e[j]).action);
+        }
+        mean.extend(m);
+        log_std.extend(ls);
+    }
+    assert!(log_std.contains(&LOG_STD_MAX) && log_std.contains(&LOG_STD_MIN));
+    for (name, expected) in [("mean", &mean), ("log_std", &log_std), ("action", &action)] {
+        let worst = largest_difference(&out[name], expected);
+        assert!(worst < 1e-5, "{name}: largest difference {worst}");
+    }
+}
+
+#[test]
+fn vae_decoder_graph_decodes_the_clipped_latent() {
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let p = policy(PolicyHead::VaeDecoder { latent_dim: 4 }, 5, 2, false, &mut rng);
-    assert_mean_actions_match(&p, &mut rng);
+    let (od, latent, rows) = (5, 4, 8);
+    let p = policy(PolicyHead::VaeDecoder { latent_dim: latent }, od, 2, false, &mut rng);
+    assert_zero_noise_is_the_mean_action(&p, latent, &mut rng);
+    let obs = observations(&mut rng, rows, od);
+    let z = noise(&mut rng, rows * latent);
+    assert!(
+        z.iter().any(|v| v.abs() > VAE_LATENT_CLIP),
+        "some latents reach the clip"
+    );
+    let out = outputs(&p, &obs, &z);
+    assert!(!out.contains_key("mean"), "a decoder has no density");
+    let expected: Vec<f32> = obs
+        .chunks(od)
+        .zip(z.chunks(latent))
+        .flat_map(|(o, z)| {
+            let clipped: Vec<f32> = z.iter().map(|v| v.clamp(-VAE_LATENT_CLIP, VAE_LATENT_CLIP)).collect();
+            decode(&p.actor, &p.observations.apply(o), &clipped)
+                .into_iter()
+                .map(|a| a * p.max_action)
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let worst = largest_difference(&out["action"], &expected);
+    assert!(worst < 1e-5, "largest difference {worst}");
 }
 
 #[test]
@@ -262,7 +340,7 @@ fn bcq_graph_adds_the_clipped_perturbation() {
     if let Some(r) = p.ranking.as_mut() {
         r.perturbation.as_mut().unwrap().1 = 1.5;
     }
-    assert_mean_actions_match(&p, &mut rng);
+    assert_zero_noise_is_the_mean_action(&p, 2, &mut rng);
 }
 
 #[test]
@@ -273,17 +351,20 @@ fn tabular_graph_gives_the_table_rows_and_the_first_most_probable_action() {
     let states = [2.0, 0.0, 1.0, 1.0];
     let out = run(
         &tabular_policy_model(&p, &info()),
-        T {
-            dims: vec![4],
-            data: states.to_vec(),
-        },
+        vec![(
+            "state",
+            T {
+                dims: vec![4],
+                data: states.to_vec(),
+            },
+        )],
     );
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     for (i, &s) in states.iter().enumerate() {
         let s = s as usize;
         assert_eq!(&out["probabilities"].data[i * 3..(i + 1) * 3], p.row(s));
         assert_eq!(
-            out["actions"].data[i] as usize,
+            out["action"].data[i] as usize,
             p.act(s, ActMode::Greedy, &mut rng).action
         );
     }
