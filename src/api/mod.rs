@@ -9,6 +9,7 @@ pub mod error;
 pub mod jobs;
 pub mod metrics;
 pub mod policies;
+pub mod problem;
 pub mod query;
 pub mod refusals;
 pub mod system;
@@ -128,6 +129,7 @@ pub fn router(state: AppState) -> Router {
         .method_not_allowed_fallback(refusals::method_not_allowed)
         .layer(DefaultBodyLimit::max(body::MAX_JSON_BYTES))
         .layer(axum::middleware::from_fn(refusals::in_error_shape))
+        .layer(axum::middleware::from_fn(problem::negotiate))
         .layer(TraceLayer::new_for_http().make_span_with(|req: &Request<_>| {
             let id = req
                 .headers()

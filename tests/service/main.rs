@@ -4,6 +4,7 @@
 mod bad_input;
 mod continuous;
 mod continuous_jobs;
+mod conventions;
 mod documented;
 mod full_path;
 mod helpers;
