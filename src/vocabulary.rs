@@ -41,6 +41,7 @@ bopah_rl::word! {
         MethodNotAllowed = "method_not_allowed",
         DatasetInUse = "dataset_in_use",
         JobFinished = "job_finished",
+        JobNotFinished = "job_not_finished",
         NoResult = "no_result",
         PayloadTooLarge = "payload_too_large",
         UriTooLong = "uri_too_long",

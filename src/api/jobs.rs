@@ -21,7 +21,7 @@ use super::AppState;
 use crate::jobs::result::JobResultView;
 use crate::jobs::trainer::{DatasetFacts, JobSpec};
 use crate::store::datasets::DatasetRow;
-use crate::store::jobs::{CancelOutcome, JobFilter, JobRow};
+use crate::store::jobs::{CancelOutcome, JobDeleteOutcome, JobFilter, JobRow};
 use crate::store::{self, StoreError};
 use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
 
@@ -319,6 +319,35 @@ pub async fn list_jobs(
 pub async fn get_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<JobView>, ApiError> {
     let id = parse_id("id", &id)?;
     Ok(Json(JobView::of(job_or_404(&state, &id).await?)))
+}
+
+/// Delete a finished job with its result and its policy (row and file). A queued or running
+/// job answers 409 `job_not_finished`: cancel it first.
+#[utoipa::path(delete, path = "/v1/jobs/{id}", tag = "jobs",
+    params(("id" = String, Path, description = "Job id (uuid)")),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 400, body = ErrorBody),
+        (status = 404, body = ErrorBody),
+        (status = 409, description = "Queued or running", body = ErrorBody),
+    ))]
+pub async fn delete_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+    let id = parse_id("id", &id)?;
+    match store::jobs::delete_finished(&state.store.pool, &id).await? {
+        JobDeleteOutcome::Deleted { policy } => {
+            if let Some((policy_id, path)) = policy {
+                state.policies.evict(&policy_id);
+                let _ = tokio::fs::remove_file(state.store.path_of(&path)).await;
+            }
+            state.queue.changed(&id);
+            Ok(StatusCode::NO_CONTENT)
+        }
+        JobDeleteOutcome::NotFinished(status) => Err(ApiError::Conflict {
+            code: ErrorCode::JobNotFinished,
+            message: format!("job {id} is {status}; cancel it before deleting it"),
+        }),
+        JobDeleteOutcome::NotFound => Err(not_found(id)),
+    }
 }
 
 /// Cancel a job: a queued one at once (200), a running one at its next progress check (202).

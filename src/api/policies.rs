@@ -7,7 +7,7 @@ use std::fmt::Write;
 use std::sync::{Arc, RwLock};
 
 use axum::extract::{Path, State};
-use axum::http::header;
+use axum::http::{header, StatusCode};
 use axum::response::IntoResponse;
 use axum::Json;
 use rand::SeedableRng;
@@ -17,7 +17,7 @@ use utoipa::ToSchema;
 
 use super::body::{parse_id, JsonBody, JsonBytes, RequestBody};
 use super::error::{ApiError, ErrorBody};
-use super::query::{QueryParameters, QueryParams};
+use super::query::{PageQuery, QueryParameters, QueryParams};
 use super::AppState;
 use crate::data::continuous_policy_file::ContinuousPolicyFile;
 use crate::data::onnx::{continuous_policy_model, tabular_policy_model, ModelInfo};
@@ -49,6 +49,11 @@ pub enum LoadedPolicy {
 }
 
 impl PolicyCache {
+    /// Forget a deleted policy.
+    pub fn evict(&self, id: &str) {
+        self.loaded.write().unwrap().remove(id);
+    }
+
     /// The policy, from memory or its file.
     async fn get(&self, state: &AppState, id: &str) -> Result<(Arc<LoadedPolicy>, Option<PolicyRow>), ApiError> {
         if let Some(p) = self.loaded.read().unwrap().get(id) {
@@ -232,23 +237,77 @@ async fn policy_or_404(state: &AppState, id: &str) -> Result<PolicyRow, ApiError
     responses((status = 200, body = PolicyView), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<PolicyView>, ApiError> {
     let id = parse_id("id", &id)?;
-    let row = policy_or_404(&state, &id).await?;
-    let tabular = row.kind == DatasetKind::Tabular;
-    Ok(Json(PolicyView {
-        download: download_url(&row.id),
-        onnx: format!("{}?format=onnx", download_url(&row.id)),
-        id: row.id,
-        job_id: row.job_id,
-        dataset_id: row.dataset_id,
-        kind: row.kind,
-        algorithm: row.algorithm,
-        states: tabular.then_some(row.states),
-        actions: tabular.then_some(row.actions),
-        observation_dim: row.observation_dim,
-        action_dim: row.action_dim,
-        sha256: row.sha256,
-        created_at: row.created_at,
+    Ok(Json(PolicyView::of(policy_or_404(&state, &id).await?)))
+}
+
+impl PolicyView {
+    fn of(row: PolicyRow) -> PolicyView {
+        let tabular = row.kind == DatasetKind::Tabular;
+        PolicyView {
+            download: download_url(&row.id),
+            onnx: format!("{}?format=onnx", download_url(&row.id)),
+            id: row.id,
+            job_id: row.job_id,
+            dataset_id: row.dataset_id,
+            kind: row.kind,
+            algorithm: row.algorithm,
+            states: tabular.then_some(row.states),
+            actions: tabular.then_some(row.actions),
+            observation_dim: row.observation_dim,
+            action_dim: row.action_dim,
+            sha256: row.sha256,
+            created_at: row.created_at,
+        }
+    }
+}
+
+/// A page of policies.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct PolicyList {
+    pub policies: Vec<PolicyView>,
+    /// Policies in all.
+    pub total: i64,
+    pub limit: i64,
+    pub offset: i64,
+}
+
+/// List policies, newest first, paged like jobs and datasets.
+#[utoipa::path(get, path = "/v1/policies", tag = "policies",
+    params(PageQuery),
+    responses((status = 200, body = PolicyList), (status = 400, body = ErrorBody)))]
+pub async fn list_policies(
+    State(state): State<AppState>,
+    QueryParams(page): QueryParams<PageQuery>,
+) -> Result<Json<PolicyList>, ApiError> {
+    let (limit, offset) = page.resolve();
+    let rows = store::policies::list(&state.store.pool, limit, offset).await?;
+    Ok(Json(PolicyList {
+        policies: rows.into_iter().map(PolicyView::of).collect(),
+        total: store::policies::count(&state.store.pool).await?,
+        limit,
+        offset,
     }))
+}
+
+/// Delete a policy and its file. Its job and the job's result stay; the result then names a
+/// policy that answers 404.
+#[utoipa::path(delete, path = "/v1/policies/{id}", tag = "policies",
+    params(("id" = String, Path, description = "Policy id (uuid)")),
+    responses((status = 204, description = "Deleted"), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn delete_policy(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+    let id = parse_id("id", &id)?;
+    match store::policies::delete(&state.store.pool, &id).await? {
+        Some(path) => {
+            state.policies.evict(&id);
+            let _ = tokio::fs::remove_file(state.store.path_of(&path)).await;
+            Ok(StatusCode::NO_CONTENT)
+        }
+        None => Err(ApiError::NotFound {
+            resource: "policy",
+            id,
+            field: Some("id".into()),
+        }),
+    }
 }
 
 /// Where a policy's file is downloaded from.

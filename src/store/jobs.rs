@@ -291,3 +291,45 @@ pub async fn cancel_requested(pool: &SqlitePool, id: &str) -> Result<bool, Store
         .await?;
     Ok(flag == Some(1))
 }
+
+/// What [`delete_finished`] did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum JobDeleteOutcome {
+    /// The job, its result and its policy rows are gone; `policy` is the policy's id and the
+    /// path of its now unreferenced file.
+    Deleted {
+        policy: Option<(String, String)>,
+    },
+    /// Queued or running: cancel it first.
+    NotFinished(JobStatus),
+    NotFound,
+}
+
+/// Delete a finished job with its result and policy, in one transaction. A finished job's
+/// status never changes again, so the check and the deletes cannot race a worker.
+pub async fn delete_finished(pool: &SqlitePool, id: &str) -> Result<JobDeleteOutcome, StoreError> {
+    let mut tx = pool.begin().await?;
+    let status: Option<JobStatus> = sqlx::query_scalar("SELECT status FROM jobs WHERE id = ?")
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await?;
+    match status {
+        None => return Ok(JobDeleteOutcome::NotFound),
+        Some(s) if !s.is_finished() => return Ok(JobDeleteOutcome::NotFinished(s)),
+        Some(_) => {}
+    }
+    let policy: Option<(String, String)> = sqlx::query_as("DELETE FROM policies WHERE job_id = ? RETURNING id, path")
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await?;
+    sqlx::query("DELETE FROM job_results WHERE job_id = ?")
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+    sqlx::query("DELETE FROM jobs WHERE id = ?")
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(JobDeleteOutcome::Deleted { policy })
+}

@@ -117,3 +117,29 @@ pub async fn result_of(pool: &SqlitePool, job_id: &str) -> Result<Option<String>
         .fetch_optional(pool)
         .await?)
 }
+
+/// A page of policies, newest first.
+pub async fn list(pool: &SqlitePool, limit: i64, offset: i64) -> Result<Vec<PolicyRow>, StoreError> {
+    Ok(
+        sqlx::query_as("SELECT * FROM policies ORDER BY created_at DESC, id LIMIT ?1 OFFSET ?2")
+            .bind(limit)
+            .bind(offset)
+            .fetch_all(pool)
+            .await?,
+    )
+}
+
+pub async fn count(pool: &SqlitePool) -> Result<i64, StoreError> {
+    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM policies")
+        .fetch_one(pool)
+        .await?)
+}
+
+/// Delete a policy's row; the path of its now unreferenced file, or `None` if there was no
+/// such policy. Its job and result stay (the result names a policy that is gone).
+pub async fn delete(pool: &SqlitePool, id: &str) -> Result<Option<String>, StoreError> {
+    Ok(sqlx::query_scalar("DELETE FROM policies WHERE id = ?1 RETURNING path")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?)
+}

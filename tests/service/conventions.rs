@@ -76,3 +76,95 @@ async fn errors_come_as_problem_details_when_asked_for_and_as_before_otherwise()
     let _: Value = r.json();
     app.stop().await;
 }
+
+fn policy_files(app: &TestApp) -> usize {
+    std::fs::read_dir(app.dir.path().join("policies")).unwrap().count()
+}
+
+#[tokio::test]
+async fn policies_are_paged_and_policies_and_finished_jobs_delete_with_their_files() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let ds = app.upload_fixture("N10").await;
+    let mut jobs = Vec::new();
+    for _ in 0..3 {
+        jobs.push(
+            app.submit(&ds, "basic-rl", json!({})).await.json()["id"]
+                .as_str()
+                .unwrap()
+                .to_string(),
+        );
+    }
+    // Queued: not deletable.
+    let r = app.delete(&format!("/v1/jobs/{}", jobs[0])).await;
+    assert_eq!((r.status, r.error_code()), (409, "job_not_finished".into()));
+    assert_eq!(app.run_pending_jobs().await.len(), 3);
+    let policy_of = |j: Value| j["policy_id"].as_str().unwrap().to_string();
+    let mut policies = Vec::new();
+    for j in &jobs {
+        policies.push(policy_of(app.get(&format!("/v1/jobs/{j}")).await.json()));
+    }
+    assert_eq!(policy_files(&app), 3);
+
+    // Pages: newest first, total counts all, pages do not overlap.
+    let all = app.get("/v1/policies").await.json();
+    assert_eq!(
+        (all["total"].as_i64(), all["limit"].as_i64(), all["offset"].as_i64()),
+        (Some(3), Some(50), Some(0))
+    );
+    let ids = |page: &Value| -> Vec<String> {
+        page["policies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["id"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let listed = ids(&all);
+    let mut sorted = listed.clone();
+    sorted.sort();
+    let mut expected = policies.clone();
+    expected.sort();
+    assert_eq!(sorted, expected);
+    let first = ids(&app.get("/v1/policies?limit=2").await.json());
+    let rest = ids(&app.get("/v1/policies?limit=2&offset=2").await.json());
+    assert_eq!([first, rest].concat(), listed);
+    let bad = app.get("/v1/policies?limit=0").await;
+    assert_eq!(
+        (bad.status, bad.error_code(), bad.json()["error"]["field"].clone()),
+        (400, "invalid_query".into(), json!("limit"))
+    );
+
+    // A policy goes with its file; its job stays.
+    let act = |p: &str| format!("/v1/policies/{p}/act");
+    assert_eq!(
+        app.post_json(&act(&policies[0]), &json!({"states": [0]})).await.status,
+        200
+    );
+    assert_eq!(app.delete(&format!("/v1/policies/{}", policies[0])).await.status, 204);
+    assert_eq!(app.get(&format!("/v1/policies/{}", policies[0])).await.status, 404);
+    assert_eq!(
+        app.post_json(&act(&policies[0]), &json!({"states": [0]})).await.status,
+        404,
+        "not served from memory"
+    );
+    assert_eq!(app.get(&format!("/v1/jobs/{}", jobs[0])).await.status, 200);
+    assert_eq!(policy_files(&app), 2);
+    assert_eq!(app.delete(&format!("/v1/policies/{}", policies[0])).await.status, 404);
+
+    // A finished job goes with its result, its policy and the policy's file.
+    assert_eq!(app.delete(&format!("/v1/jobs/{}", jobs[1])).await.status, 204);
+    for path in [
+        format!("/v1/jobs/{}", jobs[1]),
+        format!("/v1/jobs/{}/result", jobs[1]),
+        format!("/v1/policies/{}", policies[1]),
+    ] {
+        assert_eq!(app.get(&path).await.status, 404, "{path}");
+    }
+    assert_eq!(policy_files(&app), 1);
+    assert_eq!(app.get("/v1/policies").await.json()["total"], 1);
+    assert_eq!(app.get("/v1/jobs").await.json()["total"], 2);
+    assert_eq!(app.delete(&format!("/v1/jobs/{}", jobs[1])).await.status, 404);
+    // The job whose policy was deleted first deletes too.
+    assert_eq!(app.delete(&format!("/v1/jobs/{}", jobs[0])).await.status, 204);
+    app.stop().await;
+}

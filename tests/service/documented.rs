@@ -459,6 +459,10 @@ async fn every_documented_error_code_can_be_produced() {
         &app.delete(&format!("/v1/datasets/{tabular}")).await.error_code(),
         "dataset in use",
     );
+    saw(
+        &app.delete(&format!("/v1/jobs/{queued}")).await.error_code(),
+        "delete a queued job",
+    );
     app.run_pending_jobs().await;
     saw(
         &post(&format!("/v1/jobs/{queued}/cancel"), None, String::new())
