@@ -42,6 +42,8 @@ bopah_rl::word! {
         DatasetInUse = "dataset_in_use",
         JobFinished = "job_finished",
         JobNotFinished = "job_not_finished",
+        IdempotencyKeyReused = "idempotency_key_reused",
+        InvalidHeader = "invalid_header",
         NoResult = "no_result",
         PayloadTooLarge = "payload_too_large",
         UriTooLong = "uri_too_long",

@@ -81,10 +81,19 @@ fn policy_row(job_id: &str) -> bopah::store::policies::PolicyRow {
 
 /// A running job, claimed.
 async fn running_job(store: &Store, id: &str) {
-    bopah::store::jobs::insert(&store.pool, id, "d", Algorithm::Bopah, "{}", 0, None)
-        .await
-        .unwrap()
-        .expect("the dataset exists");
+    let job = bopah::store::jobs::NewJob {
+        id,
+        dataset_id: "d",
+        algorithm: Algorithm::Bopah,
+        params: "{}",
+        seed: 0,
+        spec: None,
+    };
+    let enqueued = bopah::store::jobs::insert(&store.pool, job, None).await.unwrap();
+    assert!(
+        matches!(enqueued, bopah::store::jobs::Enqueued::Queued(_)),
+        "the dataset exists"
+    );
     let claimed = bopah::store::jobs::claim_next(&store.pool).await.unwrap().unwrap();
     assert_eq!((claimed.id.as_str(), claimed.status.as_str()), (id, "running"));
 }

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use axum::body::Body;
 use axum::extract::{Path, State};
 use axum::http::{header, HeaderMap, StatusCode};
-use axum::response::IntoResponse;
+use axum::response::{IntoResponse, Response};
 use axum::Json;
 use futures_util::StreamExt;
 use serde::Serialize;
@@ -17,12 +17,14 @@ use utoipa::ToSchema;
 
 use super::body::{media_type, parse_id};
 use super::error::{ApiError, ErrorBody};
+use super::idempotency;
 use super::query::{PageQuery, QueryParameters, QueryParams};
 use super::AppState;
 use crate::data::dataset::Dimensions;
 use crate::data::summary::{ContinuousSummary, DatasetSummary};
 use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
 use crate::store::datasets::{DatasetRow, DeleteOutcome};
+use crate::store::idempotency::Answer;
 use crate::store::{self, files};
 use crate::vocabulary::{DatasetKind, ErrorCode};
 
@@ -222,7 +224,8 @@ impl Drop for RemoveOnDrop {
     post,
     path = "/v1/datasets",
     tag = "datasets",
-    params(UploadQuery),
+    params(UploadQuery, ("Idempotency-Key" = Option<String>, Header,
+        description = "1 to 255 visible ASCII characters: a retry with the same key and upload gets the first answer and stores nothing new")),
     request_body(description = "The file itself: JSON lines (one row per transition), CSV with a header, or a D4RL-style NPZ",
         content(
             (String = "application/x-ndjson"),
@@ -232,6 +235,7 @@ impl Drop for RemoveOnDrop {
     responses(
         (status = 201, description = "Stored", body = DatasetView),
         (status = 400, description = "Bad query or malformed rows", body = ErrorBody),
+        (status = 409, description = "The Idempotency-Key was used for another upload", body = ErrorBody),
         (status = 413, description = "Larger than the upload limit", body = ErrorBody),
         (status = 415, description = "Wrong content type", body = ErrorBody),
         (status = 422, description = "A row breaks a rule (named row and field)", body = ErrorBody),
@@ -242,8 +246,10 @@ pub async fn upload_dataset(
     QueryParams(query): QueryParams<UploadQuery>,
     headers: HeaderMap,
     body: Body,
-) -> Result<impl IntoResponse, ApiError> {
+) -> Result<Response, ApiError> {
     let (format, dims) = upload_format(&query, &headers)?;
+    // A malformed key is refused before the body is read.
+    idempotency::key_of(&headers, ROUTE, &[])?;
     let limit = state.max_upload_bytes;
     if let Some(len) = headers
         .get(header::CONTENT_LENGTH)
@@ -287,6 +293,22 @@ pub async fn upload_dataset(
         });
     }
     let sha256 = files::hex(&hasher.finalize());
+    let declared = format!("{:?} {:?}", query.states.map(|c| c.0), query.actions.map(|c| c.0));
+    let key = idempotency::key_of(
+        &headers,
+        ROUTE,
+        &[
+            query.name.trim().as_bytes(),
+            format.as_str().as_bytes(),
+            declared.as_bytes(),
+            sha256.as_bytes(),
+        ],
+    )?;
+    if let Some(key) = &key {
+        if let Some(answer) = idempotency::replay(&state.store.pool, key).await? {
+            return Ok(answer);
+        }
+    }
     let limits = state.limits;
     let parse_path = part.clone();
     let (dataset, summary) = tokio::task::spawn_blocking(move || {
@@ -335,16 +357,29 @@ pub async fn upload_dataset(
         observation_dim: dims.map(|d| d.0),
         action_dim: dims.map(|d| d.1),
     };
-    store::datasets::insert(&state.store.pool, &row).await?;
+    let location = format!("/v1/datasets/{}", row.id);
+    let view = DatasetView::of(row.clone(), false)?;
+    match &key {
+        None => store::datasets::insert(&state.store.pool, &row).await?,
+        Some(key) => {
+            let answer = Answer {
+                status: StatusCode::CREATED.as_u16(),
+                response: serde_json::to_string(&view).map_err(|e| ApiError::Internal(e.into()))?,
+                location: Some(location.clone()),
+            };
+            if !store::datasets::insert_with_key(&state.store.pool, &row, key, &answer).await? {
+                // Another request with this key won: its dataset stands, this file goes.
+                return idempotency::after_lost_race(&state.store.pool, key).await;
+            }
+        }
+    }
     guard.0 = None;
     tracing::info!(dataset_id = %row.id, transitions = row.transitions, bytes, "dataset stored");
-    let location = format!("/v1/datasets/{}", row.id);
-    Ok((
-        StatusCode::CREATED,
-        [(header::LOCATION, location)],
-        Json(DatasetView::of(row, false)?),
-    ))
+    Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(view)).into_response())
 }
+
+/// The route an upload's idempotency key belongs to.
+const ROUTE: &str = "POST /v1/datasets";
 
 /// List datasets, newest first, paged like jobs.
 #[utoipa::path(get, path = "/v1/datasets", tag = "datasets",

@@ -5,9 +5,9 @@ use std::convert::Infallible;
 use std::time::Duration;
 
 use axum::extract::{Path, State};
-use axum::http::{header, StatusCode};
+use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
-use axum::response::IntoResponse;
+use axum::response::{IntoResponse, Response};
 use axum::Json;
 use futures_util::Stream;
 use serde::Serialize;
@@ -16,12 +16,14 @@ use utoipa::ToSchema;
 
 use super::body::{parse_id, BodyId, Failure, JsonBody, RequestBody, Seed};
 use super::error::{ApiError, ErrorBody};
+use super::idempotency;
 use super::query::{Limit, Offset, PageQuery, QueryParameters, QueryParams};
 use super::AppState;
 use crate::jobs::result::JobResultView;
 use crate::jobs::trainer::{DatasetFacts, JobSpec};
 use crate::store::datasets::DatasetRow;
-use crate::store::jobs::{CancelOutcome, JobDeleteOutcome, JobFilter, JobRow};
+use crate::store::idempotency::Answer;
+use crate::store::jobs::{CancelOutcome, Enqueued, JobDeleteOutcome, JobFilter, JobRow, NewJob};
 use crate::store::{self, StoreError};
 use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
 
@@ -187,22 +189,42 @@ async fn job_or_404(state: &AppState, id: &str) -> Result<JobRow, ApiError> {
 
 /// Submit a job; it is validated against its dataset, then queued.
 #[utoipa::path(post, path = "/v1/jobs", tag = "jobs",
+    params(("Idempotency-Key" = Option<String>, Header,
+        description = "1 to 255 visible ASCII characters: a retry with the same key and request gets the first answer and queues nothing new")),
     request_body = JobRequest,
     responses(
         (status = 202, description = "Queued", body = JobView),
         (status = 400, description = "Malformed JSON", body = ErrorBody),
         (status = 404, description = "No such dataset", body = ErrorBody),
+        (status = 409, description = "The Idempotency-Key was used for another request", body = ErrorBody),
         (status = 415, body = ErrorBody),
         (status = 422, description = "Unknown algorithm or bad params", body = ErrorBody),
         (status = 503, description = "Shutting down", body = ErrorBody),
     ))]
 pub async fn submit_job(
     State(state): State<AppState>,
+    headers: HeaderMap,
     JsonBody(request): JsonBody<JobRequest>,
-) -> Result<impl IntoResponse, ApiError> {
+) -> Result<Response, ApiError> {
     let (dataset_id, algorithm) = (request.dataset_id.0, request.algorithm);
     let seed = request.seed.map_or(0, |s| s.0);
     let params = request.params.unwrap_or(Value::Null);
+    let canonical_params = params.to_string();
+    let key = idempotency::key_of(
+        &headers,
+        "POST /v1/jobs",
+        &[
+            dataset_id.as_bytes(),
+            algorithm.as_str().as_bytes(),
+            canonical_params.as_bytes(),
+            &seed.to_le_bytes(),
+        ],
+    )?;
+    if let Some(key) = &key {
+        if let Some(answer) = idempotency::replay(&state.store.pool, key).await? {
+            return Ok(answer);
+        }
+    }
     let dataset_missing = || ApiError::NotFound {
         resource: "dataset",
         id: dataset_id.clone(),
@@ -234,24 +256,37 @@ pub async fn submit_job(
         params
     };
     let id = uuid::Uuid::new_v4().to_string();
-    let row = store::jobs::insert(
-        &state.store.pool,
-        &id,
-        &dataset_id,
+    let location = format!("/v1/jobs/{id}");
+    let params = params.to_string();
+    let job = NewJob {
+        id: &id,
+        dataset_id: &dataset_id,
         algorithm,
-        &params.to_string(),
-        seed as i64,
-        Some(&spec),
-    )
-    .await?
-    .ok_or_else(dataset_missing)?;
+        params: &params,
+        seed: seed as i64,
+        spec: Some(&spec),
+    };
+    let render = |row: &JobRow| Answer {
+        status: StatusCode::ACCEPTED.as_u16(),
+        response: serde_json::to_string(&JobView::of(row.clone())).unwrap_or_default(),
+        location: Some(location.clone()),
+    };
+    let row = match store::jobs::insert(&state.store.pool, job, key.as_ref().map(|k| (k, &render as _))).await? {
+        Enqueued::Queued(row) => row,
+        Enqueued::NoDataset => return Err(dataset_missing()),
+        Enqueued::KeyTaken => {
+            let key = key.as_ref().expect("a key was given");
+            return idempotency::after_lost_race(&state.store.pool, key).await;
+        }
+    };
     state.queue.enqueued(&id);
     tracing::info!(job_id = %id, %dataset_id, %algorithm, "job queued");
     Ok((
         StatusCode::ACCEPTED,
-        [(header::LOCATION, format!("/v1/jobs/{id}"))],
+        [(header::LOCATION, location)],
         Json(JobView::of(row)),
-    ))
+    )
+        .into_response())
 }
 
 /// The filters and page of a job listing.

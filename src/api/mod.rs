@@ -6,6 +6,7 @@
 pub mod body;
 pub mod datasets;
 pub mod error;
+pub mod idempotency;
 pub mod jobs;
 pub mod metrics;
 pub mod policies;

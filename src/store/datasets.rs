@@ -1,6 +1,8 @@
 //! The `datasets` table: one row per accepted upload; the file itself lives under `datasets/`.
 
-use sqlx::SqlitePool;
+use sqlx::{Sqlite, SqlitePool, Transaction};
+
+use super::idempotency::{self, Answer, IdempotencyKey};
 
 use super::StoreError;
 use crate::vocabulary::DatasetKind;
@@ -30,6 +32,30 @@ pub struct DatasetRow {
 
 /// Register an uploaded dataset whose file is already in place.
 pub async fn insert(pool: &SqlitePool, row: &DatasetRow) -> Result<(), StoreError> {
+    let mut tx = pool.begin().await?;
+    insert_in(&mut tx, row).await?;
+    tx.commit().await?;
+    Ok(())
+}
+
+/// [`insert`], with the answer recorded under an idempotency key in the same transaction;
+/// `false` (nothing written) if the key is already taken.
+pub async fn insert_with_key(
+    pool: &SqlitePool,
+    row: &DatasetRow,
+    key: &IdempotencyKey,
+    answer: &Answer,
+) -> Result<bool, StoreError> {
+    let mut tx = pool.begin().await?;
+    if !idempotency::record(&mut tx, key, answer).await? {
+        return Ok(false);
+    }
+    insert_in(&mut tx, row).await?;
+    tx.commit().await?;
+    Ok(true)
+}
+
+async fn insert_in(tx: &mut Transaction<'_, Sqlite>, row: &DatasetRow) -> Result<(), StoreError> {
     sqlx::query(
         "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at, observation_dim, action_dim)
          VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -49,7 +75,7 @@ pub async fn insert(pool: &SqlitePool, row: &DatasetRow) -> Result<(), StoreErro
     .bind(&row.created_at)
     .bind(row.observation_dim)
     .bind(row.action_dim)
-    .execute(pool)
+    .execute(&mut **tx)
     .await?;
     Ok(())
 }

@@ -6,6 +6,7 @@
 
 use sqlx::SqlitePool;
 
+use super::idempotency::{self, Answer, IdempotencyKey};
 use super::{now, StoreError};
 use crate::vocabulary::{Algorithm, ErrorCode, JobStatus};
 
@@ -44,31 +45,60 @@ impl JobRow {
     }
 }
 
-/// Enqueue a job on an existing dataset, atomically with the check that the dataset exists.
-/// `None` if it does not.
+/// A job to enqueue.
+#[derive(Debug, Clone, Copy)]
+pub struct NewJob<'a> {
+    pub id: &'a str,
+    pub dataset_id: &'a str,
+    pub algorithm: Algorithm,
+    pub params: &'a str,
+    pub seed: i64,
+    pub spec: Option<&'a str>,
+}
+
+/// What [`insert`] did.
+#[derive(Debug)]
+pub enum Enqueued {
+    Queued(JobRow),
+    /// The dataset does not exist (nothing written).
+    NoDataset,
+    /// The idempotency key is already taken (nothing written).
+    KeyTaken,
+}
+
+/// Enqueue a job on an existing dataset, atomically with the check that the dataset exists;
+/// with a key, the answer `render` makes of the new row is recorded under it in the same
+/// transaction.
 pub async fn insert(
     pool: &SqlitePool,
-    id: &str,
-    dataset_id: &str,
-    algorithm: Algorithm,
-    params: &str,
-    seed: i64,
-    spec: Option<&str>,
-) -> Result<Option<JobRow>, StoreError> {
-    Ok(sqlx::query_as(
+    job: NewJob<'_>,
+    key: Option<(&IdempotencyKey, &(dyn Fn(&JobRow) -> Answer + Sync))>,
+) -> Result<Enqueued, StoreError> {
+    let mut tx = pool.begin().await?;
+    let row: Option<JobRow> = sqlx::query_as(
         "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at, spec)
          SELECT ?1, ?2, ?3, ?4, ?5, 'queued', ?6, ?7 WHERE EXISTS (SELECT 1 FROM datasets WHERE id = ?2)
          RETURNING *",
     )
-    .bind(id)
-    .bind(dataset_id)
-    .bind(algorithm.as_str())
-    .bind(params)
-    .bind(seed)
+    .bind(job.id)
+    .bind(job.dataset_id)
+    .bind(job.algorithm.as_str())
+    .bind(job.params)
+    .bind(job.seed)
     .bind(now())
-    .bind(spec)
-    .fetch_optional(pool)
-    .await?)
+    .bind(job.spec)
+    .fetch_optional(&mut *tx)
+    .await?;
+    let Some(row) = row else {
+        return Ok(Enqueued::NoDataset);
+    };
+    if let Some((key, render)) = key {
+        if !idempotency::record(&mut tx, key, &render(&row)).await? {
+            return Ok(Enqueued::KeyTaken);
+        }
+    }
+    tx.commit().await?;
+    Ok(Enqueued::Queued(row))
 }
 
 pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, StoreError> {

@@ -13,6 +13,7 @@
 
 pub mod datasets;
 pub mod files;
+pub mod idempotency;
 pub mod jobs;
 pub mod policies;
 

@@ -168,3 +168,108 @@ async fn policies_are_paged_and_policies_and_finished_jobs_delete_with_their_fil
     assert_eq!(app.delete(&format!("/v1/jobs/{}", jobs[0])).await.status, 204);
     app.stop().await;
 }
+
+async fn post_with_key(app: &TestApp, path: &str, key: &str, content_type: &str, body: String) -> Reply {
+    app.request(
+        Request::builder()
+            .method(Method::POST)
+            .uri(path)
+            .header("idempotency-key", key)
+            .header("content-type", content_type)
+            .body(Body::from(body))
+            .unwrap(),
+    )
+    .await
+}
+
+#[tokio::test]
+async fn an_idempotent_retry_gets_the_first_answer_and_creates_nothing() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let rows = jsonl(&fixture_rows("N10"));
+    let upload = "/v1/datasets?name=k&format=jsonl&states=50&actions=4";
+    let first = post_with_key(&app, upload, "upload-1", "application/x-ndjson", rows.clone()).await;
+    assert_eq!(first.status, 201, "{}", first.text());
+    let again = post_with_key(&app, upload, "upload-1", "application/x-ndjson", rows.clone()).await;
+    assert_eq!((again.status, again.json()), (201, first.json()));
+    assert_eq!(again.headers["location"], first.headers["location"]);
+    assert_eq!(again.headers["idempotent-replayed"], "true");
+    assert_eq!(app.stored().await, (1, 0, 1), "one dataset, one file");
+    // The same key with another upload (other rows, or another name) is refused; nothing stored.
+    let other_rows = jsonl(&fixture_rows("N10")[1..]);
+    let r = post_with_key(&app, upload, "upload-1", "application/x-ndjson", other_rows).await;
+    assert_eq!((r.status, r.error_code()), (409, "idempotency_key_reused".into()));
+    let renamed = "/v1/datasets?name=k2&format=jsonl&states=50&actions=4";
+    let r = post_with_key(&app, renamed, "upload-1", "application/x-ndjson", rows.clone()).await;
+    assert_eq!((r.status, r.error_code()), (409, "idempotency_key_reused".into()));
+    assert_eq!(app.stored().await, (1, 0, 1));
+    // Another key is another upload.
+    assert_eq!(
+        post_with_key(&app, upload, "upload-2", "application/x-ndjson", rows)
+            .await
+            .status,
+        201
+    );
+    assert_eq!(app.stored().await, (2, 0, 2));
+
+    // Jobs: the same key and request queue one job; params are compared as JSON, not text.
+    let ds = first.json()["id"].as_str().unwrap().to_string();
+    let body =
+        |params: &str| format!(r#"{{"dataset_id": "{ds}", "algorithm": "basic-rl", "params": {params}, "seed": 3}}"#);
+    let a = post_with_key(
+        &app,
+        "/v1/jobs",
+        "job-1",
+        "application/json",
+        body(r#"{"gamma": 0.9, "kappa": 1}"#),
+    )
+    .await;
+    assert_eq!(a.status, 422, "kappa is not basic-rl's: a refusal is not stored");
+    let a = post_with_key(&app, "/v1/jobs", "job-1", "application/json", body(r#"{"gamma": 0.9}"#)).await;
+    assert_eq!(a.status, 202, "{}", a.text());
+    let b = post_with_key(
+        &app,
+        "/v1/jobs",
+        "job-1",
+        "application/json",
+        body(r#"{ "gamma" : 0.9 }"#),
+    )
+    .await;
+    assert_eq!((b.status, b.json()), (202, a.json()));
+    assert_eq!(app.get("/v1/jobs").await.json()["total"], 1);
+    let c = post_with_key(&app, "/v1/jobs", "job-1", "application/json", body(r#"{"gamma": 0.8}"#)).await;
+    assert_eq!((c.status, c.error_code()), (409, "idempotency_key_reused".into()));
+    // Once the job has run, the replay is still the first answer (queued), not its state now.
+    app.run_pending_jobs().await;
+    let d = post_with_key(&app, "/v1/jobs", "job-1", "application/json", body(r#"{"gamma": 0.9}"#)).await;
+    assert_eq!((d.status, d.json()["status"].clone()), (202, json!("queued")));
+    assert_eq!(app.get("/v1/jobs").await.json()["total"], 1);
+
+    // A malformed key is a 400 naming the header, before anything is read or stored.
+    for bad in ["", &"k".repeat(256), "has space"] {
+        let r = post_with_key(&app, "/v1/jobs", bad, "application/json", body("{}")).await;
+        assert_eq!(
+            (r.status, r.error_code(), r.json()["error"]["field"].clone()),
+            (400, "invalid_header".into(), json!("Idempotency-Key")),
+            "{bad:?}"
+        );
+    }
+    assert_eq!(app.get("/v1/jobs").await.json()["total"], 1);
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn racing_requests_with_one_key_create_one_job() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let ds = app.upload_fixture("N10").await;
+    let body = format!(r#"{{"dataset_id": "{ds}", "algorithm": "basic-rl", "seed": 1}}"#);
+    let replies = futures_util::future::join_all(
+        (0..8).map(|_| post_with_key(&app, "/v1/jobs", "race", "application/json", body.clone())),
+    )
+    .await;
+    let first = replies[0].json();
+    for r in &replies {
+        assert_eq!((r.status, r.json()), (202, first.clone()));
+    }
+    assert_eq!(app.get("/v1/jobs").await.json()["total"], 1);
+    app.stop().await;
+}

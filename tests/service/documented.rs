@@ -463,6 +463,19 @@ async fn every_documented_error_code_can_be_produced() {
         &app.delete(&format!("/v1/jobs/{queued}")).await.error_code(),
         "delete a queued job",
     );
+    let keyed = |key: &str, seed: u64| {
+        let body = json!({"dataset_id": tabular, "algorithm": "basic-rl", "seed": seed}).to_string();
+        let req = Request::post("/v1/jobs")
+            .header("content-type", "application/json")
+            .header("idempotency-key", key)
+            .body(Body::from(body))
+            .unwrap();
+        let app = &app;
+        async move { app.request(req).await }
+    };
+    assert_eq!(keyed("k", 1).await.status, 202);
+    saw(&keyed("k", 2).await.error_code(), "an idempotency key reused");
+    saw(&keyed("no spaces", 2).await.error_code(), "a malformed header");
     app.run_pending_jobs().await;
     saw(
         &post(&format!("/v1/jobs/{queued}/cancel"), None, String::new())
