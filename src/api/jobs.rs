@@ -272,7 +272,7 @@ pub async fn submit_job(
         location: Some(location.clone()),
     };
     let row = match store::jobs::insert(&state.store.pool, job, key.as_ref().map(|k| (k, &render as _))).await? {
-        Enqueued::Queued(row) => row,
+        Enqueued::Queued(row) => *row,
         Enqueued::NoDataset => return Err(dataset_missing()),
         Enqueued::KeyTaken => {
             let key = key.as_ref().expect("a key was given");

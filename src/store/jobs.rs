@@ -56,10 +56,13 @@ pub struct NewJob<'a> {
     pub spec: Option<&'a str>,
 }
 
+/// Makes the answer recorded under an idempotency key from the new row.
+pub type RenderAnswer<'a> = dyn Fn(&JobRow) -> Answer + Sync + 'a;
+
 /// What [`insert`] did.
 #[derive(Debug)]
 pub enum Enqueued {
-    Queued(JobRow),
+    Queued(Box<JobRow>),
     /// The dataset does not exist (nothing written).
     NoDataset,
     /// The idempotency key is already taken (nothing written).
@@ -72,7 +75,7 @@ pub enum Enqueued {
 pub async fn insert(
     pool: &SqlitePool,
     job: NewJob<'_>,
-    key: Option<(&IdempotencyKey, &(dyn Fn(&JobRow) -> Answer + Sync))>,
+    key: Option<(&IdempotencyKey, &RenderAnswer<'_>)>,
 ) -> Result<Enqueued, StoreError> {
     let mut tx = pool.begin().await?;
     let row: Option<JobRow> = sqlx::query_as(
@@ -98,7 +101,7 @@ pub async fn insert(
         }
     }
     tx.commit().await?;
-    Ok(Enqueued::Queued(row))
+    Ok(Enqueued::Queued(Box::new(row)))
 }
 
 pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, StoreError> {
