@@ -448,18 +448,37 @@ pub async fn get_result(
     }
 }
 
+/// A job's state as an event: its `id` is a digest of the state it carries, so a client that
+/// reconnects with `Last-Event-ID` is not sent the state it already has.
 fn event_of(row: JobRow) -> Event {
     let kind = if row.is_finished() { "status" } else { "progress" };
-    Event::default()
-        .event(kind)
-        .json_data(JobView::of(row))
-        .unwrap_or_else(|_| Event::default().comment("unserialisable"))
+    match serde_json::to_string(&JobView::of(row)) {
+        Ok(data) => Event::default().event(kind).id(event_id(&data)).data(data),
+        Err(_) => Event::default().comment("unserialisable"),
+    }
+}
+
+fn event_id(data: &str) -> String {
+    use sha2::{Digest, Sha256};
+    store::files::hex(&Sha256::digest(data.as_bytes()))[..16].to_string()
+}
+
+/// The id the event of this row carries.
+fn event_id_of(row: &JobRow) -> Option<String> {
+    serde_json::to_string(&JobView::of(row.clone()))
+        .ok()
+        .map(|d| event_id(&d))
 }
 
 /// Server-sent events: the job's state now, then an event per change (`progress` while queued
 /// or running, `status` once finished, which ends the stream; a server shutdown also ends it).
+/// Each event is the whole job (a `JobView`) with an `id:`; a reconnect with `Last-Event-ID`
+/// skips the state that id names and goes on from there, so nothing is lost: every later
+/// state, and the final `status` event, still comes (a stream whose last seen event was the
+/// final one ends at once).
 #[utoipa::path(get, path = "/v1/jobs/{id}/events", tag = "jobs",
-    params(("id" = String, Path, description = "Job id (uuid)")),
+    params(("id" = String, Path, description = "Job id (uuid)"),
+        ("Last-Event-ID" = Option<String>, Header, description = "The id of the last event received: a reconnect resumes after it")),
     responses(
         (status = 200, description = "text/event-stream of JobView objects", content_type = "text/event-stream", body = JobView),
         (status = 404, body = ErrorBody),
@@ -467,12 +486,18 @@ fn event_of(row: JobRow) -> Event {
 pub async fn job_events(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    headers: HeaderMap,
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
     let id = parse_id("id", &id)?;
+    let seen = headers
+        .get("last-event-id")
+        .and_then(|v| v.to_str().ok())
+        .map(|v| v.trim().to_string());
     // Subscribe first so no change between the read and the subscription is missed.
     let changes = state.queue.subscribe();
     let first = job_or_404(&state, &id).await?;
     let follow = Follow {
+        seen,
         pending: Some(first),
         last: None,
         changes,
@@ -489,6 +514,8 @@ pub async fn job_events(
 
 /// State of one event stream.
 struct Follow {
+    /// The client's `Last-Event-ID`.
+    seen: Option<String>,
     pending: Option<JobRow>,
     last: Option<JobRow>,
     changes: tokio::sync::broadcast::Receiver<String>,
@@ -502,7 +529,10 @@ impl Follow {
     async fn next(&mut self) -> Option<JobRow> {
         if let Some(row) = self.pending.take() {
             self.last = Some(row.clone());
-            return Some(row);
+            let already_seen = self.seen.is_some() && self.seen == event_id_of(&row);
+            if !already_seen {
+                return Some(row);
+            }
         }
         if self.last.as_ref().is_some_and(JobRow::is_finished) {
             return None;

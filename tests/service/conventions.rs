@@ -273,3 +273,75 @@ async fn racing_requests_with_one_key_create_one_job() {
     assert_eq!(app.get("/v1/jobs").await.json()["total"], 1);
     app.stop().await;
 }
+
+/// The `id:` and `data:` of each event in an SSE body.
+fn events(text: &str) -> Vec<(String, Value)> {
+    text.split("\n\n")
+        .filter(|e| e.contains("data:"))
+        .map(|e| {
+            let field = |name: &str| {
+                e.lines()
+                    .find_map(|l| l.strip_prefix(name))
+                    .map(|v| v.trim().to_string())
+                    .unwrap_or_default()
+            };
+            (field("id:"), serde_json::from_str(&field("data:")).unwrap())
+        })
+        .collect()
+}
+
+/// The first event of a job's stream, then the stream is dropped (a client that disconnects).
+async fn first_event(app: &TestApp, job: &str) -> (String, Value) {
+    use http_body_util::BodyExt;
+    use tower::ServiceExt;
+    let req = Request::get(format!("/v1/jobs/{job}/events"))
+        .body(Body::empty())
+        .unwrap();
+    let mut body = app.router().oneshot(req).await.unwrap().into_body();
+    let mut text = String::new();
+    while !text.contains("\n\n") {
+        let frame = body.frame().await.expect("an event").unwrap();
+        if let Ok(data) = frame.into_data() {
+            text.push_str(&String::from_utf8_lossy(&data));
+        }
+    }
+    events(&text).remove(0)
+}
+
+async fn reconnect(app: &TestApp, job: &str, last_event_id: &str) -> Vec<(String, Value)> {
+    let req = Request::get(format!("/v1/jobs/{job}/events"))
+        .header("last-event-id", last_event_id)
+        .body(Body::empty())
+        .unwrap();
+    events(&app.request(req).await.text())
+}
+
+#[tokio::test]
+async fn event_streams_carry_ids_and_a_reconnect_resumes_without_loss() {
+    let app = spawn_app_with(0, |_| {}).await;
+    let ds = app.upload_fixture("N10").await;
+    let job = app.submit(&ds, "basic-rl", json!({})).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let (queued_id, queued) = first_event(&app, &job).await;
+    assert_eq!(queued["status"], "queued");
+    assert_eq!(queued_id.len(), 16);
+    // While the client is away, the job runs to its end.
+    app.run_pending_jobs().await;
+    let resumed = reconnect(&app, &job, &queued_id).await;
+    let (final_id, last) = resumed.last().cloned().expect("the final state");
+    assert_eq!(last["status"], "succeeded");
+    assert!(
+        resumed.iter().all(|(id, _)| id != &queued_id),
+        "the seen state is not sent again"
+    );
+    // The same final state has the same id; after it there is nothing more to send.
+    let fresh = events(&app.get(&format!("/v1/jobs/{job}/events")).await.text());
+    assert_eq!(fresh.len(), 1);
+    assert_eq!(fresh[0], (final_id.clone(), last));
+    assert!(reconnect(&app, &job, &final_id).await.is_empty());
+    // An unknown id is a fresh start.
+    assert_eq!(reconnect(&app, &job, "not-an-event").await.len(), 1);
+    app.stop().await;
+}

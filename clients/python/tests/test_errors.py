@@ -68,3 +68,28 @@ def test_a_canceled_job_raises_from_wait_and_has_no_result(client, data):
     assert (e.value.job_status, e.value.code) == ("canceled", "canceled")
     assert refused(job.result).code == "no_result"
     assert refused(job.policy).code == "no_result"
+
+
+def test_retries_with_a_key_create_nothing_new_and_deletes_take_things_away(client, data):
+    args = (data["observations"], data["actions"], data["rewards"], data["terminals"], data["timeouts"])
+    a = client.upload_arrays(*args, name="keyed", idempotency_key="ds-1")
+    b = client.upload_arrays(*args, name="keyed", idempotency_key="ds-1")
+    assert a.id == b.id
+    e = refused(client.upload_arrays, *args, name="other", idempotency_key="ds-1")
+    assert (e.status, e.code) == (409, "idempotency_key_reused")
+    params = {"steps": 20, "checkpoint_interval": 0, "validation_fraction": 0.5}
+    j1 = client.submit(a, "bc", params, seed=4, idempotency_key="job-1")
+    j2 = client.submit(a, "bc", params, seed=4, idempotency_key="job-1")
+    assert j1.id == j2.id
+    assert refused(client.submit, a, "bc", params, seed=5, idempotency_key="job-1").code == "idempotency_key_reused"
+
+    # The stream resumes after the last event seen: a second follow still ends with the result.
+    first = next(iter(j1.events()))
+    assert j1.last_event_id and first.id == j1.id
+    assert j1.wait().status == "succeeded"
+    policy = j1.policy()
+    assert policy.id in [p.id for p in client.policies(limit=1000)]
+    policy.delete()
+    assert refused(client.policy, policy.id).code == "not_found"
+    j1.delete()
+    assert refused(client.job, j1.id).code == "not_found"
