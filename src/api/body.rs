@@ -232,3 +232,19 @@ pub fn parse_id(field: &str, text: &str) -> Result<String, ApiError> {
         message: format!("'{text}' is not a uuid {UUID_FORM}"),
     })
 }
+
+/// A body of raw bytes, as OpenAPI writes one (`type: string, format: binary`), for uploads and
+/// downloads that are files (NPZ, ONNX) rather than JSON.
+pub struct BinaryFile;
+
+impl utoipa::PartialSchema for BinaryFile {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{KnownFormat, ObjectBuilder, SchemaFormat, Type};
+        ObjectBuilder::new()
+            .schema_type(Type::String)
+            .format(Some(SchemaFormat::KnownFormat(KnownFormat::Binary)))
+            .into()
+    }
+}
+
+impl utoipa::ToSchema for BinaryFile {}

@@ -230,7 +230,8 @@ impl Drop for RemoveOnDrop {
         content(
             (String = "application/x-ndjson"),
             (String = "text/csv"),
-            (Vec<u8> = "application/x-npz"),
+            (inline(super::body::BinaryFile) = "application/x-npz"),
+            (inline(super::body::BinaryFile) = "application/octet-stream"),
         )),
     responses(
         (status = 201, description = "Stored", body = DatasetView),

@@ -83,6 +83,8 @@ impl std::ops::Deref for AppState {
         description = "Offline RL with BOPAH: upload logged transitions, train KL-regularised policies whose alpha(s) is tuned on a validation split, query actions.",
         license(name = "MIT")
     ),
+    // Enums that only query parameters use: listed so that their references resolve.
+    components(schemas(crate::data::upload::UploadFormat, policies::PolicyFormat)),
     tags(
         (name = "datasets", description = "Uploaded batch datasets"),
         (name = "jobs", description = "Training jobs on the queue"),

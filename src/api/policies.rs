@@ -358,7 +358,7 @@ impl QueryParameters for PolicyDownloadQuery {}
     params(("id" = String, Path, description = "Policy id (uuid)"), PolicyDownloadQuery),
     responses(
         (status = 200, description = "The policy file (format=json), or its ONNX model (format=onnx)",
-            content((AnyPolicyFile = "application/json"), (Vec<u8> = "application/onnx"))),
+            content((AnyPolicyFile = "application/json"), (inline(super::body::BinaryFile) = "application/onnx"))),
         (status = 400, body = ErrorBody),
         (status = 404, body = ErrorBody),
     ))]

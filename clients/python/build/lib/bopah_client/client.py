@@ -68,11 +68,16 @@ class Client:
 
     # -- datasets -------------------------------------------------------------------------
 
-    def _upload(self, body: bytes, fmt: str, content_type: str, name: Optional[str], **query: Any) -> "Dataset":
+    def _upload(
+        self, body: bytes, fmt: str, content_type: str, name: Optional[str], idempotency_key: Optional[str] = None, **query: Any
+    ) -> "Dataset":
         # The service needs a name; unnamed uploads are named after their format.
         q = {"format": fmt, "name": name if name is not None else f"{fmt}-upload"}
         q.update({k: v for k, v in query.items() if v is not None})
-        d = self._json("POST", f"/v1/datasets?{urlencode(q)}", content=body, headers={"content-type": content_type})
+        headers = {"content-type": content_type}
+        if idempotency_key is not None:
+            headers["idempotency-key"] = idempotency_key
+        d = self._json("POST", f"/v1/datasets?{urlencode(q)}", content=body, headers=headers)
         return Dataset(self, DatasetInfo.of(d))
 
     def upload_arrays(
@@ -84,12 +89,14 @@ class Client:
         timeouts: Any = None,
         next_observations: Any = None,
         name: Optional[str] = None,
+        idempotency_key: Optional[str] = None,
     ) -> "Dataset":
         """Upload continuous transitions from arrays (numpy or anything array-like), sent as
         NPZ. Without ``timeouts`` there are none; without ``next_observations`` each row's is
-        the next row's within its episode (episodes end at ``terminals | timeouts``)."""
+        the next row's within its episode (episodes end at ``terminals | timeouts``). With
+        ``idempotency_key``, a retry of the same upload returns the first dataset."""
         body = formats.npz_bytes(observations, actions, rewards, terminals, timeouts, next_observations)
-        return self._upload(body, "npz", "application/octet-stream", name)
+        return self._upload(body, "npz", "application/octet-stream", name, idempotency_key)
 
     def upload_d4rl(self, data: Mapping[str, Any], name: Optional[str] = None) -> "Dataset":
         """Upload a D4RL dict, as ``env.get_dataset()`` or ``d4rl.qlearning_dataset(env)``
@@ -140,10 +147,13 @@ class Client:
         algorithm: str,
         params: Optional[Mapping[str, Any]] = None,
         seed: int = 0,
+        idempotency_key: Optional[str] = None,
     ) -> "Job":
-        """Queue a training job; returns at once (the job runs on the service's workers)."""
+        """Queue a training job; returns at once (the job runs on the service's workers). With
+        ``idempotency_key``, a retry of the same submission returns the first job."""
         body = {"dataset_id": _dataset_id(dataset), "algorithm": algorithm, "params": dict(params or {}), "seed": seed}
-        return Job(self, JobInfo.of(self._json("POST", "/v1/jobs", json=body)))
+        headers = {"idempotency-key": idempotency_key} if idempotency_key is not None else {}
+        return Job(self, JobInfo.of(self._json("POST", "/v1/jobs", json=body, headers=headers)))
 
     def job(self, job_id: str) -> "Job":
         return Job(self, JobInfo.of(self._json("GET", f"/v1/jobs/{job_id}")))
@@ -152,6 +162,10 @@ class Client:
 
     def policy(self, policy_id: str) -> "Policy":
         return Policy(self, PolicyInfo.of(self._json("GET", f"/v1/policies/{policy_id}")))
+
+    def policies(self, limit: int = 50, offset: int = 0) -> List[PolicyInfo]:
+        page = self._json("GET", f"/v1/policies?limit={limit}&offset={offset}")
+        return [PolicyInfo.of(p) for p in page["policies"]]
 
 
 def _dataset_id(d: DatasetRef) -> str:
@@ -193,6 +207,7 @@ class Job:
 
     def __init__(self, client: Client, info: JobInfo) -> None:
         self.client, self.info = client, info
+        self.last_event_id: Optional[str] = None
 
     @property
     def id(self) -> str:
@@ -207,10 +222,12 @@ class Job:
         return self.info
 
     def events(self) -> Iterator[JobInfo]:
-        """The job's server-sent events: its state now, then each change, until it ends."""
+        """The job's server-sent events: its state now, then each change, until it ends. A
+        second call resumes after the last event seen (``Last-Event-ID``)."""
         from httpx_sse import connect_sse
 
-        with connect_sse(self.client._http, "GET", f"/v1/jobs/{self.id}/events", timeout=None) as source:
+        headers = {"last-event-id": self.last_event_id} if self.last_event_id else {}
+        with connect_sse(self.client._http, "GET", f"/v1/jobs/{self.id}/events", timeout=None, headers=headers) as source:
             if source.response.status_code >= 400:
                 source.response.read()
                 raise from_response(source.response.status_code, _maybe_json(source.response), source.response.text)
@@ -219,6 +236,7 @@ class Job:
                     continue
                 info = JobInfo.of(json.loads(event.data))
                 self.info = info
+                self.last_event_id = event.id or self.last_event_id
                 yield info
                 if info.finished:
                     return
@@ -271,6 +289,10 @@ class Job:
         if self.info.policy_id is None:
             raise BopahError(409, "no_result", f"job {self.id} is {self.info.status} and has no policy")
         return self.client.policy(self.info.policy_id)
+
+    def delete(self) -> None:
+        """Delete the finished job with its result and policy (409 ``job_not_finished`` before)."""
+        self.client._request("DELETE", f"/v1/jobs/{self.id}")
 
     def cancel(self) -> JobInfo:
         """Cancel: a queued job at once, a running one at its next step (409 ``job_finished``
@@ -346,14 +368,21 @@ class Policy:
         actions = np.asarray(answer["actions"], dtype=np.float32)
         return actions[0] if single else actions
 
+    def delete(self) -> None:
+        """Delete the policy and its file (its job and result stay)."""
+        self.client._request("DELETE", f"/v1/policies/{self.id}")
+
     def download(self) -> Dict[str, Any]:
         """The policy file: the networks or table, alpha and provenance (self-describing JSON)."""
         return self.client._json("GET", f"/v1/policies/{self.id}/download")
 
     def onnx(self, path: Optional[str] = None) -> bytes:
-        """The policy as an ONNX model (the mean action, or a tabular table and greedy action);
-        written to ``path`` too when given."""
-        content = self.client._request("GET", f"/v1/policies/{self.id}/onnx").content
+        """The policy as an ONNX model (``download?format=onnx``), written to ``path`` too when
+        given. Continuous: inputs ``observation`` and ``noise`` (standard normal for a
+        tanh-Gaussian actor, the latent for a VAE decoder; zeros give the mean action), outputs
+        ``action`` (and ``mean``, ``log_std`` for a tanh-Gaussian actor). Tabular: input
+        ``state``, outputs ``probabilities`` and the greedy ``action``."""
+        content = self.client._request("GET", f"/v1/policies/{self.id}/download", params={"format": "onnx"}).content
         if path is not None:
             with open(path, "wb") as f:
                 f.write(content)
@@ -368,25 +397,46 @@ class Policy:
 
 
 class OnnxPolicy:
-    """A downloaded ONNX policy run by onnxruntime: the mean action (continuous) or the greedy
-    action (tabular), as :meth:`Policy.act` gives them."""
+    """A downloaded ONNX policy run by onnxruntime. ``act`` gives the mean action (continuous,
+    zero noise) or the greedy action (tabular), as :meth:`Policy.act` does by default;
+    ``sample`` draws with the graph's ``noise`` input; ``run`` returns every output."""
 
     def __init__(self, model: bytes, kind: str) -> None:
         import onnxruntime
 
         self.kind = kind
         self.session = onnxruntime.InferenceSession(model, providers=["CPUExecutionProvider"])
+        self.outputs = [o.name for o in self.session.get_outputs()]
+        inputs = {i.name: i for i in self.session.get_inputs()}
+        self.noise_dim = int(inputs["noise"].shape[1]) if "noise" in inputs else 0
+
+    def run(self, x: Any, noise: Any = None) -> Dict[str, np.ndarray]:
+        """Every output for a batch (``noise`` defaults to zeros)."""
+        if self.kind == "tabular":
+            values = self.session.run(self.outputs, {"state": np.asarray(x, dtype=np.int64).reshape(-1)})
+            return dict(zip(self.outputs, values))
+        batch = np.asarray(x, dtype=np.float32)
+        if noise is None:
+            noise = np.zeros((len(batch), self.noise_dim), dtype=np.float32)
+        values = self.session.run(self.outputs, {"observation": batch, "noise": np.asarray(noise, dtype=np.float32)})
+        return dict(zip(self.outputs, values))
 
     def act(self, x: Any) -> Any:
         if self.kind == "tabular":
             states = np.asarray(x, dtype=np.int64)
-            (actions,) = self.session.run(["actions"], {"states": states.reshape(-1)})
+            actions = self.run(states)["action"]
             return int(actions[0]) if states.ndim == 0 else actions
         batch, single = formats.as_batch(np.asarray(x, dtype=np.float32), 2)
-        (actions,) = self.session.run(["actions"], {"observations": batch})
+        actions = self.run(batch)["action"]
+        return actions[0] if single else actions
+
+    def sample(self, x: Any, rng: np.random.Generator) -> np.ndarray:
+        """A draw for each observation: standard normal noise (a VAE decoder clips it to its
+        latent range inside the graph; its own sampler clips a standard normal the same way)."""
+        batch, single = formats.as_batch(np.asarray(x, dtype=np.float32), 2)
+        actions = self.run(batch, rng.standard_normal((len(batch), self.noise_dim)))["action"]
         return actions[0] if single else actions
 
     def probabilities(self, states: Any) -> np.ndarray:
         """A tabular policy's ``pi(.|s)`` rows."""
-        (p,) = self.session.run(["probabilities"], {"states": np.asarray(states, dtype=np.int64).reshape(-1)})
-        return p
+        return self.run(states)["probabilities"]
