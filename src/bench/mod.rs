@@ -10,3 +10,4 @@ pub mod pendulum_data;
 pub mod plot;
 pub mod random_mdp;
 pub mod speed;
+pub mod yardsticks;

@@ -298,6 +298,9 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         ],
     });
     std::fs::write(cfg.out.join("curves.csv"), csv)?;
+    // Both yardsticks, with AC-BOPAH minus each algorithm paired by seed.
+    let yardsticks = super::yardsticks::tables(&summaries, &cfg.algorithms, "ac-bopah");
+    std::fs::write(cfg.out.join("yardsticks.md"), super::yardsticks::markdown(&yardsticks))?;
     std::fs::write(
         cfg.out.join("summary.md"),
         summary_table(
@@ -354,6 +357,7 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         "seeds": cfg.seeds,
         "params": cfg.params,
         "summary": table,
+        "yardsticks": yardsticks,
         "runs": summaries,
         "missing_runs": missing,
         "seconds": t.elapsed().as_secs_f64(),
