@@ -18,7 +18,7 @@ def dataset(server):
         yield c.upload_d4rl(data, name="onnx-export")
 
 
-@pytest.mark.parametrize("algorithm", ["ac-bopah", "klac", "bc", "vae-bc", "bcq", "bear"])
+@pytest.mark.parametrize("algorithm", ["ac-bopah", "ac-bopah-single", "klac", "bc", "vae-bc", "bcq", "bear"])
 def test_the_onnx_mean_action_is_the_served_one(client, dataset, algorithm):
     job = client.submit(dataset.id, algorithm, {"steps": 40, "checkpoint_interval": 0, "validation_fraction": 0.5}, seed=1)
     job.wait()
