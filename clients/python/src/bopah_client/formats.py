@@ -13,7 +13,7 @@ from __future__ import annotations
 import io
 import json
 import math
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, List, Mapping, Tuple
 
 import numpy as np
 
@@ -66,12 +66,11 @@ def d4rl_arrays(data: Mapping[str, Any]) -> Dict[str, Any]:
     return {k: data[k] for k in D4RL_KEYS if k in data}
 
 
-TABULAR_FIELDS = ("episode", "step", "state", "action", "reward", "next_state", "terminal", "timeout", "behaviour_prob")
 _INTEGER = ("episode", "step", "state", "action", "next_state")
 _FLAG = ("terminal", "timeout")
 
 
-def _plain(name: str, value: Any, row: int) -> Any:
+def _plain(name: str, value: Any) -> Any:
     """A numpy or pandas scalar as the JSON value the service expects."""
     if isinstance(value, (np.bool_, bool)):
         return bool(value)
@@ -110,7 +109,7 @@ def tabular_rows(rows: Any) -> List[Dict[str, Any]]:
                 continue
             if k in ("step", "timeout", "behaviour_prob") and isinstance(v, float) and math.isnan(v):
                 continue
-            row[str(k)] = _plain(str(k), v, i)
+            row[str(k)] = _plain(str(k), v)
         out.append(row)
     return out
 
@@ -189,13 +188,3 @@ def as_batch(x: Any, dims: int) -> Tuple[np.ndarray, bool]:
 def parse_npz(content: bytes) -> Dict[str, np.ndarray]:
     with np.load(io.BytesIO(content), allow_pickle=False) as f:
         return {k: f[k] for k in f.files}
-
-
-__all__: Sequence[str] = (
-    "npz_bytes",
-    "d4rl_arrays",
-    "tabular_rows",
-    "jsonl_bytes",
-    "minari_episodes",
-    "parse_npz",
-)

@@ -3,8 +3,24 @@ the service adds later stay reachable."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any, Dict, List, Optional, Type, TypeVar
+
+T = TypeVar("T")
+
+
+def _flat(cls: Type[T], d: Dict[str, Any]) -> T:
+    """A flat dataclass from an answer: each field from its key (required ones must be there,
+    optional ones default), and the whole answer as ``raw``."""
+    values: Dict[str, Any] = {}
+    for f in fields(cls):  # type: ignore[arg-type]
+        if f.name == "raw":
+            values["raw"] = d
+        elif f.default is MISSING and f.default_factory is MISSING:
+            values[f.name] = d[f.name]
+        else:
+            values[f.name] = d.get(f.name, f.default)
+    return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -29,23 +45,7 @@ class DatasetInfo:
 
     @staticmethod
     def of(d: Dict[str, Any]) -> "DatasetInfo":
-        return DatasetInfo(
-            id=d["id"],
-            name=d["name"],
-            kind=d["kind"],
-            format=d["format"],
-            episodes=d["episodes"],
-            transitions=d["transitions"],
-            bytes=d["bytes"],
-            sha256=d["sha256"],
-            created_at=d["created_at"],
-            states=d.get("states"),
-            actions=d.get("actions"),
-            observation_dim=d.get("observation_dim"),
-            action_dim=d.get("action_dim"),
-            summary=d.get("summary"),
-            raw=d,
-        )
+        return _flat(DatasetInfo, d)
 
 
 @dataclass(frozen=True)
@@ -202,17 +202,4 @@ class PolicyInfo:
 
     @staticmethod
     def of(d: Dict[str, Any]) -> "PolicyInfo":
-        return PolicyInfo(
-            id=d["id"],
-            job_id=d["job_id"],
-            dataset_id=d["dataset_id"],
-            kind=d["kind"],
-            algorithm=d["algorithm"],
-            sha256=d["sha256"],
-            created_at=d["created_at"],
-            states=d.get("states"),
-            actions=d.get("actions"),
-            observation_dim=d.get("observation_dim"),
-            action_dim=d.get("action_dim"),
-            raw=d,
-        )
+        return _flat(PolicyInfo, d)
