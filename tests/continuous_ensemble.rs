@@ -37,8 +37,7 @@ fn unit_weights_give_each_head_a_plain_regression_step_and_gradients_match_finit
     let mut plain: Vec<_> = ens.heads.clone();
     let mut opts: Vec<Adam<f32>> = plain.iter().map(|h| Adam::new(h.params.len(), 1e-2)).collect();
     let ones = vec![1.0f32; batch * heads];
-    let mut grad = Vec::new();
-    ens.regression_step(&x, &y, &ones, &mut grad);
+    ens.regression_step(&x, &y, &ones);
     for (h, o) in plain.iter_mut().zip(&mut opts) {
         let (mut t, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; h.params.len()]);
         squared_error_gradient(h, &x, &y, batch, &mut t, &mut d, &mut g);
@@ -52,6 +51,7 @@ fn unit_weights_give_each_head_a_plain_regression_step_and_gradients_match_finit
     // Bootstrap weights: the weighted loss's gradient against central differences.
     let w = bootstrap_weights(batch, heads, &mut rng);
     let k = 1;
+    let mut grad = Vec::new();
     ens.head_loss_gradient(k, &x, &y, &w, &mut grad);
     let base = ens.heads[k].params.clone();
     let mut worst: f32 = 0.0;

@@ -90,6 +90,27 @@ fn fused_mlp_gradients_match_candle_autograd_and_finite_differences() {
 }
 
 #[test]
+fn the_input_gradient_alone_equals_the_full_backwards_bit_for_bit_and_candles() {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let batch = 9;
+    let net = Mlp::new(&[4, 8, 8, 3], &mut rng);
+    let x = data(batch * 4, &mut rng);
+    let y = data(batch * 3, &mut rng);
+    let (mut tape, mut d_out, mut grad) = (MlpTape::default(), Vec::new(), vec![0.0; net.params.len()]);
+    squared_error_gradient(&net, &x, &y, batch, &mut tape, &mut d_out, &mut grad);
+    net.backward(&mut tape, &d_out, &mut grad, true);
+    let full = tape.input_grad.clone();
+    let mut alone = MlpTape::default();
+    net.forward(&x, batch, &mut alone);
+    net.input_gradient(&mut alone, &d_out);
+    assert_eq!(alone.input_grad, full, "bit for bit");
+    let (_, _, want_gx) = candle_reference(&net, &x, &y, batch);
+    for (i, (g, w)) in alone.input_grad.iter().zip(&want_gx).enumerate() {
+        assert!((g - w).abs() < 1e-5 * (1.0 + w.abs()), "input {i}: {g} vs candle {w}");
+    }
+}
+
+#[test]
 fn adamw_first_step_is_the_sign_step_plus_decay() {
     let mut opt = Adam::new(3, 0.1f32).with_weight_decay(1e-4);
     let mut p = vec![1.0f32, -2.0, 0.5];

@@ -4,7 +4,8 @@
 //! the BCQ and BEAR-QL steps (with their 750-wide VAE), on Pendulum transitions from a
 //! uniformly random policy, one thread, subnormals flushed as a job runs. Beside them, the
 //! 750-wide VAE's step after `vae_warm_steps` steps of training, on that same trained state
-//! with subnormals flushed and not, the timings interleaved.
+//! with subnormals flushed and not, the timings interleaved; and AC-BOPAH's step and
+//! hypergradient on several threads (a job's `threads`).
 
 use std::time::Instant;
 
@@ -12,6 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::jobs::threads::JobThreads;
 use crate::rl::continuous::ac_bopah::{AcBopah, AcBopahConfig, AlphaFeatures, Transitions, ValidationTrajectory};
 use crate::rl::continuous::alpha::AlphaParameters;
 use crate::rl::continuous::bcq::{Bcq, BcqConfig};
@@ -56,6 +58,64 @@ pub struct KlacStepReport {
     /// The hypergradient over the validation trajectories with `chi` at every state and at a
     /// draw of a few states per trajectory: cost and variance over repeated draws.
     pub hypergradient_estimators: Vec<EstimatorReport>,
+    /// AC-BOPAH's step and hypergradient on 1, 2, ... threads (a job's `threads`), copies of
+    /// the same agent timed in turn.
+    pub threads: Vec<ThreadsReport>,
+}
+
+/// AC-BOPAH on one thread count: medians over the interleaved repeats.
+#[derive(Debug, Clone, Serialize)]
+pub struct ThreadsReport {
+    pub threads: usize,
+    pub ac_bopah_steps_per_second: f64,
+    pub hypergradient_seconds_per_trajectory: f64,
+    /// Against one thread in the same run.
+    pub step_speed_up: f64,
+    pub hypergradient_speed_up: f64,
+}
+
+/// Time `bopah`'s step and hypergradient on each of `counts` threads, the counts interleaved
+/// within every repeat.
+#[allow(clippy::too_many_arguments)]
+fn thread_counts(
+    bopah: &AcBopah,
+    data: &Transitions,
+    valid: &Transitions,
+    trajectories: &[ValidationTrajectory],
+    counts: &[usize],
+    steps: usize,
+    repeats: usize,
+    seed: u64,
+) -> Vec<ThreadsReport> {
+    let mut agents: Vec<AcBopah> = counts.iter().map(|_| bopah.clone()).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut step_rates, mut hyper_times) = (vec![Vec::new(); counts.len()], vec![Vec::new(); counts.len()]);
+    for _ in 0..repeats.max(1) {
+        for (i, (&t, agent)) in counts.iter().zip(&mut agents).enumerate() {
+            let map = JobThreads::new(t);
+            step_rates[i].push(rate(steps, 1, || {
+                agent.step_with(&map, data, valid, &[], &mut rng);
+            }));
+            let start = Instant::now();
+            std::hint::black_box(agent.hypergradient_with(&map, trajectories, &mut rng));
+            hyper_times[i].push(start.elapsed().as_secs_f64() / trajectories.len() as f64);
+        }
+    }
+    let (steps_1, hyper_1) = (median(step_rates[0].clone()), median(hyper_times[0].clone()));
+    counts
+        .iter()
+        .zip(step_rates.into_iter().zip(hyper_times))
+        .map(|(&threads, (rates, times))| {
+            let (rate, time) = (median(rates), median(times));
+            ThreadsReport {
+                threads,
+                ac_bopah_steps_per_second: rate,
+                hypergradient_seconds_per_trajectory: time,
+                step_speed_up: rate / steps_1,
+                hypergradient_speed_up: hyper_1 / time,
+            }
+        })
+        .collect()
 }
 
 /// One hypergradient estimator's cost and spread.
@@ -264,7 +324,7 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-pub fn run(steps: usize, repeats: usize, seed: u64, vae_warm_steps: usize) -> KlacStepReport {
+pub fn run(steps: usize, repeats: usize, seed: u64, vae_warm_steps: usize, threads: &[usize]) -> KlacStepReport {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let data = random_pendulum(50, &mut rng);
     let vae_after_training = vae_after_training(&data, vae_warm_steps, steps.min(200), repeats, seed);
@@ -339,5 +399,6 @@ pub fn run(steps: usize, repeats: usize, seed: u64, vae_warm_steps: usize) -> Kl
         ac_bopah_gflops: ac_bopah_gflop_per_step * ac_bopah,
         sgemm: sgemm(config.batch, 458, 458, repeats),
         hypergradient_estimators: hypergradient_estimators(&bopah, &trajectories, 8, seed),
+        threads: thread_counts(&bopah, &data, &valid, &trajectories, threads, steps, repeats, seed),
     }
 }

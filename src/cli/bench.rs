@@ -161,6 +161,10 @@ pub struct KlacStepArgs {
     /// Training steps of the 750-wide VAE before its step is timed flushed and not.
     #[arg(long, default_value_t = 3000)]
     vae_warm_steps: usize,
+    /// Comma-separated thread counts AC-BOPAH's step and hypergradient are also timed on (the
+    /// first is the baseline of the speed-ups).
+    #[arg(long, default_value = "1,2", value_delimiter = ',', value_parser = positive_usize())]
+    threads: Vec<usize>,
 }
 
 #[derive(Args, Debug)]
@@ -343,7 +347,7 @@ fn bench_speed(a: SpeedArgs) -> Result<Option<serde_json::Value>, CliError> {
 
 /// `bopah bench klac-step`.
 fn bench_klac_step(a: KlacStepArgs) -> Result<Option<serde_json::Value>, CliError> {
-    let r = bench::klac_step::run(a.steps, a.repeats, a.seed, a.vae_warm_steps);
+    let r = bench::klac_step::run(a.steps, a.repeats, a.seed, a.vae_warm_steps, &a.threads);
     Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
 }
 

@@ -1,12 +1,13 @@
-//! The continuous engine behind the [`Trainer`] seam: [`run_continuous_job`] on the dataset,
-//! resuming from and writing the job's checkpoint file, then the policy file
-//! (`bopah.continuous-policy`, with the learned `alpha(s)` at the dataset's distinct states) and
-//! the job's result.
+//! The continuous engine behind the [`Trainer`] seam: [`run_continuous_job_with`] on the dataset
+//! and the job's [`JobThreads`], resuming from and writing the job's checkpoint file, then the
+//! policy file (`bopah.continuous-policy`, with the learned `alpha(s)` at the dataset's distinct
+//! states) and the job's result.
 
 use std::ops::ControlFlow;
 use std::path::Path;
 
 use super::result::{ContinuousAlphaView, ContinuousJobResult};
+use super::threads::JobThreads;
 use super::trainer::{Origin, PolicyShape, StoredPolicy, TrainError, TrainProgress, Trained, Trainer};
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::ContinuousJobSpec;
@@ -14,7 +15,7 @@ use crate::data::continuous_policy_file::{
     ActorNetwork, AlphaAtStates, ContinuousPolicyFile, LearnedAlphaFile, RankingFile, CONTINUOUS_POLICY_FORMAT,
 };
 use crate::store::files;
-use crate::training::continuous::{run_continuous_job, CheckpointProblem, Checkpointing, ContinuousReport};
+use crate::training::continuous::{run_continuous_job_with, CheckpointProblem, Checkpointing, ContinuousReport};
 use crate::vocabulary::{Algorithm, DatasetKind};
 
 /// A continuous job: the dataset and its validated spec.
@@ -64,7 +65,8 @@ impl Trainer for ContinuousTrainer {
             sink: Some(&mut sink),
             problems: Some(&mut problems),
         };
-        let report = run_continuous_job(&self.dataset, &self.spec, seed, &mut report, checkpoints)
+        let threads = JobThreads::new(self.spec.threads);
+        let report = run_continuous_job_with(&threads, &self.dataset, &self.spec, seed, &mut report, checkpoints)
             .map_err(|_| TrainError::Canceled)?;
         let alpha = alpha_file(&self.dataset, &report);
         Ok(Box::new(ContinuousOutcome { report, alpha }))

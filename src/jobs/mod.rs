@@ -13,6 +13,7 @@ pub mod continuous_trainer;
 pub mod progress_rate;
 pub mod result;
 pub mod tabular_trainer;
+pub mod threads;
 pub mod trainer;
 pub mod worker;
 

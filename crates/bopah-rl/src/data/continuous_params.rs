@@ -118,6 +118,15 @@ pub struct ContinuousJobSpec {
     pub max_action: Option<f64>,
     /// Steps between checkpoints (0: none).
     pub checkpoint_interval: u64,
+    /// Threads the job's independent pieces (critic heads, validation trajectories) may run
+    /// on; the numbers are the same for every count, so it is not part of the
+    /// [`ContinuousJobSpec::fingerprint`] and a checkpoint resumes under another count.
+    #[serde(skip_serializing, default = "one_thread")]
+    pub threads: usize,
+}
+
+fn one_thread() -> usize {
+    1
 }
 
 impl ContinuousJobSpec {
@@ -145,6 +154,9 @@ impl ContinuousJobSpec {
     }
 }
 
+/// The most threads one job may ask for.
+pub const MAX_THREADS: usize = 64;
+
 fn invalid(field: &str, message: impl Into<String>) -> ParamError {
     ParamError {
         field: field.into(),
@@ -153,7 +165,7 @@ fn invalid(field: &str, message: impl Into<String>) -> ParamError {
     }
 }
 
-const COMMON: [&str; 12] = [
+const COMMON: [&str; 13] = [
     "steps",
     "batch_size",
     "hidden",
@@ -166,6 +178,7 @@ const COMMON: [&str; 12] = [
     "max_action",
     "checkpoint_interval",
     "heads",
+    "threads",
 ];
 
 /// Parameters of AC-BOPAH beyond the common ones (the single-alpha variant takes all but
@@ -408,6 +421,7 @@ pub fn continuous_job_spec(
             .map(|_| number(p, "max_action", 1.0, |x| x > 0.0, "a positive number"))
             .transpose()?,
         checkpoint_interval: integer(p, "checkpoint_interval", 10_000, 0, 100_000_000)?,
+        threads: integer(p, "threads", 1, 1, MAX_THREADS as u64)? as usize,
     })
 }
 

@@ -3,6 +3,7 @@
 pub mod adam;
 pub mod continuous;
 pub mod envs;
+pub mod fold_map;
 pub mod linalg;
 pub mod metrics;
 pub mod off_policy;

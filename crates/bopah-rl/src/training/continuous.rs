@@ -37,6 +37,7 @@ use crate::rl::continuous::subnormals::flush_subnormals;
 use crate::rl::continuous::vae::VaeBc;
 use crate::rl::continuous::validation_probe::ValidationProbe;
 use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
+use crate::rl::fold_map::{FoldMap, Sequential};
 use crate::rl::tabular::bopah::Canceled;
 
 /// Candidate actions of KLAC's and AC-BOPAH's best-of-n rule (the authors' 10).
@@ -529,6 +530,20 @@ pub fn run_continuous_job(
     spec: &ContinuousJobSpec,
     seed: u64,
     progress: &mut dyn FnMut(ContinuousProgress) -> ControlFlow<()>,
+    checkpoints: Checkpointing,
+) -> Result<ContinuousReport, Canceled> {
+    run_continuous_job_with(&Sequential, dataset, spec, seed, progress, checkpoints)
+}
+
+/// [`run_continuous_job`] with the independent pieces of each step (critic heads, validation
+/// trajectories; see [`crate::rl::fold_map`]) run by `map`: the caller's threads, sized by
+/// [`ContinuousJobSpec::threads`]. The numbers are the same for every map.
+pub fn run_continuous_job_with(
+    map: &impl FoldMap,
+    dataset: &ContinuousDataset,
+    spec: &ContinuousJobSpec,
+    seed: u64,
+    progress: &mut dyn FnMut(ContinuousProgress) -> ControlFlow<()>,
     mut checkpoints: Checkpointing,
 ) -> Result<ContinuousReport, Canceled> {
     // Adam moments of zero-gradient weights otherwise stick at subnormals (see `subnormals`).
@@ -627,7 +642,7 @@ pub fn run_continuous_job(
         let step = state.step;
         match &mut trainee {
             Trainee::Agent(a) => {
-                let (_, hyper) = a.step(&prepared.train, &prepared.valid, &prepared.trajectories, &mut rng);
+                let (_, hyper) = a.step_with(map, &prepared.train, &prepared.valid, &prepared.trajectories, &mut rng);
                 state.hypergradient_steps += usize::from(hyper.is_some());
             }
             Trainee::Bc(b) => {

@@ -28,12 +28,13 @@ use super::behaviour_model::BehaviourModel;
 use super::ensemble::{vector_lower_confidence_bound, Ensemble};
 use super::features::RbfFeatures;
 use super::hypergradient::{clipped_is_return, clipped_state_weights, state_hypergradient, ImportanceWeights};
-use super::klac::kl_regularised_actor_loss_gradient;
+use super::klac::kl_regularised_actor_loss_gradient_with;
 use super::mlp::{polyak, squared_error_gradient, total_squared_error_gradient, Mlp, MlpTape};
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, log_prob_of, sample};
 pub use super::transitions::Transitions;
 use crate::rl::adam::Adam;
+use crate::rl::fold_map::{FoldMap, Sequential};
 
 /// When and how the hypergradient is taken (the authors' defaults).
 #[derive(Debug, Clone, PartialEq)]
@@ -260,7 +261,12 @@ impl Critic {
 
     /// The LCB over heads at `[s, a]` rows (`batch x outputs`).
     pub fn lcb(&self, sa: &[f32], batch: usize, kappa: f32) -> Vec<f32> {
-        self.lcb_of(&self.q.predict(sa, batch), kappa)
+        self.lcb_with(&Sequential, sa, batch, kappa)
+    }
+
+    /// [`Critic::lcb`] with the heads run by `map`.
+    pub fn lcb_with(&self, map: &impl FoldMap, sa: &[f32], batch: usize, kappa: f32) -> Vec<f32> {
+        self.lcb_of(&self.q.predict_with(map, sa, batch), kappa)
     }
 
     /// The LCB over heads of this critic's predictions `heads` (from `q.predict`).
@@ -403,7 +409,14 @@ impl AcBopah {
     }
 
     /// Update one reward-type critic (reward or valid) on a batch; returns (Q loss, V loss).
-    fn reward_critic_step(&mut self, valid: bool, batch: &Transitions, a_pi: &[f32], rng: &mut impl Rng) -> (f32, f32) {
+    fn reward_critic_step(
+        &mut self,
+        map: &impl FoldMap,
+        valid: bool,
+        batch: &Transitions,
+        a_pi: &[f32],
+        rng: &mut impl Rng,
+    ) -> (f32, f32) {
         let (od, ad, b) = (self.observation_dim, self.action_dim, batch.len());
         let c = self.config.clone();
         let critic = if valid { &mut self.valid } else { &mut self.reward };
@@ -412,14 +425,11 @@ impl AcBopah {
             .map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminals[i]) * v_next[i])
             .collect();
         let w = batch.bootstrap_weights(c.heads, rng);
-        let mut grad = Vec::new();
-        let q_loss = critic.q.regression_step(
-            &rows_with(&batch.observations, od, &batch.actions, ad),
-            &y,
-            &w,
-            &mut grad,
-        );
-        let lcb = critic.lcb(&rows_with(&batch.observations, od, a_pi, ad), b, c.lcb_kappa);
+        let q_loss =
+            critic
+                .q
+                .regression_step_with(map, &rows_with(&batch.observations, od, &batch.actions, ad), &y, &w);
+        let lcb = critic.lcb_with(map, &rows_with(&batch.observations, od, a_pi, ad), b, c.lcb_kappa);
         let threshold = c.lipschitz * (od as f32).sqrt();
         let v_loss = critic
             .v
@@ -431,6 +441,19 @@ impl AcBopah {
     /// valid critic when `xi` is learned), then a hypergradient step if one is due.
     pub fn step(
         &mut self,
+        train: &Transitions,
+        valid: &Transitions,
+        trajectories: &[ValidationTrajectory],
+        rng: &mut impl Rng,
+    ) -> (StepLosses, Option<HypergradientStep>) {
+        self.step_with(&Sequential, train, valid, trajectories, rng)
+    }
+
+    /// [`AcBopah::step`] with the critics' heads (and the hypergradient's trajectories) run by
+    /// `map`; the numbers are the same for every map.
+    pub fn step_with(
+        &mut self,
+        map: &impl FoldMap,
         train: &Transitions,
         valid: &Transitions,
         trajectories: &[ValidationTrajectory],
@@ -451,7 +474,7 @@ impl AcBopah {
 
         let eps: Vec<f32> = (0..b * ad).map(|_| standard_normal(rng)).collect();
         let (a_pi, kl) = self.policy_actions(&batch.observations, &eps);
-        (losses.reward_q, losses.reward_v) = self.reward_critic_step(false, &batch, &a_pi, rng);
+        (losses.reward_q, losses.reward_v) = self.reward_critic_step(map, false, &batch, &a_pi, rng);
 
         // The vector KL critic.
         let vkl_next = self.kl.v.target_values(&batch.next_observations, b);
@@ -460,7 +483,7 @@ impl AcBopah {
             .collect();
         let w_kl = batch.bootstrap_weights(c.heads, rng);
         let sa = rows_with(&batch.observations, od, &batch.actions, ad);
-        losses.kl_q = self.kl.q.regression_step(&sa, &y_kl, &w_kl, &mut grad);
+        losses.kl_q = self.kl.q.regression_step_with(map, &sa, &y_kl, &w_kl);
         let phi: Vec<Vec<f64>> = batch
             .observations
             .chunks(od)
@@ -468,7 +491,7 @@ impl AcBopah {
             .collect();
         let lcb_kl = self
             .kl
-            .lcb(&rows_with(&batch.observations, od, &a_pi, ad), b, c.lcb_kappa);
+            .lcb_with(map, &rows_with(&batch.observations, od, &a_pi, ad), b, c.lcb_kappa);
         let y_vkl: Vec<f32> = (0..b * d)
             .map(|i| lcb_kl[i] - (phi[i / d][i % d] as f32) * kl[i / d])
             .collect();
@@ -483,7 +506,7 @@ impl AcBopah {
             valid.sample_into(b, rng, &mut vbatch);
             let eps: Vec<f32> = (0..b * ad).map(|_| standard_normal(rng)).collect();
             let (va_pi, _) = self.policy_actions(&vbatch.observations, &eps);
-            (losses.valid_q, losses.valid_v) = self.reward_critic_step(true, &vbatch, &va_pi, rng);
+            (losses.valid_q, losses.valid_v) = self.reward_critic_step(map, true, &vbatch, &va_pi, rng);
         }
 
         // Actor with alpha(s) = xi . phi(s).
@@ -491,7 +514,8 @@ impl AcBopah {
         let xi32: Vec<f32> = xi.iter().map(|&x| x as f32).collect();
         let alphas: Vec<f32> = phi.iter().map(|p| alpha_at(&xi, p) as f32).collect();
         let eps: Vec<f32> = (0..b * ad).map(|_| standard_normal(rng)).collect();
-        losses.actor = kl_regularised_actor_loss_gradient(
+        losses.actor = kl_regularised_actor_loss_gradient_with(
+            map,
             &self.actor,
             &self.behaviour,
             &self.reward.q,
@@ -514,7 +538,7 @@ impl AcBopah {
             && self.steps >= h.warmup
             && (self.steps - h.warmup).is_multiple_of(h.interval.max(1));
         let hyper = due.then(|| {
-            let gradient = self.hypergradient(trajectories, rng);
+            let gradient = self.hypergradient_with(map, trajectories, rng);
             self.ascent.ascend(&mut self.alpha, &gradient);
             HypergradientStep {
                 step: self.steps,
@@ -560,7 +584,12 @@ impl AcBopah {
     /// Eq. 17's `chi(s_t)` at the given states of one trajectory, from the LCB of each critic
     /// at `hypergradient.actions` policy actions per state.
     fn chi_at(&self, t: &ValidationTrajectory, states: &[usize], rng: &mut impl Rng) -> Vec<Vec<f64>> {
-        let draws = self.critic_draws(t, states, rng);
+        self.chi_with_noise(t, states, &self.policy_noise(states.len(), rng))
+    }
+
+    /// [`AcBopah::chi_at`] with the policy's noise drawn beforehand ([`AcBopah::policy_noise`]).
+    fn chi_with_noise(&self, t: &ValidationTrajectory, states: &[usize], eps: &[f32]) -> Vec<Vec<f64>> {
+        let draws = self.critic_draws_with_noise(t, states, eps);
         self.chi_from(
             t,
             states,
@@ -572,6 +601,20 @@ impl AcBopah {
     /// The critics at `hypergradient.actions` policy actions per state (rows state-major): the
     /// reward and KL critics' LCBs, and the valid critic's heads unreduced.
     pub(super) fn critic_draws(&self, t: &ValidationTrajectory, states: &[usize], rng: &mut impl Rng) -> CriticDraws {
+        self.critic_draws_with_noise(t, states, &self.policy_noise(states.len(), rng))
+    }
+
+    /// The standard normal noise of `hypergradient.actions` policy actions at each of `states`
+    /// states, as [`AcBopah::critic_draws`] draws it.
+    fn policy_noise(&self, states: usize, rng: &mut impl Rng) -> Vec<f32> {
+        let n_a = self.config.hypergradient.actions.max(2);
+        (0..states * n_a * self.action_dim)
+            .map(|_| standard_normal(rng))
+            .collect()
+    }
+
+    /// [`AcBopah::critic_draws`] for the noise `eps` of [`AcBopah::policy_noise`].
+    fn critic_draws_with_noise(&self, t: &ValidationTrajectory, states: &[usize], eps: &[f32]) -> CriticDraws {
         let (od, ad) = (self.observation_dim, self.action_dim);
         let (n_a, kappa) = (self.config.hypergradient.actions.max(2), self.config.lcb_kappa);
         // n_a policy actions per state, as rows [s_t, a].
@@ -583,8 +626,7 @@ impl AcBopah {
                     .copied()
             })
             .collect();
-        let eps: Vec<f32> = (0..states.len() * n_a * ad).map(|_| standard_normal(rng)).collect();
-        let (a_pi, _) = self.policy_actions(&obs, &eps);
+        let (a_pi, _) = self.policy_actions(&obs, eps);
         let sa = rows_with(&obs, od, &a_pi, ad);
         let rows = states.len() * n_a;
         CriticDraws {
@@ -643,30 +685,57 @@ impl AcBopah {
     /// Eq. 18's `d rho_valid / d xi` over (a draw of) the validation trajectories, with `chi`
     /// at every state or at a uniform draw of `hypergradient.states` states per trajectory.
     pub fn hypergradient(&self, trajectories: &[ValidationTrajectory], rng: &mut impl Rng) -> Vec<f64> {
+        self.hypergradient_with(&Sequential, trajectories, rng)
+    }
+
+    /// [`AcBopah::hypergradient`] with the trajectories run by `map`. Every random draw is made
+    /// first, in the order one pass over the trajectories makes it, and the per-state terms are
+    /// summed in that order, so the result is the same for every map.
+    pub fn hypergradient_with(
+        &self,
+        map: &impl FoldMap,
+        trajectories: &[ValidationTrajectory],
+        rng: &mut impl Rng,
+    ) -> Vec<f64> {
         let h = &self.config.hypergradient;
         let gamma = f64::from(self.config.gamma);
-        let picked = self.picked_trajectories(trajectories.len(), rng);
-        let mut total = vec![0.0f64; self.features.len()];
-        for &i in &picked {
-            let t = &trajectories[i];
-            let len = t.rewards.len();
+        // Per picked trajectory: the states chi is estimated at, the weight that keeps the sum
+        // unbiased, and the policy's noise at those states.
+        let mut draws: Vec<(usize, Vec<usize>, f64, Vec<f32>)> = self
+            .picked_trajectories(trajectories.len(), rng)
+            .into_iter()
+            .map(|i| {
+                let len = trajectories[i].rewards.len();
+                let (states, scale) = match h.states {
+                    Some(m) if m < len => {
+                        let mut s = sample_indices(rng, len, m).into_vec();
+                        s.sort_unstable();
+                        (s, len as f64 / m as f64)
+                    }
+                    _ => ((0..len).collect(), 1.0),
+                };
+                let eps = self.policy_noise(states.len(), rng);
+                (i, states, scale, eps)
+            })
+            .collect();
+        let picked = draws.len();
+        let terms = map.map(&mut draws, &|(i, states, scale, eps)| {
+            let t = &trajectories[*i];
             let weights = clipped_state_weights(&self.log_ratios(t), gamma, h.log_clip, h.weights);
-            // The states chi is estimated at, and the weight that keeps the sum unbiased.
-            let (states, scale): (Vec<usize>, f64) = match h.states {
-                Some(m) if m < len => {
-                    let mut s = sample_indices(rng, len, m).into_vec();
-                    s.sort_unstable();
-                    (s, len as f64 / m as f64)
-                }
-                _ => ((0..len).collect(), 1.0),
-            };
-            for (chi, &s) in self.chi_at(t, &states, rng).iter().zip(&states) {
-                for (acc, c) in total.iter_mut().zip(chi) {
-                    *acc += scale * weights[s] * c;
-                }
+            let chi = self.chi_with_noise(t, states, eps);
+            states
+                .iter()
+                .zip(chi)
+                .map(|(&s, c)| (*scale * weights[s], c))
+                .collect::<Vec<_>>()
+        });
+        let mut total = vec![0.0f64; self.features.len()];
+        for (weight, chi) in terms.iter().flatten() {
+            for (acc, c) in total.iter_mut().zip(chi) {
+                *acc += weight * c;
             }
         }
-        let n = picked.len().max(1) as f64;
+        let n = picked.max(1) as f64;
         total.into_iter().map(|t| t / n).collect()
     }
 

@@ -176,7 +176,7 @@ impl Bcq {
         concat_rows(&mut sa, &batch.observations, od, &batch.actions, ad);
         let ones = vec![1.0f32; b * self.critics.q.len()];
         let mut grad = Vec::new();
-        let critic = self.critics.q.regression_step(&sa, &y, &ones, &mut grad);
+        let critic = self.critics.q.regression_step(&sa, &y, &ones);
         let z = latent_sample(b * self.vae.latent_dim, rng);
         let generated: Vec<f32> = decode_pre_tanh(&self.vae.decoder, &batch.observations, &z, b)
             .iter()

@@ -266,7 +266,7 @@ impl Bear {
         concat_rows(&mut sa, &batch.observations, od, &batch.actions, ad);
         let weights = bootstrap_weights(b, self.critics.q.len(), rng);
         let mut grad = Vec::new();
-        let critic = self.critics.q.regression_step(&sa, &y, &weights, &mut grad);
+        let critic = self.critics.q.regression_step(&sa, &y, &weights);
         // Actor against VAE samples (pre-tanh, latent clipped) at s.
         let n = c.mmd_samples;
         let obs_rep: Vec<f32> = batch.observations.chunks(od).flat_map(|o| o.repeat(n)).collect();

@@ -7,6 +7,7 @@ use rand::Rng;
 
 use super::mlp::{Mlp, MlpTape};
 use crate::rl::adam::Adam;
+use crate::rl::fold_map::{FoldMap, Sequential};
 
 /// Multinomial bootstrap counts: for each of `heads` heads, `batch` draws with replacement
 /// from the batch; `weights[b * heads + k]` is how often head `k` drew sample `b`.
@@ -41,7 +42,9 @@ pub fn vector_lower_confidence_bound(values: &[f32], heads: usize, outputs: usiz
 }
 
 /// K heads on the same input, each with `outputs` outputs (1 for a reward critic, `|xi|` for
-/// the vector KL critic of eq. 14).
+/// the vector KL critic of eq. 14). The heads are independent: [`Ensemble::regression_step_with`]
+/// and [`Ensemble::predict_with`] hand them to a [`FoldMap`], and the results do not depend on
+/// which map ran them.
 #[derive(Debug, Clone)]
 pub struct Ensemble {
     pub heads: Vec<Mlp>,
@@ -52,55 +55,38 @@ pub struct Ensemble {
     /// The authors' "total loss" for vector heads: each head's loss also takes the squared
     /// error of the outputs' sum ([`Ensemble::head_loss_gradient`]).
     pub total_loss: bool,
-    penalty_grad: Vec<f32>,
     pub(crate) opts: Vec<Adam<f32>>,
-    tapes: Vec<MlpTape>,
+    /// Per head: its tape, its loss gradient and its penalty gradient (scratch).
+    scratch: Vec<HeadScratch>,
 }
 
-impl Ensemble {
-    pub fn new(heads: usize, sizes: &[usize], learning_rate: f32, rng: &mut impl Rng) -> Ensemble {
-        let outputs = *sizes.last().expect("layer sizes");
-        let heads: Vec<Mlp> = (0..heads).map(|_| Mlp::new(sizes, rng)).collect();
-        Ensemble {
-            opts: heads.iter().map(|h| Adam::new(h.params.len(), learning_rate)).collect(),
-            tapes: vec![MlpTape::default(); heads.len()],
-            heads,
-            outputs,
-            gradient_penalty: None,
-            total_loss: false,
-            penalty_grad: Vec::new(),
-        }
-    }
+#[derive(Debug, Clone, Default)]
+struct HeadScratch {
+    tape: MlpTape,
+    grad: Vec<f32>,
+    penalty_grad: Vec<f32>,
+}
 
-    pub fn len(&self) -> usize {
-        self.heads.len()
-    }
+/// What one head's loss needs to know about the ensemble and the batch.
+struct HeadLoss<'a> {
+    k: usize,
+    heads: usize,
+    outputs: usize,
+    total_loss: bool,
+    x: &'a [f32],
+    y: &'a [f32],
+    weights: &'a [f32],
+}
 
-    pub fn is_empty(&self) -> bool {
-        self.heads.is_empty()
-    }
-
-    /// Every head's value, `out[(b * K + k) * outputs + d]`.
-    pub fn predict(&self, x: &[f32], batch: usize) -> Vec<f32> {
-        let (k_n, d_n) = (self.heads.len(), self.outputs);
-        let mut out = vec![0.0f32; batch * k_n * d_n];
-        let mut tape = MlpTape::default();
-        for (k, h) in self.heads.iter().enumerate() {
-            for (b, v) in h.forward(x, batch, &mut tape).chunks(d_n).enumerate() {
-                out[(b * k_n + k) * d_n..(b * k_n + k + 1) * d_n].copy_from_slice(v);
-            }
-        }
-        out
-    }
-
-    /// Head `k`'s bootstrapped loss `sum_b w_bk ||q_k(x_b) - y_b||^2 / sum_b w_bk` (`y` is
-    /// `batch x outputs`) and its gradient (into `grad`). With [`Ensemble::total_loss`] each
-    /// sample also adds `(sum_d (q_k(x_b) - y_b)_d)^2`, the squared error of the outputs' sum.
-    pub fn head_loss_gradient(&mut self, k: usize, x: &[f32], y: &[f32], weights: &[f32], grad: &mut Vec<f32>) -> f32 {
-        let (k_n, d_n) = (self.heads.len(), self.outputs);
+impl HeadLoss<'_> {
+    /// Head `k`'s bootstrapped loss and its gradient (into `grad`); see
+    /// [`Ensemble::head_loss_gradient`].
+    fn loss_gradient(&self, head: &Mlp, tape: &mut MlpTape, grad: &mut Vec<f32>) -> f32 {
+        let (k, k_n, d_n) = (self.k, self.heads, self.outputs);
+        let (y, weights) = (self.y, self.weights);
         let batch = y.len() / d_n;
         let total: f32 = (0..batch).map(|b| weights[b * k_n + k]).sum::<f32>().max(1e-12);
-        let q = self.heads[k].forward(x, batch, &mut self.tapes[k]);
+        let q = head.forward(self.x, batch, tape);
         let mut loss = 0.0;
         let mut d_out: Vec<f32> = q
             .iter()
@@ -122,34 +108,114 @@ impl Ensemble {
                 }
             }
         }
-        grad.resize(self.heads[k].params.len(), 0.0);
-        self.heads[k].backward(&mut self.tapes[k], &d_out, grad, false);
+        grad.resize(head.params.len(), 0.0);
+        head.backward(tape, &d_out, grad, false);
         loss
+    }
+}
+
+impl Ensemble {
+    pub fn new(heads: usize, sizes: &[usize], learning_rate: f32, rng: &mut impl Rng) -> Ensemble {
+        let outputs = *sizes.last().expect("layer sizes");
+        let heads: Vec<Mlp> = (0..heads).map(|_| Mlp::new(sizes, rng)).collect();
+        Ensemble {
+            opts: heads.iter().map(|h| Adam::new(h.params.len(), learning_rate)).collect(),
+            scratch: vec![HeadScratch::default(); heads.len()],
+            heads,
+            outputs,
+            gradient_penalty: None,
+            total_loss: false,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.heads.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.heads.is_empty()
+    }
+
+    /// Every head's value, `out[(b * K + k) * outputs + d]`.
+    pub fn predict(&self, x: &[f32], batch: usize) -> Vec<f32> {
+        self.predict_with(&Sequential, x, batch)
+    }
+
+    /// [`Ensemble::predict`] with the heads run by `map`.
+    pub fn predict_with(&self, map: &impl FoldMap, x: &[f32], batch: usize) -> Vec<f32> {
+        let (k_n, d_n) = (self.heads.len(), self.outputs);
+        let mut heads: Vec<&Mlp> = self.heads.iter().collect();
+        let values = map.map(&mut heads, &|h| h.forward(x, batch, &mut MlpTape::default()).to_vec());
+        let mut out = vec![0.0f32; batch * k_n * d_n];
+        for (k, v) in values.iter().enumerate() {
+            for (b, v) in v.chunks(d_n).enumerate() {
+                out[(b * k_n + k) * d_n..(b * k_n + k + 1) * d_n].copy_from_slice(v);
+            }
+        }
+        out
+    }
+
+    /// Head `k`'s bootstrapped loss `sum_b w_bk ||q_k(x_b) - y_b||^2 / sum_b w_bk` (`y` is
+    /// `batch x outputs`) and its gradient (into `grad`). With [`Ensemble::total_loss`] each
+    /// sample also adds `(sum_d (q_k(x_b) - y_b)_d)^2`, the squared error of the outputs' sum.
+    pub fn head_loss_gradient(&mut self, k: usize, x: &[f32], y: &[f32], weights: &[f32], grad: &mut Vec<f32>) -> f32 {
+        let loss = self.head_loss(k, x, y, weights);
+        loss.loss_gradient(&self.heads[k], &mut self.scratch[k].tape, grad)
+    }
+
+    fn head_loss<'a>(&self, k: usize, x: &'a [f32], y: &'a [f32], weights: &'a [f32]) -> HeadLoss<'a> {
+        HeadLoss {
+            k,
+            heads: self.heads.len(),
+            outputs: self.outputs,
+            total_loss: self.total_loss,
+            x,
+            y,
+            weights,
+        }
     }
 
     /// One Adam step of every head on its bootstrap weights (plus the gradient penalty, if
     /// set); returns the mean head loss (without the penalty).
-    pub fn regression_step(&mut self, x: &[f32], y: &[f32], weights: &[f32], grad: &mut Vec<f32>) -> f32 {
-        let mut total = 0.0;
-        for k in 0..self.heads.len() {
-            total += self.head_loss_gradient(k, x, y, weights, grad);
-            if let Some((coefficient, threshold)) = self.gradient_penalty {
+    pub fn regression_step(&mut self, x: &[f32], y: &[f32], weights: &[f32]) -> f32 {
+        self.regression_step_with(&Sequential, x, y, weights)
+    }
+
+    /// [`Ensemble::regression_step`] with the heads run by `map`.
+    pub fn regression_step_with(&mut self, map: &impl FoldMap, x: &[f32], y: &[f32], weights: &[f32]) -> f32 {
+        let losses: Vec<HeadLoss> = (0..self.heads.len())
+            .map(|k| self.head_loss(k, x, y, weights))
+            .collect();
+        let penalty = self.gradient_penalty;
+        let mut slots: Vec<_> = self
+            .heads
+            .iter_mut()
+            .zip(&mut self.opts)
+            .zip(&mut self.scratch)
+            .zip(&losses)
+            .collect();
+        let per_head = map.map(&mut slots, &|(((head, opt), scratch), loss)| {
+            let HeadScratch {
+                tape,
+                grad,
+                penalty_grad,
+            } = scratch;
+            let value = loss.loss_gradient(head, tape, grad);
+            if let Some((coefficient, threshold)) = penalty {
                 // The loss's forward pass on `x` is still on the tape.
-                self.penalty_grad.resize(grad.len(), 0.0);
-                let penalised = self.heads[k].gradient_penalty_after_forward(
-                    coefficient,
-                    threshold,
-                    &mut self.tapes[k],
-                    &mut self.penalty_grad,
-                );
-                if penalised.is_some() {
-                    for (g, p) in grad.iter_mut().zip(&self.penalty_grad) {
+                penalty_grad.resize(grad.len(), 0.0);
+                if head
+                    .gradient_penalty_after_forward(coefficient, threshold, tape, penalty_grad)
+                    .is_some()
+                {
+                    for (g, p) in grad.iter_mut().zip(penalty_grad.iter()) {
                         *g += p;
                     }
                 }
             }
-            self.opts[k].descend(&mut self.heads[k].params, grad);
-        }
-        total / self.heads.len() as f32
+            opt.descend(&mut head.params, grad);
+            value
+        });
+        per_head.iter().sum::<f32>() / self.heads.len() as f32
     }
 }

@@ -13,10 +13,13 @@ use super::behaviour_model::BehaviourModel;
 use super::ensemble::Ensemble;
 use super::mlp::{Mlp, MlpTape};
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, sample};
+use crate::rl::fold_map::{FoldMap, Sequential};
 
 /// Mean over heads of `direction . Q_k` and of its action gradient at `[obs, act]` rows
-/// (`direction` has one weight per critic output).
+/// (`direction` has one weight per critic output), the heads run by `map` and summed in head
+/// order.
 fn ensemble_action_gradient(
+    map: &impl FoldMap,
     ens: &Ensemble,
     direction: &[f32],
     sa: &[f32],
@@ -24,22 +27,24 @@ fn ensemble_action_gradient(
     od: usize,
     ad: usize,
 ) -> (Vec<f32>, Vec<f32>) {
+    let d_out: Vec<f32> = (0..batch).flat_map(|_| direction.iter().copied()).collect();
+    let mut heads: Vec<&Mlp> = ens.heads.iter().collect();
+    let per_head = map.map(&mut heads, &|head| {
+        let mut tape = MlpTape::default();
+        let q = head.forward(sa, batch, &mut tape).to_vec();
+        head.input_gradient(&mut tape, &d_out);
+        (q, tape.input_grad)
+    });
     let mut value = vec![0.0f32; batch];
     let mut grad_a = vec![0.0f32; batch * ad];
-    let d_out: Vec<f32> = (0..batch).flat_map(|_| direction.iter().copied()).collect();
-    let mut tape = MlpTape::default();
     let k_n = ens.heads.len() as f32;
-    let mut unused = Vec::new();
-    for head in &ens.heads {
-        let q = head.forward(sa, batch, &mut tape);
+    for (q, input_grad) in &per_head {
         for (b, row) in q.chunks(direction.len()).enumerate() {
             value[b] += row.iter().zip(direction).map(|(q, w)| q * w).sum::<f32>() / k_n;
         }
-        unused.resize(head.params.len(), 0.0);
-        head.backward(&mut tape, &d_out, &mut unused, true);
         for b in 0..batch {
             for j in 0..ad {
-                grad_a[b * ad + j] += tape.input_grad[b * (od + ad) + od + j] / k_n;
+                grad_a[b * ad + j] += input_grad[b * (od + ad) + od + j] / k_n;
             }
         }
     }
@@ -87,6 +92,34 @@ pub fn kl_regularised_actor_loss_gradient(
     eps: &[f32],
     grad: &mut Vec<f32>,
 ) -> f32 {
+    kl_regularised_actor_loss_gradient_with(
+        &Sequential,
+        actor,
+        behaviour,
+        reward_critic,
+        kl_critic,
+        xi,
+        alpha,
+        obs,
+        eps,
+        grad,
+    )
+}
+
+/// [`kl_regularised_actor_loss_gradient`] with the critics' heads run by `map`.
+#[allow(clippy::too_many_arguments)]
+pub fn kl_regularised_actor_loss_gradient_with(
+    map: &impl FoldMap,
+    actor: &Mlp,
+    behaviour: &BehaviourModel,
+    reward_critic: &Ensemble,
+    kl_critic: &Ensemble,
+    xi: &[f32],
+    alpha: &[f32],
+    obs: &[f32],
+    eps: &[f32],
+    grad: &mut Vec<f32>,
+) -> f32 {
     let (od, ad) = (behaviour.observation_dim, behaviour.action_dim);
     let batch = obs.len() / od;
     assert_eq!(alpha.len(), batch, "one alpha per state");
@@ -106,8 +139,8 @@ pub fn kl_regularised_actor_loss_gradient(
             samples.push((s, ls, passes));
         }
     }
-    let (qr, dqr) = ensemble_action_gradient(reward_critic, &[1.0], &sa, batch, od, ad);
-    let (qkl, dqkl) = ensemble_action_gradient(kl_critic, xi, &sa, batch, od, ad);
+    let (qr, dqr) = ensemble_action_gradient(map, reward_critic, &[1.0], &sa, batch, od, ad);
+    let (qkl, dqkl) = ensemble_action_gradient(map, kl_critic, xi, &sa, batch, od, ad);
     let n = batch as f32;
     let mut loss = 0.0f32;
     let mut d_out = vec![0.0f32; batch * 2 * ad];

@@ -110,8 +110,7 @@ impl Mlp {
         for l in (0..layers).rev() {
             let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
             let (w, b) = self.offsets(l);
-            let (lower, upper) = tape.delta.split_at_mut(l + 1);
-            let delta = &upper[0];
+            let delta = &tape.delta[l + 1];
             let (gw, gb) = grad[w..b + fan_out].split_at_mut(fan_in * fan_out);
             // dW = input^T delta; db = column sums of delta.
             matmul(
@@ -134,30 +133,52 @@ impl Mlp {
             if l == 0 && !input_grad {
                 break;
             }
-            // d input = delta W^T, then through the ReLU of the layer below (none for the input).
-            let below = &mut lower[l];
-            matmul(
-                below,
-                delta,
-                false,
-                &self.params[w..b],
-                true,
-                batch,
-                fan_out,
-                fan_in,
-                false,
-            );
-            if l > 0 {
-                for (d, a) in below.iter_mut().zip(&tape.activations[l]) {
-                    if *a <= 0.0 {
-                        *d = 0.0;
-                    }
-                }
-            }
+            self.delta_below(tape, l);
         }
         if input_grad {
             tape.input_grad.clear();
             tape.input_grad.extend_from_slice(&tape.delta[0]);
+        }
+    }
+
+    /// Only d loss / d input (into `tape.input_grad`) for d loss / d output `d_output`: the
+    /// chain of [`Mlp::backward`] without the parameter gradients, equal to its input gradient
+    /// bit for bit with half the matrix products.
+    pub fn input_gradient(&self, tape: &mut MlpTape, d_output: &[f32]) {
+        let layers = self.layers();
+        assert_eq!(d_output.len(), tape.batch * self.sizes[layers], "output gradient shape");
+        tape.delta[layers].copy_from_slice(d_output);
+        for l in (0..layers).rev() {
+            self.delta_below(tape, l);
+        }
+        tape.input_grad.clear();
+        tape.input_grad.extend_from_slice(&tape.delta[0]);
+    }
+
+    /// `delta[l] = delta[l + 1] W_l^T`, then through the ReLU of the layer below (none for the
+    /// input).
+    fn delta_below(&self, tape: &mut MlpTape, l: usize) {
+        let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
+        let (w, b) = self.offsets(l);
+        let (lower, upper) = tape.delta.split_at_mut(l + 1);
+        let below = &mut lower[l];
+        matmul(
+            below,
+            &upper[0],
+            false,
+            &self.params[w..b],
+            true,
+            tape.batch,
+            fan_out,
+            fan_in,
+            false,
+        );
+        if l > 0 {
+            for (d, a) in below.iter_mut().zip(&tape.activations[l]) {
+                if *a <= 0.0 {
+                    *d = 0.0;
+                }
+            }
         }
     }
 }
@@ -273,28 +294,7 @@ impl Mlp {
         // Backward with d out = 1 leaves delta[l] = d f / d act_l (masked) and delta[0] = v.
         tape.delta[layers].fill(1.0);
         for l in (0..layers).rev() {
-            let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
-            let (w, b) = self.offsets(l);
-            let (lower, upper) = tape.delta.split_at_mut(l + 1);
-            let below = &mut lower[l];
-            matmul(
-                below,
-                &upper[0],
-                false,
-                &self.params[w..b],
-                true,
-                batch,
-                fan_out,
-                fan_in,
-                false,
-            );
-            if l > 0 {
-                for (d, a) in below.iter_mut().zip(&tape.activations[l]) {
-                    if *a <= 0.0 {
-                        *d = 0.0;
-                    }
-                }
-            }
+            self.delta_below(tape, l);
         }
         let d_in = self.sizes[0];
         let mut penalty = 0.0;

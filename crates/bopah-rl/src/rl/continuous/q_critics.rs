@@ -112,8 +112,7 @@ pub fn argmax_over_candidates(values: &[f32], candidates: usize) -> Vec<usize> {
 pub fn head_action_gradient(head: &Mlp, sa: &[f32], rows: usize, od: usize, ad: usize) -> (Vec<f32>, Vec<f32>) {
     let mut tape = MlpTape::default();
     let values = head.forward(sa, rows, &mut tape).to_vec();
-    let mut unused = vec![0.0f32; head.params.len()];
-    head.backward(&mut tape, &vec![1.0; rows], &mut unused, true);
+    head.input_gradient(&mut tape, &vec![1.0; rows]);
     let grad_a = (0..rows)
         .flat_map(|b| tape.input_grad[b * (od + ad) + od..(b + 1) * (od + ad)].to_vec())
         .collect();

@@ -163,8 +163,7 @@ impl Sac {
         let mut tape = MlpTape::default();
         for k in 0..2 {
             q[k] = self.critics[k].forward(&sa, b, &mut tape).to_vec();
-            let mut unused = vec![0.0; self.critics[k].params.len()];
-            self.critics[k].backward(&mut tape, &ones, &mut unused, true);
+            self.critics[k].input_gradient(&mut tape, &ones);
             dq_da[k] = tape.input_grad.clone();
         }
         let mut loss = 0.0;

@@ -15,6 +15,8 @@
 use std::ops::ControlFlow;
 
 use crate::rl::adam::Adam;
+/// How the folds of one outer step are run (see [`crate::rl::fold_map`]).
+pub use crate::rl::fold_map::{FoldMap, Sequential};
 
 use super::alpha::AlphaParameterisation;
 use super::behaviour::BehaviourPolicy;
@@ -167,23 +169,6 @@ struct FoldState {
     warm: Option<KlRegularisedSolution>,
     /// The last hypergradient's linear-system solutions.
     adjoint: AdjointWarmStart,
-}
-
-/// How the independent per-fold computations of one outer step are run. The algorithm itself has
-/// no threads: [`Sequential`] runs the folds in order, and a caller may supply a parallel map (the
-/// command line uses rayon). Results are combined in fold order, so they do not depend on which.
-pub trait FoldMap: Sync {
-    fn map<T: Send, R: Send>(&self, items: &mut [T], f: &(dyn Fn(&mut T) -> R + Sync)) -> Vec<R>;
-}
-
-/// Run the folds one after the other.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Sequential;
-
-impl FoldMap for Sequential {
-    fn map<T: Send, R: Send>(&self, items: &mut [T], f: &(dyn Fn(&mut T) -> R + Sync)) -> Vec<R> {
-        items.iter_mut().map(f).collect()
-    }
 }
 
 /// Mean validation value and mean (clipped) per-parameter gradient over folds at `psi`.
