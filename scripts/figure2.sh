@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Issue 12's Figure 2 protocol on Pendulum-v1, in the background and at the lowest priority:
+# AC-BOPAH (reference profile, 10 centres), single-alpha AC-BOPAH, KLAC at alpha 1 and 10, BC,
+# VAE-BC, BCQ and BEAR, 5 seeds x 200,000 steps, 30 evaluation episodes every 10,000 steps.
+# It runs for days on 2 cores. It resumes: finished runs are kept in docs/results/figure2/runs
+# (commit them as they appear) and unfinished ones restart from their last checkpoint, so just
+# run this script again after a restart. With --kept-only it writes the tables and plots from
+# the finished runs and trains nothing.
+#
+#   scripts/figure2.sh              start (or resume) in the background; log in target/figure2.log
+#   scripts/figure2.sh --kept-only  tables and plots from the kept runs, in the foreground
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --features bench
+# A copy, so that later builds do not replace the binary under the running protocol.
+mkdir -p target/figure2
+cp target/release/bopah target/figure2/bopah
+args=(bench pendulum --behaviour-steps 7000
+  --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear --klac-alphas 1,10
+  --seeds 5 --steps 200000 --eval-interval 10000 --eval-episodes 30 --jobs 2
+  --out docs/results/figure2)
+if [ "${1:-}" = "--kept-only" ]; then
+  exec target/figure2/bopah "${args[@]}" --kept-only
+fi
+setsid nohup nice -n 19 target/figure2/bopah "${args[@]}" >>target/figure2.log 2>&1 </dev/null &
+pid=$!
+# A session's own scheduling group (setsid) ignores plain nice against other groups: lower the
+# group's weight too, where the kernel has autogroups.
+[ -w "/proc/$pid/autogroup" ] && echo 19 >"/proc/$pid/autogroup" || true
+echo "Figure 2 protocol running as pid $pid; log: target/figure2.log"
