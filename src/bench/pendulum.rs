@@ -19,6 +19,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
+use super::alpha_density::{alpha_against_density, AlphaDensity};
 use super::plot::{heat_map, line_panels, Panel, Series};
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
@@ -127,6 +128,21 @@ struct AlphaMap {
 }
 
 impl AlphaMap {
+    fn features(&self) -> RbfFeatures {
+        RbfFeatures {
+            dim: self.dim,
+            centres: self.centres.clone(),
+            bandwidth: self.bandwidth,
+        }
+    }
+
+    fn standardiser(&self) -> Standardiser {
+        Standardiser {
+            mean: self.observation_mean.clone(),
+            std: self.observation_std.clone(),
+        }
+    }
+
     fn of(report: &ContinuousReport) -> Option<AlphaMap> {
         let alpha = report.alpha.as_ref()?;
         let f = alpha.features.as_ref()?;
@@ -152,15 +168,7 @@ struct RunRecord {
 
 /// The alpha(s) heat map of one AC-BOPAH run over (theta, theta-dot).
 fn alpha_heat_map(map: &AlphaMap, path: &std::path::Path, title: &str) -> Result<()> {
-    let features = RbfFeatures {
-        dim: map.dim,
-        centres: map.centres.clone(),
-        bandwidth: map.bandwidth,
-    };
-    let standardiser = Standardiser {
-        mean: map.observation_mean.clone(),
-        std: map.observation_std.clone(),
-    };
+    let (features, standardiser) = (map.features(), map.standardiser());
     let (n_theta, n_dot) = (61, 41);
     let thetas: Vec<f64> = (0..n_theta)
         .map(|i| -std::f64::consts::PI + 2.0 * std::f64::consts::PI * i as f64 / (n_theta - 1) as f64)
@@ -298,6 +306,9 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         ],
     });
     std::fs::write(cfg.out.join("curves.csv"), csv)?;
+    // Is alpha lower where the data are dense (Fig. 2)? Per AC-BOPAH seed, over the data's states.
+    let alpha_density = alpha_density_by_seed(&records, &dataset);
+    std::fs::write(cfg.out.join("alpha_density.md"), alpha_density_markdown(&alpha_density))?;
     // Both yardsticks, with AC-BOPAH minus each algorithm paired by seed.
     let yardsticks = super::yardsticks::tables(&summaries, &cfg.algorithms, "ac-bopah");
     std::fs::write(cfg.out.join("yardsticks.md"), super::yardsticks::markdown(&yardsticks))?;
@@ -358,6 +369,7 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         "params": cfg.params,
         "summary": table,
         "yardsticks": yardsticks,
+        "alpha_density": alpha_density,
         "runs": summaries,
         "missing_runs": missing,
         "seconds": t.elapsed().as_secs_f64(),
@@ -367,6 +379,64 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
 }
 
 /// Mean and standard error of the mean (0 for one value), as the metrics of §7.1 compute them.
+/// [`super::alpha_density`] for each kept AC-BOPAH run, and Spearman's rho over the seeds.
+fn alpha_density_by_seed(records: &[RunRecord], dataset: &ContinuousDataset) -> Value {
+    let runs: Vec<(u64, AlphaDensity)> = records
+        .iter()
+        .filter(|r| r.summary.algorithm == "ac-bopah")
+        .filter_map(|r| Some((r.summary.seed, r.alpha_map.as_ref()?)))
+        .map(|(seed, map)| {
+            let (features, standardiser) = (map.features(), map.standardiser());
+            let states: Vec<f32> = dataset
+                .episodes
+                .iter()
+                .flat_map(|e| &e.steps)
+                .flat_map(|s| standardiser.apply(&s.state))
+                .collect();
+            let alpha = |s: &[f32]| {
+                alpha_at(
+                    &map.xi,
+                    &features.features(&s.iter().map(|&x| f64::from(x)).collect::<Vec<_>>()),
+                )
+            };
+            (seed, alpha_against_density(&states, map.dim, alpha, 2_000, 20_000))
+        })
+        .collect();
+    let rhos: Vec<f64> = runs.iter().map(|(_, d)| d.spearman).collect();
+    let (mean, se) = mean_and_std_error(&rhos);
+    json!({
+        "neighbours": super::alpha_density::NEIGHBOURS,
+        "spearman_mean": (!rhos.is_empty()).then_some(mean),
+        "spearman_std_error": (!rhos.is_empty()).then_some(se),
+        "runs": runs.iter().map(|(seed, d)| json!({"seed": seed, "reading": d})).collect::<Vec<_>>(),
+    })
+}
+
+fn alpha_density_markdown(v: &Value) -> String {
+    let mut md = String::from(
+        "# Is alpha lower where the data are dense?\n\nAC-BOPAH's learned alpha(s) at 2,000 of the data's states \
+         against the density there (the distance to the 10th nearest of 20,000 data states, standardised \
+         observations). Spearman's rho < 0: lower alpha where denser, as the paper's Fig. 2 shows.\n\n\
+         | seed | Spearman rho | mean alpha, densest quarter | mean alpha, sparsest quarter |\n| --- | --- | --- | --- |\n",
+    );
+    for r in v["runs"].as_array().into_iter().flatten() {
+        let d = &r["reading"];
+        md.push_str(&format!(
+            "| {} | {:.3} | {:.3} | {:.3} |\n",
+            r["seed"],
+            d["spearman"].as_f64().unwrap_or(f64::NAN),
+            d["dense_alpha"].as_f64().unwrap_or(f64::NAN),
+            d["sparse_alpha"].as_f64().unwrap_or(f64::NAN)
+        ));
+    }
+    if let (Some(m), Some(se)) = (v["spearman_mean"].as_f64(), v["spearman_std_error"].as_f64()) {
+        md.push_str(&format!("\nOver the seeds: rho = {m:.3} ± {se:.3} (standard error).\n"));
+    } else {
+        md.push_str("\nNo AC-BOPAH run is kept yet.\n");
+    }
+    md
+}
+
 fn mean_and_std_error(values: &[f64]) -> (f64, f64) {
     let s = summarise(values);
     (s.mean, s.standard_error)
