@@ -9,8 +9,9 @@ use std::time::Duration;
 use anyhow::Context;
 use tokio::net::TcpListener;
 
+use crate::api::auth::Authentication;
 use crate::api::{self, AppState};
-use crate::config::ServeConfig;
+use crate::config::{AuthMode, ServeConfig};
 use crate::jobs::{self, JobQueue};
 use crate::store::{self, Store};
 
@@ -36,12 +37,29 @@ impl Application {
         let listener = TcpListener::bind(&config.listen)
             .await
             .with_context(|| format!("binding {}", config.listen))?;
+        let authentication = match config.auth {
+            AuthMode::Keys => Authentication::Keys {
+                server_secret: store::api_keys::server_secret(&store.data_dir)?,
+            },
+            AuthMode::None => {
+                let addr = listener.local_addr()?;
+                if !addr.ip().is_loopback() && !config.insecure_no_auth {
+                    anyhow::bail!(
+                        "refusing to serve without API keys on {addr}, which is not a loopback address: \
+                         anyone who reaches it could read, train on and delete every dataset. Use --auth keys \
+                         (keys from `bopah keys create`), listen on 127.0.0.1, or pass --insecure-no-auth"
+                    );
+                }
+                Authentication::None
+            }
+        };
         let state = AppState::new(
             store.clone(),
             JobQueue::new(store),
             config.max_upload_bytes,
             config.limits(),
             config.cors_origins.clone(),
+            authentication,
         );
         Ok(Application {
             listener,

@@ -48,6 +48,22 @@ pub struct ServeConfig {
     /// the flag or separate with commas; `*` allows any. None by default: no CORS headers.
     #[arg(long = "cors-origin", env = "BOPAH_CORS_ORIGIN", value_delimiter = ',', value_parser = cors_origin)]
     pub cors_origins: Vec<String>,
+    /// `none`: no keys, every request is the `default` tenant's (allowed only on a loopback
+    /// address unless `--insecure-no-auth`); `keys`: `Authorization: Bearer KEY`, keys made with
+    /// `bopah keys create`.
+    #[arg(long, env = "BOPAH_AUTH", value_enum, default_value_t = AuthMode::None)]
+    pub auth: AuthMode,
+    /// Serve without keys on a non-loopback address anyway: anyone who reaches the port can
+    /// read, train on and delete everything.
+    #[arg(long, env = "BOPAH_INSECURE_NO_AUTH")]
+    pub insecure_no_auth: bool,
+}
+
+/// `--auth`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AuthMode {
+    None,
+    Keys,
 }
 
 /// A CORS origin as the `Origin` header spells it (`scheme://host[:port]`, no path), or `*`.
@@ -89,6 +105,8 @@ impl ServeConfig {
             shutdown_grace_seconds: 10,
             log: "info".into(),
             cors_origins: Vec::new(),
+            auth: AuthMode::None,
+            insecure_no_auth: false,
         }
     }
 

@@ -17,6 +17,7 @@
 
 pub mod api;
 pub mod app;
+pub mod auth;
 #[cfg(feature = "bench")]
 pub mod bench;
 pub mod cli;

@@ -59,6 +59,7 @@ fn dataset_row(id: &str) -> bopah::store::datasets::DatasetRow {
         created_at: bopah::store::now(),
         observation_dim: None,
         action_dim: None,
+        tenant: "default".into(),
     }
 }
 
@@ -76,6 +77,7 @@ fn policy_row(job_id: &str) -> bopah::store::policies::PolicyRow {
         created_at: bopah::store::now(),
         observation_dim: None,
         action_dim: None,
+        tenant: "default".into(),
     }
 }
 
@@ -88,6 +90,7 @@ async fn running_job(store: &Store, id: &str) {
         params: "{}",
         seed: 0,
         spec: None,
+        tenant: "default",
     };
     let enqueued = bopah::store::jobs::insert(&store.pool, job, None).await.unwrap();
     assert!(

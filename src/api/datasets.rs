@@ -15,11 +15,13 @@ use sha2::{Digest, Sha256};
 use tokio::io::AsyncWriteExt;
 use utoipa::ToSchema;
 
+use super::auth::Caller;
 use super::body::{media_type, parse_id};
 use super::error::{ApiError, ErrorBody};
 use super::idempotency;
 use super::query::{PageQuery, QueryParameters, QueryParams};
 use super::AppState;
+use crate::auth::Role;
 use crate::data::dataset::Dimensions;
 use crate::data::summary::{ContinuousSummary, DatasetSummary};
 use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
@@ -244,13 +246,15 @@ impl Drop for RemoveOnDrop {
 )]
 pub async fn upload_dataset(
     State(state): State<AppState>,
+    caller: Caller,
     QueryParams(query): QueryParams<UploadQuery>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, ApiError> {
+    caller.require(Role::Member, "uploading a dataset")?;
     let (format, dims) = upload_format(&query, &headers)?;
     // A malformed key is refused before the body is read.
-    idempotency::key_of(&headers, ROUTE, &[])?;
+    idempotency::key_of(&headers, &caller.tenant, ROUTE, &[])?;
     let limit = state.max_upload_bytes;
     if let Some(len) = headers
         .get(header::CONTENT_LENGTH)
@@ -297,6 +301,7 @@ pub async fn upload_dataset(
     let declared = format!("{:?} {:?}", query.states.map(|c| c.0), query.actions.map(|c| c.0));
     let key = idempotency::key_of(
         &headers,
+        &caller.tenant,
         ROUTE,
         &[
             query.name.trim().as_bytes(),
@@ -357,6 +362,7 @@ pub async fn upload_dataset(
         created_at: store::now(),
         observation_dim: dims.map(|d| d.0),
         action_dim: dims.map(|d| d.1),
+        tenant: caller.tenant.clone(),
     };
     let location = format!("/v1/datasets/{}", row.id);
     let view = DatasetView::of(row.clone(), false)?;
@@ -388,16 +394,17 @@ const ROUTE: &str = "POST /v1/datasets";
     responses((status = 200, body = DatasetList), (status = 400, body = ErrorBody)))]
 pub async fn list_datasets(
     State(state): State<AppState>,
+    caller: Caller,
     QueryParams(page): QueryParams<PageQuery>,
 ) -> Result<Json<DatasetList>, ApiError> {
     let (limit, offset) = page.resolve();
-    let rows = store::datasets::list(&state.store.pool, limit, offset).await?;
+    let rows = store::datasets::list(&state.store.pool, &caller.tenant, limit, offset).await?;
     Ok(Json(DatasetList {
         datasets: rows
             .into_iter()
             .map(|r| DatasetView::of(r, false))
             .collect::<Result<_, _>>()?,
-        total: store::datasets::count(&state.store.pool).await?,
+        total: store::datasets::count(&state.store.pool, Some(&caller.tenant)).await?,
         limit,
         offset,
     }))
@@ -411,16 +418,32 @@ pub async fn list_datasets(
         (status = 400, description = "Not a uuid", body = ErrorBody),
         (status = 404, body = ErrorBody),
     ))]
-pub async fn get_dataset(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<DatasetView>, ApiError> {
-    let id = parse_id("id", &id)?;
+pub async fn get_dataset(
+    State(state): State<AppState>,
+    caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Json<DatasetView>, ApiError> {
+    let row = dataset_of(&state, &caller, &id).await?;
+    Ok(Json(DatasetView::of(row, true)?))
+}
+
+fn dataset_not_found(id: &str) -> ApiError {
+    ApiError::NotFound {
+        resource: "dataset",
+        id: id.to_string(),
+        field: Some("id".into()),
+    }
+}
+
+/// The caller's dataset `id` (path parameter `id`): a 404 if there is none or it is another
+/// tenant's.
+pub async fn dataset_of(state: &AppState, caller: &Caller, id: &str) -> Result<DatasetRow, ApiError> {
+    let id = parse_id("id", id)?;
     let row = store::datasets::get(&state.store.pool, &id)
         .await?
-        .ok_or(ApiError::NotFound {
-            resource: "dataset",
-            id,
-            field: Some("id".into()),
-        })?;
-    Ok(Json(DatasetView::of(row, true)?))
+        .ok_or_else(|| dataset_not_found(&id))?;
+    caller.owns(&row.tenant, || dataset_not_found(&id))?;
+    Ok(row)
 }
 
 /// The uploaded file as it came, byte for byte, with its SHA-256 as the `ETag` (a request whose
@@ -436,17 +459,12 @@ pub async fn get_dataset(State(state): State<AppState>, Path(id): Path<String>) 
     ))]
 pub async fn download_dataset(
     State(state): State<AppState>,
+    caller: Caller,
     Path(id): Path<String>,
     headers: HeaderMap,
 ) -> Result<axum::response::Response, ApiError> {
-    let id = parse_id("id", &id)?;
-    let row = store::datasets::get(&state.store.pool, &id)
-        .await?
-        .ok_or(ApiError::NotFound {
-            resource: "dataset",
-            id: id.clone(),
-            field: Some("id".into()),
-        })?;
+    let row = dataset_of(&state, &caller, &id).await?;
+    let id = row.id.clone();
     let etag = format!("\"{}\"", row.sha256);
     let matches = headers
         .get(header::IF_NONE_MATCH)
@@ -482,8 +500,13 @@ pub async fn download_dataset(
         (status = 404, body = ErrorBody),
         (status = 409, description = "A queued or running job uses it", body = ErrorBody),
     ))]
-pub async fn delete_dataset(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
-    let id = parse_id("id", &id)?;
+pub async fn delete_dataset(
+    State(state): State<AppState>,
+    caller: Caller,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    caller.require(Role::Member, "deleting a dataset")?;
+    let id = dataset_of(&state, &caller, &id).await?.id;
     match store::datasets::delete_unless_in_use(&state.store.pool, &id).await? {
         DeleteOutcome::Deleted { path } => {
             let _ = tokio::fs::remove_file(state.store.path_of(&path)).await;
@@ -493,10 +516,6 @@ pub async fn delete_dataset(State(state): State<AppState>, Path(id): Path<String
             code: ErrorCode::DatasetInUse,
             message: format!("dataset {id} is used by a queued or running job; cancel it first"),
         }),
-        DeleteOutcome::NotFound => Err(ApiError::NotFound {
-            resource: "dataset",
-            id,
-            field: Some("id".into()),
-        }),
+        DeleteOutcome::NotFound => Err(dataset_not_found(&id)),
     }
 }

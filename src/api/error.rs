@@ -51,6 +51,13 @@ pub enum ApiError {
         row: Option<usize>,
         message: String,
     },
+    /// 401 `missing_api_key` / `invalid_api_key` / `revoked_api_key`: `--auth keys` and no
+    /// usable `Authorization: Bearer` key.
+    #[error("{message}")]
+    Unauthenticated { code: ErrorCode, message: String },
+    /// 403 `forbidden`: the key's role may not do this.
+    #[error("{message}")]
+    Forbidden { message: String },
     /// 404 `not_found`.
     #[error("{resource} {id} not found")]
     NotFound {
@@ -121,6 +128,8 @@ impl ApiError {
     pub fn status(&self) -> StatusCode {
         match self {
             ApiError::BadParameter { .. } | ApiError::MalformedBody { .. } => StatusCode::BAD_REQUEST,
+            ApiError::Unauthenticated { .. } => StatusCode::UNAUTHORIZED,
+            ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
             ApiError::NotFound { .. } | ApiError::UnknownRoute { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::UriTooLong { .. } => StatusCode::URI_TOO_LONG,
@@ -138,6 +147,8 @@ impl ApiError {
         let (code, field, row) = match self {
             ApiError::BadParameter { code, field, .. } => (*code, Some(field.clone()), None),
             ApiError::MalformedBody { field, row, .. } => (ErrorCode::MalformedBody, field.clone(), *row),
+            ApiError::Unauthenticated { code, .. } => (*code, Some("Authorization".into()), None),
+            ApiError::Forbidden { .. } => (ErrorCode::Forbidden, Some("Authorization".into()), None),
             ApiError::NotFound { field, .. } => (ErrorCode::NotFound, field.clone(), None),
             ApiError::UnknownRoute { .. } => (ErrorCode::UnknownRoute, Some("path".into()), None),
             ApiError::MethodNotAllowed { .. } => (ErrorCode::MethodNotAllowed, Some("method".into()), None),
@@ -184,7 +195,14 @@ impl IntoResponse for ApiError {
         if let ApiError::Internal(cause) = &self {
             tracing::error!(error = ?cause, "request failed");
         }
-        (self.status(), Json(ErrorBody { error: self.detail() })).into_response()
+        let mut response = (self.status(), Json(ErrorBody { error: self.detail() })).into_response();
+        if matches!(self, ApiError::Unauthenticated { .. }) {
+            response.headers_mut().insert(
+                axum::http::header::WWW_AUTHENTICATE,
+                axum::http::HeaderValue::from_static("Bearer realm=\"bopah\""),
+            );
+        }
+        response
     }
 }
 

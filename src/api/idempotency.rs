@@ -19,7 +19,12 @@ pub const MAX_KEY_BYTES: usize = 255;
 
 /// The request's key for `route` (`None` without the header), with the hash of what the
 /// request asks for (`parts`, each length-prefixed).
-pub fn key_of(headers: &HeaderMap, route: &'static str, parts: &[&[u8]]) -> Result<Option<IdempotencyKey>, ApiError> {
+pub fn key_of(
+    headers: &HeaderMap,
+    tenant: &str,
+    route: &'static str,
+    parts: &[&[u8]],
+) -> Result<Option<IdempotencyKey>, ApiError> {
     let mut values = headers.get_all(HEADER).iter();
     let Some(value) = values.next() else {
         return Ok(None);
@@ -44,6 +49,7 @@ pub fn key_of(headers: &HeaderMap, route: &'static str, parts: &[&[u8]]) -> Resu
         hasher.update(p);
     }
     Ok(Some(IdempotencyKey {
+        tenant: tenant.to_string(),
         route,
         key: key.to_string(),
         request_sha256: files::hex(&hasher.finalize()),
@@ -53,7 +59,7 @@ pub fn key_of(headers: &HeaderMap, route: &'static str, parts: &[&[u8]]) -> Resu
 /// The stored answer under `key`, if there is one: the replay for the same request, a 409 for
 /// another.
 pub async fn replay(pool: &sqlx::SqlitePool, key: &IdempotencyKey) -> Result<Option<Response>, ApiError> {
-    let Some(stored) = idempotency::find(pool, key.route, &key.key).await? else {
+    let Some(stored) = idempotency::find(pool, key).await? else {
         return Ok(None);
     };
     answer(key, stored).map(Some)

@@ -14,6 +14,7 @@ use serde::Serialize;
 use serde_json::Value;
 use utoipa::ToSchema;
 
+use super::auth::Caller;
 use super::body::{parse_id, BodyId, Failure, JsonBody, RequestBody, Seed};
 use super::error::{ApiError, ErrorBody};
 use super::idempotency;
@@ -25,6 +26,7 @@ use crate::store::datasets::DatasetRow;
 use crate::store::idempotency::Answer;
 use crate::store::jobs::{CancelOutcome, Enqueued, JobDeleteOutcome, JobFilter, JobRow, NewJob};
 use crate::store::{self, StoreError};
+use crate::auth::Role;
 use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
 
 /// A job's progress.
@@ -181,10 +183,13 @@ fn not_found(id: String) -> ApiError {
     }
 }
 
-async fn job_or_404(state: &AppState, id: &str) -> Result<JobRow, ApiError> {
-    store::jobs::get(&state.store.pool, id)
+/// The caller's job `id` (already parsed): a 404 if there is none or it is another tenant's.
+async fn job_of(state: &AppState, caller: &Caller, id: &str) -> Result<JobRow, ApiError> {
+    let row = store::jobs::get(&state.store.pool, id)
         .await?
-        .ok_or_else(|| not_found(id.to_string()))
+        .ok_or_else(|| not_found(id.to_string()))?;
+    caller.owns(&row.tenant, || not_found(id.to_string()))?;
+    Ok(row)
 }
 
 /// Submit a job; it is validated against its dataset, then queued.
@@ -203,15 +208,18 @@ async fn job_or_404(state: &AppState, id: &str) -> Result<JobRow, ApiError> {
     ))]
 pub async fn submit_job(
     State(state): State<AppState>,
+    caller: Caller,
     headers: HeaderMap,
     JsonBody(request): JsonBody<JobRequest>,
 ) -> Result<Response, ApiError> {
+    caller.require(Role::Member, "submitting a job")?;
     let (dataset_id, algorithm) = (request.dataset_id.0, request.algorithm);
     let seed = request.seed.map_or(0, |s| s.0);
     let params = request.params.unwrap_or(Value::Null);
     let canonical_params = params.to_string();
     let key = idempotency::key_of(
         &headers,
+        &caller.tenant,
         "POST /v1/jobs",
         &[
             dataset_id.as_bytes(),
@@ -233,6 +241,7 @@ pub async fn submit_job(
     let dataset = store::datasets::get(&state.store.pool, &dataset_id)
         .await?
         .ok_or_else(dataset_missing)?;
+    caller.owns(&dataset.tenant, dataset_missing)?;
     let facts = facts_of(&dataset);
     // The dataset passed the limits when it was stored; they may have been lowered since.
     let within = match facts.kind {
@@ -265,6 +274,7 @@ pub async fn submit_job(
         params: &params,
         seed: seed as i64,
         spec: Some(&spec),
+        tenant: &caller.tenant,
     };
     let render = |row: &JobRow| Answer {
         status: StatusCode::ACCEPTED.as_u16(),
@@ -324,6 +334,7 @@ impl QueryParameters for JobsQuery {
     responses((status = 200, body = JobList), (status = 400, body = ErrorBody)))]
 pub async fn list_jobs(
     State(state): State<AppState>,
+    caller: Caller,
     QueryParams(q): QueryParams<JobsQuery>,
 ) -> Result<Json<JobList>, ApiError> {
     let (limit, offset) = PageQuery {
@@ -332,6 +343,7 @@ pub async fn list_jobs(
     }
     .resolve();
     let filter = JobFilter {
+        tenant: caller.tenant,
         status: q.status,
         algorithm: q.algorithm,
         dataset_id: q.dataset_id.map(|d| d.0),
@@ -351,9 +363,13 @@ pub async fn list_jobs(
 #[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs",
     params(("id" = String, Path, description = "Job id (uuid)")),
     responses((status = 200, body = JobView), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
-pub async fn get_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<JobView>, ApiError> {
+pub async fn get_job(
+    State(state): State<AppState>,
+    caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Json<JobView>, ApiError> {
     let id = parse_id("id", &id)?;
-    Ok(Json(JobView::of(job_or_404(&state, &id).await?)))
+    Ok(Json(JobView::of(job_of(&state, &caller, &id).await?)))
 }
 
 /// Delete a finished job with its result and its policy (row and file). A queued or running
@@ -366,8 +382,14 @@ pub async fn get_job(State(state): State<AppState>, Path(id): Path<String>) -> R
         (status = 404, body = ErrorBody),
         (status = 409, description = "Queued or running", body = ErrorBody),
     ))]
-pub async fn delete_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+pub async fn delete_job(
+    State(state): State<AppState>,
+    caller: Caller,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    caller.require(Role::Member, "deleting a job")?;
     let id = parse_id("id", &id)?;
+    job_of(&state, &caller, &id).await?;
     match store::jobs::delete_finished(&state.store.pool, &id).await? {
         JobDeleteOutcome::Deleted { policy } => {
             if let Some((policy_id, path)) = policy {
@@ -396,8 +418,14 @@ pub async fn delete_job(State(state): State<AppState>, Path(id): Path<String>) -
         (status = 404, body = ErrorBody),
         (status = 409, description = "Already finished", body = ErrorBody),
     ))]
-pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -> Result<impl IntoResponse, ApiError> {
+pub async fn cancel_job(
+    State(state): State<AppState>,
+    caller: Caller,
+    Path(id): Path<String>,
+) -> Result<impl IntoResponse, ApiError> {
+    caller.require(Role::Member, "canceling a job")?;
     let id = parse_id("id", &id)?;
+    job_of(&state, &caller, &id).await?;
     match store::jobs::cancel(&state.store.pool, &id).await? {
         CancelOutcome::Canceled(row) => {
             state.queue.changed(&id);
@@ -426,10 +454,11 @@ pub async fn cancel_job(State(state): State<AppState>, Path(id): Path<String>) -
     ))]
 pub async fn get_result(
     State(state): State<AppState>,
+    caller: Caller,
     Path(id): Path<String>,
 ) -> Result<Json<JobResultView>, ApiError> {
     let id = parse_id("id", &id)?;
-    let job = job_or_404(&state, &id).await?;
+    let job = job_of(&state, &caller, &id).await?;
     let text = store::policies::result_of(&state.store.pool, &id).await?;
     match text {
         Some(t) => {
@@ -485,6 +514,7 @@ fn event_id_of(row: &JobRow) -> Option<String> {
     ))]
 pub async fn job_events(
     State(state): State<AppState>,
+    caller: Caller,
     Path(id): Path<String>,
     headers: HeaderMap,
 ) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
@@ -495,7 +525,7 @@ pub async fn job_events(
         .map(|v| v.trim().to_string());
     // Subscribe first so no change between the read and the subscription is missed.
     let changes = state.queue.subscribe();
-    let first = job_or_404(&state, &id).await?;
+    let first = job_of(&state, &caller, &id).await?;
     let follow = Follow {
         seen,
         pending: Some(first),

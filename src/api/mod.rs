@@ -3,6 +3,7 @@
 //! its entry in the OpenAPI document ([`openapi`], served at `/openapi.json` and committed as
 //! `openapi/openapi.json`).
 
+pub mod auth;
 pub mod body;
 pub mod datasets;
 pub mod error;
@@ -47,6 +48,8 @@ pub struct Shared {
     pub limits: DatasetLimits,
     /// Browser origins allowed to call the API (`*`: any); empty, no CORS headers at all.
     pub cors_origins: Vec<String>,
+    /// `--auth none|keys`.
+    pub authentication: auth::Authentication,
 }
 
 impl AppState {
@@ -56,6 +59,7 @@ impl AppState {
         max_upload_bytes: u64,
         limits: DatasetLimits,
         cors_origins: Vec<String>,
+        authentication: auth::Authentication,
     ) -> AppState {
         AppState(Arc::new(Shared {
             store,
@@ -65,6 +69,7 @@ impl AppState {
             max_upload_bytes,
             limits,
             cors_origins,
+            authentication,
         }))
     }
 }
@@ -128,6 +133,7 @@ pub fn openapi_text() -> &'static str {
 pub fn router(state: AppState) -> Router {
     let (router, _) = routes().split_for_parts();
     let router = router
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), auth::authenticate))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))
         .fallback(refusals::unknown_route)
         .method_not_allowed_fallback(refusals::method_not_allowed)
@@ -168,7 +174,7 @@ fn cors(origins: &[String]) -> Option<tower_http::cors::CorsLayer> {
         CorsLayer::new()
             .allow_origin(allow)
             .allow_methods([Method::GET, Method::POST, Method::DELETE])
-            .allow_headers([header::CONTENT_TYPE, header::IF_NONE_MATCH])
+            .allow_headers([header::CONTENT_TYPE, header::IF_NONE_MATCH, header::AUTHORIZATION])
             .expose_headers([
                 header::LOCATION,
                 header::ETAG,

@@ -15,10 +15,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use super::auth::Caller;
 use super::body::{parse_id, JsonBody, JsonBytes, RequestBody};
 use super::error::{ApiError, ErrorBody};
 use super::query::{PageQuery, QueryParameters, QueryParams};
 use super::AppState;
+use crate::auth::Role;
 use crate::data::continuous_policy_file::ContinuousPolicyFile;
 use crate::data::onnx::{continuous_policy_model, tabular_policy_model, ModelInfo};
 use crate::data::policy_file::PolicyFile;
@@ -31,10 +33,10 @@ use crate::store::{self, policies::PolicyRow};
 /// Largest batch of states in one action query.
 pub const MAX_ACT_BATCH: usize = 65_536;
 
-/// Loaded policies by id.
+/// Loaded policies by id, each with its tenant.
 #[derive(Debug, Default)]
 pub struct PolicyCache {
-    loaded: RwLock<HashMap<String, Arc<LoadedPolicy>>>,
+    loaded: RwLock<HashMap<String, (String, Arc<LoadedPolicy>)>>,
 }
 
 /// A policy in memory. A tabular one has `log pi(a|s)` already rendered as JSON numbers
@@ -54,12 +56,18 @@ impl PolicyCache {
         self.loaded.write().unwrap().remove(id);
     }
 
-    /// The policy, from memory or its file.
-    async fn get(&self, state: &AppState, id: &str) -> Result<(Arc<LoadedPolicy>, Option<PolicyRow>), ApiError> {
-        if let Some(p) = self.loaded.read().unwrap().get(id) {
+    /// The caller's policy, from memory or its file (a 404 for another tenant's).
+    async fn get(
+        &self,
+        state: &AppState,
+        caller: &Caller,
+        id: &str,
+    ) -> Result<(Arc<LoadedPolicy>, Option<PolicyRow>), ApiError> {
+        if let Some((tenant, p)) = self.loaded.read().unwrap().get(id) {
+            caller.owns(tenant, || policy_not_found(id))?;
             return Ok((p.clone(), None));
         }
-        let row = policy_or_404(state, id).await?;
+        let row = policy_of(state, caller, id).await?;
         let bytes = tokio::fs::read(state.store.path_of(&row.path))
             .await
             .map_err(|e| ApiError::Internal(e.into()))?;
@@ -79,7 +87,10 @@ impl PolicyCache {
             LoadedPolicy::Tabular { policy, log_prob_json }
         };
         let policy = Arc::new(policy);
-        self.loaded.write().unwrap().insert(id.to_string(), policy.clone());
+        self.loaded
+            .write()
+            .unwrap()
+            .insert(id.to_string(), (row.tenant.clone(), policy.clone()));
         Ok((policy, Some(row)))
     }
 }
@@ -221,23 +232,34 @@ pub struct ActResponse {
     pub seed: Option<u64>,
 }
 
-async fn policy_or_404(state: &AppState, id: &str) -> Result<PolicyRow, ApiError> {
-    store::policies::get(&state.store.pool, id)
+fn policy_not_found(id: &str) -> ApiError {
+    ApiError::NotFound {
+        resource: "policy",
+        id: id.to_string(),
+        field: Some("id".into()),
+    }
+}
+
+/// The caller's policy `id` (already parsed): a 404 if there is none or it is another tenant's.
+async fn policy_of(state: &AppState, caller: &Caller, id: &str) -> Result<PolicyRow, ApiError> {
+    let row = store::policies::get(&state.store.pool, id)
         .await?
-        .ok_or_else(|| ApiError::NotFound {
-            resource: "policy",
-            id: id.to_string(),
-            field: Some("id".into()),
-        })
+        .ok_or_else(|| policy_not_found(id))?;
+    caller.owns(&row.tenant, || policy_not_found(id))?;
+    Ok(row)
 }
 
 /// A policy's metadata.
 #[utoipa::path(get, path = "/v1/policies/{id}", tag = "policies",
     params(("id" = String, Path, description = "Policy id (uuid)")),
     responses((status = 200, body = PolicyView), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
-pub async fn get_policy(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<PolicyView>, ApiError> {
+pub async fn get_policy(
+    State(state): State<AppState>,
+    caller: Caller,
+    Path(id): Path<String>,
+) -> Result<Json<PolicyView>, ApiError> {
     let id = parse_id("id", &id)?;
-    Ok(Json(PolicyView::of(policy_or_404(&state, &id).await?)))
+    Ok(Json(PolicyView::of(policy_of(&state, &caller, &id).await?)))
 }
 
 impl PolicyView {
@@ -277,13 +299,14 @@ pub struct PolicyList {
     responses((status = 200, body = PolicyList), (status = 400, body = ErrorBody)))]
 pub async fn list_policies(
     State(state): State<AppState>,
+    caller: Caller,
     QueryParams(page): QueryParams<PageQuery>,
 ) -> Result<Json<PolicyList>, ApiError> {
     let (limit, offset) = page.resolve();
-    let rows = store::policies::list(&state.store.pool, limit, offset).await?;
+    let rows = store::policies::list(&state.store.pool, &caller.tenant, limit, offset).await?;
     Ok(Json(PolicyList {
         policies: rows.into_iter().map(PolicyView::of).collect(),
-        total: store::policies::count(&state.store.pool).await?,
+        total: store::policies::count(&state.store.pool, Some(&caller.tenant)).await?,
         limit,
         offset,
     }))
@@ -294,19 +317,21 @@ pub async fn list_policies(
 #[utoipa::path(delete, path = "/v1/policies/{id}", tag = "policies",
     params(("id" = String, Path, description = "Policy id (uuid)")),
     responses((status = 204, description = "Deleted"), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
-pub async fn delete_policy(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+pub async fn delete_policy(
+    State(state): State<AppState>,
+    caller: Caller,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    caller.require(Role::Member, "deleting a policy")?;
     let id = parse_id("id", &id)?;
+    policy_of(&state, &caller, &id).await?;
     match store::policies::delete(&state.store.pool, &id).await? {
         Some(path) => {
             state.policies.evict(&id);
             let _ = tokio::fs::remove_file(state.store.path_of(&path)).await;
             Ok(StatusCode::NO_CONTENT)
         }
-        None => Err(ApiError::NotFound {
-            resource: "policy",
-            id,
-            field: Some("id".into()),
-        }),
+        None => Err(policy_not_found(&id)),
     }
 }
 
@@ -364,11 +389,12 @@ impl QueryParameters for PolicyDownloadQuery {}
     ))]
 pub async fn download_policy(
     State(state): State<AppState>,
+    caller: Caller,
     Path(id): Path<String>,
     QueryParams(query): QueryParams<PolicyDownloadQuery>,
 ) -> Result<impl IntoResponse, ApiError> {
     let id = parse_id("id", &id)?;
-    let row = policy_or_404(&state, &id).await?;
+    let row = policy_of(&state, &caller, &id).await?;
     let (bytes, content_type, extension) = match query.format.unwrap_or_default() {
         PolicyFormat::Json => {
             let bytes = tokio::fs::read(state.store.path_of(&row.path))
@@ -377,7 +403,7 @@ pub async fn download_policy(
             (bytes, "application/json", "json")
         }
         PolicyFormat::Onnx => {
-            let (policy, _) = state.policies.get(&state, &id).await?;
+            let (policy, _) = state.policies.get(&state, &caller, &id).await?;
             let info = ModelInfo {
                 policy_id: id.clone(),
                 algorithm: row.algorithm.to_string(),
@@ -414,11 +440,12 @@ pub async fn download_policy(
     ))]
 pub async fn act(
     State(state): State<AppState>,
+    caller: Caller,
     Path(id): Path<String>,
     JsonBytes(bytes): JsonBytes,
 ) -> Result<impl IntoResponse, ApiError> {
     let id = parse_id("id", &id)?;
-    let (loaded, _) = state.policies.get(&state, &id).await?;
+    let (loaded, _) = state.policies.get(&state, &caller, &id).await?;
     let (policy, log_prob_json) = match &*loaded {
         LoadedPolicy::Tabular { policy, log_prob_json } => (policy, log_prob_json),
         LoadedPolicy::Continuous(policy) => {

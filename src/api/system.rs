@@ -7,8 +7,10 @@ use axum::Json;
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use super::error::ApiError;
+use super::auth::Caller;
+use super::error::{ApiError, ErrorBody};
 use super::AppState;
+use crate::auth::Role;
 use crate::store;
 
 /// Liveness.
@@ -24,12 +26,18 @@ pub async fn healthz() -> Json<Health> {
     Json(Health { status: "ok" })
 }
 
-/// Prometheus metrics: jobs by status, datasets, request counts and latencies.
+/// Prometheus metrics of the whole server (every tenant): jobs by status, datasets, request
+/// counts and latencies. Under `--auth keys` it needs an admin key.
 #[utoipa::path(get, path = "/metrics", tag = "system",
-    responses((status = 200, description = "Prometheus text format", content_type = "text/plain", body = String)))]
-pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
+    responses(
+        (status = 200, description = "Prometheus text format", content_type = "text/plain", body = String),
+        (status = 401, body = ErrorBody),
+        (status = 403, description = "Not an admin key", body = ErrorBody),
+    ))]
+pub async fn metrics(State(state): State<AppState>, caller: Caller) -> Result<impl IntoResponse, ApiError> {
+    caller.require(Role::Admin, "reading the metrics")?;
     let jobs = store::jobs::count_by_status(&state.store.pool).await?;
-    let datasets = store::datasets::count(&state.store.pool).await?;
+    let datasets = store::datasets::count(&state.store.pool, None).await?;
     Ok((
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
         state.metrics.render(&jobs, datasets),

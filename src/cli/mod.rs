@@ -1,8 +1,9 @@
-//! The command line: `serve`, `tabular solve`, `tabular hypergradient`, and `bench ...` (in
+//! The command line: `serve`, `keys`, `tabular solve`, `tabular hypergradient`, and `bench ...` (in
 //! [`bench`], compiled with the `bench` feature; without it, `bench` says how to get it).
 
 #[cfg_attr(not(feature = "bench"), path = "no_bench.rs")]
 mod bench;
+mod keys;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -31,6 +32,9 @@ pub struct Cli {
 enum Command {
     /// Run the HTTP service (see README for the API).
     Serve(crate::config::ServeConfig),
+    /// API keys for `serve --auth keys`: create, list, revoke.
+    #[command(subcommand)]
+    Keys(keys::KeysCommand),
     /// Tabular (model-based) algorithms on a problem file.
     #[command(subcommand)]
     Tabular(TabularCommand),
@@ -260,6 +264,7 @@ fn serve(config: crate::config::ServeConfig) -> Result<Option<serde_json::Value>
 fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
     match cli.command {
         Command::Serve(config) => serve(config),
+        Command::Keys(k) => keys::run(k),
         Command::Tabular(TabularCommand::Solve(a)) => solve(&a).map(Some),
         Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),
         Command::Bench(b) => bench::run(b),

@@ -243,6 +243,7 @@ async fn store_success(
         created_at,
         observation_dim: shape.dims.map(|d| d.0),
         action_dim: shape.dims.map(|d| d.1),
+        tenant: job.tenant.clone(),
     };
     match store::policies::finish_succeeded(&queue.store.pool, &row, &result_json).await? {
         Finished::Succeeded => tracing::info!(seconds, kind = %shape.kind, "job succeeded"),

@@ -28,6 +28,8 @@ pub struct DatasetRow {
     /// Continuous datasets: vector sizes (NULL for tabular ones).
     pub observation_dim: Option<i64>,
     pub action_dim: Option<i64>,
+    /// The tenant it belongs to.
+    pub tenant: String,
 }
 
 /// Register an uploaded dataset whose file is already in place.
@@ -57,8 +59,8 @@ pub async fn insert_with_key(
 
 async fn insert_in(tx: &mut Transaction<'_, Sqlite>, row: &DatasetRow) -> Result<(), StoreError> {
     sqlx::query(
-        "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at, observation_dim, action_dim)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at, observation_dim, action_dim, tenant)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(&row.id)
     .bind(&row.name)
@@ -75,6 +77,7 @@ async fn insert_in(tx: &mut Transaction<'_, Sqlite>, row: &DatasetRow) -> Result
     .bind(&row.created_at)
     .bind(row.observation_dim)
     .bind(row.action_dim)
+    .bind(&row.tenant)
     .execute(&mut **tx)
     .await?;
     Ok(())
@@ -87,20 +90,22 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<DatasetRow>, Stor
         .await?)
 }
 
-/// All datasets, newest first.
-/// A page of datasets, newest first.
-pub async fn list(pool: &SqlitePool, limit: i64, offset: i64) -> Result<Vec<DatasetRow>, StoreError> {
-    Ok(
-        sqlx::query_as("SELECT * FROM datasets ORDER BY created_at DESC, id LIMIT ?1 OFFSET ?2")
-            .bind(limit)
-            .bind(offset)
-            .fetch_all(pool)
-            .await?,
+/// A page of `tenant`'s datasets, newest first.
+pub async fn list(pool: &SqlitePool, tenant: &str, limit: i64, offset: i64) -> Result<Vec<DatasetRow>, StoreError> {
+    Ok(sqlx::query_as(
+        "SELECT * FROM datasets WHERE tenant = ?1 ORDER BY created_at DESC, id LIMIT ?2 OFFSET ?3",
     )
+    .bind(tenant)
+    .bind(limit)
+    .bind(offset)
+    .fetch_all(pool)
+    .await?)
 }
 
-pub async fn count(pool: &SqlitePool) -> Result<i64, StoreError> {
-    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM datasets")
+/// How many datasets `tenant` has (every tenant's with `None`).
+pub async fn count(pool: &SqlitePool, tenant: Option<&str>) -> Result<i64, StoreError> {
+    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM datasets WHERE ?1 IS NULL OR tenant = ?1")
+        .bind(tenant)
         .fetch_one(pool)
         .await?)
 }

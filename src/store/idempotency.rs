@@ -9,6 +9,8 @@ use super::{now, StoreError};
 /// A key as a request presents it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct IdempotencyKey {
+    /// Keys are per tenant.
+    pub tenant: String,
     pub route: &'static str,
     pub key: String,
     /// SHA-256 of what the request asked for.
@@ -32,12 +34,14 @@ pub struct Answer {
     pub location: Option<String>,
 }
 
-pub async fn find(pool: &sqlx::SqlitePool, route: &str, key: &str) -> Result<Option<StoredAnswer>, StoreError> {
+pub async fn find(pool: &sqlx::SqlitePool, key: &IdempotencyKey) -> Result<Option<StoredAnswer>, StoreError> {
     Ok(sqlx::query_as(
-        "SELECT request_sha256, status, response, location FROM idempotency_keys WHERE route = ? AND key = ?",
+        "SELECT request_sha256, status, response, location FROM idempotency_keys
+         WHERE tenant = ? AND route = ? AND key = ?",
     )
-    .bind(route)
-    .bind(key)
+    .bind(&key.tenant)
+    .bind(key.route)
+    .bind(&key.key)
     .fetch_optional(pool)
     .await?)
 }
@@ -50,9 +54,10 @@ pub async fn record(
     answer: &Answer,
 ) -> Result<bool, StoreError> {
     let inserted = sqlx::query(
-        "INSERT INTO idempotency_keys (route, key, request_sha256, status, response, location, created_at)
-         VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (route, key) DO NOTHING",
+        "INSERT INTO idempotency_keys (tenant, route, key, request_sha256, status, response, location, created_at)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (tenant, route, key) DO NOTHING",
     )
+    .bind(&key.tenant)
     .bind(key.route)
     .bind(&key.key)
     .bind(&key.request_sha256)

@@ -37,6 +37,8 @@ pub struct JobRow {
     pub progress_eta_seconds: Option<f64>,
     /// The validated spec as JSON (NULL for jobs stored before it was kept).
     pub spec: Option<String>,
+    /// The tenant it belongs to (and its dataset and policy).
+    pub tenant: String,
 }
 
 impl JobRow {
@@ -54,6 +56,7 @@ pub struct NewJob<'a> {
     pub params: &'a str,
     pub seed: i64,
     pub spec: Option<&'a str>,
+    pub tenant: &'a str,
 }
 
 /// Makes the answer recorded under an idempotency key from the new row.
@@ -63,7 +66,7 @@ pub type RenderAnswer<'a> = dyn Fn(&JobRow) -> Answer + Sync + 'a;
 #[derive(Debug)]
 pub enum Enqueued {
     Queued(Box<JobRow>),
-    /// The dataset does not exist (nothing written).
+    /// The dataset does not exist, or is another tenant's (nothing written).
     NoDataset,
     /// The idempotency key is already taken (nothing written).
     KeyTaken,
@@ -79,8 +82,9 @@ pub async fn insert(
 ) -> Result<Enqueued, StoreError> {
     let mut tx = pool.begin().await?;
     let row: Option<JobRow> = sqlx::query_as(
-        "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at, spec)
-         SELECT ?1, ?2, ?3, ?4, ?5, 'queued', ?6, ?7 WHERE EXISTS (SELECT 1 FROM datasets WHERE id = ?2)
+        "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at, spec, tenant)
+         SELECT ?1, ?2, ?3, ?4, ?5, 'queued', ?6, ?7, ?8
+         WHERE EXISTS (SELECT 1 FROM datasets WHERE id = ?2 AND tenant = ?8)
          RETURNING *",
     )
     .bind(job.id)
@@ -90,6 +94,7 @@ pub async fn insert(
     .bind(job.seed)
     .bind(now())
     .bind(job.spec)
+    .bind(job.tenant)
     .fetch_optional(&mut *tx)
     .await?;
     let Some(row) = row else {
@@ -111,9 +116,10 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<JobRow>, StoreErr
         .await?)
 }
 
-/// Filters of `GET /v1/jobs` (all optional) and the page.
+/// Filters of `GET /v1/jobs` (all optional but the tenant) and the page.
 #[derive(Debug, Clone, Default)]
 pub struct JobFilter {
+    pub tenant: String,
     pub status: Option<JobStatus>,
     pub algorithm: Option<Algorithm>,
     pub dataset_id: Option<String>,
@@ -123,14 +129,15 @@ pub struct JobFilter {
 
 /// A page of jobs, newest first, and how many match in all.
 pub async fn list(pool: &SqlitePool, f: &JobFilter) -> Result<(Vec<JobRow>, i64), StoreError> {
-    const WHERE: &str =
-        "WHERE (?1 IS NULL OR status = ?1) AND (?2 IS NULL OR algorithm = ?2) AND (?3 IS NULL OR dataset_id = ?3)";
+    const WHERE: &str = "WHERE (?1 IS NULL OR status = ?1) AND (?2 IS NULL OR algorithm = ?2)
+         AND (?3 IS NULL OR dataset_id = ?3) AND tenant = ?4";
     let rows = sqlx::query_as(&format!(
-        "SELECT * FROM jobs {WHERE} ORDER BY seq DESC LIMIT ?4 OFFSET ?5"
+        "SELECT * FROM jobs {WHERE} ORDER BY seq DESC LIMIT ?5 OFFSET ?6"
     ))
     .bind(f.status)
     .bind(f.algorithm.map(Algorithm::as_str))
     .bind(&f.dataset_id)
+    .bind(&f.tenant)
     .bind(f.limit)
     .bind(f.offset)
     .fetch_all(pool)
@@ -139,6 +146,7 @@ pub async fn list(pool: &SqlitePool, f: &JobFilter) -> Result<(Vec<JobRow>, i64)
         .bind(f.status)
         .bind(f.algorithm.map(Algorithm::as_str))
         .bind(&f.dataset_id)
+        .bind(&f.tenant)
         .fetch_one(pool)
         .await?;
     Ok((rows, total))

@@ -11,6 +11,7 @@
 //! checkpoints/              the latest checkpoint of each running continuous job (job-uuid.safetensors)
 //! ```
 
+pub mod api_keys;
 pub mod datasets;
 pub mod files;
 pub mod idempotency;
@@ -80,18 +81,7 @@ impl Store {
         if lock.try_lock().is_err() {
             return Err(StoreError::InUse(data_dir.to_path_buf()));
         }
-        let db = data_dir.join("bopah.db");
-        let options = SqliteConnectOptions::from_str(&format!("sqlite://{}", db.display()))?
-            .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Full)
-            .foreign_keys(true)
-            .busy_timeout(Duration::from_secs(10));
-        let pool = SqlitePoolOptions::new()
-            .max_connections(8)
-            .connect_with(options)
-            .await?;
-        sqlx::migrate!("./migrations").run(&pool).await?;
+        let pool = connect(data_dir).await?;
         let store = Store {
             pool,
             data_dir: data_dir.to_path_buf(),
@@ -158,6 +148,31 @@ impl Store {
     pub fn path_of(&self, relative: &str) -> PathBuf {
         self.data_dir.join(relative)
     }
+}
+
+/// The database of `data_dir` (made if missing), migrated, in WAL mode with foreign keys and a
+/// busy timeout.
+async fn connect(data_dir: &Path) -> Result<SqlitePool, StoreError> {
+    let db = data_dir.join("bopah.db");
+    let options = SqliteConnectOptions::from_str(&format!("sqlite://{}", db.display()))?
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Full)
+        .foreign_keys(true)
+        .busy_timeout(Duration::from_secs(10));
+    let pool = SqlitePoolOptions::new()
+        .max_connections(8)
+        .connect_with(options)
+        .await?;
+    sqlx::migrate!("./migrations").run(&pool).await?;
+    Ok(pool)
+}
+
+/// The database alone, for administration beside a running server (`bopah keys`): no lock on
+/// the directory, no recovery, no file clean-up; SQLite serialises the writes.
+pub async fn open_database(data_dir: &Path) -> Result<SqlitePool, StoreError> {
+    std::fs::create_dir_all(data_dir).map_err(file_error(data_dir))?;
+    connect(data_dir).await
 }
 
 /// Now, as stored: RFC 3339 in UTC with milliseconds (sorts as text).

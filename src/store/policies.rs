@@ -26,6 +26,8 @@ pub struct PolicyRow {
     /// Continuous: the sizes of the observation and action vectors (NULL for tabular ones).
     pub observation_dim: Option<i64>,
     pub action_dim: Option<i64>,
+    /// The tenant of its job.
+    pub tenant: String,
 }
 
 /// How [`finish_succeeded`] ended the job.
@@ -77,8 +79,8 @@ pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &st
     }
     sqlx::query(
         "INSERT INTO policies (id, job_id, dataset_id, kind, algorithm, states, actions, path, sha256, created_at,
-                               observation_dim, action_dim)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                               observation_dim, action_dim, tenant)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(&policy.id)
     .bind(&policy.job_id)
@@ -92,6 +94,7 @@ pub async fn finish_succeeded(pool: &SqlitePool, policy: &PolicyRow, result: &st
     .bind(&policy.created_at)
     .bind(policy.observation_dim)
     .bind(policy.action_dim)
+    .bind(&policy.tenant)
     .execute(&mut *tx)
     .await?;
     sqlx::query("INSERT INTO job_results (job_id, result) VALUES (?, ?)")
@@ -118,19 +121,22 @@ pub async fn result_of(pool: &SqlitePool, job_id: &str) -> Result<Option<String>
         .await?)
 }
 
-/// A page of policies, newest first.
-pub async fn list(pool: &SqlitePool, limit: i64, offset: i64) -> Result<Vec<PolicyRow>, StoreError> {
-    Ok(
-        sqlx::query_as("SELECT * FROM policies ORDER BY created_at DESC, id LIMIT ?1 OFFSET ?2")
-            .bind(limit)
-            .bind(offset)
-            .fetch_all(pool)
-            .await?,
+/// A page of `tenant`'s policies, newest first.
+pub async fn list(pool: &SqlitePool, tenant: &str, limit: i64, offset: i64) -> Result<Vec<PolicyRow>, StoreError> {
+    Ok(sqlx::query_as(
+        "SELECT * FROM policies WHERE tenant = ?1 ORDER BY created_at DESC, id LIMIT ?2 OFFSET ?3",
     )
+    .bind(tenant)
+    .bind(limit)
+    .bind(offset)
+    .fetch_all(pool)
+    .await?)
 }
 
-pub async fn count(pool: &SqlitePool) -> Result<i64, StoreError> {
-    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM policies")
+/// How many policies `tenant` has (every tenant's with `None`).
+pub async fn count(pool: &SqlitePool, tenant: Option<&str>) -> Result<i64, StoreError> {
+    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM policies WHERE ?1 IS NULL OR tenant = ?1")
+        .bind(tenant)
         .fetch_one(pool)
         .await?)
 }
