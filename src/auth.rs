@@ -83,7 +83,9 @@ impl Caller {
 pub fn check_tenant_name(name: &str) -> Result<(), String> {
     let ok = !name.is_empty()
         && name.len() <= 63
-        && name.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
         && name.as_bytes()[0].is_ascii_alphanumeric();
     if ok {
         Ok(())
@@ -126,7 +128,8 @@ impl NewKey {
 pub fn parse_key(key: &str) -> Result<(&str, &str), &'static str> {
     let rest = key.strip_prefix(KEY_PREFIX).ok_or("an API key starts with bopah_")?;
     let (id, secret) = rest.split_once('_').ok_or("an API key is bopah_<id>_<secret>")?;
-    let hex_of = |s: &str, n: usize| s.len() == n && s.bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase());
+    let hex_of =
+        |s: &str, n: usize| s.len() == n && s.bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase());
     if !hex_of(id, 16) || !hex_of(secret, 64) {
         return Err("an API key is bopah_<16 hex digits>_<64 hex digits>");
     }
@@ -176,7 +179,10 @@ mod tests {
         let (id, secret) = parse_key(&key.key).unwrap();
         assert_eq!(id, key.id);
         assert!(secret_matches(&server, secret, &stored));
-        assert!(!secret_matches(&other_server, secret, &stored), "another server's secret");
+        assert!(
+            !secret_matches(&other_server, secret, &stored),
+            "another server's secret"
+        );
         let other = NewKey::generate();
         let (_, other_secret) = parse_key(&other.key).unwrap();
         assert!(!secret_matches(&server, other_secret, &stored), "another key's secret");
@@ -186,7 +192,10 @@ mod tests {
         let mut k = [0u8; 64];
         k[..server.len()].copy_from_slice(&server);
         let pad = |b: u8| k.iter().map(|x| x ^ b).collect::<Vec<u8>>();
-        let inner = Sha256::new().chain_update(pad(0x36)).chain_update(secret.as_bytes()).finalize();
+        let inner = Sha256::new()
+            .chain_update(pad(0x36))
+            .chain_update(secret.as_bytes())
+            .finalize();
         let outer = Sha256::new().chain_update(pad(0x5c)).chain_update(inner).finalize();
         assert_eq!(stored, hex(&outer));
     }
@@ -212,7 +221,11 @@ mod tests {
         for bad in ["", "Acme", "-x", "a b", "é", &"a".repeat(64)] {
             assert!(check_tenant_name(bad).is_err(), "{bad:?}");
         }
-        let caller = |role| Caller { tenant: "t".into(), role, key_id: None };
+        let caller = |role| Caller {
+            tenant: "t".into(),
+            role,
+            key_id: None,
+        };
         assert!(caller(Role::Admin).may(Role::Member) && caller(Role::Member).may(Role::Reader));
         assert!(!caller(Role::Reader).may(Role::Member) && !caller(Role::Member).may(Role::Admin));
     }

@@ -69,13 +69,21 @@ fn presented_key(headers: &HeaderMap) -> Result<String, ApiError> {
         )
     })?;
     if values.next().is_some() {
-        return Err(unauthenticated(ErrorCode::InvalidApiKey, "more than one Authorization header"));
+        return Err(unauthenticated(
+            ErrorCode::InvalidApiKey,
+            "more than one Authorization header",
+        ));
     }
     let key = value
         .to_str()
         .ok()
         .and_then(|v| v.strip_prefix("Bearer "))
-        .ok_or_else(|| unauthenticated(ErrorCode::InvalidApiKey, "the Authorization header must be Bearer <key>"))?;
+        .ok_or_else(|| {
+            unauthenticated(
+                ErrorCode::InvalidApiKey,
+                "the Authorization header must be Bearer <key>",
+            )
+        })?;
     Ok(key.trim().to_string())
 }
 

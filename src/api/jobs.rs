@@ -20,13 +20,13 @@ use super::error::{ApiError, ErrorBody};
 use super::idempotency;
 use super::query::{Limit, Offset, PageQuery, QueryParameters, QueryParams};
 use super::AppState;
+use crate::auth::Role;
 use crate::jobs::result::JobResultView;
 use crate::jobs::trainer::{DatasetFacts, JobSpec};
 use crate::store::datasets::DatasetRow;
 use crate::store::idempotency::Answer;
 use crate::store::jobs::{CancelOutcome, Enqueued, JobDeleteOutcome, JobFilter, JobRow, NewJob};
 use crate::store::{self, StoreError};
-use crate::auth::Role;
 use crate::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
 
 /// A job's progress.

@@ -90,6 +90,10 @@ impl std::ops::Deref for AppState {
     ),
     // Enums that only query parameters use: listed so that their references resolve.
     components(schemas(crate::data::upload::UploadFormat, policies::PolicyFormat)),
+    // `--auth keys` needs a bearer key on every route but /healthz and /openapi.json;
+    // `--auth none` needs none (the empty requirement).
+    modifiers(&BearerKeys),
+    security((), ("api_key" = [])),
     tags(
         (name = "datasets", description = "Uploaded batch datasets"),
         (name = "jobs", description = "Training jobs on the queue"),
@@ -98,6 +102,26 @@ impl std::ops::Deref for AppState {
     )
 )]
 struct ApiDoc;
+
+/// The `api_key` security scheme: `Authorization: Bearer bopah_<id>_<secret>`.
+struct BearerKeys;
+
+impl utoipa::Modify for BearerKeys {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "api_key",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .bearer_format("bopah_<16 hex>_<64 hex>")
+                    .description(Some("A key from `bopah keys create`, under `serve --auth keys`"))
+                    .build(),
+            ),
+        );
+    }
+}
 
 fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::with_openapi(ApiDoc::openapi())

@@ -72,9 +72,11 @@ pub fn run(command: KeysCommand) -> Result<Option<serde_json::Value>, CliError> 
                 let row = api_keys::insert(&pool, &a.tenant, a.role, &key, &secret)
                     .await
                     .map_err(anyhow::Error::from)?;
-                Ok(Some(json!({"key": key.key, "id": row.id, "tenant": row.tenant, "role": row.role,
+                Ok(Some(
+                    json!({"key": key.key, "id": row.id, "tenant": row.tenant, "role": row.role,
                     "created_at": row.created_at,
-                    "note": "the key is shown this once; send it as Authorization: Bearer <key>"})))
+                    "note": "the key is shown this once; send it as Authorization: Bearer <key>"}),
+                ))
             }
             KeysCommand::List(a) => {
                 let pool = store::open_database(&a.dir.data_dir)

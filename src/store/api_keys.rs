@@ -64,7 +64,13 @@ pub fn server_secret(data_dir: &Path) -> Result<Vec<u8>, StoreError> {
 }
 
 /// Store a new key for `tenant` (made if new) with `role`.
-pub async fn insert(pool: &SqlitePool, tenant: &str, role: Role, key: &NewKey, server_secret: &[u8]) -> Result<KeyRow, StoreError> {
+pub async fn insert(
+    pool: &SqlitePool,
+    tenant: &str,
+    role: Role,
+    key: &NewKey,
+    server_secret: &[u8],
+) -> Result<KeyRow, StoreError> {
     let mut tx = pool.begin().await?;
     sqlx::query("INSERT INTO tenants (name, created_at) VALUES (?, ?) ON CONFLICT (name) DO NOTHING")
         .bind(tenant)

@@ -92,22 +92,24 @@ pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<DatasetRow>, Stor
 
 /// A page of `tenant`'s datasets, newest first.
 pub async fn list(pool: &SqlitePool, tenant: &str, limit: i64, offset: i64) -> Result<Vec<DatasetRow>, StoreError> {
-    Ok(sqlx::query_as(
-        "SELECT * FROM datasets WHERE tenant = ?1 ORDER BY created_at DESC, id LIMIT ?2 OFFSET ?3",
+    Ok(
+        sqlx::query_as("SELECT * FROM datasets WHERE tenant = ?1 ORDER BY created_at DESC, id LIMIT ?2 OFFSET ?3")
+            .bind(tenant)
+            .bind(limit)
+            .bind(offset)
+            .fetch_all(pool)
+            .await?,
     )
-    .bind(tenant)
-    .bind(limit)
-    .bind(offset)
-    .fetch_all(pool)
-    .await?)
 }
 
 /// How many datasets `tenant` has (every tenant's with `None`).
 pub async fn count(pool: &SqlitePool, tenant: Option<&str>) -> Result<i64, StoreError> {
-    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM datasets WHERE ?1 IS NULL OR tenant = ?1")
-        .bind(tenant)
-        .fetch_one(pool)
-        .await?)
+    Ok(
+        sqlx::query_scalar("SELECT COUNT(*) FROM datasets WHERE ?1 IS NULL OR tenant = ?1")
+            .bind(tenant)
+            .fetch_one(pool)
+            .await?,
+    )
 }
 
 /// What [`delete_unless_in_use`] did.

@@ -123,22 +123,24 @@ pub async fn result_of(pool: &SqlitePool, job_id: &str) -> Result<Option<String>
 
 /// A page of `tenant`'s policies, newest first.
 pub async fn list(pool: &SqlitePool, tenant: &str, limit: i64, offset: i64) -> Result<Vec<PolicyRow>, StoreError> {
-    Ok(sqlx::query_as(
-        "SELECT * FROM policies WHERE tenant = ?1 ORDER BY created_at DESC, id LIMIT ?2 OFFSET ?3",
+    Ok(
+        sqlx::query_as("SELECT * FROM policies WHERE tenant = ?1 ORDER BY created_at DESC, id LIMIT ?2 OFFSET ?3")
+            .bind(tenant)
+            .bind(limit)
+            .bind(offset)
+            .fetch_all(pool)
+            .await?,
     )
-    .bind(tenant)
-    .bind(limit)
-    .bind(offset)
-    .fetch_all(pool)
-    .await?)
 }
 
 /// How many policies `tenant` has (every tenant's with `None`).
 pub async fn count(pool: &SqlitePool, tenant: Option<&str>) -> Result<i64, StoreError> {
-    Ok(sqlx::query_scalar("SELECT COUNT(*) FROM policies WHERE ?1 IS NULL OR tenant = ?1")
-        .bind(tenant)
-        .fetch_one(pool)
-        .await?)
+    Ok(
+        sqlx::query_scalar("SELECT COUNT(*) FROM policies WHERE ?1 IS NULL OR tenant = ?1")
+            .bind(tenant)
+            .fetch_one(pool)
+            .await?,
+    )
 }
 
 /// Delete a policy's row; the path of its now unreferenced file, or `None` if there was no

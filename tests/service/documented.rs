@@ -560,6 +560,34 @@ async fn every_documented_error_code_can_be_produced() {
     );
     app.stop().await;
 
+    // The codes of `--auth keys`.
+    let keyed = crate::helpers::spawn_app_with_keys().await;
+    let reader = keyed.make_key("acme", bopah::auth::Role::Reader).await;
+    let revoked = keyed.make_key("acme", bopah::auth::Role::Member).await;
+    bopah::store::api_keys::revoke(&keyed.pool(), &revoked.id)
+        .await
+        .unwrap();
+    for (key, what) in [
+        (None, "no key"),
+        (Some("Basic x".to_string()), "not a bearer key"),
+        (
+            Some(format!("Bearer {}", bopah::auth::NewKey::generate().key)),
+            "a key never made",
+        ),
+        (Some(format!("Bearer {}", revoked.key)), "a revoked key"),
+        (Some(format!("Bearer {}", reader.key)), "a reader deletes"),
+    ] {
+        let mut req = Request::builder()
+            .method(Method::DELETE)
+            .uri(format!("/v1/datasets/{}", uuid::Uuid::new_v4()));
+        if let Some(k) = key {
+            req = req.header("authorization", k);
+        }
+        let r = keyed.request(req.body(Body::empty()).unwrap()).await;
+        saw(&r.error_code(), what);
+    }
+    keyed.stop().await;
+
     let documented = documented_codes();
     let every: BTreeSet<String> = ErrorCode::ALL.iter().map(|c| c.as_str().to_string()).collect();
     assert_eq!(documented, every, "docs/api.md's table is the enum");

@@ -296,3 +296,40 @@ pub async fn oneshot(
     let json = r.json();
     (axum::http::StatusCode::from_u16(r.status).unwrap(), r.headers, json)
 }
+
+/// A server with `--auth keys` and no worker (run its jobs with [`TestApp::run_pending_jobs`]).
+pub async fn spawn_app_with_keys() -> TestApp {
+    spawn_app_with(0, |c| c.auth = bopah::config::AuthMode::Keys).await
+}
+
+impl TestApp {
+    /// A new key of `tenant` with `role`, stored as `bopah keys create` stores it.
+    pub async fn make_key(&self, tenant: &str, role: bopah::auth::Role) -> bopah::auth::NewKey {
+        let secret = bopah::store::api_keys::server_secret(self.dir.path()).unwrap();
+        let key = bopah::auth::NewKey::generate();
+        bopah::store::api_keys::insert(&self.pool(), tenant, role, &key, &secret)
+            .await
+            .unwrap();
+        key
+    }
+
+    /// [`TestApp::send`] with `Authorization: Bearer key` (none with `None`).
+    pub async fn send_as(
+        &self,
+        key: Option<&str>,
+        method: Method,
+        path: &str,
+        content_type: Option<&str>,
+        body: impl Into<axum::body::Bytes>,
+    ) -> Reply {
+        let mut req = axum::http::Request::builder().method(method).uri(path);
+        if let Some(ct) = content_type {
+            req = req.header("content-type", ct);
+        }
+        if let Some(key) = key {
+            req = req.header("authorization", format!("Bearer {key}"));
+        }
+        self.request(req.body(axum::body::Body::from(body.into())).unwrap())
+            .await
+    }
+}

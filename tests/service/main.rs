@@ -13,3 +13,4 @@ mod lifecycle;
 mod onnx;
 mod openapi;
 mod restart;
+mod tenants;

@@ -1,0 +1,368 @@
+//! Tenants and API keys end to end (`--auth keys`): docs/api.md's access table, read from the
+//! document, checked cell by cell for three tenants (their own member, admin and reader keys,
+//! another tenant's member key, no key, a key never made, a revoked key), with no request ever
+//! reading or changing another tenant's resources; the CLI's keys against a real server; and
+//! `serve` refusing to run keyless on a non-loopback address.
+
+use std::collections::BTreeMap;
+
+use axum::http::Method;
+use bopah::auth::{NewKey, Role};
+use serde_json::{json, Value};
+
+use bopah::http_client::Reply;
+
+use crate::helpers::{fixture_rows, jsonl, spawn_app_with_keys, TestApp};
+
+/// The access table: operation -> column -> expected status (`None`: "-", not applicable).
+fn access_table() -> Vec<(String, BTreeMap<String, Option<u16>>)> {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/api.md")).unwrap();
+    let (_, rest) = doc
+        .split_once("| operation | member |")
+        .expect("docs/api.md has the access table");
+    let mut lines = rest.lines();
+    let header: Vec<String> = std::iter::once("member")
+        .chain(
+            lines
+                .next()
+                .unwrap()
+                .split('|')
+                .map(str::trim)
+                .filter(|c| !c.is_empty()),
+        )
+        .map(String::from)
+        .collect();
+    lines.next(); // | --- |
+    lines
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).filter(|c| !c.is_empty()).collect();
+            let op = cells[0].trim_matches('`').to_string();
+            let expected = header
+                .iter()
+                .zip(&cells[1..])
+                .map(|(h, c)| (h.clone(), c.parse::<u16>().ok()))
+                .collect();
+            (op, expected)
+        })
+        .collect()
+}
+
+/// One tenant's keys and resources.
+struct Tenant {
+    name: String,
+    member: NewKey,
+    admin: NewKey,
+    reader: NewKey,
+    revoked: NewKey,
+    dataset: String,
+    job: String,
+    policy: String,
+}
+
+async fn call(app: &TestApp, key: Option<&str>, op: &str, t: &Tenant) -> Reply {
+    let (method, path) = op.split_once(' ').unwrap();
+    let path = path
+        .replace("{dataset}", &t.dataset)
+        .replace("{job}", &t.job)
+        .replace("{policy}", &t.policy);
+    let method: Method = method.parse().unwrap();
+    let (content_type, body) = match (method.as_str(), path.as_str()) {
+        ("POST", "/v1/datasets") => (Some("application/x-ndjson"), jsonl(&fixture_rows("N100")[..40])),
+        ("POST", "/v1/jobs") => (
+            Some("application/json"),
+            json!({"dataset_id": t.dataset, "algorithm": "basic-rl", "seed": 1}).to_string(),
+        ),
+        ("POST", p) if p.ends_with("/act") => (Some("application/json"), json!({"states": [0, 1]}).to_string()),
+        _ => (None, String::new()),
+    };
+    let path = if path == "/v1/datasets" && method == Method::POST {
+        "/v1/datasets?name=upload&format=jsonl&states=50&actions=4".to_string()
+    } else {
+        path
+    };
+    app.send_as(key, method, &path, content_type, body).await
+}
+
+/// Every id a list answer names.
+fn listed(r: &Reply) -> Vec<String> {
+    let v = r.json();
+    ["datasets", "jobs", "policies"]
+        .iter()
+        .filter_map(|k| v[k].as_array())
+        .flatten()
+        .filter_map(|x| x["id"].as_str().map(String::from))
+        .collect()
+}
+
+async fn tenant(app: &TestApp, name: &str) -> Tenant {
+    let member = app.make_key(name, Role::Member).await;
+    let t = Tenant {
+        name: name.into(),
+        admin: app.make_key(name, Role::Admin).await,
+        reader: app.make_key(name, Role::Reader).await,
+        revoked: app.make_key(name, Role::Member).await,
+        dataset: String::new(),
+        job: String::new(),
+        policy: String::new(),
+        member,
+    };
+    let r = call(app, Some(&t.member.key), "POST /v1/datasets", &t).await;
+    assert_eq!(r.status, 201, "{}", r.text());
+    let dataset = r.json()["id"].as_str().unwrap().to_string();
+    let t = Tenant { dataset, ..t };
+    let r = call(app, Some(&t.member.key), "POST /v1/jobs", &t).await;
+    assert_eq!(r.status, 202, "{}", r.text());
+    let job = r.json()["id"].as_str().unwrap().to_string();
+    Tenant { job, ..t }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_access_table_holds_for_three_tenants_and_no_tenant_sees_anothers_resources() {
+    let app = spawn_app_with_keys().await;
+    let mut tenants = Vec::new();
+    for name in ["acme", "beta", "gamma"] {
+        tenants.push(tenant(&app, name).await);
+    }
+    app.run_pending_jobs().await;
+    for t in &mut tenants {
+        let job = app
+            .send_as(
+                Some(&t.member.key),
+                Method::GET,
+                &format!("/v1/jobs/{}", t.job),
+                None,
+                "",
+            )
+            .await;
+        assert_eq!(job.json()["status"], "succeeded", "{}", job.text());
+        t.policy = job.json()["policy_id"].as_str().unwrap().to_string();
+        let revoked = bopah::store::api_keys::revoke(&app.pool(), &t.revoked.id)
+            .await
+            .unwrap();
+        assert!(revoked.unwrap().revoked_at.is_some());
+    }
+    let never_made = NewKey::generate();
+    let table = access_table();
+    assert!(table.len() >= 20, "the table has its rows");
+    let (reads, deletes): (Vec<_>, Vec<_>) = table.iter().partition(|(op, _)| !op.starts_with("DELETE"));
+    let mut cells = 0;
+    let mut cross_tenant_successes = Vec::new();
+    for pass in [reads, deletes] {
+        // The jobs the read pass submitted end before anything is deleted.
+        app.run_pending_jobs().await;
+        for (i, owner) in tenants.iter().enumerate() {
+            let other = &tenants[(i + 1) % tenants.len()];
+            // Everything the owner has, and what the other tenant has: a list must show the
+            // former and none of the latter.
+            let theirs = [&other.dataset, &other.job, &other.policy];
+            for (op, expected) in &pass {
+                // The deleting member goes last, after every column that must not delete.
+                let mut columns: Vec<(&String, &Option<u16>)> = expected.iter().collect();
+                columns.sort_by_key(|(c, _)| c.as_str() == "member");
+                for (column, want) in columns {
+                    let Some(want) = *want else { continue };
+                    let key = match column.as_str() {
+                        "member" => Some(owner.member.key.as_str()),
+                        "admin" => Some(owner.admin.key.as_str()),
+                        "reader" => Some(owner.reader.key.as_str()),
+                        "other tenant's" => Some(other.member.key.as_str()),
+                        "no key" => None,
+                        "bad key" => Some(never_made.key.as_str()),
+                        "revoked key" => Some(owner.revoked.key.as_str()),
+                        c => panic!("unknown column {c}"),
+                    };
+                    let r = call(&app, key, op, owner).await;
+                    cells += 1;
+                    assert_eq!(r.status, want, "{op} as {column} of {}: {}", owner.name, r.text());
+                    if column == "other tenant's" && (200..300).contains(&r.status) {
+                        let ids = listed(&r);
+                        if [&owner.dataset, &owner.job, &owner.policy]
+                            .iter()
+                            .any(|id| ids.contains(id))
+                        {
+                            cross_tenant_successes.push(format!("{op} by {} listed {}'s", other.name, owner.name));
+                        }
+                    }
+                    if r.status == 401 {
+                        let code = r.json()["error"]["code"].as_str().unwrap().to_string();
+                        let want_code = match column.as_str() {
+                            "no key" => "missing_api_key",
+                            "revoked key" => "revoked_api_key",
+                            _ => "invalid_api_key",
+                        };
+                        assert_eq!(code, want_code, "{op} as {column}");
+                        assert_eq!(r.headers["www-authenticate"], "Bearer realm=\"bopah\"");
+                    }
+                    if r.status == 403 {
+                        assert_eq!(r.json()["error"]["code"], "forbidden");
+                    }
+                    if op.starts_with("GET /v1/") && !op.contains('{') && (200..300).contains(&r.status) {
+                        let ids = listed(&r);
+                        assert!(
+                            theirs.iter().all(|id| !ids.contains(id)) || column == "other tenant's",
+                            "{op} as {column} of {} lists {}'s resources",
+                            owner.name,
+                            other.name
+                        );
+                    }
+                }
+            }
+            if pass.iter().any(|(op, _)| op.starts_with("DELETE")) {
+                // Only the owner's member deleted: the tenants whose turn is still to come have
+                // all their resources.
+                for later in &tenants[i + 1..] {
+                    for path in [
+                        format!("/v1/datasets/{}", later.dataset),
+                        format!("/v1/jobs/{}", later.job),
+                    ] {
+                        let r = app.send_as(Some(&later.member.key), Method::GET, &path, None, "").await;
+                        assert_eq!(
+                            r.status, 200,
+                            "{}'s {path} survived {}'s deletes",
+                            later.name, owner.name
+                        );
+                    }
+                }
+            }
+        }
+    }
+    assert!(cells > 3 * 100, "{cells} cells");
+    assert!(cross_tenant_successes.is_empty(), "{cross_tenant_successes:?}");
+    // Every tenant's own data was deleted by its member in the last pass, and nothing else.
+    let rows: Vec<(String, i64)> =
+        sqlx::query_as("SELECT tenant, COUNT(*) FROM datasets GROUP BY tenant ORDER BY tenant")
+            .fetch_all(&app.pool())
+            .await
+            .unwrap();
+    // Each tenant keeps the datasets its member and admin uploaded in the read pass.
+    assert_eq!(
+        rows,
+        vec![("acme".into(), 2), ("beta".into(), 2), ("gamma".into(), 2)],
+        "datasets per tenant"
+    );
+    let stray: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM jobs j JOIN datasets d ON d.id = j.dataset_id WHERE d.tenant != j.tenant",
+    )
+    .fetch_one(&app.pool())
+    .await
+    .unwrap();
+    assert_eq!(stray, 0, "no job of one tenant on another's dataset");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idempotency_keys_are_per_tenant() {
+    let app = spawn_app_with_keys().await;
+    let (a, b) = (
+        app.make_key("acme", Role::Member).await,
+        app.make_key("beta", Role::Member).await,
+    );
+    let upload = |key: String| {
+        let app = &app;
+        async move {
+            let mut req = axum::http::Request::builder()
+                .method(Method::POST)
+                .uri("/v1/datasets?name=same&format=jsonl&states=50&actions=4")
+                .header("content-type", "application/x-ndjson")
+                .header("idempotency-key", "retry-1")
+                .header("authorization", format!("Bearer {key}"));
+            req = req.header("x-test", "1");
+            app.request(
+                req.body(axum::body::Body::from(jsonl(&fixture_rows("N100")[..40])))
+                    .unwrap(),
+            )
+            .await
+        }
+    };
+    let (first_a, first_b) = (upload(a.key.clone()).await, upload(b.key.clone()).await);
+    assert_eq!((first_a.status, first_b.status), (201, 201));
+    let (id_a, id_b): (Value, Value) = (first_a.json()["id"].clone(), first_b.json()["id"].clone());
+    assert_ne!(id_a, id_b, "the same key in two tenants makes two datasets");
+    let again = upload(a.key.clone()).await;
+    assert_eq!(
+        (again.status, again.json()["id"].clone()),
+        (201, id_a),
+        "a replay within the tenant"
+    );
+    assert_eq!(again.headers["idempotent-replayed"], "true");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_keys_commands_work_beside_a_running_server_and_serve_refuses_keyless_non_loopback() {
+    let bin = env!("CARGO_BIN_EXE_bopah");
+    // The commands run on the data directory of a server that is up and holds its lock.
+    let app = spawn_app_with_keys().await;
+    let dir = app.dir.path().to_path_buf();
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(bin)
+            .args(args)
+            .args(["--data-dir", dir.to_str().unwrap()])
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let (code, out, err) = run(&["keys", "create", "--tenant", "acme", "--role", "reader"]);
+    assert_eq!(code, Some(0), "{err}");
+    let made: Value = serde_json::from_str(&out).unwrap();
+    let key = made["key"].as_str().unwrap();
+    assert!(bopah::auth::parse_key(key).is_ok(), "{key}");
+    assert_eq!(
+        (made["tenant"].as_str(), made["role"].as_str()),
+        (Some("acme"), Some("reader"))
+    );
+    let ok = app.send_as(Some(key), Method::GET, "/v1/datasets", None, "").await;
+    assert_eq!(ok.status, 200, "the running server takes the new key: {}", ok.text());
+    let upload = app
+        .send_as(
+            Some(key),
+            Method::POST,
+            "/v1/datasets?name=x",
+            Some("application/x-ndjson"),
+            "",
+        )
+        .await;
+    assert_eq!(
+        (upload.status, upload.json()["error"]["code"].as_str()),
+        (403, Some("forbidden"))
+    );
+    let (_, out, _) = run(&["keys", "list"]);
+    let listed: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(listed["keys"].as_array().unwrap().len(), 1);
+    assert!(!out.contains(&key[22..]), "the secret is never listed");
+    let secret_file = std::fs::read_to_string(dir.join("auth.secret")).unwrap();
+    assert!(!out.contains(secret_file.trim()));
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(dir.join("auth.secret")).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o600);
+    }
+    let (code, _, err) = run(&["keys", "create", "--tenant", "Not A Name"]);
+    assert_eq!(code, Some(2), "a bad tenant name is a usage error: {err}");
+    let (code, _, err) = run(&["keys", "revoke", "0123456789abcdef"]);
+    assert_eq!(code, Some(2), "{err}");
+    let (code, out, _) = run(&["keys", "revoke", made["id"].as_str().unwrap()]);
+    assert_eq!(code, Some(0));
+    let revoked: Value = serde_json::from_str(&out).unwrap();
+    assert!(revoked["revoked"]["revoked_at"].is_string());
+    let refused = app.send_as(Some(key), Method::GET, "/v1/datasets", None, "").await;
+    assert_eq!(
+        (refused.status, refused.json()["error"]["code"].as_str()),
+        (401, Some("revoked_api_key"))
+    );
+    app.stop().await;
+    // Keyless on every interface: refused before it serves anything.
+    let out = std::process::Command::new(bin)
+        .args(["serve", "--listen", "0.0.0.0:0", "--data-dir"])
+        .arg(tempfile::tempdir().unwrap().path())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("refusing to serve without API keys"));
+}
