@@ -30,13 +30,12 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="session")
-def server(tmp_path_factory):
-    data_dir = tmp_path_factory.mktemp("bopah-data")
+def _serve(data_dir: Path, *extra: str):
+    """Start ``bopah serve`` on a free port; yield its URL; stop it."""
     port = _free_port()
     log = open(data_dir / "server.log", "wb")
     proc = subprocess.Popen(
-        [str(_binary()), "serve", "--listen", f"127.0.0.1:{port}", "--data-dir", str(data_dir), "--workers", "2"],
+        [str(_binary()), "serve", "--listen", f"127.0.0.1:{port}", "--data-dir", str(data_dir), "--workers", "2", *extra],
         stdout=log,
         stderr=subprocess.STDOUT,
     )
@@ -59,6 +58,32 @@ def server(tmp_path_factory):
     except subprocess.TimeoutExpired:
         proc.kill()
     log.close()
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory):
+    yield from _serve(tmp_path_factory.mktemp("bopah-data"))
+
+
+def make_key(data_dir: Path, tenant: str, role: str) -> str:
+    """A new API key, as an operator makes one (``bopah keys create``)."""
+    out = subprocess.run(
+        [str(_binary()), "keys", "create", "--tenant", tenant, "--role", role, "--data-dir", str(data_dir)],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    import json
+
+    return json.loads(out)["key"]
+
+
+@pytest.fixture(scope="session")
+def keyed_server(tmp_path_factory):
+    """A server with ``--auth keys``, and a function that makes keys for it."""
+    data_dir = tmp_path_factory.mktemp("bopah-keyed")
+    for url in _serve(data_dir, "--auth", "keys"):
+        yield url, lambda tenant, role="member": make_key(data_dir, tenant, role)
 
 
 @pytest.fixture()
