@@ -20,9 +20,11 @@ CREATE TABLE api_keys (
 );
 CREATE INDEX api_keys_by_tenant ON api_keys (tenant);
 
-ALTER TABLE datasets ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default' REFERENCES tenants (name);
-ALTER TABLE jobs ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default' REFERENCES tenants (name);
-ALTER TABLE policies ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default' REFERENCES tenants (name);
+-- (No REFERENCES on these: SQLite cannot add a foreign-key column with a default to a table
+-- that has rows. The API only ever writes a caller's own tenant.)
+ALTER TABLE datasets ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default';
+ALTER TABLE jobs ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default';
+ALTER TABLE policies ADD COLUMN tenant TEXT NOT NULL DEFAULT 'default';
 CREATE INDEX datasets_by_tenant ON datasets (tenant, created_at);
 CREATE INDEX jobs_by_tenant ON jobs (tenant, seq);
 CREATE INDEX policies_by_tenant ON policies (tenant, created_at);

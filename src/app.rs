@@ -60,6 +60,7 @@ impl Application {
             config.limits(),
             config.cors_origins.clone(),
             authentication,
+            config.quotas(),
         );
         Ok(Application {
             listener,

@@ -57,6 +57,47 @@ pub struct ServeConfig {
     /// read, train on and delete everything.
     #[arg(long, env = "BOPAH_INSECURE_NO_AUTH")]
     pub insecure_no_auth: bool,
+    /// Most bytes of uploads each tenant may keep stored (413 `quota_bytes_exceeded` past it).
+    #[arg(long, env = "BOPAH_TENANT_MAX_BYTES")]
+    pub tenant_max_bytes: Option<u64>,
+    /// Most datasets each tenant may keep (429 `quota_datasets_exceeded`).
+    #[arg(long, env = "BOPAH_TENANT_MAX_DATASETS")]
+    pub tenant_max_datasets: Option<u64>,
+    /// Most queued and running jobs each tenant may have at once (429 `quota_active_jobs_exceeded`).
+    #[arg(long, env = "BOPAH_TENANT_MAX_ACTIVE_JOBS")]
+    pub tenant_max_active_jobs: Option<u64>,
+    /// Most training steps one continuous job may ask for (429 `quota_steps_exceeded`).
+    #[arg(long, env = "BOPAH_TENANT_MAX_STEPS")]
+    pub tenant_max_steps: Option<u64>,
+}
+
+/// What each tenant may hold (every tenant the same; unlimited where unset).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TenantQuotas {
+    pub max_bytes: i64,
+    pub max_datasets: i64,
+    pub max_active_jobs: i64,
+    pub max_steps: u64,
+}
+
+impl Default for TenantQuotas {
+    fn default() -> Self {
+        TenantQuotas {
+            max_bytes: i64::MAX,
+            max_datasets: i64::MAX,
+            max_active_jobs: i64::MAX,
+            max_steps: u64::MAX,
+        }
+    }
+}
+
+/// A tenant quota, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Quota {
+    Bytes,
+    Datasets,
+    ActiveJobs,
+    Steps,
 }
 
 /// `--auth`.
@@ -107,6 +148,21 @@ impl ServeConfig {
             cors_origins: Vec::new(),
             auth: AuthMode::None,
             insecure_no_auth: false,
+            tenant_max_bytes: None,
+            tenant_max_datasets: None,
+            tenant_max_active_jobs: None,
+            tenant_max_steps: None,
+        }
+    }
+
+    /// The per-tenant quotas these settings give.
+    pub fn quotas(&self) -> TenantQuotas {
+        let signed = |n: Option<u64>| n.map_or(i64::MAX, |n| i64::try_from(n).unwrap_or(i64::MAX));
+        TenantQuotas {
+            max_bytes: signed(self.tenant_max_bytes),
+            max_datasets: signed(self.tenant_max_datasets),
+            max_active_jobs: signed(self.tenant_max_active_jobs),
+            max_steps: self.tenant_max_steps.unwrap_or(u64::MAX),
         }
     }
 

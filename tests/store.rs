@@ -92,7 +92,9 @@ async fn running_job(store: &Store, id: &str) {
         spec: None,
         tenant: "default",
     };
-    let enqueued = bopah::store::jobs::insert(&store.pool, job, None).await.unwrap();
+    let enqueued = bopah::store::jobs::insert(&store.pool, job, i64::MAX, None)
+        .await
+        .unwrap();
     assert!(
         matches!(enqueued, bopah::store::jobs::Enqueued::Queued(_)),
         "the dataset exists"
@@ -107,7 +109,7 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
     use bopah::store::policies::{finish_succeeded, result_of, Finished};
     let dir = tempfile::tempdir().unwrap();
     let store = Store::open(dir.path()).await.unwrap();
-    bopah::store::datasets::insert(&store.pool, &dataset_row("d"))
+    bopah::store::datasets::insert(&store.pool, &dataset_row("d"), &Default::default(), None)
         .await
         .unwrap();
 
@@ -160,7 +162,8 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
 
 /// A data directory made by an earlier version (migrations 0001-0003, a continuous policy's
 /// vector sizes kept in `states` and `actions`) opens with this one: migration 0004 moves them
-/// into their own columns, and a tabular row is left as it was.
+/// into their own columns, a tabular row is left as it was, and 0007 gives every row the
+/// `default` tenant.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies() {
     use sqlx::sqlite::{SqliteConnectOptions, SqlitePoolOptions};
@@ -181,7 +184,14 @@ async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies
             .run(&pool)
             .await
             .unwrap();
-        bopah::store::datasets::insert(&pool, &dataset_row("d")).await.unwrap();
+        // The schema of 0003: no tenant yet.
+        sqlx::query(
+            "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at)
+             VALUES ('d', 'd', 'tabular', 'jsonl', 1, 1, 2, 2, 1, '0', 'datasets/d.jsonl', '{}', 'then')",
+        )
+        .execute(&pool)
+        .await
+        .unwrap();
         for (job, kind, algorithm, states, actions) in
             [("jc", "continuous", "klac", 3, 1), ("jt", "tabular", "bopah", 50, 4)]
         {
@@ -222,5 +232,12 @@ async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies
         (t.states, t.actions, t.observation_dim, t.action_dim),
         (50, 4, None, None)
     );
+    // Migration 0007: everything from before tenants is the default tenant's.
+    assert_eq!((c.tenant.as_str(), t.tenant.as_str()), ("default", "default"));
+    let d = bopah::store::datasets::get(&store.pool, "d").await.unwrap().unwrap();
+    assert_eq!(d.tenant, "default");
+    let listed = bopah::store::policies::list(&store.pool, "default", 10, 0).await.unwrap();
+    assert_eq!(listed.len(), 2);
+    assert!(bopah::store::policies::list(&store.pool, "acme", 10, 0).await.unwrap().is_empty());
     drop(store);
 }

@@ -22,10 +22,11 @@ use super::idempotency;
 use super::query::{PageQuery, QueryParameters, QueryParams};
 use super::AppState;
 use crate::auth::Role;
+use crate::config::Quota;
 use crate::data::dataset::Dimensions;
 use crate::data::summary::{ContinuousSummary, DatasetSummary};
 use crate::data::upload::{parse_upload, UploadFormat, UploadedDataset};
-use crate::store::datasets::{DatasetRow, DeleteOutcome};
+use crate::store::datasets::{DatasetRow, DeleteOutcome, Stored};
 use crate::store::idempotency::Answer;
 use crate::store::{self, files};
 use crate::vocabulary::{DatasetKind, ErrorCode};
@@ -366,18 +367,31 @@ pub async fn upload_dataset(
     };
     let location = format!("/v1/datasets/{}", row.id);
     let view = DatasetView::of(row.clone(), false)?;
-    match &key {
-        None => store::datasets::insert(&state.store.pool, &row).await?,
-        Some(key) => {
-            let answer = Answer {
-                status: StatusCode::CREATED.as_u16(),
-                response: serde_json::to_string(&view).map_err(|e| ApiError::Internal(e.into()))?,
-                location: Some(location.clone()),
+    let answer = match &key {
+        None => None,
+        Some(_) => Some(Answer {
+            status: StatusCode::CREATED.as_u16(),
+            response: serde_json::to_string(&view).map_err(|e| ApiError::Internal(e.into()))?,
+            location: Some(location.clone()),
+        }),
+    };
+    let keyed = key.as_ref().zip(answer.as_ref());
+    match store::datasets::insert(&state.store.pool, &row, &state.quotas, keyed).await? {
+        Stored::Inserted => {}
+        // Another request with this key won: its dataset stands, this file goes.
+        Stored::KeyTaken => return idempotency::after_lost_race(&state.store.pool, key.as_ref().expect("a key")).await,
+        Stored::OverQuota(quota) => {
+            let message = match quota {
+                Quota::Datasets => format!(
+                    "tenant {} already has {} datasets, its quota; delete one first",
+                    caller.tenant, state.quotas.max_datasets
+                ),
+                _ => format!(
+                    "this upload of {bytes} bytes would take tenant {} past its quota of {} stored bytes",
+                    caller.tenant, state.quotas.max_bytes
+                ),
             };
-            if !store::datasets::insert_with_key(&state.store.pool, &row, key, &answer).await? {
-                // Another request with this key won: its dataset stands, this file goes.
-                return idempotency::after_lost_race(&state.store.pool, key).await;
-            }
+            return Err(ApiError::OverQuota { quota, message });
         }
     }
     guard.0 = None;

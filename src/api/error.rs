@@ -8,6 +8,7 @@ use axum::Json;
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use crate::config::Quota;
 use crate::data::dataset::{DatasetError, DatasetErrorKind};
 use crate::data::limits::Limit;
 use crate::data::params::{ParamError, ParamErrorKind};
@@ -69,6 +70,10 @@ pub enum ApiError {
     /// `job_finished`, `no_result`).
     #[error("{message}")]
     Conflict { code: ErrorCode, message: String },
+    /// 413 `quota_bytes_exceeded` or 429 `quota_datasets_exceeded`,
+    /// `quota_active_jobs_exceeded`, `quota_steps_exceeded`: the tenant is at a quota.
+    #[error("{message}")]
+    OverQuota { quota: Quota, message: String },
     /// 413 `payload_too_large`.
     #[error("the body exceeds the limit of {limit} bytes")]
     PayloadTooLarge { limit: u64 },
@@ -136,6 +141,10 @@ impl ApiError {
             ApiError::HeadersTooLarge { .. } => StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
             ApiError::Conflict { .. } => StatusCode::CONFLICT,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::OverQuota {
+                quota: Quota::Bytes, ..
+            } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::OverQuota { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::Unprocessable { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
@@ -156,6 +165,15 @@ impl ApiError {
             ApiError::HeadersTooLarge { .. } => (ErrorCode::HeadersTooLarge, Some("headers".into()), None),
             ApiError::Conflict { code, .. } => (*code, None, None),
             ApiError::PayloadTooLarge { .. } => (ErrorCode::PayloadTooLarge, Some("body".into()), None),
+            ApiError::OverQuota { quota, .. } => {
+                let (code, field) = match quota {
+                    Quota::Bytes => (ErrorCode::QuotaBytesExceeded, "body"),
+                    Quota::Datasets => (ErrorCode::QuotaDatasetsExceeded, "body"),
+                    Quota::ActiveJobs => (ErrorCode::QuotaActiveJobsExceeded, "dataset_id"),
+                    Quota::Steps => (ErrorCode::QuotaStepsExceeded, "params.steps"),
+                };
+                (code, Some(field.into()), None)
+            }
             ApiError::UnsupportedMediaType { .. } => {
                 (ErrorCode::UnsupportedMediaType, Some("content-type".into()), None)
             }

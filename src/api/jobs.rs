@@ -21,6 +21,7 @@ use super::idempotency;
 use super::query::{Limit, Offset, PageQuery, QueryParameters, QueryParams};
 use super::AppState;
 use crate::auth::Role;
+use crate::config::Quota;
 use crate::jobs::result::JobResultView;
 use crate::jobs::trainer::{DatasetFacts, JobSpec};
 use crate::store::datasets::DatasetRow;
@@ -255,6 +256,17 @@ pub async fn submit_job(
         message: format!("dataset {dataset_id}: {e}"),
     })?;
     let spec = JobSpec::parse(algorithm, &params, facts)?;
+    if let JobSpec::Continuous(c) = &spec {
+        if c.steps > state.quotas.max_steps {
+            return Err(ApiError::OverQuota {
+                quota: Quota::Steps,
+                message: format!(
+                    "{} steps is past the quota of {} steps per job",
+                    c.steps, state.quotas.max_steps
+                ),
+            });
+        }
+    }
     let spec = serde_json::to_string(&spec).map_err(|e| ApiError::Internal(e.into()))?;
     if state.queue.is_stopping() {
         return Err(ApiError::ShuttingDown);
@@ -281,9 +293,19 @@ pub async fn submit_job(
         response: serde_json::to_string(&JobView::of(row.clone())).unwrap_or_default(),
         location: Some(location.clone()),
     };
-    let row = match store::jobs::insert(&state.store.pool, job, key.as_ref().map(|k| (k, &render as _))).await? {
+    let keyed = key.as_ref().map(|k| (k, &render as _));
+    let row = match store::jobs::insert(&state.store.pool, job, state.quotas.max_active_jobs, keyed).await? {
         Enqueued::Queued(row) => *row,
         Enqueued::NoDataset => return Err(dataset_missing()),
+        Enqueued::OverQuota => {
+            return Err(ApiError::OverQuota {
+                quota: Quota::ActiveJobs,
+                message: format!(
+                    "tenant {} already has {} queued or running jobs, its quota; wait for one to end or cancel it",
+                    caller.tenant, state.quotas.max_active_jobs
+                ),
+            })
+        }
         Enqueued::KeyTaken => {
             let key = key.as_ref().expect("a key was given");
             return idempotency::after_lost_race(&state.store.pool, key).await;

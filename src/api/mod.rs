@@ -50,6 +50,8 @@ pub struct Shared {
     pub cors_origins: Vec<String>,
     /// `--auth none|keys`.
     pub authentication: auth::Authentication,
+    /// What each tenant may hold.
+    pub quotas: crate::config::TenantQuotas,
 }
 
 impl AppState {
@@ -60,6 +62,7 @@ impl AppState {
         limits: DatasetLimits,
         cors_origins: Vec<String>,
         authentication: auth::Authentication,
+        quotas: crate::config::TenantQuotas,
     ) -> AppState {
         AppState(Arc::new(Shared {
             store,
@@ -70,6 +73,7 @@ impl AppState {
             limits,
             cors_origins,
             authentication,
+            quotas,
         }))
     }
 }

@@ -5,6 +5,7 @@ use sqlx::{Sqlite, SqlitePool, Transaction};
 use super::idempotency::{self, Answer, IdempotencyKey};
 
 use super::StoreError;
+use crate::config::{Quota, TenantQuotas};
 use crate::vocabulary::DatasetKind;
 
 /// A stored dataset's metadata.
@@ -32,35 +33,60 @@ pub struct DatasetRow {
     pub tenant: String,
 }
 
-/// Register an uploaded dataset whose file is already in place.
-pub async fn insert(pool: &SqlitePool, row: &DatasetRow) -> Result<(), StoreError> {
-    let mut tx = pool.begin().await?;
-    insert_in(&mut tx, row).await?;
-    tx.commit().await?;
-    Ok(())
+/// What [`insert`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stored {
+    Inserted,
+    /// The idempotency key is already taken (nothing written).
+    KeyTaken,
+    /// The tenant would be past this quota (nothing written).
+    OverQuota(Quota),
 }
 
-/// [`insert`], with the answer recorded under an idempotency key in the same transaction;
-/// `false` (nothing written) if the key is already taken.
-pub async fn insert_with_key(
+/// Register an uploaded dataset whose file is already in place, unless its tenant would then
+/// be past `quotas` (checked in the inserting statement); with a key, the answer is recorded
+/// under it in the same transaction.
+pub async fn insert(
     pool: &SqlitePool,
     row: &DatasetRow,
-    key: &IdempotencyKey,
-    answer: &Answer,
-) -> Result<bool, StoreError> {
+    quotas: &TenantQuotas,
+    key: Option<(&IdempotencyKey, &Answer)>,
+) -> Result<Stored, StoreError> {
     let mut tx = pool.begin().await?;
-    if !idempotency::record(&mut tx, key, answer).await? {
-        return Ok(false);
+    if let Some((key, answer)) = key {
+        if !idempotency::record(&mut tx, key, answer).await? {
+            return Ok(Stored::KeyTaken);
+        }
     }
-    insert_in(&mut tx, row).await?;
+    if !insert_in(&mut tx, row, quotas).await? {
+        let (count, bytes): (i64, i64) =
+            sqlx::query_as("SELECT COUNT(*), COALESCE(SUM(bytes), 0) FROM datasets WHERE tenant = ?")
+                .bind(&row.tenant)
+                .fetch_one(&mut *tx)
+                .await?;
+        let quota = if count >= quotas.max_datasets {
+            Quota::Datasets
+        } else {
+            debug_assert!(bytes.saturating_add(row.bytes) > quotas.max_bytes);
+            Quota::Bytes
+        };
+        return Ok(Stored::OverQuota(quota));
+    }
     tx.commit().await?;
-    Ok(true)
+    Ok(Stored::Inserted)
 }
 
-async fn insert_in(tx: &mut Transaction<'_, Sqlite>, row: &DatasetRow) -> Result<(), StoreError> {
-    sqlx::query(
+/// `false` (nothing written) if the tenant would be past a quota.
+async fn insert_in(
+    tx: &mut Transaction<'_, Sqlite>,
+    row: &DatasetRow,
+    quotas: &TenantQuotas,
+) -> Result<bool, StoreError> {
+    let inserted = sqlx::query(
         "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at, observation_dim, action_dim, tenant)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+         SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16
+         WHERE (SELECT COUNT(*) FROM datasets WHERE tenant = ?16) < ?17
+           AND (SELECT COALESCE(SUM(bytes), 0) FROM datasets WHERE tenant = ?16) <= ?18 - ?9",
     )
     .bind(&row.id)
     .bind(&row.name)
@@ -78,9 +104,12 @@ async fn insert_in(tx: &mut Transaction<'_, Sqlite>, row: &DatasetRow) -> Result
     .bind(row.observation_dim)
     .bind(row.action_dim)
     .bind(&row.tenant)
+    .bind(quotas.max_datasets)
+    .bind(quotas.max_bytes)
     .execute(&mut **tx)
-    .await?;
-    Ok(())
+    .await?
+    .rows_affected();
+    Ok(inserted == 1)
 }
 
 pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<DatasetRow>, StoreError> {

@@ -70,14 +70,18 @@ pub enum Enqueued {
     NoDataset,
     /// The idempotency key is already taken (nothing written).
     KeyTaken,
+    /// The tenant has `max_active_jobs` queued and running jobs already (nothing written).
+    OverQuota,
 }
 
-/// Enqueue a job on an existing dataset, atomically with the check that the dataset exists;
-/// with a key, the answer `render` makes of the new row is recorded under it in the same
+/// Enqueue a job on an existing dataset of its tenant, atomically with the checks that the
+/// dataset exists and that the tenant has fewer than `max_active_jobs` queued and running
+/// jobs; with a key, the answer `render` makes of the new row is recorded under it in the same
 /// transaction.
 pub async fn insert(
     pool: &SqlitePool,
     job: NewJob<'_>,
+    max_active_jobs: i64,
     key: Option<(&IdempotencyKey, &RenderAnswer<'_>)>,
 ) -> Result<Enqueued, StoreError> {
     let mut tx = pool.begin().await?;
@@ -85,6 +89,7 @@ pub async fn insert(
         "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at, spec, tenant)
          SELECT ?1, ?2, ?3, ?4, ?5, 'queued', ?6, ?7, ?8
          WHERE EXISTS (SELECT 1 FROM datasets WHERE id = ?2 AND tenant = ?8)
+           AND (SELECT COUNT(*) FROM jobs WHERE tenant = ?8 AND status IN ('queued', 'running')) < ?9
          RETURNING *",
     )
     .bind(job.id)
@@ -95,10 +100,20 @@ pub async fn insert(
     .bind(now())
     .bind(job.spec)
     .bind(job.tenant)
+    .bind(max_active_jobs)
     .fetch_optional(&mut *tx)
     .await?;
     let Some(row) = row else {
-        return Ok(Enqueued::NoDataset);
+        let dataset: Option<i64> = sqlx::query_scalar("SELECT 1 FROM datasets WHERE id = ? AND tenant = ?")
+            .bind(job.dataset_id)
+            .bind(job.tenant)
+            .fetch_optional(&mut *tx)
+            .await?;
+        return Ok(if dataset.is_some() {
+            Enqueued::OverQuota
+        } else {
+            Enqueued::NoDataset
+        });
     };
     if let Some((key, render)) = key {
         if !idempotency::record(&mut tx, key, &render(&row)).await? {

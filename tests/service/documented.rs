@@ -560,8 +560,50 @@ async fn every_documented_error_code_can_be_produced() {
     );
     app.stop().await;
 
-    // The codes of `--auth keys`.
-    let keyed = crate::helpers::spawn_app_with_keys().await;
+    // The codes of `--auth keys` and the tenant quotas.
+    let one_episode = jsonl(&pendulum_rows(200, 1, 5));
+    let keyed = spawn_app_with(0, |c| {
+        c.auth = bopah::config::AuthMode::Keys;
+        c.tenant_max_datasets = Some(1);
+        c.tenant_max_bytes = Some(one_episode.len() as u64);
+        c.tenant_max_active_jobs = Some(1);
+        c.tenant_max_steps = Some(10);
+    })
+    .await;
+    let quota_code = |r: bopah::http_client::Reply| r.error_code();
+    let member = keyed.make_key("acme", bopah::auth::Role::Member).await;
+    let upload = |body: String, key: String| {
+        let keyed = &keyed;
+        async move {
+            keyed
+                .send_as(Some(&key), Method::POST, "/v1/datasets?name=q&format=jsonl", nd, body)
+                .await
+        }
+    };
+    let first = upload(one_episode.clone(), member.key.clone()).await;
+    assert_eq!(first.status, 201, "{}", first.text());
+    let dataset = first.json()["id"].as_str().unwrap().to_string();
+    saw(
+        &quota_code(upload(one_episode.clone(), member.key.clone()).await),
+        "a second dataset",
+    );
+    let other = keyed.make_key("beta", bopah::auth::Role::Member).await;
+    saw(
+        &quota_code(upload(jsonl(&pendulum_rows(200, 2, 5)), other.key.clone()).await),
+        "too many bytes",
+    );
+    let submit = |steps: u64| {
+        let (keyed, key, dataset) = (&keyed, member.key.clone(), dataset.clone());
+        async move {
+            let body = json!({"dataset_id": dataset, "algorithm": "bc", "params": {"steps": steps}}).to_string();
+            keyed
+                .send_as(Some(&key), Method::POST, "/v1/jobs", Some("application/json"), body)
+                .await
+        }
+    };
+    saw(&quota_code(submit(11).await), "too many steps");
+    assert_eq!(submit(10).await.status, 202);
+    saw(&quota_code(submit(10).await), "a second active job");
     let reader = keyed.make_key("acme", bopah::auth::Role::Reader).await;
     let revoked = keyed.make_key("acme", bopah::auth::Role::Member).await;
     bopah::store::api_keys::revoke(&keyed.pool(), &revoked.id)

@@ -366,3 +366,117 @@ async fn the_keys_commands_work_beside_a_running_server_and_serve_refuses_keyles
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("refusing to serve without API keys"));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn quotas_refuse_past_their_limit_per_tenant_and_store_nothing() {
+    let small = jsonl(&fixture_rows("N100")[..10]);
+    let large = jsonl(&fixture_rows("N100")[..40]);
+    let (s, b) = (small.len() as u64, large.len() as u64);
+    assert!(3 * s < 2 * b);
+    let app = crate::helpers::spawn_app_with(0, |c| {
+        c.auth = bopah::config::AuthMode::Keys;
+        c.tenant_max_datasets = Some(3);
+        c.tenant_max_bytes = Some(2 * b + b / 2);
+        c.tenant_max_active_jobs = Some(1);
+        c.tenant_max_steps = Some(1000);
+    })
+    .await;
+    let (acme, beta) = (
+        app.make_key("acme", Role::Member).await,
+        app.make_key("beta", Role::Member).await,
+    );
+    let files = || std::fs::read_dir(app.dir.path().join("datasets")).unwrap().count();
+    // Bytes: two large uploads fit in 2.5 of them, a third does not.
+    assert_eq!(upload(&app, &acme, &large).await.status, 201);
+    assert_eq!(upload(&app, &acme, &large).await.status, 201);
+    let r = upload(&app, &acme, &large).await;
+    assert_eq!(
+        (r.status, r.error_code()),
+        (413, "quota_bytes_exceeded".to_string()),
+        "{}",
+        r.text()
+    );
+    assert_eq!(files(), 2, "the refused upload's file is gone");
+    // Datasets: three small uploads of another tenant, then the fourth is refused; acme's
+    // quota is its own.
+    for _ in 0..3 {
+        assert_eq!(upload(&app, &beta, &small).await.status, 201);
+    }
+    let r = upload(&app, &beta, &small).await;
+    assert_eq!((r.status, r.error_code()), (429, "quota_datasets_exceeded".to_string()));
+    assert_eq!(files(), 5);
+    let listed = app
+        .send_as(Some(&beta.key), Method::GET, "/v1/datasets", None, "")
+        .await;
+    assert_eq!(listed.json()["total"], 3);
+    // Active jobs: one queued; a second is refused until the first ends.
+    let dataset = listed.json()["datasets"][0]["id"].as_str().unwrap().to_string();
+    let submit = |params: Value| {
+        app.send_as(
+            Some(&beta.key),
+            Method::POST,
+            "/v1/jobs",
+            Some("application/json"),
+            json!({"dataset_id": dataset, "algorithm": "basic-rl", "params": params}).to_string(),
+        )
+    };
+    assert_eq!(submit(json!({})).await.status, 202);
+    let r = submit(json!({})).await;
+    assert_eq!(
+        (r.status, r.error_code()),
+        (429, "quota_active_jobs_exceeded".to_string())
+    );
+    let jobs: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs")
+        .fetch_one(&app.pool())
+        .await
+        .unwrap();
+    assert_eq!(jobs, 1, "the refused job is not stored");
+    app.run_pending_jobs().await;
+    assert_eq!(submit(json!({})).await.status, 202, "room again once the first ended");
+    app.run_pending_jobs().await;
+    app.stop().await;
+
+    // Steps per job: a continuous job past the quota.
+    let app = crate::helpers::spawn_app_with(0, |c| {
+        c.auth = bopah::config::AuthMode::Keys;
+        c.tenant_max_steps = Some(1000);
+    })
+    .await;
+    let acme = app.make_key("acme", Role::Member).await;
+    let r = app
+        .send_as(
+            Some(&acme.key),
+            Method::POST,
+            "/v1/datasets?name=p&format=jsonl",
+            Some("application/x-ndjson"),
+            jsonl(&crate::helpers::pendulum_rows(200, 2, 5)),
+        )
+        .await;
+    assert_eq!(r.status, 201, "{}", r.text());
+    let continuous = r.json()["id"].as_str().unwrap().to_string();
+    let job = |steps: u64| {
+        app.send_as(
+            Some(&acme.key),
+            Method::POST,
+            "/v1/jobs",
+            Some("application/json"),
+            json!({"dataset_id": continuous, "algorithm": "bc", "params": {"steps": steps}}).to_string(),
+        )
+    };
+    let r = job(5000).await;
+    assert_eq!((r.status, r.error_code()), (429, "quota_steps_exceeded".to_string()));
+    assert_eq!(r.json()["error"]["field"], "params.steps");
+    assert_eq!(job(1000).await.status, 202);
+    app.stop().await;
+}
+
+async fn upload(app: &TestApp, key: &NewKey, body: &str) -> Reply {
+    app.send_as(
+        Some(&key.key),
+        Method::POST,
+        "/v1/datasets?name=q&format=jsonl&states=50&actions=4",
+        Some("application/x-ndjson"),
+        body.to_string(),
+    )
+    .await
+}
