@@ -53,15 +53,7 @@ impl Application {
                 Authentication::None
             }
         };
-        let state = AppState::new(
-            store.clone(),
-            JobQueue::new(store),
-            config.max_upload_bytes,
-            config.limits(),
-            config.cors_origins.clone(),
-            authentication,
-            config.quotas(),
-        );
+        let state = AppState::new(store.clone(), JobQueue::new(store), &config, authentication);
         Ok(Application {
             listener,
             state,

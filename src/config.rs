@@ -69,6 +69,12 @@ pub struct ServeConfig {
     /// Most training steps one continuous job may ask for (429 `quota_steps_exceeded`).
     #[arg(long, env = "BOPAH_TENANT_MAX_STEPS")]
     pub tenant_max_steps: Option<u64>,
+    /// `act` requests per second per key (as many at once); past it 429 `rate_limited`.
+    #[arg(long, env = "BOPAH_ACT_RATE")]
+    pub act_rate: Option<u32>,
+    /// Uploads per minute per key (as many at once); past it 429 `rate_limited`.
+    #[arg(long, env = "BOPAH_UPLOAD_RATE")]
+    pub upload_rate: Option<u32>,
 }
 
 /// What each tenant may hold (every tenant the same; unlimited where unset).
@@ -152,6 +158,8 @@ impl ServeConfig {
             tenant_max_datasets: None,
             tenant_max_active_jobs: None,
             tenant_max_steps: None,
+            act_rate: None,
+            upload_rate: None,
         }
     }
 

@@ -54,6 +54,7 @@ bopah_rl::word! {
         QuotaDatasetsExceeded = "quota_datasets_exceeded",
         QuotaActiveJobsExceeded = "quota_active_jobs_exceeded",
         QuotaStepsExceeded = "quota_steps_exceeded",
+        RateLimited = "rate_limited",
         UriTooLong = "uri_too_long",
         UnsupportedMediaType = "unsupported_media_type",
         InvalidDataset = "invalid_dataset",

@@ -236,8 +236,13 @@ async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies
     assert_eq!((c.tenant.as_str(), t.tenant.as_str()), ("default", "default"));
     let d = bopah::store::datasets::get(&store.pool, "d").await.unwrap().unwrap();
     assert_eq!(d.tenant, "default");
-    let listed = bopah::store::policies::list(&store.pool, "default", 10, 0).await.unwrap();
+    let listed = bopah::store::policies::list(&store.pool, "default", 10, 0)
+        .await
+        .unwrap();
     assert_eq!(listed.len(), 2);
-    assert!(bopah::store::policies::list(&store.pool, "acme", 10, 0).await.unwrap().is_empty());
+    assert!(bopah::store::policies::list(&store.pool, "acme", 10, 0)
+        .await
+        .unwrap()
+        .is_empty());
     drop(store);
 }

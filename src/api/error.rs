@@ -74,6 +74,9 @@ pub enum ApiError {
     /// `quota_active_jobs_exceeded`, `quota_steps_exceeded`: the tenant is at a quota.
     #[error("{message}")]
     OverQuota { quota: Quota, message: String },
+    /// 429 `rate_limited`: the caller's key is past `--act-rate` or `--upload-rate`.
+    #[error("{message}")]
+    RateLimited { message: String },
     /// 413 `payload_too_large`.
     #[error("the body exceeds the limit of {limit} bytes")]
     PayloadTooLarge { limit: u64 },
@@ -144,7 +147,7 @@ impl ApiError {
             ApiError::OverQuota {
                 quota: Quota::Bytes, ..
             } => StatusCode::PAYLOAD_TOO_LARGE,
-            ApiError::OverQuota { .. } => StatusCode::TOO_MANY_REQUESTS,
+            ApiError::OverQuota { .. } | ApiError::RateLimited { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::Unprocessable { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
@@ -165,6 +168,7 @@ impl ApiError {
             ApiError::HeadersTooLarge { .. } => (ErrorCode::HeadersTooLarge, Some("headers".into()), None),
             ApiError::Conflict { code, .. } => (*code, None, None),
             ApiError::PayloadTooLarge { .. } => (ErrorCode::PayloadTooLarge, Some("body".into()), None),
+            ApiError::RateLimited { .. } => (ErrorCode::RateLimited, Some("Authorization".into()), None),
             ApiError::OverQuota { quota, .. } => {
                 let (code, field) = match quota {
                     Quota::Bytes => (ErrorCode::QuotaBytesExceeded, "body"),

@@ -13,6 +13,7 @@ pub mod metrics;
 pub mod policies;
 pub mod problem;
 pub mod query;
+pub mod rate_limits;
 pub mod refusals;
 pub mod system;
 
@@ -52,28 +53,30 @@ pub struct Shared {
     pub authentication: auth::Authentication,
     /// What each tenant may hold.
     pub quotas: crate::config::TenantQuotas,
+    /// The per-key limits on uploads and `act`, built once so that every router made from
+    /// this state shares their buckets.
+    pub rate_layers: rate_limits::RateLayers,
 }
 
 impl AppState {
+    /// The state of a server with these settings.
     pub fn new(
         store: Store,
         queue: Arc<JobQueue>,
-        max_upload_bytes: u64,
-        limits: DatasetLimits,
-        cors_origins: Vec<String>,
+        config: &crate::config::ServeConfig,
         authentication: auth::Authentication,
-        quotas: crate::config::TenantQuotas,
     ) -> AppState {
         AppState(Arc::new(Shared {
             store,
             queue,
             policies: policies::PolicyCache::default(),
             metrics: metrics::Metrics::default(),
-            max_upload_bytes,
-            limits,
-            cors_origins,
+            max_upload_bytes: config.max_upload_bytes,
+            limits: config.limits(),
+            cors_origins: config.cors_origins.clone(),
             authentication,
-            quotas,
+            quotas: config.quotas(),
+            rate_layers: rate_limits::RateLayers::new(config.act_rate, config.upload_rate),
         }))
     }
 }
@@ -127,9 +130,19 @@ impl utoipa::Modify for BearerKeys {
     }
 }
 
-fn routes() -> OpenApiRouter<AppState> {
-    OpenApiRouter::with_openapi(ApiDoc::openapi())
+fn routes(rates: &rate_limits::RateLayers) -> OpenApiRouter<AppState> {
+    use tower::util::option_layer;
+    // Uploads and act behind their per-key limits (the layer sees the caller: it runs inside
+    // the authentication layer).
+    let uploads = OpenApiRouter::new()
         .routes(routes!(datasets::upload_dataset, datasets::list_datasets))
+        .layer(option_layer(rates.uploads.clone()));
+    let act = OpenApiRouter::new()
+        .routes(routes!(policies::act))
+        .layer(option_layer(rates.act.clone()));
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .merge(uploads)
+        .merge(act)
         .routes(routes!(datasets::get_dataset, datasets::delete_dataset))
         .routes(routes!(datasets::download_dataset))
         .routes(routes!(jobs::submit_job, jobs::list_jobs))
@@ -140,7 +153,6 @@ fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(policies::list_policies))
         .routes(routes!(policies::get_policy, policies::delete_policy))
         .routes(routes!(policies::download_policy))
-        .routes(routes!(policies::act))
         .routes(routes!(system::healthz))
         .routes(routes!(system::metrics))
         .routes(routes!(system::openapi_json))
@@ -148,7 +160,7 @@ fn routes() -> OpenApiRouter<AppState> {
 
 /// The OpenAPI document of [`router`].
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    routes().split_for_parts().1
+    routes(&rate_limits::RateLayers::default()).split_for_parts().1
 }
 
 /// [`openapi`] as pretty JSON, as committed in `openapi/openapi.json`.
@@ -159,7 +171,7 @@ pub fn openapi_text() -> &'static str {
 
 /// The whole application: routes, per-route metrics, request ids and a trace span per request.
 pub fn router(state: AppState) -> Router {
-    let (router, _) = routes().split_for_parts();
+    let (router, _) = routes(&state.rate_layers).split_for_parts();
     let router = router
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), auth::authenticate))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), metrics::track))

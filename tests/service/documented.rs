@@ -568,6 +568,7 @@ async fn every_documented_error_code_can_be_produced() {
         c.tenant_max_bytes = Some(one_episode.len() as u64);
         c.tenant_max_active_jobs = Some(1);
         c.tenant_max_steps = Some(10);
+        c.upload_rate = Some(2);
     })
     .await;
     let quota_code = |r: bopah::http_client::Reply| r.error_code();
@@ -586,6 +587,10 @@ async fn every_documented_error_code_can_be_produced() {
     saw(
         &quota_code(upload(one_episode.clone(), member.key.clone()).await),
         "a second dataset",
+    );
+    saw(
+        &quota_code(upload(one_episode.clone(), member.key.clone()).await),
+        "a third upload in a minute",
     );
     let other = keyed.make_key("beta", bopah::auth::Role::Member).await;
     saw(

@@ -480,3 +480,82 @@ async fn upload(app: &TestApp, key: &NewKey, body: &str) -> Reply {
     )
     .await
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn act_and_uploads_are_rate_limited_per_key() {
+    let app = crate::helpers::spawn_app_with(0, |c| {
+        c.auth = bopah::config::AuthMode::Keys;
+        c.act_rate = Some(3);
+        c.upload_rate = Some(2);
+    })
+    .await;
+    let (one, two) = (
+        app.make_key("acme", Role::Member).await,
+        app.make_key("acme", Role::Member).await,
+    );
+    let small = jsonl(&fixture_rows("N100")[..10]);
+    assert_eq!(upload(&app, &one, &small).await.status, 201);
+    assert_eq!(upload(&app, &one, &small).await.status, 201);
+    let r = upload(&app, &one, &small).await;
+    assert_eq!(
+        (r.status, r.error_code()),
+        (429, "rate_limited".to_string()),
+        "{}",
+        r.text()
+    );
+    let wait: u64 = r.headers["retry-after"].to_str().unwrap().parse().unwrap();
+    assert!((1..=60).contains(&wait), "retry after {wait} s");
+    let listed = app.send_as(Some(&one.key), Method::GET, "/v1/datasets", None, "").await;
+    assert_eq!(
+        (listed.status, listed.json()["total"].as_i64()),
+        (200, Some(2)),
+        "reads are not limited; nothing stored"
+    );
+    // Another key of the same tenant has its own bucket.
+    let r = upload(&app, &two, &small).await;
+    assert_eq!(r.status, 201);
+    let dataset = r.json()["id"].as_str().unwrap().to_string();
+    let job = app
+        .send_as(
+            Some(&two.key),
+            Method::POST,
+            "/v1/jobs",
+            Some("application/json"),
+            json!({"dataset_id": dataset, "algorithm": "basic-rl"}).to_string(),
+        )
+        .await;
+    assert_eq!(job.status, 202);
+    app.run_pending_jobs().await;
+    let job_id = job.json()["id"].as_str().unwrap().to_string();
+    let policy = app
+        .send_as(Some(&two.key), Method::GET, &format!("/v1/jobs/{job_id}"), None, "")
+        .await
+        .json()["policy_id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let act = |key: &NewKey| {
+        let (path, key) = (format!("/v1/policies/{policy}/act"), key.key.clone());
+        let app = &app;
+        async move {
+            app.send_as(
+                Some(&key),
+                Method::POST,
+                &path,
+                Some("application/json"),
+                json!({"states": [0]}).to_string(),
+            )
+            .await
+        }
+    };
+    let statuses: Vec<u16> = {
+        let mut s = Vec::new();
+        for _ in 0..4 {
+            s.push(act(&one).await.status);
+        }
+        s
+    };
+    assert_eq!(statuses, vec![200, 200, 200, 429], "3 per second, then refused");
+    assert_eq!(act(&two).await.status, 200, "the other key's bucket is full");
+    app.stop().await;
+}
