@@ -25,6 +25,7 @@ fi
 setsid nohup nice -n 19 target/figure2/bopah "${args[@]}" >>target/figure2.log 2>&1 </dev/null &
 pid=$!
 # A session's own scheduling group (setsid) ignores plain nice against other groups: lower the
-# group's weight too, where the kernel has autogroups.
+# group's weight too, where the kernel has autogroups (once setsid has made the new group).
+sleep 1
 [ -w "/proc/$pid/autogroup" ] && echo 19 >"/proc/$pid/autogroup" || true
 echo "Figure 2 protocol running as pid $pid; log: target/figure2.log"
