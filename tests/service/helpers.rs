@@ -205,12 +205,7 @@ impl TestApp {
         content_type: Option<&str>,
         body: impl Into<axum::body::Bytes>,
     ) -> Reply {
-        let mut req = axum::http::Request::builder().method(method).uri(path);
-        if let Some(ct) = content_type {
-            req = req.header("content-type", ct);
-        }
-        self.request(req.body(axum::body::Body::from(body.into())).unwrap())
-            .await
+        self.send_as(None, method, path, content_type, body).await
     }
 
     pub async fn post_json(&self, path: &str, body: &Value) -> Reply {
