@@ -20,13 +20,23 @@ use crate::vocabulary::ErrorCode;
 pub use crate::auth::Caller;
 
 /// How requests are authenticated.
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub enum Authentication {
     /// No keys: everyone is the `default` tenant's admin (only on a loopback address, unless
     /// `--insecure-no-auth`).
     None,
     /// API keys, their HMACs taken under this server secret.
     Keys { server_secret: Vec<u8> },
+}
+
+/// Never prints the server secret.
+impl std::fmt::Debug for Authentication {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Authentication::None => "Authentication::None",
+            Authentication::Keys { .. } => "Authentication::Keys { server_secret: <redacted> }",
+        })
+    }
 }
 
 /// Paths that need no key.
