@@ -21,39 +21,7 @@ pub const KEY_PREFIX: &str = "bopah_";
 /// Bytes of the server secret.
 pub const SECRET_BYTES: usize = 32;
 
-/// What a key may do within its tenant.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Role {
-    /// Read: list, get, download, stream events, act.
-    Reader,
-    /// And write: upload, submit, cancel, delete.
-    Member,
-    /// And the server's metrics.
-    Admin,
-}
-
-impl Role {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Role::Reader => "reader",
-            Role::Member => "member",
-            Role::Admin => "admin",
-        }
-    }
-}
-
-impl std::str::FromStr for Role {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Role, String> {
-        match s {
-            "reader" => Ok(Role::Reader),
-            "member" => Ok(Role::Member),
-            "admin" => Ok(Role::Admin),
-            _ => Err(format!("unknown role {s:?} (admin, member, reader)")),
-        }
-    }
-}
+pub use crate::vocabulary::Role;
 
 /// Who is calling: the tenant whose resources the request sees, and the role it has there.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -18,6 +18,21 @@ bopah_rl::word! {
     }
 }
 
+bopah_rl::word! {
+    sqlx;
+    /// What an API key may do within its tenant; each role may do all the earlier ones may
+    /// (the order is the declaration's).
+    "role",
+    pub enum Role {
+        /// Read: list, get, download, stream events, act.
+        Reader = "reader",
+        /// And write: upload, submit, cancel, delete.
+        Member = "member",
+        /// And the server's metrics.
+        Admin = "admin",
+    }
+}
+
 impl JobStatus {
     /// Succeeded, failed or canceled: nothing will change it again.
     pub fn is_finished(self) -> bool {

@@ -108,7 +108,7 @@ async fn caller_of(state: &AppState, server_secret: &[u8], key: &str) -> Result<
             }
             Ok(Caller {
                 tenant: row.tenant,
-                role: row.role.0,
+                role: row.role,
                 key_id: Some(row.id),
             })
         }

@@ -13,24 +13,11 @@ use crate::auth::{self, NewKey, Role};
 pub struct KeyRow {
     pub id: String,
     pub tenant: String,
-    #[sqlx(try_from = "String")]
-    pub role: RoleColumn,
+    pub role: Role,
     #[serde(skip)]
     pub secret_hmac: String,
     pub created_at: String,
     pub revoked_at: Option<String>,
-}
-
-/// [`Role`] read from its column.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(transparent)]
-pub struct RoleColumn(pub Role);
-
-impl TryFrom<String> for RoleColumn {
-    type Error = String;
-    fn try_from(s: String) -> Result<RoleColumn, String> {
-        s.parse().map(RoleColumn)
-    }
 }
 
 /// The server secret in `data_dir/auth.secret` (64 hex digits), made (mode 0600) if missing.
