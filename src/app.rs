@@ -1,6 +1,7 @@
 //! Start-up and shutdown of the service: open the store (migrations, WAL), recover jobs a
 //! killed process left running, bind the listener, start the workers, serve until a shutdown
-//! signal, then stop the workers (running jobs are requeued).
+//! signal, then stop the workers (running jobs are requeued). [`run_workers`] is the same
+//! without the API: `bopah worker` beside API servers on a shared PostgreSQL store.
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -11,7 +12,7 @@ use tokio::net::TcpListener;
 
 use crate::api::auth::Authentication;
 use crate::api::{self, AppState};
-use crate::config::{AuthMode, ServeConfig};
+use crate::config::{AuthMode, QueueConfig, ServeConfig};
 use crate::jobs::{self, JobQueue};
 use crate::store::{self, Store};
 
@@ -27,13 +28,7 @@ pub struct Application {
 impl Application {
     /// Open the store, recover interrupted jobs and bind the listener.
     pub async fn build(config: ServeConfig) -> anyhow::Result<Application> {
-        let store = Store::open(&config.data_dir)
-            .await
-            .with_context(|| format!("opening the data directory {}", config.data_dir.display()))?;
-        let recovery = store::jobs::recover_interrupted(&store.pool, config.max_attempts as i64).await?;
-        if !recovery.requeued.is_empty() || !recovery.failed.is_empty() {
-            tracing::warn!(requeued = ?recovery.requeued, failed = ?recovery.failed, "recovered jobs of a stopped process");
-        }
+        let (store, recovery) = open_and_recover(&config.queue).await?;
         let listener = TcpListener::bind(&config.listen)
             .await
             .with_context(|| format!("binding {}", config.listen))?;
@@ -53,7 +48,8 @@ impl Application {
                 Authentication::None
             }
         };
-        let state = AppState::new(store.clone(), JobQueue::new(store), &config, authentication);
+        let queue = JobQueue::with_lease(store.clone(), config.queue.lease());
+        let state = AppState::new(store, queue, &config, authentication);
         Ok(Application {
             listener,
             state,
@@ -80,8 +76,8 @@ impl Application {
     ) -> anyhow::Result<()> {
         let queue = self.state.queue.clone();
         let store = self.state.store.clone();
-        let handles = jobs::spawn_workers(&queue, workers);
-        tracing::info!(addr = %self.local_addr(), workers, data_dir = %self.config.data_dir.display(), "serving");
+        let handles = start_workers(&queue, &self.config.queue, workers);
+        tracing::info!(addr = %self.local_addr(), workers, data_dir = %store.data_dir.display(), "serving");
         let q = queue.clone();
         axum::serve(self.listener, api::router(self.state))
             .with_graceful_shutdown(async move {
@@ -90,34 +86,109 @@ impl Application {
                 q.begin_shutdown();
             })
             .await?;
-        queue.begin_shutdown();
-        let grace = Duration::from_secs(self.config.shutdown_grace_seconds);
-        let deadline = tokio::time::Instant::now() + grace;
-        if tokio::time::timeout_at(deadline, futures_util::future::join_all(handles))
-            .await
-            .is_err()
-        {
-            tracing::warn!("workers did not stop within the grace period; recovery will requeue their jobs");
-        }
-        drop(queue);
-        // One grace period for both, the workers and then the last handles on the store (at
-        // least a second for the latter: connection tasks drop theirs just after the server).
-        let left = deadline
-            .saturating_duration_since(tokio::time::Instant::now())
-            .max(Duration::from_secs(1));
-        if !store.close(left).await {
-            tracing::warn!(
-                "the store is still held after the grace period; the data directory stays locked until it is dropped"
-            );
-        }
+        stop_workers(queue, store, handles, &self.config.queue).await;
         Ok(())
     }
 
     /// Serve with the configured worker count until SIGINT or SIGTERM.
     pub async fn run_until_signal(self) -> anyhow::Result<()> {
-        let workers = self.config.worker_count();
+        let workers = self.config.queue.worker_count();
         self.run_until(workers, shutdown_signal()).await
     }
+}
+
+/// Open the store the settings name and recover the jobs a stopped process left running: on
+/// the embedded store every one (the directory lock proves its process gone), on a shared one
+/// those whose lease has expired.
+async fn open_and_recover(config: &QueueConfig) -> anyhow::Result<(Store, store::jobs::Recovery)> {
+    let database = config.database()?;
+    let store = Store::open_with(&database, config.payload_dir())
+        .await
+        .with_context(|| match &database {
+            store::Database::Embedded => format!("opening the data directory {}", config.data_dir.display()),
+            store::Database::Postgres(url) => format!(
+                "opening the database {} with the payload directory {}",
+                store::redact_url(url),
+                config.payload_dir().display()
+            ),
+        })?;
+    let expired_before = match store.backend {
+        store::Backend::Sqlite => None,
+        store::Backend::Postgres => Some(store::now()),
+    };
+    let recovery =
+        store::jobs::recover_interrupted(&store.pool, config.max_attempts as i64, expired_before.as_deref()).await?;
+    if !recovery.requeued.is_empty() || !recovery.failed.is_empty() {
+        tracing::warn!(requeued = ?recovery.requeued, failed = ?recovery.failed, "recovered jobs of a stopped process");
+    }
+    Ok((store, recovery))
+}
+
+/// The worker tasks and, on a shared store, the recovery of expired leases.
+fn start_workers(
+    queue: &std::sync::Arc<JobQueue>,
+    config: &QueueConfig,
+    workers: usize,
+) -> Vec<tokio::task::JoinHandle<()>> {
+    let mut handles = jobs::spawn_workers(queue, workers);
+    if queue.store.backend == store::Backend::Postgres {
+        handles.push(jobs::spawn_lease_recovery(queue, config.max_attempts as i64));
+    }
+    handles
+}
+
+/// Stop claiming, requeue the running jobs, wait (up to the grace period) for the workers, and
+/// release the store.
+async fn stop_workers(
+    queue: std::sync::Arc<JobQueue>,
+    store: Store,
+    handles: Vec<tokio::task::JoinHandle<()>>,
+    config: &QueueConfig,
+) {
+    queue.begin_shutdown();
+    let grace = Duration::from_secs(config.shutdown_grace_seconds);
+    let deadline = tokio::time::Instant::now() + grace;
+    if tokio::time::timeout_at(deadline, futures_util::future::join_all(handles))
+        .await
+        .is_err()
+    {
+        tracing::warn!("workers did not stop within the grace period; recovery will requeue their jobs");
+    }
+    drop(queue);
+    // One grace period for both, the workers and then the last handles on the store (at
+    // least a second for the latter: connection tasks drop theirs just after the server).
+    let left = deadline
+        .saturating_duration_since(tokio::time::Instant::now())
+        .max(Duration::from_secs(1));
+    if !store.close(left).await {
+        tracing::warn!(
+            "the store is still held after the grace period; the data directory stays locked until it is dropped"
+        );
+    }
+}
+
+/// `bopah worker`: run `config.workers` worker tasks (and the recovery of expired leases) on a
+/// shared PostgreSQL store, with no API, until `shutdown` resolves; running jobs are then
+/// requeued for another worker.
+pub async fn run_workers(
+    config: QueueConfig,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    if config.database_url.is_none() {
+        anyhow::bail!(
+            "bopah worker needs --database-url postgres://...: the embedded SQLite store belongs to the one \
+             `bopah serve` process that locks its data directory, whose own workers run its jobs"
+        );
+    }
+    let (store, _) = open_and_recover(&config).await?;
+    let queue = JobQueue::with_lease(store.clone(), config.lease());
+    let workers = config.worker_count();
+    let handles = start_workers(&queue, &config, workers);
+    tracing::info!(workers, payload_dir = %store.data_dir.display(), worker = %queue.worker_name(), "working");
+    shutdown.await;
+    tracing::info!("shutting down: no new jobs; running ones are requeued");
+    stop_workers(queue, store, handles, &config).await;
+    Ok(())
 }
 
 /// SIGINT (Ctrl-C) or SIGTERM.

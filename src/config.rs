@@ -5,18 +5,89 @@ use std::path::PathBuf;
 
 use crate::data::limits::DatasetLimits;
 
+/// Where the store is and how jobs run: what `bopah serve` and `bopah worker` share.
+#[derive(clap::Args, Debug, Clone)]
+pub struct QueueConfig {
+    /// Data directory: the SQLite database and the payload files (created if missing).
+    #[arg(long, env = "BOPAH_DATA_DIR", default_value = "bopah-data")]
+    pub data_dir: PathBuf,
+    /// A PostgreSQL server instead of the embedded SQLite database (`postgres://user:pass@host/db`,
+    /// or `postgres:///db?host=/socket/dir`): many API servers and `bopah worker` processes on
+    /// many machines share it, and the payload files go in `--payload-dir`.
+    #[arg(long, env = "BOPAH_DATABASE_URL")]
+    pub database_url: Option<String>,
+    /// With `--database-url`: the directory every server and worker mounts (uploads, policies,
+    /// checkpoints, the key secret), e.g. over NFS. Default: `--data-dir`.
+    #[arg(long, env = "BOPAH_PAYLOAD_DIR")]
+    pub payload_dir: Option<PathBuf>,
+    /// Worker tasks running jobs, each on its own blocking thread (default: number of cores;
+    /// `serve --workers 0` runs the API alone, beside `bopah worker` processes).
+    #[arg(long, env = "BOPAH_WORKERS")]
+    pub workers: Option<usize>,
+    /// Times a job may be started before a kill during it fails it with code `interrupted`.
+    #[arg(long, env = "BOPAH_MAX_ATTEMPTS", default_value_t = 3)]
+    pub max_attempts: u32,
+    /// Seconds a worker's claim on a job lasts unless renewed (it renews every third of it).
+    /// With PostgreSQL, a job whose worker died or was cut off goes back to the queue this long
+    /// after its last renewal. Clocks of the machines must agree to well within it.
+    #[arg(long, env = "BOPAH_LEASE_SECONDS", default_value_t = 30, value_parser = clap::value_parser!(u64).range(3..=86400))]
+    pub lease_seconds: u64,
+    /// Seconds a graceful shutdown waits for running jobs to stop and be requeued.
+    #[arg(long, env = "BOPAH_SHUTDOWN_GRACE_SECONDS", default_value_t = 10)]
+    pub shutdown_grace_seconds: u64,
+    /// Log filter in `tracing` EnvFilter syntax (e.g. `info`, `bopah=debug`).
+    #[arg(long, env = "BOPAH_LOG", default_value = "info")]
+    pub log: String,
+}
+
+impl QueueConfig {
+    /// Defaults with the given data directory (embedded SQLite).
+    pub fn new(data_dir: impl Into<PathBuf>) -> QueueConfig {
+        QueueConfig {
+            data_dir: data_dir.into(),
+            database_url: None,
+            payload_dir: None,
+            workers: None,
+            max_attempts: 3,
+            lease_seconds: 30,
+            shutdown_grace_seconds: 10,
+            log: "info".into(),
+        }
+    }
+
+    /// The database these settings name.
+    pub fn database(&self) -> Result<crate::store::Database, crate::store::StoreError> {
+        if self.database_url.is_none() && self.payload_dir.is_some() {
+            return Err(crate::store::StoreError::Url(
+                "--payload-dir is for a shared store (--database-url); the embedded store keeps its files in --data-dir".into(),
+            ));
+        }
+        crate::store::Database::from_url(self.database_url.as_deref())
+    }
+
+    /// Where the payload files are.
+    pub fn payload_dir(&self) -> &std::path::Path {
+        self.payload_dir.as_deref().unwrap_or(&self.data_dir)
+    }
+
+    pub fn lease(&self) -> std::time::Duration {
+        std::time::Duration::from_secs(self.lease_seconds)
+    }
+
+    pub fn worker_count(&self) -> usize {
+        self.workers
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    }
+}
+
 /// `bopah serve` settings.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ServeConfig {
     /// Address to listen on (host:port; port 0 picks a free one).
     #[arg(long, env = "BOPAH_LISTEN", default_value = "127.0.0.1:8080")]
     pub listen: String,
-    /// Data directory: the SQLite database and the payload files (created if missing).
-    #[arg(long, env = "BOPAH_DATA_DIR", default_value = "bopah-data")]
-    pub data_dir: PathBuf,
-    /// Worker tasks running jobs, each on its own blocking thread (default: number of cores).
-    #[arg(long, env = "BOPAH_WORKERS")]
-    pub workers: Option<usize>,
+    #[command(flatten)]
+    pub queue: QueueConfig,
     /// Largest accepted dataset upload, in bytes (default 1 GiB).
     #[arg(long, env = "BOPAH_MAX_UPLOAD_BYTES", default_value_t = 1 << 30)]
     pub max_upload_bytes: u64,
@@ -35,15 +106,6 @@ pub struct ServeConfig {
     /// Longest action vector of a continuous dataset.
     #[arg(long, env = "BOPAH_MAX_ACTION_DIM", default_value_t = DatasetLimits::default().max_action_dim as u64, value_parser = clap::value_parser!(u64).range(1..))]
     pub max_action_dim: u64,
-    /// Times a job may be started before a kill during it fails it with code `interrupted`.
-    #[arg(long, env = "BOPAH_MAX_ATTEMPTS", default_value_t = 3)]
-    pub max_attempts: u32,
-    /// Seconds a graceful shutdown waits for running jobs to stop and be requeued.
-    #[arg(long, env = "BOPAH_SHUTDOWN_GRACE_SECONDS", default_value_t = 10)]
-    pub shutdown_grace_seconds: u64,
-    /// Log filter in `tracing` EnvFilter syntax (e.g. `info`, `bopah=debug`).
-    #[arg(long, env = "BOPAH_LOG", default_value = "info")]
-    pub log: String,
     /// Browser origins allowed to call the API (CORS), e.g. `https://app.example:8443`; repeat
     /// the flag or separate with commas; `*` allows any. None by default: no CORS headers.
     #[arg(long = "cors-origin", env = "BOPAH_CORS_ORIGIN", value_delimiter = ',', value_parser = cors_origin)]
@@ -145,12 +207,8 @@ impl ServeConfig {
             max_observation_dim: limits.max_observation_dim as u64,
             max_action_dim: limits.max_action_dim as u64,
             listen: listen.into(),
-            data_dir: data_dir.into(),
-            workers: None,
+            queue: QueueConfig::new(data_dir),
             max_upload_bytes: 1 << 30,
-            max_attempts: 3,
-            shutdown_grace_seconds: 10,
-            log: "info".into(),
             cors_origins: Vec::new(),
             auth: AuthMode::None,
             insecure_no_auth: false,
@@ -184,11 +242,6 @@ impl ServeConfig {
             max_observation_dim: size(self.max_observation_dim),
             max_action_dim: size(self.max_action_dim),
         }
-    }
-
-    pub fn worker_count(&self) -> usize {
-        self.workers
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
     }
 }
 

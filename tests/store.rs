@@ -81,8 +81,8 @@ fn policy_row(job_id: &str) -> bopah::store::policies::PolicyRow {
     }
 }
 
-/// A running job, claimed.
-async fn running_job(store: &Store, id: &str) {
+/// A running job, claimed; its lease token.
+async fn running_job(store: &Store, id: &str) -> String {
     let job = bopah::store::jobs::NewJob {
         id,
         dataset_id: "d",
@@ -99,8 +99,22 @@ async fn running_job(store: &Store, id: &str) {
         matches!(enqueued, bopah::store::jobs::Enqueued::Queued(_)),
         "the dataset exists"
     );
-    let claimed = bopah::store::jobs::claim_next(&store.pool).await.unwrap().unwrap();
-    assert_eq!((claimed.id.as_str(), claimed.status.as_str()), (id, "running"));
+    claim(store, Duration::from_secs(30))
+        .await
+        .map(|(claimed, token)| {
+            assert_eq!((claimed.id.as_str(), claimed.status.as_str()), (id, "running"));
+            token
+        })
+        .unwrap()
+}
+
+/// Claim the next job with a lease of `lease`: the row and its token.
+async fn claim(store: &Store, lease: Duration) -> Option<(bopah::store::jobs::JobRow, String)> {
+    let claimed = bopah::store::jobs::claim_next(&store.pool, store.backend, "test:1", lease)
+        .await
+        .unwrap()?;
+    let token = claimed.lease_token.clone().expect("a claim has a lease token");
+    Some((claimed, token))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -114,12 +128,14 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
         .unwrap();
 
     // Cancel first (the API answers 202), then the worker commits its result: canceled.
-    running_job(&store, "j1").await;
+    let token = running_job(&store, "j1").await;
     assert!(matches!(
         cancel(&store.pool, "j1").await.unwrap(),
         CancelOutcome::Requested(_)
     ));
-    let ended = finish_succeeded(&store.pool, &policy_row("j1"), "{}").await.unwrap();
+    let ended = finish_succeeded(&store.pool, &policy_row("j1"), "{}", &token)
+        .await
+        .unwrap();
     assert_eq!(ended, Finished::Canceled);
     let job = get(&store.pool, "j1").await.unwrap().unwrap();
     assert_eq!(
@@ -135,8 +151,10 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
     );
 
     // The result first, then the cancel: succeeded, and the cancel finds it finished (409).
-    running_job(&store, "j2").await;
-    let ended = finish_succeeded(&store.pool, &policy_row("j2"), "{}").await.unwrap();
+    let token = running_job(&store, "j2").await;
+    let ended = finish_succeeded(&store.pool, &policy_row("j2"), "{}", &token)
+        .await
+        .unwrap();
     assert_eq!(ended, Finished::Succeeded);
     match cancel(&store.pool, "j2").await.unwrap() {
         CancelOutcome::Finished(row) => assert_eq!(row.status, JobStatus::Succeeded),
@@ -144,14 +162,21 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
     }
 
     // A requested cancel also wins over a failure.
-    running_job(&store, "j3").await;
+    let token = running_job(&store, "j3").await;
     assert!(matches!(
         cancel(&store.pool, "j3").await.unwrap(),
         CancelOutcome::Requested(_)
     ));
-    bopah::store::jobs::finish_unsuccessfully(&store.pool, "j3", JobStatus::Failed, ErrorCode::Internal, "boom")
-        .await
-        .unwrap();
+    bopah::store::jobs::finish_unsuccessfully(
+        &store.pool,
+        "j3",
+        &token,
+        JobStatus::Failed,
+        ErrorCode::Internal,
+        "boom",
+    )
+    .await
+    .unwrap();
     let job = get(&store.pool, "j3").await.unwrap().unwrap();
     assert_eq!(
         (job.status.as_str(), job.error_code.as_deref()),

@@ -58,7 +58,7 @@ pub fn key_of(
 
 /// The stored answer under `key`, if there is one: the replay for the same request, a 409 for
 /// another.
-pub async fn replay(pool: &sqlx::SqlitePool, key: &IdempotencyKey) -> Result<Option<Response>, ApiError> {
+pub async fn replay(pool: &sqlx::AnyPool, key: &IdempotencyKey) -> Result<Option<Response>, ApiError> {
     let Some(stored) = idempotency::find(pool, key).await? else {
         return Ok(None);
     };
@@ -90,7 +90,7 @@ fn answer(key: &IdempotencyKey, stored: StoredAnswer) -> Result<Response, ApiErr
 }
 
 /// The answer after a lost race for the key (the winner's is stored by now).
-pub async fn after_lost_race(pool: &sqlx::SqlitePool, key: &IdempotencyKey) -> Result<Response, ApiError> {
+pub async fn after_lost_race(pool: &sqlx::AnyPool, key: &IdempotencyKey) -> Result<Response, ApiError> {
     replay(pool, key)
         .await?
         .ok_or_else(|| ApiError::Internal(anyhow::anyhow!("idempotency key {} taken but not found", key.key)))

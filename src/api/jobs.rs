@@ -571,7 +571,7 @@ struct Follow {
     pending: Option<JobRow>,
     last: Option<JobRow>,
     changes: tokio::sync::broadcast::Receiver<String>,
-    pool: sqlx::SqlitePool,
+    pool: sqlx::AnyPool,
     queue: std::sync::Arc<crate::jobs::JobQueue>,
     id: String,
 }

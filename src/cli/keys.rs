@@ -1,6 +1,6 @@
 //! `bopah keys create|list|revoke`: API keys of `--auth keys`, made and revoked beside a running
-//! server (the commands open the database alone; SQLite serialises the writes). A new key is
-//! printed once: only its HMAC is stored.
+//! server (the commands open the database alone, embedded or `--database-url`, which
+//! serialises the writes). A new key is printed once: only its HMAC is stored.
 
 use std::path::PathBuf;
 
@@ -26,6 +26,28 @@ pub struct DataDir {
     /// The server's data directory.
     #[arg(long, env = "BOPAH_DATA_DIR", default_value = "bopah-data")]
     data_dir: PathBuf,
+    /// The server's PostgreSQL database, if it runs on one (as `serve --database-url`).
+    #[arg(long, env = "BOPAH_DATABASE_URL")]
+    database_url: Option<String>,
+    /// With `--database-url`: the shared payload directory, which holds the key secret
+    /// (default: `--data-dir`).
+    #[arg(long, env = "BOPAH_PAYLOAD_DIR")]
+    payload_dir: Option<PathBuf>,
+}
+
+impl DataDir {
+    /// The database, and the directory that holds `auth.secret`.
+    async fn open(&self) -> Result<(sqlx::AnyPool, PathBuf), CliError> {
+        let database = store::Database::from_url(self.database_url.as_deref()).map_err(anyhow::Error::from)?;
+        let dir = match (&database, &self.payload_dir) {
+            (store::Database::Postgres(_), Some(p)) => p.clone(),
+            _ => self.data_dir.clone(),
+        };
+        let pool = store::open_database(&database, &dir)
+            .await
+            .map_err(anyhow::Error::from)?;
+        Ok((pool, dir))
+    }
 }
 
 #[derive(Args, Debug)]
@@ -64,10 +86,8 @@ pub fn run(command: KeysCommand) -> Result<Option<serde_json::Value>, CliError> 
         match command {
             KeysCommand::Create(a) => {
                 check_tenant_name(&a.tenant).map_err(|e| arg_err("--tenant", e))?;
-                let pool = store::open_database(&a.dir.data_dir)
-                    .await
-                    .map_err(anyhow::Error::from)?;
-                let secret = api_keys::server_secret(&a.dir.data_dir).map_err(anyhow::Error::from)?;
+                let (pool, dir) = a.dir.open().await?;
+                let secret = api_keys::server_secret(&dir).map_err(anyhow::Error::from)?;
                 let key = NewKey::generate();
                 let row = api_keys::insert(&pool, &a.tenant, a.role, &key, &secret)
                     .await
@@ -79,18 +99,14 @@ pub fn run(command: KeysCommand) -> Result<Option<serde_json::Value>, CliError> 
                 ))
             }
             KeysCommand::List(a) => {
-                let pool = store::open_database(&a.dir.data_dir)
-                    .await
-                    .map_err(anyhow::Error::from)?;
+                let (pool, _) = a.dir.open().await?;
                 let rows = api_keys::list(&pool, a.tenant.as_deref())
                     .await
                     .map_err(anyhow::Error::from)?;
                 Ok(Some(json!({ "keys": rows })))
             }
             KeysCommand::Revoke(a) => {
-                let pool = store::open_database(&a.dir.data_dir)
-                    .await
-                    .map_err(anyhow::Error::from)?;
+                let (pool, _) = a.dir.open().await?;
                 match api_keys::revoke(&pool, &a.id).await.map_err(anyhow::Error::from)? {
                     Some(row) => Ok(Some(json!({ "revoked": row }))),
                     None => Err(arg_err("id", format!("no key {:?}", a.id))),

@@ -32,6 +32,9 @@ pub struct Cli {
 enum Command {
     /// Run the HTTP service (see README for the API).
     Serve(crate::config::ServeConfig),
+    /// Run jobs only, no API: worker processes beside `serve --workers 0` on a shared
+    /// PostgreSQL store (`--database-url`), on as many machines as you like.
+    Worker(crate::config::QueueConfig),
     /// API keys for `serve --auth keys`: create, list, revoke.
     #[command(subcommand)]
     Keys(keys::KeysCommand),
@@ -250,20 +253,32 @@ fn hypergradient_cmd(args: &HypergradientArgs) -> Result<serde_json::Value, CliE
 }
 
 fn serve(config: crate::config::ServeConfig) -> Result<Option<serde_json::Value>, CliError> {
-    let filter = tracing_subscriber::EnvFilter::try_new(&config.log)
-        .map_err(|e| arg_err("--log", format!("not a log filter: {e}")))?;
-    tracing_subscriber::fmt().with_env_filter(filter).init();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(anyhow::Error::from)?;
+    let runtime = logging_runtime(&config.queue.log)?;
     runtime.block_on(async { crate::app::Application::build(config).await?.run_until_signal().await })?;
     Ok(None)
+}
+
+fn worker(config: crate::config::QueueConfig) -> Result<Option<serde_json::Value>, CliError> {
+    let runtime = logging_runtime(&config.log)?;
+    runtime.block_on(crate::app::run_workers(config, crate::app::shutdown_signal()))?;
+    Ok(None)
+}
+
+/// Install the log filter `log` and build the multi-threaded runtime `serve` and `worker` run on.
+fn logging_runtime(log: &str) -> Result<tokio::runtime::Runtime, CliError> {
+    let filter =
+        tracing_subscriber::EnvFilter::try_new(log).map_err(|e| arg_err("--log", format!("not a log filter: {e}")))?;
+    tracing_subscriber::fmt().with_env_filter(filter).init();
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(anyhow::Error::from)?)
 }
 
 fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
     match cli.command {
         Command::Serve(config) => serve(config),
+        Command::Worker(config) => worker(config),
         Command::Keys(k) => keys::run(k),
         Command::Tabular(TabularCommand::Solve(a)) => solve(&a).map(Some),
         Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),

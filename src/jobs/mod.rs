@@ -4,10 +4,13 @@
 //! the policy and result in one transaction.
 //!
 //! Cancellation is cooperative: a flag per running job that the algorithm's progress callback
-//! polls once per outer step. A graceful shutdown raises every running job's shutdown flag; the
-//! job stops and goes back to the queue without counting the attempt. A process killed outright
-//! leaves its jobs `running`; [`crate::store::jobs::recover_interrupted`] requeues them at the
-//! next start (or fails them with code `interrupted` after `max_attempts`).
+//! polls once per outer step; the worker reads the flag from the store, so a cancel reaches a
+//! job on any process. A graceful shutdown raises every running job's shutdown flag; the job
+//! stops and goes back to the queue without counting the attempt. A process killed outright
+//! leaves its jobs `running`; [`crate::store::jobs::recover_interrupted`] requeues them (or
+//! fails them with code `interrupted` after `max_attempts`): the embedded store at its next
+//! start, a shared one once their lease has expired ([`spawn_lease_recovery`]). A worker that
+//! finds its lease gone stops the job and writes nothing ([`JobControl::lost`]).
 
 pub mod continuous_trainer;
 pub mod progress_rate;
@@ -29,6 +32,9 @@ use crate::store::Store;
 /// How often a running job's progress reaches the store (and event streams).
 pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(200);
 
+/// How long a claim lasts unless renewed (`--lease-seconds`).
+pub const DEFAULT_LEASE: Duration = Duration::from_secs(30);
+
 /// Called on the job's thread at every progress report, with the job's id and step, before
 /// the job looks at its flags: what the queue's owner injects to watch jobs step by step (the
 /// tests use it to place a cancel between two steps; nothing is installed by default).
@@ -41,6 +47,8 @@ pub struct JobControl {
     pub cancel: AtomicBool,
     /// The server is stopping: requeue, do not cancel.
     pub shutdown: AtomicBool,
+    /// The job's lease was lost (another attempt holds the job): stop and write nothing.
+    pub lost: AtomicBool,
     job_id: String,
     observer: Option<ProgressObserver>,
 }
@@ -50,6 +58,7 @@ impl std::fmt::Debug for JobControl {
         f.debug_struct("JobControl")
             .field("cancel", &self.cancel)
             .field("shutdown", &self.shutdown)
+            .field("lost", &self.lost)
             .field("job_id", &self.job_id)
             .field("observed", &self.observer.is_some())
             .finish()
@@ -58,7 +67,9 @@ impl std::fmt::Debug for JobControl {
 
 impl JobControl {
     pub fn should_stop(&self) -> bool {
-        self.cancel.load(Ordering::Relaxed) || self.shutdown.load(Ordering::Relaxed)
+        self.cancel.load(Ordering::Relaxed)
+            || self.shutdown.load(Ordering::Relaxed)
+            || self.lost.load(Ordering::Relaxed)
     }
 
     /// What a progress callback answers the algorithm at `step`: stop on cancel or shutdown
@@ -86,6 +97,10 @@ pub struct JobQueue {
     running: Mutex<HashMap<String, Arc<JobControl>>>,
     stopping: watch::Sender<bool>,
     observer: ObserverSlot,
+    /// How long a claim lasts unless renewed.
+    pub lease: Duration,
+    /// This process, as the `worker` column names it: `host:pid`.
+    name: String,
 }
 
 /// The queue's progress observer, if one was installed.
@@ -103,8 +118,18 @@ impl std::fmt::Debug for ObserverSlot {
 }
 
 impl JobQueue {
+    /// A queue whose claims last [`DEFAULT_LEASE`].
     pub fn new(store: Store) -> Arc<JobQueue> {
+        JobQueue::with_lease(store, DEFAULT_LEASE)
+    }
+
+    pub fn with_lease(store: Store, lease: Duration) -> Arc<JobQueue> {
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .map(|h| h.trim().to_string())
+            .unwrap_or_else(|_| "localhost".into());
         Arc::new(JobQueue {
+            lease,
+            name: format!("{host}:{}", std::process::id()),
             store,
             wake: Notify::new(),
             changes: broadcast::channel(1024).0,
@@ -112,6 +137,11 @@ impl JobQueue {
             stopping: watch::channel(false).0,
             observer: ObserverSlot::default(),
         })
+    }
+
+    /// What the `worker` column of a job this process claims says.
+    pub fn worker_name(&self) -> String {
+        self.name.clone()
     }
 
     /// Report every progress step of the jobs started from now on to `observer`.
@@ -184,6 +214,38 @@ impl JobQueue {
             _ = stop.changed() => {}
         }
     }
+}
+
+/// On a shared store: every `lease / 3`, put back in the queue the running jobs whose lease
+/// expired (their worker died or was cut off), until shutdown. Every process may run one;
+/// the recovery is one transaction, so two of them never requeue a job twice.
+pub fn spawn_lease_recovery(queue: &Arc<JobQueue>, max_attempts: i64) -> tokio::task::JoinHandle<()> {
+    let q = queue.clone();
+    tokio::spawn(async move {
+        let mut stop = q.stopping.subscribe();
+        loop {
+            match crate::store::jobs::recover_interrupted(&q.store.pool, max_attempts, Some(&crate::store::now())).await
+            {
+                Ok(r) => {
+                    if !r.requeued.is_empty() || !r.failed.is_empty() {
+                        tracing::warn!(requeued = ?r.requeued, failed = ?r.failed, "recovered jobs whose lease expired");
+                        q.wake.notify_waiters();
+                        for id in r.requeued.iter().chain(&r.failed) {
+                            q.changed(id);
+                        }
+                    }
+                }
+                Err(e) => tracing::warn!(error = %e, "lease recovery could not reach the store"),
+            }
+            tokio::select! {
+                _ = tokio::time::sleep(q.lease / 3) => {}
+                _ = stop.changed() => {}
+            }
+            if *stop.borrow() {
+                return;
+            }
+        }
+    })
 }
 
 /// Start `n` worker tasks.

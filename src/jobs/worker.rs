@@ -91,7 +91,14 @@ pub async fn try_execute_job(queue: &Arc<JobQueue>) -> Result<Executed, StoreErr
     if queue.is_stopping() {
         return Ok(Executed::EmptyQueue);
     }
-    let Some(job) = store::jobs::claim_next(&queue.store.pool).await? else {
+    let Some(job) = store::jobs::claim_next(
+        &queue.store.pool,
+        queue.store.backend,
+        &queue.worker_name(),
+        queue.lease,
+    )
+    .await?
+    else {
         return Ok(Executed::EmptyQueue);
     };
     let span = tracing::info_span!("job", job_id = %job.id, dataset_id = %job.dataset_id, algorithm = %job.algorithm);
@@ -109,7 +116,9 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
     tracing::info!(attempt = job.attempts, "job started");
     let Some(dataset) = store::datasets::get(pool, &job.dataset_id).await? else {
         let msg = "the dataset was deleted before the job ran";
-        store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Failed, ErrorCode::DatasetMissing, msg).await?;
+        let token = job.lease_token.as_deref().unwrap_or_default();
+        store::jobs::finish_unsuccessfully(pool, &job.id, token, JobStatus::Failed, ErrorCode::DatasetMissing, msg)
+            .await?;
         return Ok(());
     };
     let progress = Arc::new(Mutex::new(None));
@@ -129,58 +138,89 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
         })
     };
     tokio::pin!(task);
+    let token = job.lease_token.clone().unwrap_or_default();
     let mut tick = tokio::time::interval(PROGRESS_INTERVAL);
     // The last progress written, repeated with the elapsed time when an algorithm reports
     // nothing for a second (the baselines report only at the end), so progress is at least
     // once a second.
     let (mut last, mut last_write) = ((0i64, 0i64, "running".to_string()), Instant::now());
     let (mut rate, mut speed) = (RateEstimate::default(), Rate::default());
+    // The lease: renewed every third of it; lost when the store says another attempt holds the
+    // job, or when the store could not be reached for a whole lease (it has expired by then).
+    let (mut renewed, mut confirmed, mut lost) = (Instant::now(), Instant::now(), false);
     let joined = loop {
         tokio::select! {
             r = &mut task => break r,
             _ = tick.tick() => {
-                let latest = progress.lock().unwrap().take();
-                if let Some((step, total, message)) = latest {
-                    speed = rate.observe(step, total, started.elapsed().as_secs_f64());
-                    store::jobs::update_progress(pool, &job.id, step, total, &message, speed).await?;
-                    queue.changed(&job.id);
-                    (last, last_write) = ((step, total, message), Instant::now());
-                } else if last_write.elapsed() >= std::time::Duration::from_secs(1) {
-                    let message = format!("{} ({:.0} s)", last.2, started.elapsed().as_secs_f64());
-                    store::jobs::update_progress(pool, &job.id, last.0, last.1, &message, speed).await?;
-                    queue.changed(&job.id);
-                    last_write = Instant::now();
+                let relayed = async {
+                    let mut held = true;
+                    let latest = progress.lock().unwrap().take();
+                    if let Some((step, total, message)) = latest {
+                        speed = rate.observe(step, total, started.elapsed().as_secs_f64());
+                        held &= store::jobs::update_progress(pool, &job.id, &token, step, total, &message, speed).await?;
+                        queue.changed(&job.id);
+                        (last, last_write) = ((step, total, message), Instant::now());
+                    } else if last_write.elapsed() >= std::time::Duration::from_secs(1) {
+                        let message = format!("{} ({:.0} s)", last.2, started.elapsed().as_secs_f64());
+                        held &= store::jobs::update_progress(pool, &job.id, &token, last.0, last.1, &message, speed).await?;
+                        queue.changed(&job.id);
+                        last_write = Instant::now();
+                    }
+                    if renewed.elapsed() >= queue.lease / 3 {
+                        held &= store::jobs::renew_lease(pool, &job.id, &token, queue.lease).await?;
+                        renewed = Instant::now();
+                    }
+                    // A cancel that reached the store from another process, or before this
+                    // worker registered the job.
+                    if store::jobs::cancel_requested(pool, &job.id).await? {
+                        control.cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+                    }
+                    Ok::<bool, StoreError>(held)
                 }
-                // A cancel that reached the store before this worker registered the job.
-                if store::jobs::cancel_requested(pool, &job.id).await? {
-                    control.cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+                .await;
+                match relayed {
+                    Ok(true) => confirmed = Instant::now(),
+                    Ok(false) => lost = true,
+                    Err(e) if confirmed.elapsed() >= queue.lease => {
+                        tracing::warn!(error = %e, "the store was out of reach for a whole lease");
+                        lost = true;
+                    }
+                    Err(e) => tracing::warn!(error = %e, "could not reach the store; retrying"),
+                }
+                if lost && !control.lost.swap(true, std::sync::atomic::Ordering::Relaxed) {
+                    tracing::warn!("the job's lease was lost (it expired and the job went back to the queue); stopping without writing");
                 }
             }
         }
     };
+    if control.lost.load(std::sync::atomic::Ordering::Relaxed) {
+        // Another attempt owns the job now (and its checkpoint): write nothing.
+        return Ok(());
+    }
     let seconds = started.elapsed().as_secs_f64();
     // A job interrupted by shutdown keeps its checkpoint to resume from; any other end drops it.
     let interrupted =
         matches!(joined, Ok(Err(TrainError::Canceled))) && !control.cancel.load(std::sync::atomic::Ordering::Relaxed);
     let stored = match joined {
-        Ok(Ok(trained)) => store_success(queue, &job, trained.as_ref(), seconds).await,
+        Ok(Ok(trained)) => store_success(queue, &job, &token, trained.as_ref(), seconds).await,
         Ok(Err(TrainError::Canceled)) if control.cancel.load(std::sync::atomic::Ordering::Relaxed) => {
             tracing::info!("job canceled");
             let msg = "canceled while running";
-            store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Canceled, ErrorCode::Canceled, msg).await
+            store::jobs::finish_unsuccessfully(pool, &job.id, &token, JobStatus::Canceled, ErrorCode::Canceled, msg)
+                .await
         }
         Ok(Err(TrainError::Canceled)) => {
             tracing::info!("job interrupted by shutdown; requeued");
-            store::jobs::requeue_after_shutdown(pool, &job.id).await
+            store::jobs::requeue_after_shutdown(pool, &job.id, &token).await
         }
         Ok(Err(TrainError::Failed { code, message })) => {
             tracing::warn!(%code, %message, "job failed");
-            store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Failed, code, &message).await
+            store::jobs::finish_unsuccessfully(pool, &job.id, &token, JobStatus::Failed, code, &message).await
         }
         Err(panic) => {
             tracing::error!(error = %panic, "job panicked");
             let msg = "the algorithm stopped on an internal error";
-            store::jobs::finish_unsuccessfully(pool, &job.id, JobStatus::Failed, ErrorCode::Internal, msg).await
+            store::jobs::finish_unsuccessfully(pool, &job.id, &token, JobStatus::Failed, ErrorCode::Internal, msg).await
         }
     };
     if !interrupted && stored.is_ok() {
@@ -205,6 +245,7 @@ fn provenance(job: &JobRow, policy_id: &str, created_at: &str) -> Provenance {
 async fn store_success(
     queue: &Arc<JobQueue>,
     job: &JobRow,
+    lease_token: &str,
     trained: &dyn Trained,
     seconds: f64,
 ) -> Result<(), StoreError> {
@@ -245,14 +286,15 @@ async fn store_success(
         action_dim: shape.dims.map(|d| d.1),
         tenant: job.tenant.clone(),
     };
-    match store::policies::finish_succeeded(&queue.store.pool, &row, &result_json).await? {
+    match store::policies::finish_succeeded(&queue.store.pool, &row, &result_json, lease_token).await? {
         Finished::Succeeded => tracing::info!(seconds, kind = %shape.kind, "job succeeded"),
         Finished::Canceled => {
             tracing::info!("job canceled as it finished; its result is discarded");
             let _ = std::fs::remove_file(&path);
         }
-        // The job stopped being ours (it cannot, short of a second process on this directory).
+        // The lease expired while the result was being stored: the job's next attempt ends it.
         Finished::NotRunning => {
+            tracing::warn!("the job's lease was lost before its result was committed; the result is discarded");
             let _ = std::fs::remove_file(&path);
         }
     }

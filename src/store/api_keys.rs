@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use sqlx::SqlitePool;
+use sqlx::AnyPool;
 
 use super::{file_error, now, StoreError};
 use crate::auth::{self, NewKey, Role};
@@ -52,20 +52,20 @@ pub fn server_secret(data_dir: &Path) -> Result<Vec<u8>, StoreError> {
 
 /// Store a new key for `tenant` (made if new) with `role`.
 pub async fn insert(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     tenant: &str,
     role: Role,
     key: &NewKey,
     server_secret: &[u8],
 ) -> Result<KeyRow, StoreError> {
     let mut tx = pool.begin().await?;
-    sqlx::query("INSERT INTO tenants (name, created_at) VALUES (?, ?) ON CONFLICT (name) DO NOTHING")
+    sqlx::query("INSERT INTO tenants (name, created_at) VALUES ($1, $2) ON CONFLICT (name) DO NOTHING")
         .bind(tenant)
         .bind(now())
         .execute(&mut *tx)
         .await?;
     let row = sqlx::query_as(
-        "INSERT INTO api_keys (id, tenant, role, secret_hmac, created_at) VALUES (?, ?, ?, ?, ?) RETURNING *",
+        "INSERT INTO api_keys (id, tenant, role, secret_hmac, created_at) VALUES ($1, $2, $3, $4, $5) RETURNING *",
     )
     .bind(&key.id)
     .bind(tenant)
@@ -78,17 +78,17 @@ pub async fn insert(
     Ok(row)
 }
 
-pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<KeyRow>, StoreError> {
-    Ok(sqlx::query_as("SELECT * FROM api_keys WHERE id = ?")
+pub async fn get(pool: &AnyPool, id: &str) -> Result<Option<KeyRow>, StoreError> {
+    Ok(sqlx::query_as("SELECT * FROM api_keys WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
         .await?)
 }
 
 /// Every key (of one tenant, if given), oldest first.
-pub async fn list(pool: &SqlitePool, tenant: Option<&str>) -> Result<Vec<KeyRow>, StoreError> {
+pub async fn list(pool: &AnyPool, tenant: Option<&str>) -> Result<Vec<KeyRow>, StoreError> {
     Ok(
-        sqlx::query_as("SELECT * FROM api_keys WHERE (?1 IS NULL OR tenant = ?1) ORDER BY created_at, id")
+        sqlx::query_as("SELECT * FROM api_keys WHERE ($1 IS NULL OR tenant = $1) ORDER BY created_at, id")
             .bind(tenant)
             .fetch_all(pool)
             .await?,
@@ -96,8 +96,8 @@ pub async fn list(pool: &SqlitePool, tenant: Option<&str>) -> Result<Vec<KeyRow>
 }
 
 /// Revoke a key; `None` if there is no such key, its row (revoked now or before) otherwise.
-pub async fn revoke(pool: &SqlitePool, id: &str) -> Result<Option<KeyRow>, StoreError> {
-    sqlx::query("UPDATE api_keys SET revoked_at = ?2 WHERE id = ?1 AND revoked_at IS NULL")
+pub async fn revoke(pool: &AnyPool, id: &str) -> Result<Option<KeyRow>, StoreError> {
+    sqlx::query("UPDATE api_keys SET revoked_at = $2 WHERE id = $1 AND revoked_at IS NULL")
         .bind(id)
         .bind(now())
         .execute(pool)

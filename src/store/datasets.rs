@@ -1,6 +1,6 @@
 //! The `datasets` table: one row per accepted upload; the file itself lives under `datasets/`.
 
-use sqlx::{Sqlite, SqlitePool, Transaction};
+use sqlx::{Any, AnyPool, Transaction};
 
 use super::idempotency::{self, Answer, IdempotencyKey};
 
@@ -47,7 +47,7 @@ pub enum Stored {
 /// be past `quotas` (checked in the inserting statement); with a key, the answer is recorded
 /// under it in the same transaction.
 pub async fn insert(
-    pool: &SqlitePool,
+    pool: &AnyPool,
     row: &DatasetRow,
     quotas: &TenantQuotas,
     key: Option<(&IdempotencyKey, &Answer)>,
@@ -60,7 +60,7 @@ pub async fn insert(
     }
     if !insert_in(&mut tx, row, quotas).await? {
         let (count, bytes): (i64, i64) =
-            sqlx::query_as("SELECT COUNT(*), COALESCE(SUM(bytes), 0) FROM datasets WHERE tenant = ?")
+            sqlx::query_as("SELECT COUNT(*), CAST(COALESCE(SUM(bytes), 0) AS BIGINT) FROM datasets WHERE tenant = $1")
                 .bind(&row.tenant)
                 .fetch_one(&mut *tx)
                 .await?;
@@ -77,16 +77,12 @@ pub async fn insert(
 }
 
 /// `false` (nothing written) if the tenant would be past a quota.
-async fn insert_in(
-    tx: &mut Transaction<'_, Sqlite>,
-    row: &DatasetRow,
-    quotas: &TenantQuotas,
-) -> Result<bool, StoreError> {
+async fn insert_in(tx: &mut Transaction<'_, Any>, row: &DatasetRow, quotas: &TenantQuotas) -> Result<bool, StoreError> {
     let inserted = sqlx::query(
         "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at, observation_dim, action_dim, tenant)
-         SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16
-         WHERE (SELECT COUNT(*) FROM datasets WHERE tenant = ?16) < ?17
-           AND (SELECT COALESCE(SUM(bytes), 0) FROM datasets WHERE tenant = ?16) <= ?18 - ?9",
+         SELECT $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16
+         WHERE (SELECT COUNT(*) FROM datasets WHERE tenant = $16) < $17
+           AND (SELECT CAST(COALESCE(SUM(bytes), 0) AS BIGINT) FROM datasets WHERE tenant = $16) <= $18 - $9",
     )
     .bind(&row.id)
     .bind(&row.name)
@@ -112,17 +108,17 @@ async fn insert_in(
     Ok(inserted == 1)
 }
 
-pub async fn get(pool: &SqlitePool, id: &str) -> Result<Option<DatasetRow>, StoreError> {
-    Ok(sqlx::query_as("SELECT * FROM datasets WHERE id = ?")
+pub async fn get(pool: &AnyPool, id: &str) -> Result<Option<DatasetRow>, StoreError> {
+    Ok(sqlx::query_as("SELECT * FROM datasets WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
         .await?)
 }
 
 /// A page of `tenant`'s datasets, newest first.
-pub async fn list(pool: &SqlitePool, tenant: &str, limit: i64, offset: i64) -> Result<Vec<DatasetRow>, StoreError> {
+pub async fn list(pool: &AnyPool, tenant: &str, limit: i64, offset: i64) -> Result<Vec<DatasetRow>, StoreError> {
     Ok(
-        sqlx::query_as("SELECT * FROM datasets WHERE tenant = ?1 ORDER BY created_at DESC, id LIMIT ?2 OFFSET ?3")
+        sqlx::query_as("SELECT * FROM datasets WHERE tenant = $1 ORDER BY created_at DESC, id LIMIT $2 OFFSET $3")
             .bind(tenant)
             .bind(limit)
             .bind(offset)
@@ -132,9 +128,9 @@ pub async fn list(pool: &SqlitePool, tenant: &str, limit: i64, offset: i64) -> R
 }
 
 /// How many datasets `tenant` has (every tenant's with `None`).
-pub async fn count(pool: &SqlitePool, tenant: Option<&str>) -> Result<i64, StoreError> {
+pub async fn count(pool: &AnyPool, tenant: Option<&str>) -> Result<i64, StoreError> {
     Ok(
-        sqlx::query_scalar("SELECT COUNT(*) FROM datasets WHERE ?1 IS NULL OR tenant = ?1")
+        sqlx::query_scalar("SELECT COUNT(*) FROM datasets WHERE $1 IS NULL OR tenant = $1")
             .bind(tenant)
             .fetch_one(pool)
             .await?,
@@ -155,10 +151,10 @@ pub enum DeleteOutcome {
 
 /// Delete the dataset's row unless a queued or running job uses it, in one statement (so no
 /// job can be enqueued on it in between).
-pub async fn delete_unless_in_use(pool: &SqlitePool, id: &str) -> Result<DeleteOutcome, StoreError> {
+pub async fn delete_unless_in_use(pool: &AnyPool, id: &str) -> Result<DeleteOutcome, StoreError> {
     let deleted: Option<String> = sqlx::query_scalar(
-        "DELETE FROM datasets WHERE id = ?1
-           AND NOT EXISTS (SELECT 1 FROM jobs WHERE dataset_id = ?1 AND status IN ('queued', 'running'))
+        "DELETE FROM datasets WHERE id = $1
+           AND NOT EXISTS (SELECT 1 FROM jobs WHERE dataset_id = $1 AND status IN ('queued', 'running'))
          RETURNING path",
     )
     .bind(id)

@@ -2,7 +2,7 @@
 //! A creating statement takes an [`IdempotentWrite`] and records the answer in its own
 //! transaction; a second request with the key finds it with [`find`].
 
-use sqlx::{Sqlite, Transaction};
+use sqlx::{Any, AnyPool, Transaction};
 
 use super::{now, StoreError};
 
@@ -34,10 +34,10 @@ pub struct Answer {
     pub location: Option<String>,
 }
 
-pub async fn find(pool: &sqlx::SqlitePool, key: &IdempotencyKey) -> Result<Option<StoredAnswer>, StoreError> {
+pub async fn find(pool: &AnyPool, key: &IdempotencyKey) -> Result<Option<StoredAnswer>, StoreError> {
     Ok(sqlx::query_as(
         "SELECT request_sha256, status, response, location FROM idempotency_keys
-         WHERE tenant = ? AND route = ? AND key = ?",
+         WHERE tenant = $1 AND route = $2 AND key = $3",
     )
     .bind(&key.tenant)
     .bind(key.route)
@@ -48,14 +48,10 @@ pub async fn find(pool: &sqlx::SqlitePool, key: &IdempotencyKey) -> Result<Optio
 
 /// Record `answer` under `key` inside `tx`; `false` if the key is already taken (another
 /// request won the race: roll back and answer from [`find`]).
-pub async fn record(
-    tx: &mut Transaction<'_, Sqlite>,
-    key: &IdempotencyKey,
-    answer: &Answer,
-) -> Result<bool, StoreError> {
+pub async fn record(tx: &mut Transaction<'_, Any>, key: &IdempotencyKey, answer: &Answer) -> Result<bool, StoreError> {
     let inserted = sqlx::query(
         "INSERT INTO idempotency_keys (tenant, route, key, request_sha256, status, response, location, created_at)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (tenant, route, key) DO NOTHING",
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8) ON CONFLICT (tenant, route, key) DO NOTHING",
     )
     .bind(&key.tenant)
     .bind(key.route)

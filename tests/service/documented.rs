@@ -5,6 +5,7 @@
 //! the event the table names).
 
 use std::collections::BTreeSet;
+use std::time::Duration;
 
 use axum::body::Body;
 use axum::http::{Method, Request};
@@ -525,7 +526,7 @@ async fn every_documented_error_code_can_be_produced() {
         .as_str()
         .unwrap()
         .to_string();
-    let file: String = sqlx::query_scalar("SELECT path FROM datasets WHERE id = ?")
+    let file: String = sqlx::query_scalar("SELECT path FROM datasets WHERE id = $1")
         .bind(&orphan_data)
         .fetch_one(&app.pool())
         .await
@@ -537,11 +538,16 @@ async fn every_documented_error_code_can_be_produced() {
         .as_str()
         .unwrap()
         .to_string();
-    let claimed = bopah::store::jobs::claim_next(&app.pool()).await.unwrap().unwrap();
+    let claimed = bopah::store::jobs::claim_next(&app.pool(), app.backend(), "test:1", Duration::from_secs(30))
+        .await
+        .unwrap()
+        .unwrap();
     assert_eq!(claimed.id, killed);
-    bopah::store::jobs::recover_interrupted(&app.pool(), 1).await.unwrap();
+    bopah::store::jobs::recover_interrupted(&app.pool(), 1, None)
+        .await
+        .unwrap();
     saw(&job_code(killed).await, "killed during every attempt");
-    let path: String = sqlx::query_scalar("SELECT path FROM policies WHERE id = ?")
+    let path: String = sqlx::query_scalar("SELECT path FROM policies WHERE id = $1")
         .bind(&policy)
         .fetch_one(&app.pool())
         .await

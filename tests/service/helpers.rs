@@ -154,8 +154,13 @@ impl TestApp {
     }
 
     /// The app's database.
-    pub fn pool(&self) -> sqlx::SqlitePool {
+    pub fn pool(&self) -> sqlx::AnyPool {
         self.state.as_ref().expect("a running app").store.pool.clone()
+    }
+
+    /// Which database the app runs on.
+    pub fn backend(&self) -> bopah::store::Backend {
+        self.state.as_ref().expect("a running app").store.backend
     }
 
     /// The app's job queue.

@@ -16,30 +16,64 @@ pub struct UnknownWord {
 }
 
 /// Declare a vocabulary enum: `Variant = "spelling"` for each variant. Start with `sqlx;` to
-/// derive `sqlx::Type` as well (resolved in the crate that invokes the macro).
+/// implement `sqlx::{Type, Encode, Decode}` as well, for every database whose text type carries
+/// it (SQLite, PostgreSQL and sqlx's `Any`; resolved in the crate that invokes the macro).
 #[macro_export]
 macro_rules! word {
     (sqlx; $(#[$m:meta])* $what:literal, pub enum $name:ident { $($(#[$vm:meta])* $variant:ident = $text:literal),+ $(,)? }) => {
         $crate::word! {
-            @emit [all()]
+            @emit
             $(#[$m])* $what, pub enum $name { $($(#[$vm])* $variant = $text),+ }
+        }
+
+        impl<DB: sqlx::Database> sqlx::Type<DB> for $name
+        where
+            String: sqlx::Type<DB>,
+        {
+            fn type_info() -> <DB as sqlx::Database>::TypeInfo {
+                <String as sqlx::Type<DB>>::type_info()
+            }
+            fn compatible(ty: &<DB as sqlx::Database>::TypeInfo) -> bool {
+                <String as sqlx::Type<DB>>::compatible(ty)
+            }
+        }
+
+        impl<'q, DB: sqlx::Database> sqlx::Encode<'q, DB> for $name
+        where
+            &'q str: sqlx::Encode<'q, DB>,
+        {
+            fn encode_by_ref(
+                &self,
+                buf: &mut <DB as sqlx::Database>::ArgumentBuffer<'q>,
+            ) -> Result<sqlx::encode::IsNull, sqlx::error::BoxDynError> {
+                <&'q str as sqlx::Encode<'q, DB>>::encode(self.as_str(), buf)
+            }
+        }
+
+        impl<'r, DB: sqlx::Database> sqlx::Decode<'r, DB> for $name
+        where
+            String: sqlx::Decode<'r, DB>,
+        {
+            fn decode(value: <DB as sqlx::Database>::ValueRef<'r>) -> Result<Self, sqlx::error::BoxDynError> {
+                let text = <String as sqlx::Decode<'r, DB>>::decode(value)?;
+                Ok(text.parse::<$name>()?)
+            }
         }
     };
     ($(#[$m:meta])* $what:literal, pub enum $name:ident { $($(#[$vm:meta])* $variant:ident = $text:literal),+ $(,)? }) => {
         $crate::word! {
-            @emit [any()]
+            @emit
             $(#[$m])* $what, pub enum $name { $($(#[$vm])* $variant = $text),+ }
         }
     };
-    (@emit [$sqlx:meta] $(#[$m:meta])* $what:literal, pub enum $name:ident { $($(#[$vm:meta])* $variant:ident = $text:literal),+ }) => {
+    (@emit $(#[$m:meta])* $what:literal, pub enum $name:ident { $($(#[$vm:meta])* $variant:ident = $text:literal),+ }) => {
         $(#[$m])*
         #[derive(
             Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord,
             serde::Serialize, serde::Deserialize, utoipa::ToSchema, clap::ValueEnum,
         )]
-        #[cfg_attr($sqlx, derive(sqlx::Type))]
         pub enum $name {
-            $($(#[$vm])* #[serde(rename = $text)] #[cfg_attr($sqlx, sqlx(rename = $text))] #[value(name = $text)] #[schema(rename = $text)] $variant),+
+            $($(#[$vm])* #[serde(rename = $text)] #[value(name = $text)] #[schema(rename = $text)] $variant),+
         }
 
         impl $name {
