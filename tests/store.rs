@@ -1,11 +1,225 @@
 //! The store: its hold on its data directory (`Store::close` releases the lock only once no other
 //! clone is left; this binary spawns no child processes, so a lock seen here is this process's
-//! own: no forked child holds a copy of the descriptor), and how a job's end meets a cancel.
+//! own: no forked child holds a copy of the descriptor), how a job's end meets a cancel, and
+//! the queue's leases. The tests of the queue run on PostgreSQL too when
+//! `BOPAH_TEST_DATABASE_URL` names a server.
+
+#[path = "support/postgres.rs"]
+mod postgres;
 
 use bopah::vocabulary::{Algorithm, DatasetKind, ErrorCode, JobStatus};
 use std::time::{Duration, Instant};
 
 use bopah::store::{Store, StoreError};
+
+/// A store on `dir`: a fresh PostgreSQL database (payloads in `dir`) when the tests have a
+/// server, else the embedded SQLite one.
+async fn test_store(dir: &std::path::Path) -> Store {
+    let database = match postgres::fresh_database().await {
+        Some(url) => bopah::store::Database::Postgres(url),
+        None => bopah::store::Database::Embedded,
+    };
+    Store::open_with(&database, dir).await.unwrap()
+}
+
+/// `n` queued jobs on dataset `d` (made first), ids `j0`, `j1`, ...
+async fn queued_jobs(store: &Store, n: usize) -> Vec<String> {
+    bopah::store::datasets::insert(&store.pool, &dataset_row("d"), &Default::default(), None)
+        .await
+        .unwrap();
+    let mut ids = Vec::new();
+    for i in 0..n {
+        let id = format!("j{i}");
+        let job = bopah::store::jobs::NewJob {
+            id: &id,
+            dataset_id: "d",
+            algorithm: Algorithm::Bopah,
+            params: "{}",
+            seed: 0,
+            spec: None,
+            tenant: "default",
+        };
+        bopah::store::jobs::insert(&store.pool, job, i64::MAX, None)
+            .await
+            .unwrap();
+        ids.push(id);
+    }
+    ids
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_expired_lease_goes_back_to_the_queue_and_fences_its_old_holder() {
+    use bopah::jobs::progress_rate::Rate;
+    use bopah::store::jobs::{finish_unsuccessfully, get, recover_interrupted, renew_lease, update_progress};
+    use bopah::store::policies::{finish_succeeded, Finished};
+    let dir = tempfile::tempdir().unwrap();
+    let store = test_store(dir.path()).await;
+    queued_jobs(&store, 2).await;
+    // j0 under a lease that expires at once, j1 under a long one.
+    let (first, old) = claim(&store, Duration::ZERO).await.unwrap();
+    let (second, _) = claim(&store, Duration::from_secs(600)).await.unwrap();
+    assert_eq!((first.id.as_str(), second.id.as_str(), first.attempts), ("j0", "j1", 1));
+    assert_eq!(first.worker.as_deref(), Some("test:1"));
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    let recovered = recover_interrupted(&store.pool, 3, Some(&bopah::store::now()))
+        .await
+        .unwrap();
+    assert_eq!(recovered.requeued, ["j0"], "only the expired lease is recovered");
+    assert!(recovered.failed.is_empty());
+    assert_eq!(
+        get(&store.pool, "j1").await.unwrap().unwrap().status,
+        JobStatus::Running
+    );
+
+    // The old holder is fenced: every write under its token does nothing.
+    assert!(!renew_lease(&store.pool, "j0", &old, Duration::from_secs(30))
+        .await
+        .unwrap());
+    assert!(
+        !update_progress(&store.pool, "j0", &old, 5, 10, "late", Rate::default())
+            .await
+            .unwrap()
+    );
+    let (again, new) = claim(&store, Duration::from_secs(600)).await.unwrap();
+    assert_eq!(
+        (again.id.as_str(), again.attempts),
+        ("j0", 2),
+        "reclaimed, the attempt counted"
+    );
+    assert_ne!(old, new, "a fresh token per claim");
+    finish_unsuccessfully(&store.pool, "j0", &old, JobStatus::Failed, ErrorCode::Internal, "late")
+        .await
+        .unwrap();
+    assert_eq!(
+        finish_succeeded(&store.pool, &policy_row("j0"), "{}", &old)
+            .await
+            .unwrap(),
+        Finished::NotRunning
+    );
+    let row = get(&store.pool, "j0").await.unwrap().unwrap();
+    assert_eq!(
+        (row.status, row.progress_step),
+        (JobStatus::Running, 0),
+        "nothing of the old attempt landed"
+    );
+    assert!(bopah::store::policies::get(&store.pool, "p-j0")
+        .await
+        .unwrap()
+        .is_none());
+
+    // The new holder renews and commits, once.
+    assert!(renew_lease(&store.pool, "j0", &new, Duration::from_secs(30))
+        .await
+        .unwrap());
+    assert!(update_progress(&store.pool, "j0", &new, 5, 10, "ok", Rate::default())
+        .await
+        .unwrap());
+    assert_eq!(
+        finish_succeeded(&store.pool, &policy_row("j0"), "{}", &new)
+            .await
+            .unwrap(),
+        Finished::Succeeded
+    );
+    let row = get(&store.pool, "j0").await.unwrap().unwrap();
+    assert_eq!((row.status, row.lease_token), (JobStatus::Succeeded, None));
+    assert_eq!(
+        finish_succeeded(&store.pool, &policy_row("j0"), "{}", &new)
+            .await
+            .unwrap(),
+        Finished::NotRunning
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_past_its_attempts_fails_when_its_lease_expires() {
+    use bopah::store::jobs::{get, recover_interrupted};
+    let dir = tempfile::tempdir().unwrap();
+    let store = test_store(dir.path()).await;
+    queued_jobs(&store, 1).await;
+    for attempt in 1..=2 {
+        let (row, _) = claim(&store, Duration::ZERO).await.unwrap();
+        assert_eq!(row.attempts, attempt);
+        tokio::time::sleep(Duration::from_millis(5)).await;
+        let r = recover_interrupted(&store.pool, 2, Some(&bopah::store::now()))
+            .await
+            .unwrap();
+        let (requeued, failed) = (r.requeued.len(), r.failed.len());
+        assert_eq!((requeued, failed), if attempt < 2 { (1, 0) } else { (0, 1) });
+    }
+    let row = get(&store.pool, "j0").await.unwrap().unwrap();
+    assert_eq!(
+        (row.status, row.error_code.as_deref()),
+        (JobStatus::Failed, Some("interrupted"))
+    );
+    assert!(claim(&store, Duration::ZERO).await.is_none(), "nothing left to claim");
+}
+
+/// Eight claimers race over 60 jobs: each job is claimed exactly once (on PostgreSQL through
+/// `FOR UPDATE SKIP LOCKED`, on SQLite through its one writer).
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn concurrent_claims_never_give_one_job_to_two_workers() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = test_store(dir.path()).await;
+    let ids = queued_jobs(&store, 60).await;
+    let claimers: Vec<_> = (0..8)
+        .map(|w| {
+            let store = store.clone();
+            tokio::spawn(async move {
+                let mut got = Vec::new();
+                while let Some(row) = bopah::store::jobs::claim_next(
+                    &store.pool,
+                    store.backend,
+                    &format!("w{w}"),
+                    Duration::from_secs(60),
+                )
+                .await
+                .unwrap()
+                {
+                    got.push(row.id);
+                }
+                got
+            })
+        })
+        .collect();
+    let mut claimed = Vec::new();
+    for c in claimers {
+        claimed.extend(c.await.unwrap());
+    }
+    claimed.sort_by_key(|id| id[1..].parse::<u32>().unwrap());
+    assert_eq!(claimed, ids, "every job once, none twice");
+}
+
+/// On a shared payload directory a file no row refers to is removed at start-up only once it
+/// is an hour old: a younger one may be another server's upload in flight.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_shared_store_removes_only_old_unreferenced_files() {
+    let Some(url) = postgres::fresh_database().await else {
+        return; // The embedded store removes them at once (tests/service/lifecycle.rs).
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let database = bopah::store::Database::Postgres(url);
+    drop(Store::open_with(&database, dir.path()).await.unwrap());
+    let (young, old) = (
+        dir.path().join("datasets/young.jsonl"),
+        dir.path().join("datasets/old.jsonl"),
+    );
+    let part = dir.path().join("uploads/old.part");
+    for f in [&young, &old, &part] {
+        std::fs::write(f, b"{}").unwrap();
+    }
+    let two_hours_ago = std::time::SystemTime::now() - Duration::from_secs(7200);
+    for f in [&old, &part] {
+        std::fs::File::options()
+            .write(true)
+            .open(f)
+            .unwrap()
+            .set_modified(two_hours_ago)
+            .unwrap();
+    }
+    let _store = Store::open_with(&database, dir.path()).await.unwrap();
+    assert!(young.exists(), "a young file is left to its writer");
+    assert!(!old.exists() && !part.exists(), "old unreferenced files are removed");
+}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn close_waits_for_the_last_clone_then_frees_the_directory() {
@@ -122,7 +336,7 @@ async fn a_cancel_answered_requested_wins_over_a_result_committed_after_it() {
     use bopah::store::jobs::{cancel, get, CancelOutcome};
     use bopah::store::policies::{finish_succeeded, result_of, Finished};
     let dir = tempfile::tempdir().unwrap();
-    let store = Store::open(dir.path()).await.unwrap();
+    let store = test_store(dir.path()).await;
     bopah::store::datasets::insert(&store.pool, &dataset_row("d"), &Default::default(), None)
         .await
         .unwrap();

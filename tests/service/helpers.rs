@@ -1,4 +1,6 @@
-//! An in-process server on port 0 with a fresh data directory per test, and typed helpers.
+//! An in-process server on port 0 with a fresh data directory per test (and, when
+//! `BOPAH_TEST_DATABASE_URL` names a PostgreSQL server, a fresh database on it, the directory
+//! then being the payload directory), and typed helpers.
 
 use std::time::{Duration, Instant};
 
@@ -68,8 +70,15 @@ pub struct TestApp {
     /// before a stop: the server's store waits for its last clone).
     state: Option<bopah::api::AppState>,
     pub dir: tempfile::TempDir,
+    /// The app's PostgreSQL database (None: the embedded SQLite store in `dir`).
+    pub database_url: Option<String>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<anyhow::Result<()>>>,
+}
+
+/// Whether this run of the suite is on PostgreSQL (`BOPAH_TEST_DATABASE_URL`).
+pub fn on_postgres() -> bool {
+    crate::postgres::admin_url().is_some()
 }
 
 pub async fn spawn_app() -> TestApp {
@@ -78,16 +87,21 @@ pub async fn spawn_app() -> TestApp {
 
 /// A server with `workers` workers (0: jobs stay queued) and a tweaked config.
 pub async fn spawn_app_with(workers: usize, tweak: impl FnOnce(&mut ServeConfig)) -> TestApp {
-    spawn_app_with_dir(tempfile::tempdir().unwrap(), workers, tweak).await
+    let parts = TestAppParts {
+        dir: tempfile::tempdir().unwrap(),
+        database_url: crate::postgres::fresh_database().await,
+    };
+    spawn_app_with_dir(parts, workers, tweak).await
 }
 
-/// A server on an existing data directory (a stopped app's), with `workers` workers.
-pub async fn spawn_app_with_dir(
-    dir: tempfile::TempDir,
-    workers: usize,
-    tweak: impl FnOnce(&mut ServeConfig),
-) -> TestApp {
+/// A server on an existing store (a stopped app's), with `workers` workers.
+pub async fn spawn_app_with_dir(parts: TestAppParts, workers: usize, tweak: impl FnOnce(&mut ServeConfig)) -> TestApp {
+    let TestAppParts { dir, database_url } = parts;
     let mut config = ServeConfig::new(dir.path(), "127.0.0.1:0");
+    if let Some(url) = &database_url {
+        config.queue.database_url = Some(url.clone());
+        config.queue.payload_dir = Some(dir.path().to_path_buf());
+    }
     tweak(&mut config);
     let app = Application::build(config).await.expect("the app builds");
     let client = Client::new(&format!("http://{}", app.local_addr()));
@@ -100,6 +114,7 @@ pub async fn spawn_app_with_dir(
         client,
         state: Some(state),
         dir,
+        database_url,
         stop: Some(tx),
         server: Some(server),
     }
@@ -111,10 +126,11 @@ pub async fn spawn_app_with_dir(
 /// holds a copy of every descriptor, the lock's included, so for that moment the directory
 /// still reads as in use. Retry `InUse` for up to 5 s; any other error, or a lock still held
 /// after that, fails.
-pub async fn reopen_store(dir: &std::path::Path) -> Result<bopah::store::Store, bopah::store::StoreError> {
+pub async fn reopen_store(parts: &TestAppParts) -> Result<bopah::store::Store, bopah::store::StoreError> {
     let deadline = Instant::now() + Duration::from_secs(5);
+    let database = bopah::store::Database::from_url(parts.database_url.as_deref())?;
     loop {
-        match bopah::store::Store::open(dir).await {
+        match bopah::store::Store::open_with(&database, parts.dir.path()).await {
             Err(bopah::store::StoreError::InUse(_)) if Instant::now() < deadline => {
                 tokio::time::sleep(Duration::from_millis(20)).await
             }
@@ -123,9 +139,11 @@ pub async fn reopen_store(dir: &std::path::Path) -> Result<bopah::store::Store, 
     }
 }
 
-/// What is left of a stopped app: its data directory (removed when dropped).
+/// What is left of a stopped app: its data directory (removed when dropped) and its
+/// PostgreSQL database, if any.
 pub struct TestAppParts {
     pub dir: tempfile::TempDir,
+    pub database_url: Option<String>,
 }
 
 impl TestApp {
@@ -138,8 +156,8 @@ impl TestApp {
         if let Some(h) = self.server.take() {
             h.await.unwrap().unwrap();
         }
-        let TestApp { dir, .. } = self;
-        TestAppParts { dir }
+        let TestApp { dir, database_url, .. } = self;
+        TestAppParts { dir, database_url }
     }
 
     /// Stop gracefully and wait for the server.

@@ -194,7 +194,7 @@ async fn a_job_on_a_dataset_past_a_since_lowered_limit_is_refused_at_submission(
     let app = spawn_app_with(0, |_| {}).await;
     let id = app.upload_fixture("N100").await;
     let parts = app.stop_keeping_dir().await;
-    let app = spawn_app_with_dir(parts.dir, 0, |c| c.max_states = 10).await;
+    let app = spawn_app_with_dir(parts, 0, |c| c.max_states = 10).await;
     let r = app.submit(&id, "bopah", json!({})).await;
     assert_eq!(r.status, 422, "{}", r.text());
     assert_eq!(r.json()["error"]["code"], "max_states_exceeded");

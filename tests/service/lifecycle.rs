@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use serde_json::{json, Value};
 
-use crate::helpers::{reopen_store, spawn_app, spawn_app_with, TestAppParts};
+use crate::helpers::{on_postgres, reopen_store, spawn_app, spawn_app_with};
 
 /// A BOPAH job on the fixture that runs for seconds (per-state alpha, 20,000 steps).
 fn long_bopah() -> Value {
@@ -251,18 +251,14 @@ async fn a_graceful_stop_ends_event_streams_and_requeues_the_running_job() {
     let path = format!("/v1/jobs/{job}/events");
     let stream = tokio::spawn(async move { client.get(&path).await });
     tokio::time::sleep(Duration::from_millis(100)).await;
-    let dir = app.dir.path().to_path_buf();
-    let _keep = tokio::time::timeout(Duration::from_secs(5), async move {
-        let TestAppParts { dir } = app.stop_keeping_dir().await;
-        dir
-    })
-    .await
-    .expect("the server stops within the grace period despite an open event stream");
+    let parts = tokio::time::timeout(Duration::from_secs(5), app.stop_keeping_dir())
+        .await
+        .expect("the server stops within the grace period despite an open event stream");
     let events = tokio::time::timeout(Duration::from_secs(2), stream)
         .await
         .expect("the stream ended");
     assert!(events.unwrap().is_ok());
-    let store = reopen_store(&dir).await.unwrap();
+    let store = reopen_store(&parts).await.unwrap();
     let row = bopah::store::jobs::get(&store.pool, &job).await.unwrap().unwrap();
     assert_eq!(
         (row.status.as_str(), row.attempts),
@@ -273,14 +269,20 @@ async fn a_graceful_stop_ends_event_streams_and_requeues_the_running_job() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn start_up_removes_payload_files_no_row_refers_to_and_keeps_the_rest() {
+    if on_postgres() {
+        // A shared payload directory keeps young unreferenced files (another process's
+        // uploads in flight): tests/store.rs checks that rule.
+        return;
+    }
     let app = spawn_app_with(0, |_| {}).await;
     let ds = app.upload_fixture("N10").await;
-    let TestAppParts { dir } = app.stop_keeping_dir().await;
+    let parts = app.stop_keeping_dir().await;
+    let dir = &parts.dir;
     // What a crash between writing a file and committing its row leaves behind.
     for orphan in ["datasets/orphan.jsonl", "policies/orphan.json", "uploads/x.part"] {
         std::fs::write(dir.path().join(orphan), b"{}").unwrap();
     }
-    let store = reopen_store(dir.path()).await.unwrap();
+    let store = reopen_store(&parts).await.unwrap();
     for orphan in ["datasets/orphan.jsonl", "policies/orphan.json", "uploads/x.part"] {
         assert!(!dir.path().join(orphan).exists(), "{orphan} is still there");
     }
@@ -293,11 +295,15 @@ async fn start_up_removes_payload_files_no_row_refers_to_and_keeps_the_rest() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_second_server_on_the_same_data_directory_is_refused() {
+    if on_postgres() {
+        // Many servers share a PostgreSQL store by design; the lock is the embedded store's.
+        return;
+    }
     let app = spawn_app_with(0, |_| {}).await;
     let second = bopah::store::Store::open(app.dir.path()).await;
     assert!(matches!(second, Err(bopah::store::StoreError::InUse(_))), "{second:?}");
-    let TestAppParts { dir } = app.stop_keeping_dir().await;
-    assert!(reopen_store(dir.path()).await.is_ok(), "free again once stopped");
+    let parts = app.stop_keeping_dir().await;
+    assert!(reopen_store(&parts).await.is_ok(), "free again once stopped");
 }
 
 /// A job runs the spec accepted at submission (its params validated, every default resolved
@@ -320,7 +326,7 @@ async fn a_job_runs_the_spec_stored_at_submission() {
     // The stored spec, changed behind the API's back: at most 2 hypergradient steps.
     let mut changed = submitted["spec"].clone();
     changed["tabular"]["algorithm"]["bopah"]["config"]["max_iterations"] = json!(2);
-    sqlx::query("UPDATE jobs SET spec = ? WHERE id = ?")
+    sqlx::query("UPDATE jobs SET spec = $1 WHERE id = $2")
         .bind(changed.to_string())
         .bind(&id)
         .execute(&app.pool())

@@ -12,5 +12,7 @@ mod hostile;
 mod lifecycle;
 mod onnx;
 mod openapi;
+#[path = "../support/postgres.rs"]
+mod postgres;
 mod restart;
 mod tenants;

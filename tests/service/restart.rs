@@ -27,11 +27,21 @@ struct Server {
     client: Client,
 }
 
-async fn start(dir: &std::path::Path) -> Server {
+/// A server on `dir`; on PostgreSQL (`database_url`), `dir` is its payload directory and its
+/// claims are leases of 3 s, so that a killed process's job is back in the queue soon.
+async fn start(dir: &std::path::Path, database_url: Option<&str>) -> Server {
     let port = free_port();
-    let child = Command::new(env!("CARGO_BIN_EXE_bopah"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_bopah"));
+    command.arg("serve");
+    if let Some(url) = database_url {
+        command
+            .args(["--database-url", url, "--lease-seconds", "3", "--payload-dir"])
+            .arg(dir);
+    } else {
+        command.arg("--data-dir").arg(dir);
+    }
+    let child = command
         .args([
-            "serve",
             "--listen",
             &format!("127.0.0.1:{port}"),
             "--workers",
@@ -39,8 +49,6 @@ async fn start(dir: &std::path::Path) -> Server {
             "--log",
             "warn",
         ])
-        .arg("--data-dir")
-        .arg(dir)
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())
         .spawn()
@@ -82,11 +90,12 @@ async fn wait_finished(client: &Client, job: &str) -> serde_json::Value {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
     let dir = tempfile::tempdir().unwrap();
+    let db = crate::postgres::fresh_database().await;
     let body = jsonl(&fixture_rows("N100"));
     let params = json!({"dof": "per-state", "max_iterations": 20000, "absorbing_state": 49});
 
     // First process: upload, submit, then SIGTERM while the job runs.
-    let mut a = start(dir.path()).await;
+    let mut a = start(dir.path(), db.as_deref()).await;
     let r = a
         .client
         .send(
@@ -119,7 +128,7 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
     assert!(status.success(), "graceful shutdown exits 0, got {status:?}");
 
     // Second process: the job was requeued with its attempt uncounted; SIGKILL it mid-run.
-    let mut b = start(dir.path()).await;
+    let mut b = start(dir.path(), db.as_deref()).await;
     wait_running_with_progress(&b.client, &job).await;
     let j = b.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
     assert_eq!(j["attempts"], 1, "the SIGTERM-interrupted attempt is not counted: {j}");
@@ -127,7 +136,7 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
     b.child.wait().unwrap();
 
     // Third process: recovery requeues it (attempts + 1) and it finishes.
-    let mut c = start(dir.path()).await;
+    let mut c = start(dir.path(), db.as_deref()).await;
     let done = wait_finished(&c.client, &job).await;
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 2);
@@ -170,6 +179,7 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
     use bopah::training::continuous::run_continuous_job;
 
     let dir = tempfile::tempdir().unwrap();
+    let db = crate::postgres::fresh_database().await;
     let rows = pendulum_rows(300, 5, 2);
     let body = jsonl(&rows);
     let params = json!({
@@ -177,7 +187,7 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
         "h_f": 100, "hypergradient_warmup": 500, "hypergradient_actions": 3, "hypergradient_trajectories": 1,
         "checkpoint_interval": 500, "eval_interval": 4000, "eval_episodes": 1, "environment": "pendulum-v1",
     });
-    let mut a = start(dir.path()).await;
+    let mut a = start(dir.path(), db.as_deref()).await;
     let r = a
         .client
         .send(
@@ -219,7 +229,7 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
     a.child.kill().unwrap();
     a.child.wait().unwrap();
 
-    let mut b = start(dir.path()).await;
+    let mut b = start(dir.path(), db.as_deref()).await;
     let done = wait_finished(&b.client, &job).await;
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 2);

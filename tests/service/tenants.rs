@@ -295,10 +295,19 @@ async fn the_keys_commands_work_beside_a_running_server_and_serve_refuses_keyles
     // The commands run on the data directory of a server that is up and holds its lock.
     let app = spawn_app_with_keys().await;
     let dir = app.dir.path().to_path_buf();
+    let store_args: Vec<String> = match &app.database_url {
+        Some(url) => vec![
+            "--database-url".into(),
+            url.clone(),
+            "--payload-dir".into(),
+            dir.display().to_string(),
+        ],
+        None => vec!["--data-dir".into(), dir.display().to_string()],
+    };
     let run = |args: &[&str]| {
         let out = std::process::Command::new(bin)
             .args(args)
-            .args(["--data-dir", dir.to_str().unwrap()])
+            .args(&store_args)
             .output()
             .unwrap();
         (
