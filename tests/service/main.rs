@@ -2,6 +2,7 @@
 //! test, the real binary as a child process).
 
 mod bad_input;
+mod cluster;
 mod continuous;
 mod continuous_jobs;
 mod conventions;
