@@ -8,7 +8,9 @@
 #   scripts/postgres.sh stop DIR    stop the server of DIR
 #
 # The admin URL is postgres:///postgres?host=DIR&user=USER: the tests make one database per
-# test on it (BOPAH_TEST_DATABASE_URL) and drop nothing; remove DIR after `stop`.
+# test on it (BOPAH_TEST_DATABASE_URL) and drop nothing; remove DIR after `stop`. The tests'
+# server skips fsync; with BOPAH_PG_DURABLE=1 it keeps PostgreSQL's durable defaults (fsync,
+# synchronous commit), as `bopah bench queue` is measured against SQLite's synchronous=FULL.
 set -euo pipefail
 cmd=${1:?start or stop}
 dir=${2:?a directory}
@@ -44,9 +46,12 @@ case "$cmd" in
       as "$bin/initdb" -D "$dir/data" -U "$user" -A trust --no-sync >"$dir/initdb.log" 2>&1 \
         || { cat "$dir/initdb.log" >&2; exit 1; }
     fi
-    as "$bin/pg_ctl" -D "$dir/data" -l "$dir/server.log" -w -t 60 \
-      -o "-c listen_addresses='' -c unix_socket_directories='$dir' -c max_connections=400 -c fsync=off -c synchronous_commit=off -c full_page_writes=off" \
-      start >&2 || { cat "$dir/server.log" >&2; exit 1; }
+    opts="-c listen_addresses='' -c unix_socket_directories='$dir' -c max_connections=400"
+    if [ "${BOPAH_PG_DURABLE:-0}" != 1 ]; then
+      opts="$opts -c fsync=off -c synchronous_commit=off -c full_page_writes=off"
+    fi
+    as "$bin/pg_ctl" -D "$dir/data" -l "$dir/server.log" -w -t 60 -o "$opts" start >&2 \
+      || { cat "$dir/server.log" >&2; exit 1; }
     echo "postgres:///postgres?host=$dir&user=$user"
     ;;
   stop)

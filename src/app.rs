@@ -124,7 +124,8 @@ async fn open_and_recover(config: &QueueConfig) -> anyhow::Result<(Store, store:
     Ok((store, recovery))
 }
 
-/// The worker tasks and, on a shared store, the recovery of expired leases.
+/// The worker tasks and, on a shared store, the recovery of expired leases and the listener
+/// that wakes the workers when another process enqueues a job.
 fn start_workers(
     queue: &std::sync::Arc<JobQueue>,
     config: &QueueConfig,
@@ -133,6 +134,9 @@ fn start_workers(
     let mut handles = jobs::spawn_workers(queue, workers);
     if queue.store.backend == store::Backend::Postgres {
         handles.push(jobs::spawn_lease_recovery(queue, config.max_attempts as i64));
+        if workers > 0 {
+            handles.extend(jobs::spawn_queue_listener(queue));
+        }
     }
     handles
 }

@@ -328,6 +328,11 @@ mod bench_commands {
                 "--alphas",
             ),
             (vec!["bench", "critic-step", "--batch", "0"], "--batch"),
+            (
+                vec!["bench", "queue", "--database-url", "mysql://db/x"],
+                "--database-url",
+            ),
+            (vec!["bench", "queue", "--workers", "4,0"], "--workers"),
             (vec!["bench", "critic-step", "--hidden", "0"], "--hidden"),
         ] {
             let (code, _, stderr) = bopah(&args);
@@ -340,6 +345,33 @@ mod bench_commands {
             }
         }
     }
+}
+
+/// `bopah worker` runs only on a shared store, and `--payload-dir` belongs to one: both refuse
+/// before touching anything, saying why.
+#[test]
+fn worker_without_a_database_url_and_a_payload_dir_without_one_are_refused() {
+    let dir = std::env::temp_dir().join(format!("bopah-cli-worker-{}", std::process::id()));
+    let d = dir.to_string_lossy();
+    let (code, _, stderr) = bopah(&["worker", "--data-dir", &d]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("needs --database-url"), "{stderr}");
+    let (code, _, stderr) = bopah(&[
+        "serve",
+        "--listen",
+        "127.0.0.1:0",
+        "--data-dir",
+        &d,
+        "--payload-dir",
+        &d,
+    ]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("--payload-dir is for a shared store"), "{stderr}");
+    let (code, _, stderr) = bopah(&["serve", "--listen", "127.0.0.1:0", "--database-url", "mysql://db/x"]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("is not a postgres:// URL"), "{stderr}");
+    assert!(!dir.join("bopah.db").exists(), "nothing was made");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Without the `bench` feature, `bench` is a usage error that says how to build it.

@@ -312,6 +312,10 @@ pub async fn submit_job(
         }
     };
     state.queue.enqueued(&id);
+    if let Err(e) = store::jobs::announce(&state.store.pool, state.store.backend).await {
+        // The job is stored; other processes' workers find it at their next poll.
+        tracing::warn!(error = %e, "could not notify other processes' workers");
+    }
     tracing::info!(job_id = %id, %dataset_id, %algorithm, "job queued");
     Ok((
         StatusCode::ACCEPTED,

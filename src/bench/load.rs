@@ -92,7 +92,7 @@ fn median_round(mut rounds: Vec<TargetReport>) -> TargetReport {
     rounds.swap_remove(rounds.len() / 2)
 }
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
@@ -268,7 +268,8 @@ pub async fn run(cfg: &LoadBench) -> anyhow::Result<LoadReport> {
     })
 }
 
-fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
+/// A new directory under the system's temporary directory.
+pub fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
     let dir = std::env::temp_dir().join(format!("bopah-load-{}-{}", std::process::id(), uuid::Uuid::new_v4()));
     std::fs::create_dir_all(&dir)?;
     Ok(dir)

@@ -9,6 +9,7 @@ pub mod load;
 pub mod pendulum;
 pub mod pendulum_data;
 pub mod plot;
+pub mod queue;
 pub mod random_mdp;
 pub mod speed;
 pub mod yardsticks;

@@ -47,6 +47,9 @@ pub enum BenchCommand {
     ScaleProblem(ScaleArgs),
     /// HTTP load: upload throughput, and act beside the empty handler (requests/s, p50/p99).
     Load(LoadArgs),
+    /// The job queue: claims per second and a trivial job's end-to-end latency with 1, 4 and 16
+    /// workers, on SQLite and (given --database-url) PostgreSQL.
+    Queue(QueueArgs),
     /// One critic training step (MLP regression + AdamW): fused MLP and plain candle-nn.
     CriticStep(CriticStepArgs),
     /// Pendulum behaviour data: SAC trained online, then episodes of its stochastic policy.
@@ -213,6 +216,26 @@ pub struct LoadArgs {
     /// Rounds over the targets (each reports its median round).
     #[arg(long, default_value_t = 5, value_parser = positive_usize())]
     rounds: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Args, Debug)]
+pub struct QueueArgs {
+    #[arg(long, default_value = "1,4,16", value_delimiter = ',', value_parser = positive_usize())]
+    workers: Vec<usize>,
+    /// Jobs claimed per claims round.
+    #[arg(long, default_value_t = 2000, value_parser = positive_usize())]
+    jobs: usize,
+    /// Jobs timed end to end per latency round.
+    #[arg(long, default_value_t = 30, value_parser = positive_usize())]
+    latency_jobs: usize,
+    #[arg(long, default_value_t = 3, value_parser = positive_usize())]
+    rounds: usize,
+    /// A PostgreSQL server (its role may CREATE DATABASE: a scratch database is made and
+    /// dropped per measurement); without it, SQLite only.
+    #[arg(long, env = "BOPAH_DATABASE_URL")]
+    database_url: Option<String>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
 }
@@ -479,6 +502,27 @@ fn bench_load(a: LoadArgs) -> Result<Option<serde_json::Value>, CliError> {
     Ok(Some(serde_json::to_value(report).map_err(anyhow::Error::from)?))
 }
 
+/// `bopah bench queue`.
+fn bench_queue(a: QueueArgs) -> Result<Option<serde_json::Value>, CliError> {
+    if let Some(url) = &a.database_url {
+        crate::store::Database::from_url(Some(url)).map_err(|e| arg_err("--database-url", e.to_string()))?;
+    }
+    let cfg = bench::queue::QueueBench {
+        workers: a.workers,
+        jobs: a.jobs,
+        latency_jobs: a.latency_jobs,
+        rounds: a.rounds,
+        database_url: a.database_url,
+        seed: a.seed,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(anyhow::Error::from)?;
+    let report = runtime.block_on(bench::queue::run(&cfg))?;
+    Ok(Some(serde_json::to_value(report).map_err(anyhow::Error::from)?))
+}
+
 /// `bopah bench scale-problem`.
 fn bench_scale_problem(a: ScaleArgs) -> Result<Option<serde_json::Value>, CliError> {
     if a.states < 2 || a.actions < 1 || a.transitions < 1 || a.horizon < 1 {
@@ -503,6 +547,7 @@ pub fn run(command: BenchCommand) -> Result<Option<serde_json::Value>, CliError>
         BenchCommand::PendulumData(a) => bench_pendulum_data(a),
         BenchCommand::CriticStep(a) => bench_critic_step(a),
         BenchCommand::Load(a) => bench_load(a),
+        BenchCommand::Queue(a) => bench_queue(a),
         BenchCommand::ScaleProblem(a) => bench_scale_problem(a),
     }
 }

@@ -230,6 +230,7 @@ pub fn spawn_lease_recovery(queue: &Arc<JobQueue>, max_attempts: i64) -> tokio::
                     if !r.requeued.is_empty() || !r.failed.is_empty() {
                         tracing::warn!(requeued = ?r.requeued, failed = ?r.failed, "recovered jobs whose lease expired");
                         q.wake.notify_waiters();
+                        let _ = crate::store::jobs::announce(&q.store.pool, q.store.backend).await;
                         for id in r.requeued.iter().chain(&r.failed) {
                             q.changed(id);
                         }
@@ -246,6 +247,41 @@ pub fn spawn_lease_recovery(queue: &Arc<JobQueue>, max_attempts: i64) -> tokio::
             }
         }
     })
+}
+
+/// On a shared store: wake an idle worker of this process whenever any process announces a
+/// job (`LISTEN bopah_jobs`), so a job submitted to another server starts at once rather than
+/// at the next once-a-second poll. Reconnects after a lost connection; stops at shutdown.
+pub fn spawn_queue_listener(queue: &Arc<JobQueue>) -> Option<tokio::task::JoinHandle<()>> {
+    let url = queue.store.database_url.clone()?;
+    let q = queue.clone();
+    Some(tokio::spawn(async move {
+        let mut stop = q.stopping.subscribe();
+        while !*stop.borrow() {
+            let listened = async {
+                let mut listener = sqlx::postgres::PgListener::connect(&url).await?;
+                listener.listen(crate::store::jobs::QUEUE_CHANNEL).await?;
+                loop {
+                    listener.recv().await?;
+                    q.wake.notify_one();
+                }
+                #[allow(unreachable_code)]
+                Ok::<(), sqlx::Error>(())
+            };
+            tokio::select! {
+                r = listened => {
+                    if let Err(e) = r {
+                        tracing::warn!(error = %e, "the queue's notification listener lost its connection; reconnecting");
+                    }
+                    tokio::select! {
+                        _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+                        _ = stop.changed() => {}
+                    }
+                }
+                _ = stop.changed() => {}
+            }
+        }
+    }))
 }
 
 /// Start `n` worker tasks.

@@ -191,6 +191,22 @@ pub async fn count_by_status(pool: &AnyPool) -> Result<Vec<(JobStatus, i64)>, St
         .collect())
 }
 
+/// The PostgreSQL notification channel that tells idle workers of every process that a job
+/// may be waiting ([`announce`]).
+pub const QUEUE_CHANNEL: &str = "bopah_jobs";
+
+/// On a shared store, wake the idle workers of every process (`NOTIFY bopah_jobs`): a job was
+/// enqueued or requeued. The embedded store's workers share the process and its wake-up signal.
+pub async fn announce(pool: &AnyPool, backend: Backend) -> Result<(), StoreError> {
+    if backend == Backend::Postgres {
+        sqlx::query("SELECT pg_notify($1, '')")
+            .bind(QUEUE_CHANNEL)
+            .execute(pool)
+            .await?;
+    }
+    Ok(())
+}
+
 /// The time `after` from now, as stored.
 pub fn from_now(after: Duration) -> String {
     let at = chrono::Utc::now() + chrono::Duration::from_std(after).unwrap_or(chrono::Duration::MAX);

@@ -117,6 +117,8 @@ pub const SHARED_STALE_AGE: Duration = Duration::from_secs(3600);
 pub struct Store {
     pub pool: AnyPool,
     pub backend: Backend,
+    /// The PostgreSQL URL of a shared store (for its notification listener).
+    pub database_url: Option<String>,
     pub data_dir: PathBuf,
     /// Embedded mode: an exclusive lock on `bopah.lock`, held while any clone lives (a second
     /// process on the same directory would requeue this one's running jobs and delete its
@@ -145,6 +147,7 @@ impl Store {
         let store = Store {
             pool,
             backend: Backend::Sqlite,
+            database_url: None,
             data_dir: data_dir.to_path_buf(),
             _lock: std::sync::Arc::new(Some(lock)),
         };
@@ -168,6 +171,7 @@ impl Store {
         let store = Store {
             pool,
             backend: Backend::Postgres,
+            database_url: Some(url.clone()),
             data_dir: payload_dir.to_path_buf(),
             _lock: std::sync::Arc::new(None),
         };
