@@ -50,6 +50,11 @@ impl Client {
         }
     }
 
+    /// The base URL requests go to.
+    pub fn base(&self) -> &str {
+        &self.base
+    }
+
     /// Send a request; `content_type` is set only if given.
     pub async fn send(
         &self,

@@ -304,6 +304,22 @@ mod bench_commands {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// A short crash campaign on SQLite: 3 SIGKILLs under load, every invariant of the ledger
+    /// held, no 5xx, and the load did reach the server (datasets, jobs and reruns compared).
+    #[test]
+    fn a_short_chaos_campaign_finds_nothing_lost() {
+        let (code, stdout, stderr) = bopah(&["bench", "chaos", "--kills", "3", "--seed", "5"]);
+        assert_eq!(code, 0, "{stderr}");
+        let r: Value = serde_json::from_str(&stdout).unwrap();
+        assert_eq!(r["violations"], serde_json::json!([]), "{r}");
+        assert_eq!(r["responses_5xx"], 0, "{r}");
+        assert_eq!(r["kills"], 3);
+        assert!(r["datasets_acknowledged"].as_u64() > Some(0), "{r}");
+        assert!(r["jobs_succeeded"].as_u64() > Some(0), "{r}");
+        assert!(r["hostile_requests"].as_u64() > Some(0), "{r}");
+        assert_eq!(r["rerun_pairs_compared"], r["rerun_pairs_identical"], "{r}");
+    }
+
     #[test]
     fn bench_argument_errors_name_the_flag_at_fault() {
         let out = std::env::temp_dir().join(format!("bopah-cli-flags-{}", std::process::id()));
@@ -333,6 +349,8 @@ mod bench_commands {
                 "--database-url",
             ),
             (vec!["bench", "queue", "--workers", "4,0"], "--workers"),
+            (vec!["bench", "chaos", "--kills", "0", "--seconds", "-1"], "--seconds"),
+            (vec!["bench", "chaos", "--database-url", "sqlite://x"], "--database-url"),
             (vec!["bench", "critic-step", "--hidden", "0"], "--hidden"),
         ] {
             let (code, _, stderr) = bopah(&args);

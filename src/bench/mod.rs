@@ -3,6 +3,7 @@
 pub mod alpha_density;
 pub mod alpha_sweep;
 pub mod alpha_sweep_continuous;
+pub mod chaos;
 pub mod critic_step;
 pub mod klac_step;
 pub mod load;

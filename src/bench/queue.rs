@@ -62,15 +62,15 @@ pub struct QueueReport {
     pub figures: Vec<QueueFigure>,
 }
 
-/// A scratch database on the server of `url`, dropped with it.
-struct Scratch {
+/// A scratch database on the server of an admin URL, dropped by [`Scratch::drop_database`].
+pub struct Scratch {
     admin: String,
     name: String,
-    url: String,
+    pub url: String,
 }
 
 impl Scratch {
-    async fn make(admin: &str, seed: u64, tag: &str) -> anyhow::Result<Scratch> {
+    pub async fn make(admin: &str, seed: u64, tag: &str) -> anyhow::Result<Scratch> {
         let name = format!("bopah_bench_{tag}_{seed}_{}", uuid::Uuid::new_v4().simple());
         let mut conn = sqlx::PgConnection::connect(admin)
             .await
@@ -92,7 +92,7 @@ impl Scratch {
         })
     }
 
-    async fn drop_database(self) {
+    pub async fn drop_database(self) {
         if let Ok(mut conn) = sqlx::PgConnection::connect(&self.admin).await {
             let _ = conn
                 .execute(format!("DROP DATABASE IF EXISTS {} WITH (FORCE)", self.name).as_str())

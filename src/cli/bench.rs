@@ -50,6 +50,9 @@ pub enum BenchCommand {
     /// The job queue: claims per second and a trivial job's end-to-end latency with 1, 4 and 16
     /// workers, on SQLite and (given --database-url) PostgreSQL.
     Queue(QueueArgs),
+    /// A crash campaign: mixed load, SIGKILLs at random moments, and the ledger of every
+    /// acknowledged request checked after each restart (SQLite, or PostgreSQL with workers).
+    Chaos(ChaosArgs),
     /// One critic training step (MLP regression + AdamW): fused MLP and plain candle-nn.
     CriticStep(CriticStepArgs),
     /// Pendulum behaviour data: SAC trained online, then episodes of its stochastic policy.
@@ -218,6 +221,28 @@ pub struct LoadArgs {
     rounds: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+}
+
+#[derive(Args, Debug)]
+pub struct ChaosArgs {
+    /// SIGKILLs (0: run the load for --seconds without kills).
+    #[arg(long, default_value_t = 100)]
+    kills: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Concurrent clients of the mixed load.
+    #[arg(long, default_value_t = 4, value_parser = positive_usize())]
+    clients: usize,
+    /// With --kills 0: seconds of load.
+    #[arg(long, default_value_t = 600.0)]
+    seconds: f64,
+    /// A PostgreSQL server (its role may CREATE DATABASE): the campaign runs an API server and
+    /// two workers on a scratch database there. Without it, one server on SQLite.
+    #[arg(long, env = "BOPAH_DATABASE_URL")]
+    database_url: Option<String>,
+    /// Also write the report here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -502,6 +527,37 @@ fn bench_load(a: LoadArgs) -> Result<Option<serde_json::Value>, CliError> {
     Ok(Some(serde_json::to_value(report).map_err(anyhow::Error::from)?))
 }
 
+/// `bopah bench chaos`.
+fn bench_chaos(a: ChaosArgs) -> Result<Option<serde_json::Value>, CliError> {
+    if let Some(url) = &a.database_url {
+        crate::store::Database::from_url(Some(url)).map_err(|e| arg_err("--database-url", e.to_string()))?;
+    }
+    if !a.seconds.is_finite() || a.seconds <= 0.0 {
+        return Err(arg_err("--seconds", "must be a positive number of seconds"));
+    }
+    let cfg = bench::chaos::ChaosBench {
+        kills: a.kills,
+        seed: a.seed,
+        clients: a.clients,
+        seconds: a.seconds,
+        database_url: a.database_url,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(anyhow::Error::from)?;
+    let report = runtime.block_on(bench::chaos::run(&cfg))?;
+    let value = serde_json::to_value(report).map_err(anyhow::Error::from)?;
+    if let Some(out) = &a.out {
+        std::fs::write(
+            out,
+            serde_json::to_string_pretty(&value).map_err(anyhow::Error::from)? + "\n",
+        )
+        .map_err(|e| arg_err("--out", e.to_string()))?;
+    }
+    Ok(Some(value))
+}
+
 /// `bopah bench queue`.
 fn bench_queue(a: QueueArgs) -> Result<Option<serde_json::Value>, CliError> {
     if let Some(url) = &a.database_url {
@@ -548,6 +604,7 @@ pub fn run(command: BenchCommand) -> Result<Option<serde_json::Value>, CliError>
         BenchCommand::CriticStep(a) => bench_critic_step(a),
         BenchCommand::Load(a) => bench_load(a),
         BenchCommand::Queue(a) => bench_queue(a),
+        BenchCommand::Chaos(a) => bench_chaos(a),
         BenchCommand::ScaleProblem(a) => bench_scale_problem(a),
     }
 }
