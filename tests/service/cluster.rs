@@ -10,14 +10,10 @@ use std::collections::BTreeMap;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bopah::data::dataset::{parse_jsonl, Dimensions};
-use bopah::data::limits::DatasetLimits;
-use bopah::data::params::{tabular_job_spec, DatasetShape};
 use bopah::http_client::Client;
-use bopah::training::tabular::run_tabular_job;
 use serde_json::{json, Value};
 
-use crate::helpers::{fixture_rows, jsonl};
+use crate::helpers::{direct_bopah, fixture_rows, jsonl, result_alpha};
 
 const LEASE_SECONDS: u64 = 3;
 const JOBS: usize = 30;
@@ -211,38 +207,12 @@ async fn two_api_servers_and_three_workers_end_every_job_once_through_a_kill_and
     assert_eq!(files, JOBS, "one policy file per job: the fenced worker left none");
 
     // The result an uninterrupted run gives, per seed, for every job.
-    let data = parse_jsonl(
-        body.as_bytes(),
-        Dimensions {
-            states: Some(50),
-            actions: Some(4),
-        },
-        &DatasetLimits::default(),
-    )
-    .unwrap();
-    let shape = DatasetShape {
-        states: 50,
-        actions: 4,
-        episodes: data.episodes.len(),
-    };
-    let spec = tabular_job_spec(bopah::vocabulary::Algorithm::Bopah, &params, shape).unwrap();
-    let direct: Vec<_> = (0..SEEDS)
-        .map(|seed| run_tabular_job(&data, &spec, seed, &mut |_| std::ops::ControlFlow::Continue(())).unwrap())
-        .collect();
+    let direct: Vec<_> = (0..SEEDS).map(|seed| direct_bopah(&body, &params, seed)).collect();
     for (id, seed) in &seeds {
         let result = api_b.get(&format!("/v1/jobs/{id}/result")).await.unwrap().json();
-        let alpha: Vec<f64> = result["alpha"]["values"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        let expected = &direct[*seed as usize];
-        assert_eq!(&alpha, &expected.alpha.as_ref().unwrap().1, "job {id}, seed {seed}");
-        assert_eq!(
-            result["validation_return"].as_f64().unwrap(),
-            expected.validation_return
-        );
+        let (alpha, validation_return) = &direct[*seed as usize];
+        assert_eq!(&result_alpha(&result), alpha, "job {id}, seed {seed}");
+        assert_eq!(result["validation_return"].as_f64().unwrap(), *validation_return);
     }
 
     // A cancel sent to one server reaches the job on whichever worker runs it.

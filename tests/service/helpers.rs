@@ -59,6 +59,40 @@ pub fn pendulum_rows(behaviour_steps: usize, episodes: usize, seed: u64) -> Vec<
     rows
 }
 
+/// What an uninterrupted run of BOPAH gives on the fixture's 50-state, 4-action `body` with
+/// `params` and `seed`, straight through the library: alpha per state and the validation
+/// return (what a job interrupted and resumed must reproduce).
+pub fn direct_bopah(body: &str, params: &Value, seed: u64) -> (Vec<f64>, f64) {
+    use bopah::data::dataset::{parse_jsonl, Dimensions};
+    use bopah::data::limits::DatasetLimits;
+    use bopah::data::params::{tabular_job_spec, DatasetShape};
+    let dims = Dimensions {
+        states: Some(50),
+        actions: Some(4),
+    };
+    let data = parse_jsonl(body.as_bytes(), dims, &DatasetLimits::default()).unwrap();
+    let shape = DatasetShape {
+        states: 50,
+        actions: 4,
+        episodes: data.episodes.len(),
+    };
+    let spec = tabular_job_spec(bopah::vocabulary::Algorithm::Bopah, params, shape).unwrap();
+    let run =
+        bopah::training::tabular::run_tabular_job(&data, &spec, seed, &mut |_| std::ops::ControlFlow::Continue(()))
+            .unwrap();
+    (run.alpha.unwrap().1, run.validation_return)
+}
+
+/// A job result's alpha values.
+pub fn result_alpha(result: &Value) -> Vec<f64> {
+    result["alpha"]["values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
 pub fn jsonl(rows: &[Value]) -> String {
     rows.iter().map(|r| r.to_string() + "\n").collect()
 }

@@ -5,14 +5,11 @@
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bopah::data::dataset::{parse_jsonl, Dimensions};
 use bopah::data::limits::DatasetLimits;
-use bopah::data::params::{tabular_job_spec, DatasetShape};
 use bopah::http_client::Client;
-use bopah::training::tabular::run_tabular_job;
 use serde_json::json;
 
-use crate::helpers::{fixture_rows, jsonl, pendulum_rows};
+use crate::helpers::{direct_bopah, fixture_rows, jsonl, pendulum_rows, result_alpha};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -147,30 +144,9 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
     c.child.wait().unwrap();
 
     // The same job run straight through the library, never interrupted.
-    let data = parse_jsonl(
-        body.as_bytes(),
-        Dimensions {
-            states: Some(50),
-            actions: Some(4),
-        },
-        &DatasetLimits::default(),
-    )
-    .unwrap();
-    let shape = DatasetShape {
-        states: 50,
-        actions: 4,
-        episodes: data.episodes.len(),
-    };
-    let spec = tabular_job_spec(bopah::vocabulary::Algorithm::Bopah, &params, shape).unwrap();
-    let direct = run_tabular_job(&data, &spec, 1, &mut |_| std::ops::ControlFlow::Continue(())).unwrap();
-    let alpha: Vec<f64> = result["alpha"]["values"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    assert_eq!(alpha, direct.alpha.unwrap().1);
-    assert_eq!(result["validation_return"].as_f64().unwrap(), direct.validation_return);
+    let (alpha, validation_return) = direct_bopah(&body, &params, 1);
+    assert_eq!(result_alpha(&result), alpha);
+    assert_eq!(result["validation_return"].as_f64().unwrap(), validation_return);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -394,14 +394,19 @@ pub async fn run(cfg: &ChaosBench) -> anyhow::Result<ChaosReport> {
     for c in clients {
         let _ = c.await;
     }
-    // Every job must end now that the load has stopped (leases of killed workers expire).
-    let deadline = Instant::now() + Duration::from_secs(300);
+    // Every job must end now that the load has stopped (leases of killed workers expire). The
+    // backlog may take a while; a job is stuck when the count of unfinished jobs has not gone
+    // down for two minutes.
+    let (mut left, mut moved) = (i64::MAX, Instant::now());
     loop {
         let r = cluster.client.get("/v1/jobs?status=queued&limit=1").await?;
-        let q = r.json()["total"].as_i64().unwrap_or(0);
+        let queued = r.json()["total"].as_i64().context("the job list's total")?;
         let r = cluster.client.get("/v1/jobs?status=running&limit=1").await?;
-        let running = r.json()["total"].as_i64().unwrap_or(0);
-        if q + running == 0 || Instant::now() > deadline {
+        let running = r.json()["total"].as_i64().context("the job list's total")?;
+        if queued + running < left {
+            (left, moved) = (queued + running, Instant::now());
+        }
+        if left == 0 || moved.elapsed() > Duration::from_secs(120) {
             break;
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
