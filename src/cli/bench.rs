@@ -17,6 +17,14 @@ fn positive_u64() -> clap::builder::RangedU64ValueParser<u64> {
     clap::value_parser!(u64).range(1..)
 }
 
+/// A finite number of seconds above 0 (refused naming the flag otherwise, negative ones too).
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(s) if s.is_finite() && s > 0.0 => Ok(s),
+        _ => Err(format!("'{text}' is not a finite number of seconds above 0")),
+    }
+}
+
 fn positive_usize() -> clap::builder::RangedU64ValueParser<usize> {
     at_least_usize(1)
 }
@@ -214,7 +222,7 @@ pub struct LoadArgs {
     #[arg(long, default_value_t = 32, value_parser = positive_usize())]
     connections: usize,
     /// Seconds of load per target and round.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_seconds, default_value_t = 2.0)]
     seconds: f64,
     /// Rounds over the targets (each reports its median round).
     #[arg(long, default_value_t = 5, value_parser = positive_usize())]
@@ -234,7 +242,7 @@ pub struct ChaosArgs {
     #[arg(long, default_value_t = 4, value_parser = positive_usize())]
     clients: usize,
     /// With --kills 0: seconds of load.
-    #[arg(long, default_value_t = 600.0)]
+    #[arg(long, allow_negative_numbers = true, value_parser = positive_seconds, default_value_t = 600.0)]
     seconds: f64,
     /// A PostgreSQL server (its role may CREATE DATABASE): the campaign runs an API server and
     /// two workers on a scratch database there. Without it, one server on SQLite.
