@@ -485,3 +485,77 @@ async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies
         .is_empty());
     drop(store);
 }
+
+/// Quotas hold under concurrency: 16 inserts of one tenant at once, against a quota of 5
+/// datasets and then of 3 active jobs, store exactly 5 datasets and 3 jobs, on either backend
+/// (on PostgreSQL the tenant's quota lock orders them; without it several see the same count).
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn racing_inserts_of_one_tenant_stop_exactly_at_its_quotas() {
+    use bopah::store::datasets::Stored;
+    use bopah::store::jobs::Enqueued;
+    let dir = tempfile::tempdir().unwrap();
+    let store = test_store(dir.path()).await;
+    let quotas = bopah::config::TenantQuotas {
+        max_datasets: 5,
+        ..Default::default()
+    };
+    let uploads: Vec<_> = (0..16)
+        .map(|i| {
+            let store = store.clone();
+            tokio::spawn(async move {
+                let id = format!("d{i}");
+                let stored = bopah::store::datasets::insert(&store.pool, &dataset_row(&id), &quotas, None)
+                    .await
+                    .unwrap();
+                (id, stored)
+            })
+        })
+        .collect();
+    let mut inserted = Vec::new();
+    for upload in uploads {
+        match upload.await.unwrap() {
+            (id, Stored::Inserted) => inserted.push(id),
+            (_, Stored::OverQuota(quota)) => assert_eq!(quota, bopah::config::Quota::Datasets),
+            (_, Stored::KeyTaken) => panic!("no key was given"),
+        }
+    }
+    assert_eq!(inserted.len(), 5, "answers: exactly the quota inserted");
+    let count = bopah::store::datasets::count(&store.pool, Some("default"))
+        .await
+        .unwrap();
+    assert_eq!(count, 5, "rows: exactly the quota stored");
+
+    let submissions: Vec<_> = (0..16)
+        .map(|i| {
+            let store = store.clone();
+            let dataset = inserted[0].clone();
+            tokio::spawn(async move {
+                let id = format!("j{i}");
+                let job = bopah::store::jobs::NewJob {
+                    id: &id,
+                    dataset_id: &dataset,
+                    algorithm: Algorithm::Bopah,
+                    params: "{}",
+                    seed: 0,
+                    spec: None,
+                    tenant: "default",
+                };
+                bopah::store::jobs::insert(&store.pool, job, 3, None).await.unwrap()
+            })
+        })
+        .collect();
+    let mut queued = 0;
+    for submission in submissions {
+        match submission.await.unwrap() {
+            Enqueued::Queued(_) => queued += 1,
+            Enqueued::OverQuota => {}
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(queued, 3);
+    let (rows,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM jobs")
+        .fetch_one(&store.pool)
+        .await
+        .unwrap();
+    assert_eq!(rows, 3);
+}

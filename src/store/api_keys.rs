@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use sqlx::AnyPool;
+use sqlx::{Any, AnyPool, Transaction};
 
 use super::{file_error, now, StoreError};
 use crate::auth::{self, NewKey, Role};
@@ -76,6 +76,21 @@ pub async fn insert(
     .await?;
     tx.commit().await?;
     Ok(row)
+}
+
+/// Serialise `tenant`'s quota checks until `tx` ends. The quota checks are in the statements
+/// that insert a dataset or job. SQLite runs one writer at a time, so they are exact there as
+/// they are. PostgreSQL runs them under READ COMMITTED, where two transactions of one tenant
+/// would both see the count before either insert: a transaction-scoped advisory lock on the
+/// tenant's name makes the second wait for the first to commit.
+pub async fn lock_tenant_quotas(tx: &mut Transaction<'_, Any>, tenant: &str) -> Result<(), StoreError> {
+    if tx.backend_name() == "PostgreSQL" {
+        sqlx::query("SELECT CAST(1 AS BIGINT) FROM (SELECT pg_advisory_xact_lock(hashtext($1))) AS locked")
+            .bind(tenant)
+            .execute(&mut **tx)
+            .await?;
+    }
+    Ok(())
 }
 
 pub async fn get(pool: &AnyPool, id: &str) -> Result<Option<KeyRow>, StoreError> {

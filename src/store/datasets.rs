@@ -2,6 +2,7 @@
 
 use sqlx::{Any, AnyPool, Transaction};
 
+use super::api_keys;
 use super::idempotency::{self, Answer, IdempotencyKey};
 
 use super::StoreError;
@@ -53,6 +54,7 @@ pub async fn insert(
     key: Option<(&IdempotencyKey, &Answer)>,
 ) -> Result<Stored, StoreError> {
     let mut tx = pool.begin().await?;
+    api_keys::lock_tenant_quotas(&mut tx, &row.tenant).await?;
     if let Some((key, answer)) = key {
         if !idempotency::record(&mut tx, key, answer).await? {
             return Ok(Stored::KeyTaken);

@@ -15,6 +15,7 @@ use std::time::Duration;
 
 use sqlx::AnyPool;
 
+use super::api_keys;
 use super::idempotency::{self, Answer, IdempotencyKey};
 use super::{now, Backend, StoreError};
 use crate::vocabulary::{Algorithm, ErrorCode, JobStatus};
@@ -98,6 +99,7 @@ pub async fn insert(
     key: Option<(&IdempotencyKey, &RenderAnswer<'_>)>,
 ) -> Result<Enqueued, StoreError> {
     let mut tx = pool.begin().await?;
+    api_keys::lock_tenant_quotas(&mut tx, job.tenant).await?;
     let row: Option<JobRow> = sqlx::query_as(
         "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at, spec, tenant)
          SELECT $1, $2, $3, $4, $5, 'queued', $6, $7, $8
