@@ -116,3 +116,32 @@ impl Pendulum {
         }
     }
 }
+
+impl super::environment::Environment for Pendulum {
+    fn observation_dim(&self) -> usize {
+        3
+    }
+
+    fn action_dim(&self) -> usize {
+        1
+    }
+
+    fn horizon(&self) -> usize {
+        HORIZON
+    }
+
+    fn reset(&mut self, mut rng: &mut dyn rand::RngCore) -> Vec<f64> {
+        *self = Pendulum::reset(self.version, &mut rng);
+        self.observation().to_vec()
+    }
+
+    fn step(&mut self, action: &[f64]) -> super::environment::EnvStep {
+        let step = Pendulum::step(self, action[0]);
+        super::environment::EnvStep {
+            observation: step.observation.to_vec(),
+            reward: step.reward,
+            terminal: step.terminal,
+            timeout: step.timeout,
+        }
+    }
+}

@@ -1,0 +1,153 @@
+//! The MuJoCo environments (feature `mujoco`) against Gymnasium itself: for each of Hopper-v4,
+//! Walker2d-v4 and HalfCheetah-v4, 20 start states of the reset distribution and 1,000 uniform
+//! random actions from each are rolled out here and by `gymnasium_rollouts.py` in Gymnasium's
+//! own environment; every observation, reward and termination flag must agree within 1e-9.
+//!
+//! Needs `BOPAH_MUJOCO_ASSETS` (Gymnasium's `envs/mujoco/assets` folder) and
+//! `BOPAH_GYMNASIUM_PYTHON` (a Python with `gymnasium[mujoco]`); `scripts/mujoco.sh` makes both.
+#![cfg(feature = "mujoco")]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use bopah_rl::rl::envs::environment::Environment;
+use bopah_rl::rl::envs::mujoco::{MujocoEnv, MujocoTask};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::{json, Value};
+
+const STARTS: usize = 20;
+const STEPS: usize = 1000;
+const TOLERANCE: f64 = 1e-9;
+
+fn required(var: &str) -> String {
+    std::env::var(var).unwrap_or_else(|_| panic!("{var} is not set: run the MuJoCo tests through scripts/mujoco.sh"))
+}
+
+fn environment(task: MujocoTask) -> MujocoEnv {
+    let path = PathBuf::from(required("BOPAH_MUJOCO_ASSETS")).join(task.rules().model_file);
+    let xml = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    MujocoEnv::new(task, &xml).unwrap()
+}
+
+/// Gymnasium's rollouts of `cases` (start states and actions).
+fn gymnasium(task: MujocoTask, cases: &[Value]) -> Value {
+    let dir = std::env::temp_dir().join(format!("bopah-mujoco-{}-{}", std::process::id(), task.as_str()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (input, output) = (dir.join("in.json"), dir.join("out.json"));
+    std::fs::write(
+        &input,
+        json!({ "env": task.gymnasium_id(), "cases": cases }).to_string(),
+    )
+    .unwrap();
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/gymnasium_rollouts.py");
+    let status = Command::new(required("BOPAH_GYMNASIUM_PYTHON"))
+        .arg(&script)
+        .arg(&input)
+        .arg(&output)
+        .status()
+        .unwrap();
+    assert!(status.success(), "{} failed: {status}", script.display());
+    let result = serde_json::from_str(&std::fs::read_to_string(&output).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    result
+}
+
+fn max_difference(ours: &[f64], theirs: &Value) -> f64 {
+    let theirs = theirs.as_array().unwrap();
+    assert_eq!(ours.len(), theirs.len(), "lengths");
+    ours.iter()
+        .zip(theirs)
+        .map(|(a, b)| (a - b.as_f64().unwrap()).abs())
+        .fold(0.0, f64::max)
+}
+
+fn agrees_with_gymnasium(task: MujocoTask, expected_dims: (usize, usize)) {
+    let mut env = environment(task);
+    assert_eq!((env.observation_dim(), env.action_dim()), expected_dims);
+    let mut rng = ChaCha8Rng::seed_from_u64(task as u64);
+    let mut cases = Vec::new();
+    let mut ours = Vec::new();
+    for _ in 0..STARTS {
+        let (qpos, qvel) = env.start_state(&mut rng);
+        let initial = env.set_state(&qpos, &qvel);
+        let actions: Vec<Vec<f64>> = (0..STEPS)
+            .map(|_| (0..env.action_dim()).map(|_| rng.gen_range(-1.0..1.0)).collect())
+            .collect();
+        let steps: Vec<_> = actions.iter().map(|a| env.step(a)).collect();
+        assert!(
+            steps[..STEPS - 1].iter().all(|s| !s.timeout) && steps[STEPS - 1].timeout,
+            "1,000-step limit"
+        );
+        cases.push(json!({ "qpos": qpos, "qvel": qvel, "actions": actions }));
+        ours.push((initial, steps));
+    }
+    let theirs = gymnasium(task, &cases);
+    assert_eq!(theirs["observation_dim"], expected_dims.0);
+    assert_eq!(theirs["action_dim"], expected_dims.1);
+    let (mut worst_obs, mut worst_reward, mut terminations) = (0.0f64, 0.0f64, 0);
+    for ((initial, steps), case) in ours.iter().zip(theirs["cases"].as_array().unwrap()) {
+        worst_obs = worst_obs.max(max_difference(initial, &case["initial"]));
+        for (t, step) in steps.iter().enumerate() {
+            worst_obs = worst_obs.max(max_difference(&step.observation, &case["observations"][t]));
+            worst_reward = worst_reward.max((step.reward - case["rewards"][t].as_f64().unwrap()).abs());
+            assert_eq!(
+                step.terminal,
+                case["terminated"][t].as_bool().unwrap(),
+                "{task:?} step {t}: terminated"
+            );
+            terminations += usize::from(step.terminal);
+        }
+    }
+    eprintln!("{task:?}: max |obs difference| {worst_obs:e}, max |reward difference| {worst_reward:e}, {terminations} terminal steps");
+    assert!(worst_obs <= TOLERANCE, "{task:?}: observations differ by {worst_obs:e}");
+    assert!(
+        worst_reward <= TOLERANCE,
+        "{task:?}: rewards differ by {worst_reward:e}"
+    );
+}
+
+#[test]
+fn hopper_v4_agrees_with_gymnasium() {
+    agrees_with_gymnasium(MujocoTask::HopperV4, (11, 3));
+}
+
+#[test]
+fn walker2d_v4_agrees_with_gymnasium() {
+    agrees_with_gymnasium(MujocoTask::Walker2dV4, (17, 6));
+}
+
+#[test]
+fn halfcheetah_v4_agrees_with_gymnasium() {
+    agrees_with_gymnasium(MujocoTask::HalfCheetahV4, (17, 6));
+}
+
+/// The reset rule: positions within the noise scale of the default pose, and velocities so too
+/// for Hopper (uniform), while HalfCheetah's are Gaussian (some beyond one scale).
+#[test]
+fn start_states_follow_the_reset_noise_rules() {
+    for task in MujocoTask::ALL {
+        let env = environment(task);
+        let scale = task.rules().reset_noise_scale;
+        let default_pose = env.qpos().to_vec();
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let draws: Vec<_> = (0..200).map(|_| env.start_state(&mut rng)).collect();
+        for (qpos, _) in &draws {
+            assert!(qpos.iter().zip(&default_pose).all(|(q, q0)| (q - q0).abs() <= scale));
+        }
+        let velocities: Vec<f64> = draws.iter().flat_map(|(_, qvel)| qvel.iter().copied()).collect();
+        let beyond = velocities.iter().filter(|v| v.abs() > scale).count() as f64;
+        match task.rules().velocity_noise {
+            bopah_rl::rl::envs::mujoco::VelocityNoise::Uniform => assert_eq!(beyond, 0.0, "{task:?}"),
+            // P(|z| > 1) = 0.3173 per coordinate: within 5 binomial standard deviations.
+            bopah_rl::rl::envs::mujoco::VelocityNoise::Normal => {
+                let (n, p) = (velocities.len() as f64, 0.3173);
+                let sd = (n * p * (1.0 - p)).sqrt();
+                assert!(
+                    (beyond - n * p).abs() < 5.0 * sd,
+                    "{task:?}: {beyond} of {n} beyond one scale"
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Run a command with MuJoCo at hand (issue 16's `mujoco` feature): a virtual environment with
+# the pinned `mujoco` wheel and `gymnasium[mujoco]` (made once, in target/mujoco-venv), a link
+# folder for the wheel's libmujoco (target/mujoco-lib), and the variables that point at them:
+#   MUJOCO_DYNAMIC_LINK_DIR  the link folder, read by the mujoco-rs build script;
+#   LD_LIBRARY_PATH          the same folder, for the built binaries at run time;
+#   BOPAH_MUJOCO_ASSETS      Gymnasium's model files (envs/mujoco/assets), read at run time;
+#   BOPAH_GYMNASIUM_PYTHON   the environment's Python (the tests drive Gymnasium with it).
+#
+#   scripts/mujoco.sh cargo test --release -p bopah-rl --features mujoco --test mujoco
+set -euo pipefail
+cd "$(dirname "$0")/.."
+venv=target/mujoco-venv
+python=${PYTHON:-python3}
+if ! "$python" -c 'import venv, ensurepip' >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null
+  else
+    echo "python3 with venv and ensurepip is needed (Debian: apt-get install python3-venv)" >&2
+    exit 1
+  fi
+fi
+if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import mujoco, gymnasium' 2>/dev/null; then
+  rm -rf "$venv"
+  mkdir -p target
+  "$python" -m venv "$venv"
+  "$venv/bin/pip" install -q --disable-pip-version-check "mujoco==3.17.0" "gymnasium[mujoco]==1.4.0"
+fi
+package=$("$venv/bin/python" -c 'import mujoco, os; print(os.path.dirname(mujoco.__file__))')
+assets=$("$venv/bin/python" -c 'import gymnasium, os; print(os.path.join(os.path.dirname(gymnasium.__file__), "envs", "mujoco", "assets"))')
+library=$(ls "$package"/libmujoco.so.* | head -1)
+mkdir -p target/mujoco-lib
+ln -sf "$(realpath "$library")" target/mujoco-lib/libmujoco.so
+ln -sf "$(realpath "$library")" "target/mujoco-lib/$(basename "$library")"
+lib=$(realpath target/mujoco-lib)
+export MUJOCO_DYNAMIC_LINK_DIR="$lib"
+export LD_LIBRARY_PATH="$lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+export BOPAH_MUJOCO_ASSETS="$assets"
+export BOPAH_GYMNASIUM_PYTHON="$(cd "$venv/bin" && pwd)/python"
+exec "$@"
