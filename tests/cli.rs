@@ -404,3 +404,121 @@ fn bench_without_the_feature_is_a_usage_error_naming_it() {
         "{stderr}"
     );
 }
+
+/// `bench mujoco-data`, in a binary built with the `bench` and `mujoco` features (through
+/// scripts/mujoco.sh, which sets BOPAH_MUJOCO_ASSETS for the child).
+#[cfg(all(feature = "bench", feature = "mujoco"))]
+mod mujoco_commands {
+    use super::*;
+
+    fn rows(path: &std::path::Path) -> Vec<Value> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    }
+
+    /// Hopper's unhealthy rule read off an observation (`qpos[1:]`, then `qvel` clipped to ±10):
+    /// `Some(true)` when it is surely unhealthy, `Some(false)` surely healthy, `None` when a
+    /// clipped velocity hides whether a state coordinate passed 100.
+    fn hopper_unhealthy(observation: &[Value]) -> Option<bool> {
+        let x: Vec<f64> = observation.iter().map(|v| v.as_f64().unwrap()).collect();
+        let (z, angle) = (x[0], x[1]);
+        if z <= 0.7 || angle.abs() >= 0.2 || x[1..5].iter().any(|q| q.abs() >= 100.0) {
+            return Some(true);
+        }
+        if x[5..].iter().any(|v| v.abs() >= 10.0) {
+            return None;
+        }
+        Some(false)
+    }
+
+    #[test]
+    fn mujoco_data_writes_hopper_rows_that_end_where_the_hopper_falls() {
+        let dir = std::env::temp_dir().join(format!("bopah-mujoco-data-{}", std::process::id()));
+        let run = |name: &str| {
+            let out = dir.join(name);
+            let args = [
+                "bench",
+                "mujoco-data",
+                "--env",
+                "hopper-v4",
+                "--episodes",
+                "4",
+                "--behaviour-steps",
+                "400",
+                "--seed",
+                "5",
+                "--out",
+                out.to_str().unwrap(),
+            ];
+            let (code, stdout, stderr) = bopah(&args);
+            assert_eq!(code, 0, "{stderr}");
+            (out, serde_json::from_str::<Value>(&stdout).unwrap())
+        };
+        let (first, report) = run("a.jsonl");
+        let (second, again) = run("b.jsonl");
+        let bytes = std::fs::read(&first).unwrap();
+        assert_eq!(bytes, std::fs::read(&second).unwrap(), "same seed, same file");
+        assert_eq!(report["sha256"], again["sha256"]);
+        use sha2::Digest;
+        let digest: String = sha2::Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        assert_eq!(report["sha256"], digest.as_str(), "the reported checksum is the file's");
+
+        let rows = rows(&first);
+        assert_eq!(report["transitions"].as_u64(), Some(rows.len() as u64));
+        let mut episodes = 0;
+        for (i, r) in rows.iter().enumerate() {
+            assert_eq!(r["state"].as_array().unwrap().len(), 11);
+            assert_eq!(r["action"].as_array().unwrap().len(), 3);
+            assert!(r["action"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|a| a.as_f64().unwrap().abs() <= 1.0));
+            let last = i + 1 == rows.len() || rows[i + 1]["episode"] != r["episode"];
+            let (terminal, timeout) = (r["terminal"].as_bool().unwrap(), r["timeout"].as_bool().unwrap());
+            assert_eq!(
+                terminal || timeout,
+                last,
+                "row {i}: an episode ends at a terminal or the time limit"
+            );
+            assert_eq!(
+                timeout,
+                r["step"].as_u64() == Some(999),
+                "row {i}: the 1,000-step limit"
+            );
+            if let Some(unhealthy) = hopper_unhealthy(r["next_state"].as_array().unwrap()) {
+                assert_eq!(terminal, unhealthy, "row {i}: terminal exactly when unhealthy");
+            }
+            if last {
+                episodes += 1;
+            } else {
+                assert_eq!(r["next_state"], rows[i + 1]["state"], "row {i}: contiguous");
+            }
+        }
+        assert_eq!(episodes, 4);
+        assert!(rows.iter().any(|r| r["terminal"] == true), "an early policy falls");
+
+        let (code, _, stderr) = bopah(&["bench", "mujoco-data", "--env", "pendulum-v1", "--out", "x.jsonl"]);
+        assert_eq!(code, 2, "{stderr}");
+        assert!(stderr.contains("--env"), "{stderr}");
+        let (code, _, stderr) = bopah(&[
+            "bench",
+            "mujoco-data",
+            "--env",
+            "hopper-v4",
+            "--mujoco-assets",
+            "/nonexistent",
+            "--out",
+            "x.jsonl",
+        ]);
+        assert_eq!(code, 2, "{stderr}");
+        assert!(stderr.contains("--mujoco-assets"), "{stderr}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -3,10 +3,13 @@
 pub mod alpha_density;
 pub mod alpha_sweep;
 pub mod alpha_sweep_continuous;
+pub mod behaviour_data;
 pub mod chaos;
 pub mod critic_step;
 pub mod klac_step;
 pub mod load;
+#[cfg(feature = "mujoco")]
+pub mod mujoco_data;
 pub mod pendulum;
 pub mod pendulum_data;
 pub mod plot;

@@ -1,20 +1,11 @@
-//! `bopah bench pendulum-data`: train the SAC behaviour policy online on Pendulum, collect
-//! episodes with its stochastic policy, and write them as upload-format JSON lines or as a
-//! D4RL-style `.npz`, reporting the behaviour policy's return (of the logged episodes, and of
-//! its mean action).
+//! `bopah bench pendulum-data`: Pendulum's behaviour data (see [`super::behaviour_data`]).
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
-use serde::Serialize;
-use serde_json::json;
+use anyhow::Result;
 
-use crate::data::npz::{write_npz, NpyArray};
-use crate::rl::continuous::behaviour_data::behaviour_episodes;
-use crate::rl::continuous::collect::ContinuousStep;
-use crate::rl::envs::pendulum::PendulumVersion;
+use super::behaviour_data::{write, BehaviourDataReport};
+use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 
 /// Settings.
 #[derive(Debug, Clone)]
@@ -27,121 +18,7 @@ pub struct PendulumData {
     pub out: PathBuf,
 }
 
-/// What was written.
-#[derive(Debug, Clone, Serialize)]
-pub struct PendulumDataReport {
-    pub out: PathBuf,
-    pub episodes: usize,
-    pub transitions: usize,
-    pub behaviour_steps: usize,
-    /// Undiscounted return of the collected episodes.
-    pub behaviour_return_mean: f64,
-    pub behaviour_return_std: f64,
-    /// Return of the behaviour's mean action (mean and standard error over
-    /// `MEAN_ACTION_EPISODES` episodes), the yardstick for policies evaluated by their mean.
-    pub behaviour_mean_action_return_mean: f64,
-    pub behaviour_mean_action_return_std_error: f64,
-    /// Returns of SAC's training episodes (the learning curve up to the checkpoint).
-    pub training_returns: Vec<f64>,
-    pub seconds: f64,
-}
-
-fn write_jsonl(path: &Path, episodes: &[Vec<ContinuousStep>]) -> Result<()> {
-    let mut w =
-        std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
-    for (e, steps) in episodes.iter().enumerate() {
-        for (t, s) in steps.iter().enumerate() {
-            let row = json!({
-                "episode": e, "step": t, "state": s.state, "action": s.action, "reward": s.reward,
-                "next_state": s.next_state, "terminal": s.terminal, "timeout": s.timeout,
-            });
-            writeln!(w, "{row}")?;
-        }
-    }
-    w.flush()?;
-    Ok(())
-}
-
-fn write_d4rl_npz(path: &Path, episodes: &[Vec<ContinuousStep>]) -> Result<()> {
-    let steps: Vec<&ContinuousStep> = episodes.iter().flatten().collect();
-    let n = steps.len();
-    let (od, ad) = (steps[0].state.len(), steps[0].action.len());
-    let flat = |f: &dyn Fn(&ContinuousStep) -> &[f32]| steps.iter().flat_map(|s| f(s).to_vec()).collect::<Vec<f32>>();
-    let arrays = [
-        (
-            "observations",
-            NpyArray::F32 {
-                shape: vec![n, od],
-                data: flat(&|s| &s.state),
-            },
-        ),
-        (
-            "actions",
-            NpyArray::F32 {
-                shape: vec![n, ad],
-                data: flat(&|s| &s.action),
-            },
-        ),
-        (
-            "rewards",
-            NpyArray::F32 {
-                shape: vec![n],
-                data: steps.iter().map(|s| s.reward).collect(),
-            },
-        ),
-        (
-            "next_observations",
-            NpyArray::F32 {
-                shape: vec![n, od],
-                data: flat(&|s| &s.next_state),
-            },
-        ),
-        (
-            "terminals",
-            NpyArray::Bool {
-                shape: vec![n],
-                data: steps.iter().map(|s| s.terminal).collect(),
-            },
-        ),
-        (
-            "timeouts",
-            NpyArray::Bool {
-                shape: vec![n],
-                data: steps.iter().map(|s| s.timeout).collect(),
-            },
-        ),
-    ];
-    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    write_npz(std::io::BufWriter::new(file), &arrays)?;
-    Ok(())
-}
-
-pub fn run(cfg: &PendulumData) -> Result<PendulumDataReport> {
-    let extension = cfg.out.extension().and_then(|e| e.to_str()).unwrap_or("");
-    if extension != "jsonl" && extension != "npz" {
-        bail!("--out must end in .jsonl or .npz, got {}", cfg.out.display());
-    }
-    let t = Instant::now();
-    let data = behaviour_episodes(cfg.version, cfg.behaviour_steps, cfg.episodes, cfg.seed);
-    let episodes = &data.episodes;
-    if let Some(dir) = cfg.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    if extension == "npz" {
-        write_d4rl_npz(&cfg.out, episodes)?;
-    } else {
-        write_jsonl(&cfg.out, episodes)?;
-    }
-    Ok(PendulumDataReport {
-        out: cfg.out.clone(),
-        episodes: episodes.len(),
-        transitions: episodes.iter().map(Vec::len).sum(),
-        behaviour_steps: cfg.behaviour_steps,
-        behaviour_return_mean: data.return_mean,
-        behaviour_return_std: data.return_std,
-        behaviour_mean_action_return_mean: data.mean_action_return.0,
-        behaviour_mean_action_return_std_error: data.mean_action_return.1,
-        training_returns: data.training_returns.clone(),
-        seconds: t.elapsed().as_secs_f64(),
-    })
+pub fn run(cfg: &PendulumData) -> Result<BehaviourDataReport> {
+    let mut env = Pendulum::at(cfg.version, 0.0, 0.0);
+    write(&mut env, cfg.behaviour_steps, cfg.episodes, cfg.seed, &cfg.out)
 }

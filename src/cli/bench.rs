@@ -65,6 +65,10 @@ pub enum BenchCommand {
     CriticStep(CriticStepArgs),
     /// Pendulum behaviour data: SAC trained online, then episodes of its stochastic policy.
     PendulumData(PendulumDataArgs),
+    /// MuJoCo behaviour data (hopper-v4, halfcheetah-v4, walker2d-v4): SAC trained online, then
+    /// episodes of its stochastic policy, in the shapes of pendulum-data.
+    #[cfg(feature = "mujoco")]
+    MujocoData(MujocoDataArgs),
     /// Whole training steps of KLAC, AC-BOPAH (and one hypergradient), BCQ and BEAR: steps per second.
     KlacStep(KlacStepArgs),
     /// Figure 2: AC-BOPAH beside the baselines on Pendulum behaviour data, learning curves and
@@ -187,6 +191,28 @@ pub struct PendulumDataArgs {
     data: BehaviourDataArgs,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// FILE.jsonl (upload rows) or FILE.npz (D4RL keys).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[cfg(feature = "mujoco")]
+#[derive(Args, Debug)]
+pub struct MujocoDataArgs {
+    /// hopper-v4, halfcheetah-v4 or walker2d-v4.
+    #[arg(long)]
+    env: String,
+    #[arg(long, default_value_t = 1000, value_parser = positive_usize())]
+    episodes: usize,
+    /// SAC steps before collecting (the paper: half a million).
+    #[arg(long, default_value_t = 500_000, value_parser = positive_usize())]
+    behaviour_steps: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Gymnasium's `envs/mujoco/assets` folder (the model files are read from the installed
+    /// package; scripts/mujoco.sh sets the variable).
+    #[arg(long, env = "BOPAH_MUJOCO_ASSETS")]
+    mujoco_assets: PathBuf,
     /// FILE.jsonl (upload rows) or FILE.npz (D4RL keys).
     #[arg(long)]
     out: PathBuf,
@@ -508,6 +534,35 @@ fn bench_pendulum_data(a: PendulumDataArgs) -> Result<Option<serde_json::Value>,
     Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
 }
 
+/// `bopah bench mujoco-data`.
+#[cfg(feature = "mujoco")]
+fn bench_mujoco_data(a: MujocoDataArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let task = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if ext != "jsonl" && ext != "npz" {
+        return Err(arg_err("--out", "must end in .jsonl or .npz"));
+    }
+    if !a.mujoco_assets.join("hopper.xml").is_file() {
+        return Err(arg_err(
+            "--mujoco-assets",
+            format!(
+                "{} has no hopper.xml: give gymnasium's envs/mujoco/assets folder",
+                a.mujoco_assets.display()
+            ),
+        ));
+    }
+    let cfg = bench::mujoco_data::MujocoData {
+        task,
+        assets: a.mujoco_assets,
+        episodes: a.episodes,
+        behaviour_steps: a.behaviour_steps,
+        seed: a.seed,
+        out: a.out,
+    };
+    let r = bench::mujoco_data::run(&cfg)?;
+    Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
+}
+
 /// `bopah bench critic-step`.
 fn bench_critic_step(a: CriticStepArgs) -> Result<Option<serde_json::Value>, CliError> {
     let r = bench::critic_step::run(a.in_dim, a.hidden, a.batch, a.steps, a.repeats, a.seed)?;
@@ -613,6 +668,8 @@ pub fn run(command: BenchCommand) -> Result<Option<serde_json::Value>, CliError>
         BenchCommand::Load(a) => bench_load(a),
         BenchCommand::Queue(a) => bench_queue(a),
         BenchCommand::Chaos(a) => bench_chaos(a),
+        #[cfg(feature = "mujoco")]
+        BenchCommand::MujocoData(a) => bench_mujoco_data(a),
         BenchCommand::ScaleProblem(a) => bench_scale_problem(a),
     }
 }

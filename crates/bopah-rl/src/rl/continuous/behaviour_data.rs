@@ -1,14 +1,16 @@
 //! The logged data of the continuous experiments: a behaviour policy (the project's SAC, trained
-//! online on Pendulum for a given number of steps, so that it is clearly sub-optimal), then
+//! online on Pendulum or a MuJoCo task for a given number of steps, so that it is clearly
+//! sub-optimal), then
 //! episodes of its stochastic policy, and what that policy is worth (its sampled return and the
 //! return of its mean action, each from an RNG stream of its own).
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::collect::{collect_pendulum, ContinuousStep};
-use super::sac::{train_on_pendulum, SacConfig};
-use crate::rl::envs::pendulum::PendulumVersion;
+use super::collect::{collect_episodes, ContinuousStep};
+use super::sac::{train_online, SacConfig};
+use crate::rl::envs::environment::Environment;
+use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 use crate::rl::metrics::summarise;
 
 /// Episodes of the behaviour policy's mean action run to measure it, from starts of their own
@@ -31,27 +33,37 @@ pub struct BehaviourData {
     pub training_returns: Vec<f64>,
 }
 
-/// The behaviour data: SAC trained for `behaviour_steps`, then `episodes` episodes of its
-/// stochastic policy, with their return, SAC's training-episode returns and the return of its
-/// mean action.
+/// The behaviour data on Pendulum; see [`behaviour_episodes_in`].
 pub fn behaviour_episodes(
     version: PendulumVersion,
     behaviour_steps: usize,
     episodes: usize,
     seed: u64,
 ) -> BehaviourData {
+    behaviour_episodes_in(&mut Pendulum::at(version, 0.0, 0.0), behaviour_steps, episodes, seed)
+}
+
+/// The behaviour data in `env`: SAC trained for `behaviour_steps`, then `episodes` episodes of
+/// its stochastic policy, with their return, SAC's training-episode returns and the return of
+/// its mean action.
+pub fn behaviour_episodes_in(
+    env: &mut dyn Environment,
+    behaviour_steps: usize,
+    episodes: usize,
+    seed: u64,
+) -> BehaviourData {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut training_returns = Vec::new();
-    let agent = train_on_pendulum(version, behaviour_steps, SacConfig::default(), &mut rng, &mut |_, r| {
+    let agent = train_online(env, behaviour_steps, SacConfig::default(), &mut rng, &mut |_, r| {
         training_returns.push(r)
     });
-    let episodes = collect_pendulum(&agent, version, episodes, true, &mut rng);
+    let episodes = collect_episodes(&agent, env, episodes, true, &mut rng);
     let (return_mean, return_std) = mean_and_std(&returns(&episodes));
     let mut mean_action_rng = ChaCha8Rng::seed_from_u64(seed);
     mean_action_rng.set_stream(1);
-    let by_mean = returns(&collect_pendulum(
+    let by_mean = returns(&collect_episodes(
         &agent,
-        version,
+        env,
         MEAN_ACTION_EPISODES,
         false,
         &mut mean_action_rng,
@@ -87,6 +99,8 @@ fn mean_and_std(xs: &[f64]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rl::continuous::collect::collect_pendulum;
+    use crate::rl::continuous::sac::train_on_pendulum;
 
     /// Measuring the mean action takes nothing from the data's RNG: the logged episodes are
     /// those of training and collecting alone, and the mean-action return is that of episodes

@@ -1,12 +1,14 @@
-//! Behaviour data: episodes of a stochastic policy on Pendulum, with terminal and timeout kept
-//! apart (Pendulum only times out); and the same policy's mean action, as evaluations act.
+//! Behaviour data: episodes of a stochastic policy in an environment (Pendulum, or a MuJoCo
+//! task), with terminal and timeout kept apart (Pendulum only times out); and the same
+//! policy's mean action, as evaluations act.
 
 use rand::Rng;
 
-use super::sac::{pendulum_observation, Sac};
-use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
+use super::sac::{as_f32, Sac};
+use crate::rl::envs::environment::Environment;
+use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 
-/// One logged step; the action in environment units (torque in [-2, 2]).
+/// One logged step; the action in environment units (Pendulum: torque in [-2, 2]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ContinuousStep {
     pub state: Vec<f32>,
@@ -17,8 +19,7 @@ pub struct ContinuousStep {
     pub timeout: bool,
 }
 
-/// Run `episodes` full episodes with the agent's policy: sampled when `stochastic`, else the
-/// mean action (tanh of the Gaussian mean), which is how true-return evaluations act.
+/// Run `episodes` full episodes on Pendulum; see [`collect_episodes`].
 pub fn collect_pendulum(
     agent: &Sac,
     version: PendulumVersion,
@@ -26,20 +27,35 @@ pub fn collect_pendulum(
     stochastic: bool,
     rng: &mut impl Rng,
 ) -> Vec<Vec<ContinuousStep>> {
+    collect_episodes(agent, &mut Pendulum::at(version, 0.0, 0.0), episodes, stochastic, rng)
+}
+
+/// Run `episodes` full episodes in `env` with the agent's policy: sampled when `stochastic`,
+/// else the mean action (tanh of the Gaussian mean), which is how true-return evaluations act.
+/// Actions are logged in the environment's units, as f32, and the environment is stepped with
+/// exactly the logged values.
+pub fn collect_episodes<R: Rng>(
+    agent: &Sac,
+    env: &mut dyn Environment,
+    episodes: usize,
+    stochastic: bool,
+    rng: &mut R,
+) -> Vec<Vec<ContinuousStep>> {
+    let scale = env.max_action();
     (0..episodes)
         .map(|_| {
-            let mut env = Pendulum::reset(version, rng);
+            let mut obs = as_f32(&env.reset(rng));
             let mut steps = Vec::new();
             loop {
-                let obs = pendulum_observation(&env);
-                let a = agent.act(&obs, stochastic, rng)[0];
-                let u = (f64::from(a) * MAX_TORQUE) as f32;
-                let step = env.step(f64::from(u));
+                let a = agent.act(&obs, stochastic, rng);
+                let action: Vec<f32> = a.iter().map(|&a| (f64::from(a) * scale) as f32).collect();
+                let step = env.step(&action.iter().map(|&u| f64::from(u)).collect::<Vec<f64>>());
+                let next = as_f32(&step.observation);
                 steps.push(ContinuousStep {
-                    state: obs.to_vec(),
-                    action: vec![u],
+                    state: std::mem::replace(&mut obs, next.clone()),
+                    action,
                     reward: step.reward as f32,
-                    next_state: pendulum_observation(&env).to_vec(),
+                    next_state: next,
                     terminal: step.terminal,
                     timeout: step.timeout,
                 });
@@ -58,6 +74,7 @@ mod tests {
 
     use super::*;
     use crate::rl::continuous::sac::SacConfig;
+    use crate::rl::envs::pendulum::MAX_TORQUE;
 
     #[test]
     fn mean_action_episodes_act_by_the_tanh_of_the_mean_and_sampled_ones_do_not() {

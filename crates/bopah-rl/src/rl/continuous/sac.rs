@@ -12,7 +12,8 @@ use super::tanh_gaussian::{clamp_log_std, sample};
 use super::transitions::Transitions;
 use super::{concat_rows, standard_normal};
 use crate::rl::adam::Adam;
-use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
+use crate::rl::envs::environment::Environment;
+use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
 
 /// SAC's hyperparameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -266,9 +267,7 @@ pub fn pendulum_observation(env: &Pendulum) -> [f32; 3] {
     [o[0] as f32, o[1] as f32, o[2] as f32]
 }
 
-/// Train SAC online on Pendulum for `steps` environment steps (one update per step once the
-/// buffer holds `learning_starts` transitions). `progress(step, episode_return)` is called at
-/// each episode end.
+/// Train SAC online on Pendulum for `steps` environment steps; see [`train_online`].
 pub fn train_on_pendulum(
     version: PendulumVersion,
     steps: usize,
@@ -276,29 +275,52 @@ pub fn train_on_pendulum(
     rng: &mut impl Rng,
     progress: &mut dyn FnMut(usize, f64),
 ) -> Sac {
-    let mut agent = Sac::new(3, 1, config, rng);
-    let mut buffer = ReplayBuffer::new(3, 1);
-    let mut env = Pendulum::reset(version, rng);
+    train_online(&mut Pendulum::at(version, 0.0, 0.0), steps, config, rng, progress)
+}
+
+/// Train SAC online in `env` for `steps` environment steps (one update per step once the
+/// buffer holds `learning_starts` transitions; uniform random actions for the first
+/// `random_steps`). Actions in (-1, 1) are scaled by the environment's `max_action`. A terminal
+/// step is stored as absorbing, a timeout is not. `progress(step, episode_return)` is called at
+/// each episode end.
+pub fn train_online<R: Rng>(
+    env: &mut dyn Environment,
+    steps: usize,
+    config: SacConfig,
+    rng: &mut R,
+    progress: &mut dyn FnMut(usize, f64),
+) -> Sac {
+    let (od, ad, scale) = (env.observation_dim(), env.action_dim(), env.max_action());
+    let mut agent = Sac::new(od, ad, config, rng);
+    let mut buffer = ReplayBuffer::new(od, ad);
+    let mut obs = as_f32(&env.reset(rng));
     let mut episode_return = 0.0;
     for t in 0..steps {
-        let obs = pendulum_observation(&env);
-        let a = if t < agent.config.random_steps {
-            rng.gen_range(-1.0f32..1.0)
+        let a: Vec<f32> = if t < agent.config.random_steps {
+            (0..ad).map(|_| rng.gen_range(-1.0f32..1.0)).collect()
         } else {
-            agent.act(&obs, true, rng)[0]
+            agent.act(&obs, true, rng)
         };
-        let step = env.step(f64::from(a) * MAX_TORQUE);
+        let action: Vec<f64> = a.iter().map(|&a| f64::from(a) * scale).collect();
+        let step = env.step(&action);
         episode_return += step.reward;
-        let next = pendulum_observation(&env);
-        buffer.push(&obs, &[a], step.reward as f32, &next, step.terminal);
+        let next = as_f32(&step.observation);
+        buffer.push(&obs, &a, step.reward as f32, &next, step.terminal);
         if buffer.len() >= agent.config.learning_starts.max(agent.config.batch) {
             agent.update(&buffer, rng);
         }
         if step.terminal || step.timeout {
             progress(t + 1, episode_return);
-            env = Pendulum::reset(version, rng);
+            obs = as_f32(&env.reset(rng));
             episode_return = 0.0;
+        } else {
+            obs = next;
         }
     }
     agent
+}
+
+/// An observation as the networks take it.
+pub fn as_f32(observation: &[f64]) -> Vec<f32> {
+    observation.iter().map(|&x| x as f32).collect()
 }

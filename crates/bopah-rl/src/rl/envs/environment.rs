@@ -22,6 +22,9 @@ pub trait Environment {
     fn action_dim(&self) -> usize;
     /// Steps before the time limit.
     fn horizon(&self) -> usize;
+    /// Every action coordinate lies in `[-max_action, max_action]` (policies act in (-1, 1) and
+    /// are scaled by it).
+    fn max_action(&self) -> f64;
     /// A start state drawn from the environment's reset distribution; its observation.
     fn reset(&mut self, rng: &mut dyn RngCore) -> Vec<f64>;
     /// Apply `action` (length [`Environment::action_dim`]).

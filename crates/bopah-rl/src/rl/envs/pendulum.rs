@@ -130,6 +130,10 @@ impl super::environment::Environment for Pendulum {
         HORIZON
     }
 
+    fn max_action(&self) -> f64 {
+        MAX_TORQUE
+    }
+
     fn reset(&mut self, mut rng: &mut dyn rand::RngCore) -> Vec<f64> {
         *self = Pendulum::reset(self.version, &mut rng);
         self.observation().to_vec()

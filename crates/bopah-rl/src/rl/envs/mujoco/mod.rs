@@ -34,6 +34,8 @@ pub struct MujocoEnv {
     init_qpos: Vec<f64>,
     /// The length of one environment step (`timestep x frame_skip`).
     dt: f64,
+    /// The largest |bound| of the actuators' control ranges (1 for all three tasks).
+    max_action: f64,
     steps: usize,
 }
 
@@ -47,6 +49,11 @@ impl MujocoEnv {
         })?;
         let dt = model.opt().timestep * rules.frame_skip as f64;
         let init_qpos = model.qpos0().to_vec();
+        let max_action = model
+            .actuator_ctrlrange()
+            .iter()
+            .flat_map(|range| range.iter().map(|b| b.abs()))
+            .fold(0.0, f64::max);
         let mut data = MjData::new(Box::new(model));
         data.forward();
         Ok(MujocoEnv {
@@ -55,6 +62,7 @@ impl MujocoEnv {
             data,
             init_qpos,
             dt,
+            max_action,
             steps: 0,
         })
     }
@@ -129,6 +137,10 @@ impl Environment for MujocoEnv {
 
     fn horizon(&self) -> usize {
         HORIZON
+    }
+
+    fn max_action(&self) -> f64 {
+        self.max_action
     }
 
     fn reset(&mut self, rng: &mut dyn RngCore) -> Vec<f64> {

@@ -1,6 +1,6 @@
 //! The MuJoCo environments (feature `mujoco`) against Gymnasium itself: for each of Hopper-v4,
 //! Walker2d-v4 and HalfCheetah-v4, 20 start states of the reset distribution and 1,000 uniform
-//! random actions from each are rolled out here and by `gymnasium_rollouts.py` in Gymnasium's
+//! random actions from each are rolled out here and by `support/gymnasium_rollouts.py` in Gymnasium's
 //! own environment; every observation, reward and termination flag must agree within 1e-9.
 //!
 //! Needs `BOPAH_MUJOCO_ASSETS` (Gymnasium's `envs/mujoco/assets` folder) and
@@ -10,8 +10,8 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use bopah_rl::rl::envs::environment::Environment;
-use bopah_rl::rl::envs::mujoco::{MujocoEnv, MujocoTask};
+use bopah::rl::envs::environment::Environment;
+use bopah::rl::envs::mujoco::{MujocoEnv, MujocoTask};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
@@ -40,7 +40,7 @@ fn gymnasium(task: MujocoTask, cases: &[Value]) -> Value {
         json!({ "env": task.gymnasium_id(), "cases": cases }).to_string(),
     )
     .unwrap();
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/gymnasium_rollouts.py");
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/support/gymnasium_rollouts.py");
     let status = Command::new(required("BOPAH_GYMNASIUM_PYTHON"))
         .arg(&script)
         .arg(&input)
@@ -138,9 +138,9 @@ fn start_states_follow_the_reset_noise_rules() {
         let velocities: Vec<f64> = draws.iter().flat_map(|(_, qvel)| qvel.iter().copied()).collect();
         let beyond = velocities.iter().filter(|v| v.abs() > scale).count() as f64;
         match task.rules().velocity_noise {
-            bopah_rl::rl::envs::mujoco::VelocityNoise::Uniform => assert_eq!(beyond, 0.0, "{task:?}"),
+            bopah::rl::envs::mujoco::VelocityNoise::Uniform => assert_eq!(beyond, 0.0, "{task:?}"),
             // P(|z| > 1) = 0.3173 per coordinate: within 5 binomial standard deviations.
-            bopah_rl::rl::envs::mujoco::VelocityNoise::Normal => {
+            bopah::rl::envs::mujoco::VelocityNoise::Normal => {
                 let (n, p) = (velocities.len() as f64, 0.3173);
                 let sd = (n * p * (1.0 - p)).sqrt();
                 assert!(
