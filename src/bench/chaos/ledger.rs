@@ -34,8 +34,8 @@ struct Entries {
     attempted: BTreeSet<String>,
     /// Acknowledged jobs (202): id -> what identifies its result.
     jobs: BTreeMap<String, JobKey>,
-    /// The first finished state seen of a job: status, the policy's answer if it succeeded,
-    /// and whether it took more than one attempt.
+    /// The first finished state seen of a job: status, the policy's answer if it succeeded (its
+    /// error code if it failed), and whether it took more than one attempt.
     finished: BTreeMap<String, (String, Option<String>, bool)>,
     /// Datasets checked at least once.
     dataset_checked: BTreeSet<String>,
@@ -65,6 +65,9 @@ pub struct Tally {
     pub jobs_succeeded: usize,
     pub jobs_canceled: usize,
     pub jobs_failed: usize,
+    /// Failed jobs by error code (`interrupted`: started `--max-attempts` times; `dataset_missing`:
+    /// its dataset deleted first). An `internal` failure is a violation.
+    pub jobs_failed_by_code: BTreeMap<String, usize>,
     /// Succeeded after at least one interrupted attempt.
     pub finished_after_interruption: usize,
     pub rerun_pairs_compared: usize,
@@ -236,8 +239,17 @@ impl Ledger {
             }
             let answer = match j["policy_id"].as_str() {
                 Some(p) if status == "succeeded" => Self::policy_answer(client, p, key.states).await?,
+                // A failed job's answer is its error code (a restart must not change it either).
+                _ if status == "failed" => Some(j["error"]["code"].as_str().unwrap_or("").to_string()),
                 _ => None,
             };
+            if status == "failed"
+                && answer
+                    .as_deref()
+                    .is_none_or(|code| code == "internal" || code.is_empty())
+            {
+                self.violation(format!("job {id} failed with an internal error: {}", j["error"]));
+            }
             if status == "succeeded" && answer.is_none() {
                 self.violation(format!("succeeded job {id}: its policy does not answer"));
             }
@@ -275,7 +287,11 @@ impl Ledger {
                     }
                 }
                 "canceled" => tally.jobs_canceled += 1,
-                _ => tally.jobs_failed += 1,
+                _ => {
+                    tally.jobs_failed += 1;
+                    let code = answer.clone().unwrap_or_default();
+                    *tally.jobs_failed_by_code.entry(code).or_default() += 1;
+                }
             }
         }
         let mut differ = 0;
