@@ -4,7 +4,9 @@
 # VAE-BC, BCQ and BEAR, 5 seeds x 200,000 steps, 30 evaluation episodes every 10,000 steps.
 # It runs for days on 2 cores. It resumes: finished runs are kept in docs/results/figure2/runs
 # (commit them as they appear) and unfinished ones restart from their last checkpoint, so just
-# run this script again after a restart. With --kept-only it writes the tables and plots from
+# run this script again after a restart. The checkpoints of the runs in flight are committed
+# too, at the end of a session (git add docs/results/figure2/runs): a later session may start on
+# a new machine, where an uncommitted checkpoint is lost. With --kept-only it writes the tables and plots from
 # the finished runs and trains nothing.
 #
 #   scripts/figure2.sh              start (or resume) in the background; log in target/figure2.log
