@@ -7,19 +7,13 @@
 #   BOPAH_MUJOCO_ASSETS      Gymnasium's model files (envs/mujoco/assets), read at run time;
 #   BOPAH_GYMNASIUM_PYTHON   the environment's Python (the tests drive Gymnasium with it).
 #
-#   scripts/mujoco.sh cargo test --release -p bopah-rl --features mujoco --test mujoco
+#   scripts/mujoco.sh cargo test --release --features bench,mujoco --test mujoco
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=target/mujoco-venv
 python=${PYTHON:-python3}
-if ! "$python" -c 'import venv, ensurepip' >/dev/null 2>&1; then
-  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null
-  else
-    echo "python3 with venv and ensurepip is needed (Debian: apt-get install python3-venv)" >&2
-    exit 1
-  fi
-fi
+. scripts/python_venv.sh
+need_venv "$python"
 if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import mujoco, gymnasium' 2>/dev/null; then
   rm -rf "$venv"
   mkdir -p target

@@ -7,14 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV="${VENV:-target/python-client-venv}"
 PYTHON="${PYTHON:-python3}"
-if ! "$PYTHON" -c 'import venv, ensurepip' >/dev/null 2>&1; then
-  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null
-  else
-    echo "python3 with venv and ensurepip is needed (Debian: apt-get install python3-venv)" >&2
-    exit 1
-  fi
-fi
+. scripts/python_venv.sh
+need_venv "$PYTHON"
 [ -x target/release/bopah ] || cargo build --release
 if [ ! -x "$VENV/bin/python" ]; then
   "$PYTHON" -m venv "$VENV"
