@@ -537,16 +537,17 @@ fn bench_pendulum_data(a: PendulumDataArgs) -> Result<Option<serde_json::Value>,
 /// `bopah bench mujoco-data`.
 #[cfg(feature = "mujoco")]
 fn bench_mujoco_data(a: MujocoDataArgs) -> Result<Option<serde_json::Value>, CliError> {
-    let task = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let task: crate::rl::envs::mujoco::MujocoTask = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
     let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
     if ext != "jsonl" && ext != "npz" {
         return Err(arg_err("--out", "must end in .jsonl or .npz"));
     }
-    if !a.mujoco_assets.join("hopper.xml").is_file() {
+    let model_file = task.rules().model_file;
+    if !a.mujoco_assets.join(model_file).is_file() {
         return Err(arg_err(
             "--mujoco-assets",
             format!(
-                "{} has no hopper.xml: give gymnasium's envs/mujoco/assets folder",
+                "{} has no {model_file}: give gymnasium's envs/mujoco/assets folder",
                 a.mujoco_assets.display()
             ),
         ));

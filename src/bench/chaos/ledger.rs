@@ -243,11 +243,7 @@ impl Ledger {
                 _ if status == "failed" => Some(j["error"]["code"].as_str().unwrap_or("").to_string()),
                 _ => None,
             };
-            if status == "failed"
-                && answer
-                    .as_deref()
-                    .is_none_or(|code| code == "internal" || code.is_empty())
-            {
+            if status == "failed" && matches!(answer.as_deref(), Some("internal" | "")) {
                 self.violation(format!("job {id} failed with an internal error: {}", j["error"]));
             }
             if status == "succeeded" && answer.is_none() {
