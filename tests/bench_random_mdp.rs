@@ -96,11 +96,11 @@ fn random_mdp_bench_resumes_from_a_torn_file_and_gives_the_same_rows() {
 /// instead of training again; other settings train again.
 #[test]
 fn the_pendulum_bench_resumes_run_by_run() {
-    use bopah::bench::pendulum::{run as pendulum, PendulumBench};
+    use bopah::bench::continuous_protocol::{run as pendulum, ContinuousBench};
     use bopah::rl::envs::pendulum::PendulumVersion;
     let dir = tempfile::tempdir().unwrap();
-    let cfg = |steps: u64| PendulumBench {
-        version: PendulumVersion::V1,
+    let cfg = |steps: u64| ContinuousBench {
+        task: bopah::bench::continuous_task::ContinuousTask::Pendulum(PendulumVersion::V1),
         episodes: 4,
         behaviour_steps: 200,
         algorithms: vec!["bc".into(), "ac-bopah".into()],
@@ -135,7 +135,7 @@ fn the_pendulum_bench_resumes_run_by_run() {
     assert_eq!(longer["runs"][1]["evaluations"].as_array().unwrap().len(), 3);
     // Kept only: a missing run is listed, not trained; the kept ones are summarised as they are.
     std::fs::remove_file(dir.path().join("runs/bc-seed0.json")).unwrap();
-    let summary_only = PendulumBench {
+    let summary_only = ContinuousBench {
         kept_only: true,
         ..cfg(30)
     };
@@ -185,7 +185,7 @@ fn the_pendulum_bench_resumes_run_by_run() {
         "a partial summary does not claim every seed"
     );
     // Settings no record has: an error, not an empty summary.
-    let none = pendulum(&PendulumBench {
+    let none = pendulum(&ContinuousBench {
         kept_only: true,
         ..cfg(40)
     });
@@ -196,14 +196,16 @@ fn the_pendulum_bench_resumes_run_by_run() {
 /// with the uninterrupted run's numbers; a checkpoint noted with other settings is ignored.
 #[test]
 fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
-    use bopah::bench::pendulum::{checkpoint_paths, job_spec, run as pendulum, run_settings, PendulumBench};
+    use bopah::bench::continuous_protocol::{
+        checkpoint_paths, job_spec, run as pendulum, run_settings, ContinuousBench,
+    };
     use bopah::data::continuous::ContinuousDataset;
     use bopah::rl::continuous::behaviour_data::behaviour_episodes;
     use bopah::rl::envs::pendulum::PendulumVersion;
     use bopah::training::continuous::{run_continuous_job, Checkpointing};
     use std::ops::ControlFlow;
-    let cfg = |out: &std::path::Path| PendulumBench {
-        version: PendulumVersion::V1,
+    let cfg = |out: &std::path::Path| ContinuousBench {
+        task: bopah::bench::continuous_task::ContinuousTask::Pendulum(PendulumVersion::V1),
         episodes: 4,
         behaviour_steps: 200,
         algorithms: vec!["ac-bopah".into()],
@@ -229,7 +231,7 @@ fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
     // A sitting stopped after step 12 leaves the step-10 checkpoint, as the bench writes it.
     let dir = tempfile::tempdir().unwrap();
     let c = cfg(dir.path());
-    let episodes = behaviour_episodes(c.version, c.behaviour_steps, c.episodes, 0).episodes;
+    let episodes = behaviour_episodes(PendulumVersion::V1, c.behaviour_steps, c.episodes, 0).episodes;
     let data = ContinuousDataset::from_collected(&episodes);
     let spec = job_spec(&c, "ac-bopah", data.episodes.len()).unwrap();
     let mut kept = Vec::new();
@@ -294,11 +296,11 @@ fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
 #[test]
 fn the_continuous_alpha_sweep_freezes_alpha_and_summarises_its_kept_runs() {
     use bopah::bench::alpha_sweep_continuous::{label, run as sweep};
-    use bopah::bench::pendulum::{PendulumBench, RunSummary};
+    use bopah::bench::continuous_protocol::{ContinuousBench, RunSummary};
     use bopah::rl::envs::pendulum::PendulumVersion;
     let dir = tempfile::tempdir().unwrap();
-    let protocol = PendulumBench {
-        version: PendulumVersion::V1,
+    let protocol = ContinuousBench {
+        task: bopah::bench::continuous_task::ContinuousTask::Pendulum(PendulumVersion::V1),
         episodes: 4,
         behaviour_steps: 200,
         algorithms: Vec::new(),

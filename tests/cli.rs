@@ -521,4 +521,76 @@ mod mujoco_commands {
         assert!(stderr.contains("--mujoco-assets"), "{stderr}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
+
+    /// `bench mujoco` on a tiny Hopper protocol: every run evaluated in Hopper at each interval
+    /// (a Hopper episode earns the healthy reward until it falls, so returns are positive; a
+    /// Pendulum one never is), KLAC at the protocol's alpha 1, and a second sitting that keeps
+    /// the finished runs instead of training them again.
+    #[test]
+    fn bench_mujoco_evaluates_in_hopper_and_keeps_its_runs() {
+        let dir = std::env::temp_dir().join(format!("bopah-bench-mujoco-{}", std::process::id()));
+        let out = dir.join("hopper");
+        let args = [
+            "bench",
+            "mujoco",
+            "--env",
+            "hopper-v4",
+            "--episodes",
+            "6",
+            "--behaviour-steps",
+            "300",
+            "--algorithms",
+            "bc,klac",
+            "--seeds",
+            "2",
+            "--steps",
+            "40",
+            "--eval-interval",
+            "20",
+            "--eval-episodes",
+            "3",
+            "--jobs",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        let (code, stdout, stderr) = bopah(&args);
+        assert_eq!(code, 0, "{stderr}");
+        let first: Value = serde_json::from_str(&stdout).unwrap();
+        assert_eq!(first["environment"], "hopper-v4");
+        let runs = first["runs"].as_array().unwrap();
+        assert_eq!(runs.len(), 4, "two algorithms, two seeds");
+        for r in runs {
+            let steps: Vec<u64> = r["evaluations"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|e| e["step"].as_u64().unwrap())
+                .collect();
+            assert_eq!(steps, [20, 40], "{r}");
+            for e in r["evaluations"].as_array().unwrap() {
+                assert_eq!(e["episodes"], 3);
+                let by_mean = e["mean_action_return"].as_f64().unwrap();
+                assert!(by_mean > 0.0 && by_mean <= 1000.0 * 5.0, "a Hopper return: {e}");
+            }
+        }
+        let klac = std::fs::read_to_string(out.join("runs/klac-seed0.json")).unwrap();
+        let settings: Value = serde_json::from_str::<Value>(&klac).unwrap()["settings"].clone();
+        let settings = settings.as_str().unwrap();
+        assert!(
+            settings.starts_with("hopper-v4 behaviour_steps 300 episodes 6 |"),
+            "{settings}"
+        );
+        assert!(settings.contains(r#""algorithm":{"klac":{"alpha":1.0}}"#), "{settings}");
+        let (code, stdout, stderr) = bopah(&args);
+        assert_eq!(code, 0, "{stderr}");
+        assert_eq!(stderr.matches("kept from").count(), 4, "{stderr}");
+        let again: Value = serde_json::from_str(&stdout).unwrap();
+        assert_eq!(again["runs"], first["runs"], "the kept runs, as they were");
+
+        let (code, _, stderr) = bopah(&["bench", "mujoco", "--env", "pendulum-v1", "--out", "x"]);
+        assert_eq!(code, 2, "{stderr}");
+        assert!(stderr.contains("--env"), "{stderr}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

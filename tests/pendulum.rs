@@ -65,3 +65,67 @@ fn angles_wrap_like_python_and_episodes_time_out_after_200_steps() {
     let ends: Vec<bool> = (0..HORIZON).map(|_| env.step(0.3).timeout).collect();
     assert!(ends[..HORIZON - 1].iter().all(|t| !t) && ends[HORIZON - 1]);
 }
+
+/// The evaluation over the `Environment` trait gives on Pendulum exactly what rollouts from
+/// `Pendulum::reset` starts give, the starts drawn first from the same generator and shared by
+/// both yardsticks: the Figure 2 runs kept before it keep their meaning.
+#[test]
+fn the_evaluation_in_any_environment_is_pendulum_evaluation_on_pendulum() {
+    use bopah::rl::continuous::mlp::Mlp;
+    use bopah::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, RankingRule, Standardiser};
+    use bopah::rl::metrics::summarise;
+    use bopah::training::continuous::evaluate_in;
+    use rand_chacha::ChaCha8Rng;
+    let mut init = ChaCha8Rng::seed_from_u64(4);
+    let policy = ContinuousPolicy {
+        actor: Mlp::new(&[3, 8, 8, 2], &mut init),
+        head: PolicyHead::TanhGaussian,
+        observations: Standardiser {
+            mean: vec![0.0, 0.1, -0.3],
+            std: vec![0.7, 0.7, 2.0],
+        },
+        max_action: 2.0,
+        ranking: Some(CandidateRanking {
+            critic: Mlp::new(&[4, 8, 1], &mut init),
+            more_critics: Vec::new(),
+            candidates: 5,
+            perturbation: None,
+            rule: RankingRule::PolicyOwn,
+        }),
+    };
+    let rollout = |start: Pendulum, act: &mut dyn FnMut(&[f32]) -> f32| {
+        let (mut env, mut total) = (start, 0.0);
+        loop {
+            let obs = env.observation().map(|x| x as f32);
+            let step = env.step(f64::from(act(&obs)));
+            total += step.reward;
+            if step.terminal || step.timeout {
+                return total;
+            }
+        }
+    };
+    for version in [PendulumVersion::V0, PendulumVersion::V1] {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let got = evaluate_in(&policy, &mut Pendulum::at(version, 0.0, 0.0), 6, &mut rng);
+        let mut oracle = ChaCha8Rng::seed_from_u64(11);
+        let starts: Vec<Pendulum> = (0..6).map(|_| Pendulum::reset(version, &mut oracle)).collect();
+        let by_mean: Vec<f64> = starts
+            .iter()
+            .map(|s| rollout(*s, &mut |o| policy.mean_action(o, &mut oracle)[0]))
+            .collect();
+        let best: Vec<f64> = starts
+            .iter()
+            .map(|s| rollout(*s, &mut |o| policy.best_of_n(o, &mut oracle).unwrap()[0]))
+            .collect();
+        let (m, b) = (summarise(&by_mean), summarise(&best));
+        assert_eq!(
+            (got.mean_action.mean, got.mean_action.std_error),
+            (m.mean, m.standard_error)
+        );
+        let got_best = got.best_of_n.expect("a ranked policy");
+        assert_eq!((got_best.mean, got_best.std_error), (b.mean, b.standard_error));
+        // The generator ends where the oracle's does: the next evaluation draws the same starts.
+        assert_eq!(rand::RngCore::next_u64(&mut rng), rand::RngCore::next_u64(&mut oracle));
+        assert!(m.standard_error > 0.0, "different starts give different returns");
+    }
+}

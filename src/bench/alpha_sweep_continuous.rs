@@ -16,7 +16,7 @@ use anyhow::Result;
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use super::pendulum::{run as run_protocol, PendulumBench, RunSummary, RunVariant};
+use super::continuous_protocol::{run as run_protocol, ContinuousBench, RunSummary, RunVariant};
 use super::plot::{line_panels, Panel, Series};
 use crate::rl::continuous::validation_probe::{ValidCriticReading, ValidationProbe};
 use crate::rl::metrics::summarise;
@@ -225,8 +225,8 @@ fn series(label: &str, points: &[SweepPoint], f: impl Fn(&SweepPoint) -> Option<
 }
 
 /// Run (or load) every alpha's runs through the Pendulum protocol, then write the sweep.
-pub fn run(protocol: &PendulumBench, alphas: &[f64]) -> Result<Value> {
-    let cfg = PendulumBench {
+pub fn run(protocol: &ContinuousBench, alphas: &[f64]) -> Result<Value> {
+    let cfg = ContinuousBench {
         algorithms: alphas.iter().map(|&a| label(a)).collect(),
         variants: variants(alphas, protocol.steps),
         ..protocol.clone()

@@ -5,12 +5,13 @@ pub mod alpha_sweep;
 pub mod alpha_sweep_continuous;
 pub mod behaviour_data;
 pub mod chaos;
+pub mod continuous_protocol;
+pub mod continuous_task;
 pub mod critic_step;
 pub mod klac_step;
 pub mod load;
 #[cfg(feature = "mujoco")]
 pub mod mujoco_data;
-pub mod pendulum;
 pub mod pendulum_data;
 pub mod plot;
 pub mod queue;

@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use super::pendulum::RunSummary;
+use super::continuous_protocol::RunSummary;
 use crate::rl::metrics::summarise;
 
 /// Which return of an evaluation.

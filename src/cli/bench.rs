@@ -74,6 +74,10 @@ pub enum BenchCommand {
     /// Figure 2: AC-BOPAH beside the baselines on Pendulum behaviour data, learning curves and
     /// the alpha(s) heat map.
     Pendulum(PendulumArgs),
+    /// Figure 4: AC-BOPAH beside the baselines on MuJoCo behaviour data (hopper-v4,
+    /// halfcheetah-v4, walker2d-v4), learning curves and paired tables; resumable.
+    #[cfg(feature = "mujoco")]
+    Mujoco(MujocoArgs),
     /// The continuous Figure 1: true return, validation estimates and hypergradient against a
     /// frozen alpha (single-alpha AC-BOPAH) on Pendulum behaviour data.
     AlphaSweepContinuous(AlphaSweepContinuousArgs),
@@ -214,6 +218,54 @@ pub struct MujocoDataArgs {
     #[arg(long, env = "BOPAH_MUJOCO_ASSETS")]
     mujoco_assets: PathBuf,
     /// FILE.jsonl (upload rows) or FILE.npz (D4RL keys).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[cfg(feature = "mujoco")]
+#[derive(Args, Debug)]
+pub struct MujocoArgs {
+    /// hopper-v4, halfcheetah-v4 or walker2d-v4.
+    #[arg(long)]
+    env: String,
+    /// Behaviour episodes (20% held out for AC-BOPAH's validation).
+    #[arg(long, default_value_t = 1000, value_parser = positive_usize())]
+    episodes: usize,
+    /// SAC steps before collecting (the paper: half a million).
+    #[arg(long, default_value_t = 500_000, value_parser = positive_usize())]
+    behaviour_steps: usize,
+    /// Comma-separated continuous algorithms.
+    #[arg(
+        long,
+        default_value = "ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear",
+        value_delimiter = ','
+    )]
+    algorithms: Vec<Algorithm>,
+    /// Comma-separated fixed alphas: one more KLAC per value, labelled `klac-alpha-A`.
+    #[arg(long, value_delimiter = ',')]
+    klac_alphas: Vec<f64>,
+    #[arg(long, default_value_t = 5, value_parser = positive_u64())]
+    seeds: u64,
+    /// Training steps per run.
+    #[arg(long, default_value_t = 300_000, value_parser = positive_u64())]
+    steps: u64,
+    #[arg(long, default_value_t = 10_000, value_parser = positive_u64())]
+    eval_interval: u64,
+    #[arg(long, default_value_t = 10, value_parser = positive_usize())]
+    eval_episodes: usize,
+    /// Extra job params as a JSON object, over the protocol's own (KLAC's alpha 1; Walker2d's
+    /// lipschitz 100), given to each algorithm that takes them.
+    #[arg(long, default_value = "{}")]
+    params: String,
+    /// Runs in parallel (one thread each).
+    #[arg(long, default_value_t = 2, value_parser = positive_usize())]
+    jobs: usize,
+    /// Train nothing: summarise the runs already kept in OUT/runs for these settings.
+    #[arg(long)]
+    kept_only: bool,
+    /// Gymnasium's `envs/mujoco/assets` folder (scripts/mujoco.sh sets the variable).
+    #[arg(long, env = "BOPAH_MUJOCO_ASSETS")]
+    mujoco_assets: PathBuf,
     #[arg(long)]
     out: PathBuf,
 }
@@ -433,50 +485,139 @@ fn bench_klac_step(a: KlacStepArgs) -> Result<Option<serde_json::Value>, CliErro
     Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
 }
 
-/// `bopah bench pendulum`.
-fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError> {
-    let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    let params = extra_params(&a.params)?;
-    if a.data.episodes < 2 {
+/// The flags that `bench pendulum` and `bench mujoco` share (their defaults differ).
+struct ProtocolFlags {
+    episodes: usize,
+    behaviour_steps: usize,
+    algorithms: Vec<Algorithm>,
+    klac_alphas: Vec<f64>,
+    seeds: u64,
+    steps: u64,
+    eval_interval: u64,
+    eval_episodes: usize,
+    params: serde_json::Value,
+    jobs: usize,
+    kept_only: bool,
+    out: PathBuf,
+}
+
+/// Check every run's job before hours of training start, then run the protocol in `task`.
+fn run_protocol(
+    task: bench::continuous_task::ContinuousTask,
+    f: ProtocolFlags,
+) -> Result<Option<serde_json::Value>, CliError> {
+    if f.episodes < 2 {
         return Err(arg_err(
             "--episodes",
             "must be at least 2 (some are held out for validation)",
         ));
     }
-    for alg in &a.algorithms {
-        let own: serde_json::Map<String, serde_json::Value> = params
+    for alg in &f.algorithms {
+        let own: serde_json::Map<String, serde_json::Value> = f
+            .params
             .as_object()
             .into_iter()
             .flatten()
             .filter(|(k, _)| crate::data::continuous_params::takes_parameter(*alg, k))
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
-        crate::data::continuous_params::continuous_job_spec(*alg, &serde_json::Value::Object(own), a.data.episodes)
+        crate::data::continuous_params::continuous_job_spec(*alg, &serde_json::Value::Object(own), f.episodes)
             .map_err(|e| arg_err("--algorithms", e.to_string()))?;
     }
-    if let Some(bad) = a.klac_alphas.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
+    if let Some(bad) = f.klac_alphas.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
         return Err(arg_err("--klac-alphas", format!("{bad} is not a positive number")));
     }
-    let variants = bench::pendulum::klac_variants(&a.klac_alphas);
-    let mut algorithms: Vec<String> = a.algorithms.iter().map(|x| x.to_string()).collect();
+    let variants = bench::continuous_protocol::klac_variants(&f.klac_alphas);
+    let mut algorithms: Vec<String> = f.algorithms.iter().map(|x| x.to_string()).collect();
     algorithms.extend(variants.iter().map(|v| v.label.clone()));
-    let cfg = bench::pendulum::PendulumBench {
-        version,
+    let cfg = bench::continuous_protocol::ContinuousBench {
+        task,
+        episodes: f.episodes,
+        behaviour_steps: f.behaviour_steps,
+        algorithms,
+        seeds: f.seeds,
+        steps: f.steps,
+        eval_interval: f.eval_interval,
+        eval_episodes: f.eval_episodes,
+        params: f.params,
+        variants,
+        jobs: f.jobs,
+        out: f.out,
+        kept_only: f.kept_only,
+    };
+    let r = bench::continuous_protocol::run(&cfg)?;
+    Ok(Some(r))
+}
+
+/// `bopah bench pendulum`.
+fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let flags = ProtocolFlags {
         episodes: a.data.episodes,
         behaviour_steps: a.data.behaviour_steps,
-        algorithms,
+        algorithms: a.algorithms,
+        klac_alphas: a.klac_alphas,
+        seeds: a.seeds,
+        steps: a.steps,
+        eval_interval: a.eval_interval,
+        eval_episodes: a.eval_episodes,
+        params: extra_params(&a.params)?,
+        jobs: a.jobs,
+        kept_only: a.kept_only,
+        out: a.out,
+    };
+    run_protocol(bench::continuous_task::ContinuousTask::Pendulum(version), flags)
+}
+
+/// `bopah bench mujoco`: the protocol's own settings for the task (KLAC at alpha 1; the
+/// gradient penalty's Lipschitz constant 100 on Walker2d), under the flags' `--params`.
+#[cfg(feature = "mujoco")]
+fn bench_mujoco(a: MujocoArgs) -> Result<Option<serde_json::Value>, CliError> {
+    use crate::rl::envs::mujoco::MujocoTask;
+    let task: MujocoTask = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    check_mujoco_assets(task, &a.mujoco_assets)?;
+    let mut params = json!({"alpha": 1.0});
+    if task == MujocoTask::Walker2dV4 {
+        params["lipschitz"] = json!(100.0);
+    }
+    for (k, v) in extra_params(&a.params)?.as_object().into_iter().flatten() {
+        params[k] = v.clone();
+    }
+    let flags = ProtocolFlags {
+        episodes: a.episodes,
+        behaviour_steps: a.behaviour_steps,
+        algorithms: a.algorithms,
+        klac_alphas: a.klac_alphas,
         seeds: a.seeds,
         steps: a.steps,
         eval_interval: a.eval_interval,
         eval_episodes: a.eval_episodes,
         params,
-        variants,
         jobs: a.jobs,
-        out: a.out,
         kept_only: a.kept_only,
+        out: a.out,
     };
-    let r = bench::pendulum::run(&cfg)?;
-    Ok(Some(r))
+    let task = bench::continuous_task::ContinuousTask::Mujoco {
+        task,
+        assets: a.mujoco_assets,
+    };
+    run_protocol(task, flags)
+}
+
+/// `--mujoco-assets` must hold the task's model file.
+#[cfg(feature = "mujoco")]
+fn check_mujoco_assets(task: crate::rl::envs::mujoco::MujocoTask, assets: &std::path::Path) -> Result<(), CliError> {
+    let model_file = task.rules().model_file;
+    if !assets.join(model_file).is_file() {
+        return Err(arg_err(
+            "--mujoco-assets",
+            format!(
+                "{} has no {model_file}: give gymnasium's envs/mujoco/assets folder",
+                assets.display()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// `bopah bench alpha-sweep-continuous`.
@@ -489,8 +630,8 @@ fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<se
         .map(|s| s.trim().parse::<f64>().ok().filter(|x| x.is_finite() && *x > 0.0))
         .collect::<Option<_>>()
         .ok_or_else(|| arg_err("--alphas", "expected comma-separated positive numbers"))?;
-    let protocol = bench::pendulum::PendulumBench {
-        version,
+    let protocol = bench::continuous_protocol::ContinuousBench {
+        task: bench::continuous_task::ContinuousTask::Pendulum(version),
         episodes: a.episodes,
         behaviour_steps: a.behaviour_steps,
         algorithms: Vec::new(),
@@ -505,12 +646,12 @@ fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<se
         kept_only: a.kept_only,
     };
     // Every variant's job must be valid before hours of training start.
-    let probe = bench::pendulum::PendulumBench {
+    let probe = bench::continuous_protocol::ContinuousBench {
         variants: bench::alpha_sweep_continuous::variants(&alphas, a.steps),
         ..protocol.clone()
     };
     for alpha in &alphas {
-        bench::pendulum::job_spec(&probe, &bench::alpha_sweep_continuous::label(*alpha), a.episodes)
+        bench::continuous_protocol::job_spec(&probe, &bench::alpha_sweep_continuous::label(*alpha), a.episodes)
             .map_err(|e| arg_err("--params", e.to_string()))?;
     }
     Ok(Some(bench::alpha_sweep_continuous::run(&protocol, &alphas)?))
@@ -542,16 +683,7 @@ fn bench_mujoco_data(a: MujocoDataArgs) -> Result<Option<serde_json::Value>, Cli
     if ext != "jsonl" && ext != "npz" {
         return Err(arg_err("--out", "must end in .jsonl or .npz"));
     }
-    let model_file = task.rules().model_file;
-    if !a.mujoco_assets.join(model_file).is_file() {
-        return Err(arg_err(
-            "--mujoco-assets",
-            format!(
-                "{} has no {model_file}: give gymnasium's envs/mujoco/assets folder",
-                a.mujoco_assets.display()
-            ),
-        ));
-    }
+    check_mujoco_assets(task, &a.mujoco_assets)?;
     let cfg = bench::mujoco_data::MujocoData {
         task,
         assets: a.mujoco_assets,
@@ -671,6 +803,8 @@ pub fn run(command: BenchCommand) -> Result<Option<serde_json::Value>, CliError>
         BenchCommand::Chaos(a) => bench_chaos(a),
         #[cfg(feature = "mujoco")]
         BenchCommand::MujocoData(a) => bench_mujoco_data(a),
+        #[cfg(feature = "mujoco")]
+        BenchCommand::Mujoco(a) => bench_mujoco(a),
         BenchCommand::ScaleProblem(a) => bench_scale_problem(a),
     }
 }

@@ -15,15 +15,17 @@ fn long_bopah() -> Value {
 /// The cancel point is the test's: the job's thread reports each progress step to an observer
 /// the test installed, and once armed the observer holds the job at a step until the test has
 /// sent the cancel. The job must then stop at that very check: no later step is reported.
+/// Until it is armed the observer paces the job (a few milliseconds a step), so that however
+/// fast the machine, the job is still running when the test arms it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_running_job_stops_at_the_check_after_its_cancel_and_a_queued_one_at_once() {
     use std::sync::atomic::{AtomicU8, Ordering};
     use std::sync::{mpsc, Arc, Mutex};
-    const PASS: u8 = 0;
+    const PACE: u8 = 0;
     const HOLD: u8 = 1;
     const RECORD: u8 = 2;
     let app = spawn_app_with(1, |_| {}).await;
-    let mode = Arc::new(AtomicU8::new(PASS));
+    let mode = Arc::new(AtomicU8::new(PACE));
     let (step_tx, steps) = mpsc::channel::<u64>();
     let (go, go_rx) = mpsc::channel::<()>();
     let go_rx = Mutex::new(go_rx);
@@ -36,7 +38,7 @@ async fn a_running_job_stops_at_the_check_after_its_cancel_and_a_queued_one_at_o
                 go_rx.lock().unwrap().recv().unwrap();
             }
             RECORD => step_tx.send(step).unwrap(),
-            _ => {}
+            _ => std::thread::sleep(Duration::from_millis(3)),
         }));
     let ds = app.upload_fixture("N100").await;
     let running = app.submit(&ds, "bopah", long_bopah()).await.json()["id"]
@@ -74,7 +76,10 @@ async fn a_running_job_stops_at_the_check_after_its_cancel_and_a_queued_one_at_o
     let (held, steps) = tokio::task::spawn_blocking(move || (steps.recv_timeout(Duration::from_secs(60)), steps))
         .await
         .unwrap();
-    let held = held.expect("the job reaches another step");
+    let Ok(held) = held else {
+        let job = app.get(&format!("/v1/jobs/{running}")).await.json();
+        panic!("the job reached no other step in 60 s: {job}");
+    };
     let r = app.post_json(&format!("/v1/jobs/{running}/cancel"), &json!({})).await;
     assert_eq!(r.status, 202, "{}", r.text());
     go.send(()).unwrap();

@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use std::ops::ControlFlow;
 
 use rand::seq::SliceRandom;
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::data::continuous::ContinuousDataset;
@@ -36,7 +36,8 @@ use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
 use crate::rl::continuous::subnormals::flush_subnormals;
 use crate::rl::continuous::vae::VaeBc;
 use crate::rl::continuous::validation_probe::ValidationProbe;
-use crate::rl::envs::pendulum::{Pendulum, PendulumVersion};
+use crate::rl::envs::environment::Environment;
+use crate::rl::envs::pendulum::Pendulum;
 use crate::rl::fold_map::{FoldMap, Sequential};
 use crate::rl::tabular::bopah::Canceled;
 
@@ -93,7 +94,7 @@ pub struct ReturnEstimate {
 
 /// Both yardsticks of one evaluation.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PendulumEvaluation {
+pub struct Evaluation {
     pub mean_action: ReturnEstimate,
     pub best_of_n: Option<ReturnEstimate>,
 }
@@ -216,20 +217,27 @@ fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec, seed: u64) -> 
     }
 }
 
-/// Mean and standard error of the undiscounted return of an episode from each start, acting by
-/// `act` (observation in, torque out).
-fn returns_from(starts: &[Pendulum], mut act: impl FnMut(&[f32]) -> f32) -> ReturnEstimate {
+/// Mean and standard error of the undiscounted return of one episode of `env` from each start
+/// (the generator a reset draws that start from), acting by `act` (observation in, action in
+/// the environment's units out).
+fn returns_from<R: RngCore + Clone>(
+    env: &mut dyn Environment,
+    starts: &[R],
+    mut act: impl FnMut(&[f32]) -> Vec<f32>,
+) -> ReturnEstimate {
     let returns: Vec<f64> = starts
         .iter()
         .map(|start| {
-            let (mut env, mut total) = (*start, 0.0);
+            let (mut observation, mut total) = (env.reset(&mut start.clone()), 0.0);
             loop {
-                let obs = env.observation().map(|x| x as f32);
-                let step = env.step(f64::from(act(&obs)));
+                let obs: Vec<f32> = observation.iter().map(|&x| x as f32).collect();
+                let action: Vec<f64> = act(&obs).into_iter().map(f64::from).collect();
+                let step = env.step(&action);
                 total += step.reward;
                 if step.terminal || step.timeout {
                     return total;
                 }
+                observation = step.observation;
             }
         })
         .collect();
@@ -240,21 +248,28 @@ fn returns_from(starts: &[Pendulum], mut act: impl FnMut(&[f32]) -> f32) -> Retu
     }
 }
 
-/// The true return over `episodes` Pendulum episodes under each yardstick, every yardstick
-/// from the same start states (drawn first), so that the two are paired.
-pub fn evaluate_on_pendulum(
+/// The true return over `episodes` episodes of `env` under each yardstick, every yardstick
+/// from the same start states (drawn first, one reset each, from `rng`), so that the two are
+/// paired.
+pub fn evaluate_in<R: Rng + Clone>(
     policy: &ContinuousPolicy,
-    version: PendulumVersion,
+    env: &mut dyn Environment,
     episodes: usize,
-    rng: &mut impl Rng,
-) -> PendulumEvaluation {
-    let starts: Vec<Pendulum> = (0..episodes).map(|_| Pendulum::reset(version, rng)).collect();
-    let mean_action = returns_from(&starts, |obs| policy.mean_action(obs, &mut *rng)[0]);
+    rng: &mut R,
+) -> Evaluation {
+    let starts: Vec<R> = (0..episodes)
+        .map(|_| {
+            let start = rng.clone();
+            env.reset(rng);
+            start
+        })
+        .collect();
+    let mean_action = returns_from(env, &starts, |obs| policy.mean_action(obs, &mut *rng));
     let best_of_n = policy
         .ranking
         .is_some()
-        .then(|| returns_from(&starts, |obs| policy.best_of_n(obs, &mut *rng).expect("a ranking")[0]));
-    PendulumEvaluation { mean_action, best_of_n }
+        .then(|| returns_from(env, &starts, |obs| policy.best_of_n(obs, &mut *rng).expect("a ranking")));
+    Evaluation { mean_action, best_of_n }
 }
 
 fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng) -> AcBopah {
@@ -544,8 +559,27 @@ pub fn run_continuous_job_with(
     spec: &ContinuousJobSpec,
     seed: u64,
     progress: &mut dyn FnMut(ContinuousProgress) -> ControlFlow<()>,
+    checkpoints: Checkpointing,
+) -> Result<ContinuousReport, Canceled> {
+    run_continuous_job_in(map, None, dataset, spec, seed, progress, checkpoints)
+}
+
+/// [`run_continuous_job_with`], evaluated in `evaluation` where one is given (an environment
+/// the caller built, such as a MuJoCo task), else in the spec's `environment`, if any.
+pub fn run_continuous_job_in(
+    map: &impl FoldMap,
+    evaluation: Option<&mut dyn Environment>,
+    dataset: &ContinuousDataset,
+    spec: &ContinuousJobSpec,
+    seed: u64,
+    progress: &mut dyn FnMut(ContinuousProgress) -> ControlFlow<()>,
     mut checkpoints: Checkpointing,
 ) -> Result<ContinuousReport, Canceled> {
+    let mut pendulum = spec.environment.map(|v| Pendulum::at(v, 0.0, 0.0));
+    let mut evaluation: Option<&mut dyn Environment> = match evaluation {
+        Some(env) => Some(env),
+        None => pendulum.as_mut().map(|p| p as &mut dyn Environment),
+    };
     // Adam moments of zero-gradient weights otherwise stick at subnormals (see `subnormals`).
     let _flushed = flush_subnormals();
     let prepared = prepare(dataset, spec, seed);
@@ -671,8 +705,8 @@ pub fn run_continuous_job_with(
                     xi_mean: Some(xi.iter().sum::<f64>() / xi.len() as f64),
                 });
             }
-            if let Some(version) = spec.environment {
-                let e = evaluate_on_pendulum(&policy_of(&trainee), version, spec.eval_episodes, &mut eval_rng);
+            if let Some(env) = evaluation.as_deref_mut() {
+                let e = evaluate_in(&policy_of(&trainee), env, spec.eval_episodes, &mut eval_rng);
                 let primary = e.best_of_n.unwrap_or(e.mean_action);
                 state.evaluations.push(EvaluationPoint {
                     step,

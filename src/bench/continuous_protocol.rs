@@ -1,15 +1,16 @@
-//! `bopah bench pendulum --out DIR`: the paper's Figure 2 protocol on Pendulum. A SAC
+//! `bopah bench pendulum --out DIR` and `bopah bench mujoco --env TASK --out DIR`: the paper's
+//! protocol of Figure 2 (Pendulum) and Figure 4 (MuJoCo, §7.2) in a [`ContinuousTask`]. A SAC
 //! behaviour policy trained for `behaviour_steps`, `episodes` episodes of it, then each
 //! algorithm on the same data for every seed through the very function a service job runs
-//! ([`run_continuous_job`]: 80/20 split by trajectory, evaluation every `eval_interval` steps).
+//! ([`run_continuous_job_in`]: 80/20 split by trajectory, evaluation every `eval_interval` steps).
 //! Runs go in parallel, one thread each; each finished run is kept in `runs/ALG-seedS.json`, and
 //! a rerun with the same settings loads it instead of training again, and an unfinished run
 //! resumes from the checkpoint it left in `runs/ALG-seedS.checkpoint` (every
 //! `checkpoint_interval` steps, bit-identical to an uninterrupted run), so a benchmark
 //! stopped part way loses at most that many steps of each run in flight. Writes
 //! `results.json`, `curves.csv`, `summary.md` (final and evaluation-averaged returns over
-//! seeds), the learning-curve plot (mean ± standard error of the true return over seeds) and
-//! the alpha(s) heat map over (theta, theta-dot) with the RBF centres marked.
+//! seeds), the learning-curve plot (mean ± standard error of the true return over seeds) and,
+//! on Pendulum, the alpha(s) heat map over (theta, theta-dot) with the RBF centres marked.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -20,23 +21,25 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use super::alpha_density::{alpha_against_density, AlphaDensity};
+use super::continuous_task::ContinuousTask;
 use super::plot::{heat_map, line_panels, Panel, Series};
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
 use crate::rl::continuous::alpha::alpha_at;
-use crate::rl::continuous::behaviour_data::{behaviour_episodes, MEAN_ACTION_EPISODES};
+use crate::rl::continuous::behaviour_data::MEAN_ACTION_EPISODES;
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::policy::Standardiser;
 use crate::rl::continuous::validation_probe::ValidationProbe;
-use crate::rl::envs::pendulum::PendulumVersion;
+use crate::rl::envs::environment::Environment;
+use crate::rl::fold_map::Sequential;
 use crate::rl::metrics::summarise;
-use crate::training::continuous::{run_continuous_job, Checkpointing, ContinuousReport, EvaluationPoint};
+use crate::training::continuous::{run_continuous_job_in, Checkpointing, ContinuousReport, EvaluationPoint};
 use crate::vocabulary::Algorithm;
 
 /// Settings.
 #[derive(Debug, Clone)]
-pub struct PendulumBench {
-    pub version: PendulumVersion,
+pub struct ContinuousBench {
+    pub task: ContinuousTask,
     pub episodes: usize,
     pub behaviour_steps: usize,
     pub algorithms: Vec<String>,
@@ -106,13 +109,6 @@ pub struct RunSummary {
     /// it existed have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_validation_probe: Option<ValidationProbe>,
-}
-
-fn env_name(v: PendulumVersion) -> &'static str {
-    match v {
-        PendulumVersion::V0 => "pendulum-v0",
-        PendulumVersion::V1 => "pendulum-v1",
-    }
 }
 
 /// What the alpha(s) heat map of an AC-BOPAH run needs: xi, the RBF features and the
@@ -208,10 +204,10 @@ fn alpha_heat_map(map: &AlphaMap, path: &std::path::Path, title: &str) -> Result
     heat_map(path, title, "theta", "theta-dot", &thetas, &dots, &values, &markers)
 }
 
-pub fn run(cfg: &PendulumBench) -> Result<Value> {
+pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
     let t = Instant::now();
-    let behaviour = behaviour_episodes(cfg.version, cfg.behaviour_steps, cfg.episodes, 0);
+    let behaviour = cfg.task.behaviour(cfg.behaviour_steps, cfg.episodes)?;
     let (behaviour_mean, behaviour_std) = (behaviour.return_mean, behaviour.return_std);
     let dataset = ContinuousDataset::from_collected(&behaviour.episodes);
     let data_seconds = t.elapsed().as_secs_f64();
@@ -327,7 +323,7 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         &[Panel {
             title: format!(
                 "{}: true return (mean ± s.e. over {}), behaviour SAC {} steps",
-                env_name(cfg.version),
+                cfg.task.name(),
                 if missing.is_empty() {
                     format!("{} seeds", cfg.seeds)
                 } else {
@@ -347,6 +343,7 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
     )?;
     if let Some((r, map)) = records
         .iter()
+        .filter(|_| cfg.task.is_pendulum())
         .find_map(|r| Some((r, r.alpha_map.as_ref()?)).filter(|(r, _)| r.summary.algorithm == "ac-bopah"))
     {
         alpha_heat_map(
@@ -356,7 +353,7 @@ pub fn run(cfg: &PendulumBench) -> Result<Value> {
         )?;
     }
     let result = json!({
-        "environment": env_name(cfg.version),
+        "environment": cfg.task.name(),
         "behaviour_steps": cfg.behaviour_steps,
         "episodes": cfg.episodes,
         "behaviour_return_mean": behaviour_mean,
@@ -491,7 +488,7 @@ fn in_order<T: Send>(order: &[usize], jobs: usize, work: impl Fn(usize) -> T + S
 
 /// The job one run of `label` trains: the protocol's settings plus those of `cfg.params`
 /// that its algorithm takes, then (for a variant) the variant's own params.
-pub fn job_spec(cfg: &PendulumBench, label: &str, episodes: usize) -> Result<ContinuousJobSpec> {
+pub fn job_spec(cfg: &ContinuousBench, label: &str, episodes: usize) -> Result<ContinuousJobSpec> {
     let variant = cfg.variants.iter().find(|v| v.label == label);
     let algorithm: Algorithm = match variant {
         Some(v) => v.algorithm,
@@ -499,11 +496,13 @@ pub fn job_spec(cfg: &PendulumBench, label: &str, episodes: usize) -> Result<Con
     };
     let mut params = json!({
         "steps": cfg.steps,
-        "environment": env_name(cfg.version),
         "eval_interval": cfg.eval_interval,
         "eval_episodes": cfg.eval_episodes,
-        "max_action": 2.0,
+        "max_action": cfg.task.max_action(),
     });
+    if let (Some(env), Some(p)) = (cfg.task.job_environment(), params.as_object_mut()) {
+        p.insert("environment".into(), env.into());
+    }
     let own = variant.map(|v| &v.params);
     for extra in [Some(&cfg.params), own].into_iter().flatten() {
         if let (Some(extra), Some(p)) = (extra.as_object(), params.as_object_mut()) {
@@ -520,11 +519,11 @@ pub fn job_spec(cfg: &PendulumBench, label: &str, episodes: usize) -> Result<Con
 /// The data and job settings a kept record or checkpoint is matched on: the data's settings
 /// and the job's fingerprint (the resolved spec as JSON, stable across code changes that do
 /// not change what the spec says).
-pub fn run_settings(cfg: &PendulumBench, spec: &ContinuousJobSpec) -> String {
+pub fn run_settings(cfg: &ContinuousBench, spec: &ContinuousJobSpec) -> String {
     let spec = serde_json::to_string(spec).expect("a job spec serialises");
     format!(
         "{} behaviour_steps {} episodes {} | {spec}",
-        env_name(cfg.version),
+        cfg.task.name(),
         cfg.behaviour_steps,
         cfg.episodes
     )
@@ -558,7 +557,7 @@ fn write_whole(path: &Path, bytes: &[u8]) -> Result<()> {
 /// `None` with `kept_only`; trained (and recorded) otherwise, from its last checkpoint
 /// when an interrupted sitting left one with the same settings.
 fn run_or_load(
-    cfg: &PendulumBench,
+    cfg: &ContinuousBench,
     dataset: &ContinuousDataset,
     runs_dir: &Path,
     algorithm: &str,
@@ -604,7 +603,10 @@ fn run_or_load(
             failed_write.get_or_insert(e);
         }
     };
-    let report = run_continuous_job(
+    let mut evaluation = cfg.task.evaluation_environment()?;
+    let report = run_continuous_job_in(
+        &Sequential,
+        evaluation.as_deref_mut().map(|e| e as &mut dyn Environment),
         dataset,
         &spec,
         seed,

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Issue 16's Figure 4 protocol on a MuJoCo task (Hopper first), in the background and at the
+# lowest priority: the project's SAC for 5x10^5 steps, 1,000 behaviour episodes (20% held out
+# for AC-BOPAH's validation), then AC-BOPAH (reference profile, 20 centres), single-alpha
+# AC-BOPAH, KLAC at alpha 1, BC, VAE-BC, BCQ and BEAR, 5 seeds x 300,000 steps, 10 evaluation
+# episodes every 10,000 steps. It runs for days on 2 cores and resumes like scripts/figure2.sh:
+# finished runs are kept in docs/results/figure4/TASK/runs, unfinished ones restart from their
+# last checkpoint (commit both at the end of a session), so just run it again after a restart.
+# Each sitting trains the behaviour SAC again first (about 6 minutes; the same seed gives the
+# same data, and the runs check it through their settings).
+#
+#   scripts/figure4.sh [TASK]              start (or resume); log in target/figure4-TASK.log
+#   scripts/figure4.sh [TASK] --kept-only  tables and plots from the kept runs, in the foreground
+#   FIGURE4_JOBS=2 scripts/figure4.sh      runs in parallel (default 1, beside Figure 2)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+task=${1:-hopper-v4}
+scripts/mujoco.sh cargo build --release --features bench,mujoco
+# A copy, so that later builds do not replace the binary under the running protocol.
+mkdir -p target/figure4
+cp target/release/bopah target/figure4/bopah
+args=(bench mujoco --env "$task" --episodes 1000 --behaviour-steps 500000
+  --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear
+  --seeds 5 --steps 300000 --eval-interval 10000 --eval-episodes 10 --jobs "${FIGURE4_JOBS:-1}"
+  --out "docs/results/figure4/$task")
+if [ "${2:-}" = "--kept-only" ]; then
+  exec scripts/mujoco.sh target/figure4/bopah "${args[@]}" --kept-only
+fi
+setsid nohup nice -n 19 scripts/mujoco.sh target/figure4/bopah "${args[@]}" >>"target/figure4-$task.log" 2>&1 </dev/null &
+pid=$!
+# As in scripts/figure2.sh: lower the session group's weight too, where the kernel has autogroups.
+sleep 1
+[ -w "/proc/$pid/autogroup" ] && echo 19 >"/proc/$pid/autogroup" || true
+echo "Figure 4 protocol ($task) running as pid $pid; log: target/figure4-$task.log"
