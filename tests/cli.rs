@@ -582,6 +582,30 @@ mod mujoco_commands {
             "{settings}"
         );
         assert!(settings.contains(r#""algorithm":{"klac":{"alpha":1.0}}"#), "{settings}");
+        // The data the runs trained on is `mujoco-data`'s with seed 0, checksum and all.
+        let data = dir.join("data.npz");
+        let (code, stdout, stderr) = bopah(&[
+            "bench",
+            "mujoco-data",
+            "--env",
+            "hopper-v4",
+            "--episodes",
+            "6",
+            "--behaviour-steps",
+            "300",
+            "--seed",
+            "0",
+            "--out",
+            data.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{stderr}");
+        let report: Value = serde_json::from_str(&stdout).unwrap();
+        assert_eq!(first["behaviour_data_sha256"], report["sha256"]);
+        assert_eq!(
+            std::fs::read(&data).unwrap(),
+            std::fs::read(out.join("behaviour.npz")).unwrap()
+        );
+        assert_eq!(first["behaviour_training_returns"], report["training_returns"]);
         let (code, stdout, stderr) = bopah(&args);
         assert_eq!(code, 0, "{stderr}");
         assert_eq!(stderr.matches("kept from").count(), 4, "{stderr}");

@@ -111,6 +111,21 @@ fn write_d4rl_npz(path: &Path, episodes: &[Vec<ContinuousStep>]) -> Result<()> {
     Ok(())
 }
 
+/// Write `episodes` to `out` (`.npz`: D4RL's keys; otherwise upload-format JSON lines); the
+/// file's sha256.
+pub fn write_episodes(out: &Path, episodes: &[Vec<ContinuousStep>]) -> Result<String> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    if out.extension().is_some_and(|e| e == "npz") {
+        write_d4rl_npz(out, episodes)?;
+    } else {
+        write_jsonl(out, episodes)?;
+    }
+    let bytes = std::fs::read(out).with_context(|| format!("reading {}", out.display()))?;
+    Ok(hex(&Sha256::digest(&bytes)))
+}
+
 /// Train SAC for `behaviour_steps` in `env`, collect `episodes` of its stochastic policy and
 /// write them to `out` (`.jsonl` or `.npz`).
 pub fn write(
@@ -127,15 +142,7 @@ pub fn write(
     let t = Instant::now();
     let data = behaviour_episodes_in(env, behaviour_steps, episodes, seed);
     let episodes = &data.episodes;
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    if extension == "npz" {
-        write_d4rl_npz(out, episodes)?;
-    } else {
-        write_jsonl(out, episodes)?;
-    }
-    let bytes = std::fs::read(out).with_context(|| format!("reading {}", out.display()))?;
+    let sha256 = write_episodes(out, episodes)?;
     Ok(BehaviourDataReport {
         out: out.to_path_buf(),
         episodes: episodes.len(),
@@ -146,7 +153,7 @@ pub fn write(
         behaviour_mean_action_return_mean: data.mean_action_return.0,
         behaviour_mean_action_return_std_error: data.mean_action_return.1,
         training_returns: data.training_returns.clone(),
-        sha256: hex(&Sha256::digest(&bytes)),
+        sha256,
         seconds: t.elapsed().as_secs_f64(),
     })
 }

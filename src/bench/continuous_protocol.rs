@@ -8,7 +8,8 @@
 //! resumes from the checkpoint it left in `runs/ALG-seedS.checkpoint` (every
 //! `checkpoint_interval` steps, bit-identical to an uninterrupted run), so a benchmark
 //! stopped part way loses at most that many steps of each run in flight. Writes
-//! `results.json`, `curves.csv`, `summary.md` (final and evaluation-averaged returns over
+//! `behaviour.npz` (the data, D4RL's keys; its sha256 in the results), `results.json`,
+//! `curves.csv`, `summary.md` (final and evaluation-averaged returns over
 //! seeds), the learning-curve plot (mean ± standard error of the true return over seeds) and,
 //! on Pendulum, the alpha(s) heat map over (theta, theta-dot) with the RBF centres marked.
 
@@ -209,6 +210,8 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     let t = Instant::now();
     let behaviour = cfg.task.behaviour(cfg.behaviour_steps, cfg.episodes)?;
     let (behaviour_mean, behaviour_std) = (behaviour.return_mean, behaviour.return_std);
+    // The data every run trains on, as `bench pendulum-data`/`mujoco-data` with seed 0 write it.
+    let data_sha256 = super::behaviour_data::write_episodes(&cfg.out.join("behaviour.npz"), &behaviour.episodes)?;
     let dataset = ContinuousDataset::from_collected(&behaviour.episodes);
     let data_seconds = t.elapsed().as_secs_f64();
     let mut runs: Vec<(String, u64)> = Vec::new();
@@ -361,6 +364,10 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         "behaviour_mean_action_return_mean": by_mean,
         "behaviour_mean_action_return_std_error": by_mean_se,
         "data_seconds": data_seconds,
+        "behaviour_data": "behaviour.npz",
+        "behaviour_data_sha256": data_sha256,
+        "behaviour_transitions": behaviour.episodes.iter().map(Vec::len).sum::<usize>(),
+        "behaviour_training_returns": behaviour.training_returns,
         "steps": cfg.steps,
         "seeds": cfg.seeds,
         "params": cfg.params,
