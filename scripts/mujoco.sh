@@ -5,7 +5,8 @@
 #   MUJOCO_DYNAMIC_LINK_DIR  the link folder, read by the mujoco-rs build script;
 #   LD_LIBRARY_PATH          the same folder, for the built binaries at run time;
 #   BOPAH_MUJOCO_ASSETS      Gymnasium's model files (envs/mujoco/assets), read at run time;
-#   BOPAH_GYMNASIUM_PYTHON   the environment's Python (the tests drive Gymnasium with it).
+#   BOPAH_GYMNASIUM_PYTHON   the environment's Python (the tests drive Gymnasium with it, and the
+#                            Python client from clients/python/src: httpx, httpx-sse, tqdm).
 #
 #   scripts/mujoco.sh cargo test --release --features bench,mujoco --test mujoco
 set -euo pipefail
@@ -19,6 +20,10 @@ if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import mujoco, gymnas
   mkdir -p target
   "$python" -m venv "$venv"
   "$venv/bin/pip" install -q --disable-pip-version-check "mujoco==3.17.0" "gymnasium[mujoco]==1.4.0"
+fi
+# What the Python client (clients/python/src, on PYTHONPATH in the tests) needs beside numpy.
+if ! "$venv/bin/python" -c 'import httpx, httpx_sse, tqdm' 2>/dev/null; then
+  "$venv/bin/pip" install -q --disable-pip-version-check "httpx==0.28.1" "httpx-sse==0.4.3" "tqdm==4.70.1"
 fi
 package=$("$venv/bin/python" -c 'import mujoco, os; print(os.path.dirname(mujoco.__file__))')
 assets=$("$venv/bin/python" -c 'import gymnasium, os; print(os.path.join(os.path.dirname(gymnasium.__file__), "envs", "mujoco", "assets"))')

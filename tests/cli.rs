@@ -611,6 +611,16 @@ mod mujoco_commands {
         assert_eq!(stderr.matches("kept from").count(), 4, "{stderr}");
         let again: Value = serde_json::from_str(&stdout).unwrap();
         assert_eq!(again["runs"], first["runs"], "the kept runs, as they were");
+        // A record of other data (the same settings) is trained again.
+        let kept = out.join("runs/klac-seed0.json");
+        let mut record: Value = serde_json::from_str(&std::fs::read_to_string(&kept).unwrap()).unwrap();
+        assert_eq!(record["data_sha256"], first["behaviour_data_sha256"]);
+        record["data_sha256"] = json!("0".repeat(64));
+        std::fs::write(&kept, record.to_string()).unwrap();
+        let (code, _, stderr) = bopah(&args);
+        assert_eq!(code, 0, "{stderr}");
+        assert_eq!(stderr.matches("kept from").count(), 3, "{stderr}");
+        assert!(stderr.contains("klac seed 0: started"), "{stderr}");
 
         let (code, _, stderr) = bopah(&["bench", "mujoco", "--env", "pendulum-v1", "--out", "x"]);
         assert_eq!(code, 2, "{stderr}");

@@ -151,3 +151,132 @@ fn start_states_follow_the_reset_noise_rules() {
         }
     }
 }
+
+/// Issue 16's check of the served policy: a `bopah serve` process trains AC-BOPAH on Hopper
+/// data (a short SAC's, from `bench mujoco-data`) through the Python client, which then rolls
+/// the served policy out in Gymnasium's own Hopper-v4 (`support/served_policy_rollouts.py`).
+/// The policy file gives the served actions exactly, and this crate's evaluation of it (the
+/// same mean action, its own start states) agrees with Gymnasium's return within three
+/// standard errors of the difference.
+#[cfg(feature = "bench")]
+#[test]
+fn the_served_policy_returns_in_gymnasium_what_the_project_evaluates() {
+    use bopah::data::continuous_policy_file::ContinuousPolicyFile;
+    use bopah::training::continuous::evaluate_in;
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_bopah");
+    let data = dir.path().join("hopper.npz");
+    let made = Command::new(bin)
+        .args([
+            "bench",
+            "mujoco-data",
+            "--env",
+            "hopper-v4",
+            "--episodes",
+            "40",
+            "--behaviour-steps",
+            "3000",
+        ])
+        .arg("--out")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let log = std::fs::File::create(dir.path().join("server.log")).unwrap();
+    let mut server = Command::new(bin)
+        .args([
+            "serve",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--workers",
+            "1",
+            "--data-dir",
+        ])
+        .arg(dir.path().join("data"))
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    let started = std::time::Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(started.elapsed().as_secs() < 30, "bopah serve did not start");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let (input, output, policy_path) = (
+        dir.path().join("in.json"),
+        dir.path().join("out.json"),
+        dir.path().join("policy.json"),
+    );
+    let episodes = 30;
+    std::fs::write(
+        &input,
+        json!({
+            "url": format!("http://127.0.0.1:{port}"), "data": data, "env": "Hopper-v4",
+            "algorithm": "ac-bopah", "params": {"steps": 400}, "episodes": episodes, "seed": 0,
+            "policy_out": policy_path,
+        })
+        .to_string(),
+    )
+    .unwrap();
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/support/served_policy_rollouts.py");
+    let client = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("clients/python/src");
+    let status = Command::new(required("BOPAH_GYMNASIUM_PYTHON"))
+        .arg(&script)
+        .arg(&input)
+        .arg(&output)
+        .env("PYTHONPATH", &client)
+        .status()
+        .unwrap();
+    server.kill().unwrap();
+    server.wait().unwrap();
+    assert!(status.success(), "{} failed: {status}", script.display());
+    let gym: Value = serde_json::from_str(&std::fs::read_to_string(&output).unwrap()).unwrap();
+    let file: ContinuousPolicyFile = serde_json::from_str(&std::fs::read_to_string(&policy_path).unwrap()).unwrap();
+    let policy = file.policy().expect("a servable policy file");
+    // The file's policy is the served one: its mean actions are the service's answers.
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    for (obs, served) in gym["observations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(gym["actions"].as_array().unwrap())
+    {
+        let obs: Vec<f32> = obs
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        let ours: Vec<f64> = policy.mean_action(&obs, &mut rng).into_iter().map(f64::from).collect();
+        assert!(max_difference(&ours, served) < 1e-6, "{ours:?} against {served}");
+    }
+    let returns: Vec<f64> = gym["returns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r.as_f64().unwrap())
+        .collect();
+    assert_eq!(returns.len(), episodes);
+    let ours = evaluate_in(&policy, &mut environment(MujocoTask::HopperV4), episodes, &mut rng).mean_action;
+    let (theirs, theirs_se) = (gym["mean"].as_f64().unwrap(), gym["std_error"].as_f64().unwrap());
+    assert!(
+        ours.std_error > 0.0 && theirs_se > 0.0,
+        "returns that vary: {returns:?}"
+    );
+    let se = (ours.std_error.powi(2) + theirs_se.powi(2)).sqrt();
+    assert!(
+        (ours.mean - theirs).abs() <= 3.0 * se,
+        "ours {:.2} ± {:.2}, Gymnasium's {theirs:.2} ± {theirs_se:.2}",
+        ours.mean,
+        ours.std_error
+    );
+    eprintln!(
+        "served AC-BOPAH on Hopper-v4, {episodes} episodes: ours {:.2} ± {:.2}, Gymnasium's {theirs:.2} ± {theirs_se:.2}",
+        ours.mean, ours.std_error
+    );
+}

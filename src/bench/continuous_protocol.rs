@@ -159,6 +159,10 @@ impl AlphaMap {
 struct RunRecord {
     /// The data and job settings it ran with; a record with other settings is run again.
     settings: String,
+    /// The sha256 of the behaviour data it trained on (`behaviour.npz`); records kept before
+    /// the protocol checked it have none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    data_sha256: Option<String>,
     summary: RunSummary,
     alpha_map: Option<AlphaMap>,
 }
@@ -228,7 +232,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     order.sort_by_key(|&i| (runs[i].1, i));
     let outcomes = in_order(&order, cfg.jobs.max(1), |i| {
         let (algorithm, seed) = (&runs[i].0, &runs[i].1);
-        run_or_load(cfg, &dataset, &runs_dir, algorithm, *seed)
+        run_or_load(cfg, (&dataset, &data_sha256), &runs_dir, algorithm, *seed)
     });
     let done = outcomes.iter().filter(|o| matches!(o, Ok(Some(_)))).count();
     if done == 0 {
@@ -549,6 +553,8 @@ pub fn checkpoint_paths(runs_dir: &Path, algorithm: &str, seed: u64) -> (PathBuf
 #[derive(Debug, Serialize, Deserialize)]
 struct CheckpointNote {
     settings: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    data_sha256: Option<String>,
     step: u64,
     seconds: f64,
 }
@@ -560,12 +566,18 @@ fn write_whole(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Whether a kept record or checkpoint `(settings, data checksum)` belongs to this run: the
+/// same settings, and the same data where it recorded their checksum.
+fn same_run(kept: (&str, Option<&str>), run: (&str, &str)) -> bool {
+    kept.0 == run.0 && kept.1.is_none_or(|sha| sha == run.1)
+}
+
 /// One run: loaded from `runs_dir` when a record with the same settings is there, or
 /// `None` with `kept_only`; trained (and recorded) otherwise, from its last checkpoint
 /// when an interrupted sitting left one with the same settings.
 fn run_or_load(
     cfg: &ContinuousBench,
-    dataset: &ContinuousDataset,
+    (dataset, data_sha256): (&ContinuousDataset, &str),
     runs_dir: &Path,
     algorithm: &str,
     seed: u64,
@@ -576,7 +588,7 @@ fn run_or_load(
     if let Some(kept) = std::fs::read(&path)
         .ok()
         .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
-        .filter(|r| r.settings == settings)
+        .filter(|r| same_run((&r.settings, r.data_sha256.as_deref()), (&settings, data_sha256)))
     {
         eprintln!("{algorithm} seed {seed}: kept from {}", path.display());
         return Ok(Some(kept));
@@ -585,7 +597,7 @@ fn run_or_load(
     let note = std::fs::read(&note_path)
         .ok()
         .and_then(|b| serde_json::from_slice::<CheckpointNote>(&b).ok())
-        .filter(|n| n.settings == settings);
+        .filter(|n| same_run((&n.settings, n.data_sha256.as_deref()), (&settings, data_sha256)));
     if cfg.kept_only {
         match &note {
             Some(n) => eprintln!("{algorithm} seed {seed}: unfinished, checkpoint at step {}", n.step),
@@ -601,6 +613,7 @@ fn run_or_load(
     let mut sink = |step: u64, bytes: Vec<u8>| {
         let note = CheckpointNote {
             settings: settings.clone(),
+            data_sha256: Some(data_sha256.to_string()),
             step,
             seconds: seconds_before + started.elapsed().as_secs_f64(),
         };
@@ -639,6 +652,7 @@ fn run_or_load(
     );
     let record = RunRecord {
         settings,
+        data_sha256: Some(data_sha256.to_string()),
         summary: RunSummary {
             algorithm: algorithm.to_string(),
             seed,
@@ -675,7 +689,15 @@ fn run_or_load(
 
 #[cfg(test)]
 mod tests {
-    use super::in_order;
+    use super::{in_order, same_run};
+
+    #[test]
+    fn a_kept_run_belongs_to_the_same_settings_and_data() {
+        assert!(same_run(("s", Some("d")), ("s", "d")));
+        assert!(same_run(("s", None), ("s", "d")), "kept before checksums");
+        assert!(!same_run(("s", Some("e")), ("s", "d")), "other data");
+        assert!(!same_run(("t", Some("d")), ("s", "d")), "other settings");
+    }
 
     #[test]
     fn runs_start_in_the_given_order_and_come_back_indexed() {
