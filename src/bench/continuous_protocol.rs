@@ -255,6 +255,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     let mut csv = String::from("algorithm,step,mean_return,std_error,seeds\n");
     let mut series = Vec::new();
     let mut table = Vec::new();
+    let window = cfg.task.curve_window();
     for a in &cfg.algorithms {
         let runs: Vec<&RunSummary> = summaries.iter().filter(|s| &s.algorithm == a).collect();
         let Some(first) = runs.first() else { continue };
@@ -290,7 +291,10 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
             } else {
                 format!("{a} ({} of {} seeds)", runs.len(), cfg.seeds)
             },
-            points,
+            points: match window {
+                1 => points,
+                w => moving_average_curve(&runs, &steps, w),
+            },
         });
     }
     series.push(Series {
@@ -315,22 +319,30 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     // Both yardsticks, with AC-BOPAH minus each algorithm paired by seed.
     let yardsticks = super::yardsticks::tables(&summaries, &cfg.algorithms, "ac-bopah");
     std::fs::write(cfg.out.join("yardsticks.md"), super::yardsticks::markdown(&yardsticks))?;
-    std::fs::write(
-        cfg.out.join("summary.md"),
-        summary_table(
-            &table,
-            behaviour_mean,
-            behaviour.mean_action_return,
-            cfg.seeds,
-            cfg.steps,
-        ),
-    )?;
+    let run_seconds: f64 = summaries.iter().map(|s| s.seconds).sum();
+    let mut summary = summary_table(
+        &table,
+        behaviour_mean,
+        behaviour.mean_action_return,
+        cfg.seeds,
+        cfg.steps,
+    );
+    summary.push_str(&format!(
+        "\nWall time of the {} kept runs: {:.1} h in all (one thread each).\n",
+        summaries.len(),
+        run_seconds / 3600.0
+    ));
+    std::fs::write(cfg.out.join("summary.md"), summary)?;
     line_panels(
         &cfg.out.join("learning_curves.svg"),
         &[Panel {
             title: format!(
-                "{}: true return (mean ± s.e. over {}), behaviour SAC {} steps",
+                "{}: true return{} (mean ± s.e. over {}), behaviour SAC {} steps",
                 cfg.task.name(),
+                match window {
+                    1 => String::new(),
+                    w => format!(", moving average of {w} evaluations"),
+                },
                 if missing.is_empty() {
                     format!("{} seeds", cfg.seeds)
                 } else {
@@ -378,12 +390,35 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         "summary": table,
         "yardsticks": yardsticks,
         "alpha_density": alpha_density,
+        "run_seconds_total": run_seconds,
         "runs": summaries,
         "missing_runs": missing,
         "seconds": t.elapsed().as_secs_f64(),
     });
     std::fs::write(cfg.out.join("results.json"), serde_json::to_string_pretty(&result)?)?;
     Ok(result)
+}
+
+/// The learning curve as the paper's Figure 4 draws it: each run's returns averaged over its
+/// last `window` evaluations (fewer at the start), then mean ± standard error over the runs at
+/// each evaluation step.
+fn moving_average_curve(runs: &[&RunSummary], steps: &[u64], window: usize) -> Vec<(f64, f64, f64)> {
+    steps
+        .iter()
+        .enumerate()
+        .map(|(i, step)| {
+            let values: Vec<f64> = runs
+                .iter()
+                .filter(|r| r.evaluations.len() > i)
+                .map(|r| {
+                    let last = &r.evaluations[(i + 1).saturating_sub(window)..=i];
+                    last.iter().map(|e| e.mean_return).sum::<f64>() / last.len() as f64
+                })
+                .collect();
+            let (mean, se) = mean_and_std_error(&values);
+            (*step as f64, mean, se)
+        })
+        .collect()
 }
 
 /// Mean and standard error of the mean (0 for one value), as the metrics of §7.1 compute them.
@@ -689,7 +724,52 @@ fn run_or_load(
 
 #[cfg(test)]
 mod tests {
-    use super::{in_order, same_run};
+    use super::{in_order, moving_average_curve, same_run, EvaluationPoint, RunSummary};
+
+    #[test]
+    fn the_moving_average_curve_averages_each_runs_last_evaluations_then_the_runs() {
+        let run = |seed, returns: &[f64]| RunSummary {
+            algorithm: "bc".into(),
+            seed,
+            seconds: 1.0,
+            steps_per_second: 1.0,
+            evaluations: returns
+                .iter()
+                .enumerate()
+                .map(|(i, &r)| EvaluationPoint {
+                    step: 10 * (i as u64 + 1),
+                    mean_return: r,
+                    std_error: 0.0,
+                    episodes: 1,
+                    mean_action_return: None,
+                    mean_action_std_error: None,
+                    best_of_n_return: None,
+                    best_of_n_std_error: None,
+                })
+                .collect(),
+            final_return: returns.last().copied(),
+            xi: None,
+            hypergradient_steps: 0,
+            resumed_from: None,
+            final_mean_action_return: None,
+            final_best_of_n_return: None,
+            final_critic_estimate: None,
+            final_is_estimate: None,
+            final_hypergradient: None,
+            final_validation_probe: None,
+        };
+        let (a, b) = (run(0, &[1.0, 2.0, 3.0, 4.0]), run(1, &[3.0, 6.0, 9.0, 12.0]));
+        let curve = moving_average_curve(&[&a, &b], &[10, 20, 30, 40], 2);
+        // Run a: 1, 1.5, 2.5, 3.5; run b: 3, 4.5, 7.5, 10.5; the mean over the two, and the
+        // standard error of two values (half their distance).
+        let expected = [(10.0, 2.0, 1.0), (20.0, 3.0, 1.5), (30.0, 5.0, 2.5), (40.0, 7.0, 3.5)];
+        for (got, want) in curve.iter().zip(expected) {
+            assert!(
+                (got.0 - want.0).abs() + (got.1 - want.1).abs() + (got.2 - want.2).abs() < 1e-12,
+                "{got:?} against {want:?}"
+            );
+        }
+    }
 
     #[test]
     fn a_kept_run_belongs_to_the_same_settings_and_data() {

@@ -48,6 +48,17 @@ impl ContinuousTask {
         }
     }
 
+    /// How many evaluations each run's learning curve averages over in the plot: the paper's
+    /// Figure 4 (MuJoCo) draws a moving average of 20, its Figure 2 (Pendulum) the evaluations
+    /// themselves.
+    pub fn curve_window(&self) -> usize {
+        if self.is_pendulum() {
+            1
+        } else {
+            20
+        }
+    }
+
     /// The job parameter `environment` (only Pendulum's: a job evaluates in it by itself).
     pub fn job_environment(&self) -> Option<&'static str> {
         self.is_pendulum().then(|| self.name())
