@@ -131,10 +131,9 @@ pub struct BehaviourDataArgs {
     behaviour_steps: usize,
 }
 
+/// The flags `bench pendulum` and `bench mujoco` share, with the same defaults.
 #[derive(Args, Debug)]
-pub struct PendulumArgs {
-    #[command(flatten)]
-    data: BehaviourDataArgs,
+pub struct ProtocolArgs {
     /// Comma-separated continuous algorithms.
     #[arg(
         long,
@@ -148,15 +147,10 @@ pub struct PendulumArgs {
     klac_alphas: Vec<f64>,
     #[arg(long, default_value_t = 5, value_parser = positive_u64())]
     seeds: u64,
-    /// Training steps per run (the paper: 10^6).
-    #[arg(long, default_value_t = 1_000_000, value_parser = positive_u64())]
-    steps: u64,
     #[arg(long, default_value_t = 10_000, value_parser = positive_u64())]
     eval_interval: u64,
-    #[arg(long, default_value_t = 30, value_parser = positive_usize())]
-    eval_episodes: usize,
     /// Extra job params as a JSON object (e.g. '{"hypergradient_warmup": 5000}'), given to
-    /// each algorithm that takes them.
+    /// each algorithm that takes them (`bench mujoco`: over the protocol's own).
     #[arg(long, default_value = "{}")]
     params: String,
     /// Runs in parallel (one thread each).
@@ -168,6 +162,19 @@ pub struct PendulumArgs {
     kept_only: bool,
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct PendulumArgs {
+    #[command(flatten)]
+    data: BehaviourDataArgs,
+    #[command(flatten)]
+    protocol: ProtocolArgs,
+    /// Training steps per run (the paper: 10^6).
+    #[arg(long, default_value_t = 1_000_000, value_parser = positive_u64())]
+    steps: u64,
+    #[arg(long, default_value_t = 30, value_parser = positive_usize())]
+    eval_episodes: usize,
 }
 
 #[derive(Args, Debug)]
@@ -234,40 +241,16 @@ pub struct MujocoArgs {
     /// SAC steps before collecting (the paper: half a million).
     #[arg(long, default_value_t = 500_000, value_parser = positive_usize())]
     behaviour_steps: usize,
-    /// Comma-separated continuous algorithms.
-    #[arg(
-        long,
-        default_value = "ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear",
-        value_delimiter = ','
-    )]
-    algorithms: Vec<Algorithm>,
-    /// Comma-separated fixed alphas: one more KLAC per value, labelled `klac-alpha-A`.
-    #[arg(long, value_delimiter = ',')]
-    klac_alphas: Vec<f64>,
-    #[arg(long, default_value_t = 5, value_parser = positive_u64())]
-    seeds: u64,
+    #[command(flatten)]
+    protocol: ProtocolArgs,
     /// Training steps per run.
     #[arg(long, default_value_t = 300_000, value_parser = positive_u64())]
     steps: u64,
-    #[arg(long, default_value_t = 10_000, value_parser = positive_u64())]
-    eval_interval: u64,
     #[arg(long, default_value_t = 10, value_parser = positive_usize())]
     eval_episodes: usize,
-    /// Extra job params as a JSON object, over the protocol's own (KLAC's alpha 1; Walker2d's
-    /// lipschitz 100), given to each algorithm that takes them.
-    #[arg(long, default_value = "{}")]
-    params: String,
-    /// Runs in parallel (one thread each).
-    #[arg(long, default_value_t = 2, value_parser = positive_usize())]
-    jobs: usize,
-    /// Train nothing: summarise the runs already kept in OUT/runs for these settings.
-    #[arg(long)]
-    kept_only: bool,
     /// Gymnasium's `envs/mujoco/assets` folder (scripts/mujoco.sh sets the variable).
     #[arg(long, env = "BOPAH_MUJOCO_ASSETS")]
     mujoco_assets: PathBuf,
-    #[arg(long)]
-    out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -485,43 +468,37 @@ fn bench_klac_step(a: KlacStepArgs) -> Result<Option<serde_json::Value>, CliErro
     Ok(Some(serde_json::to_value(r).map_err(anyhow::Error::from)?))
 }
 
-/// The flags that `bench pendulum` and `bench mujoco` share (their defaults differ).
-struct ProtocolFlags {
+/// The lengths of a protocol, which `bench pendulum` and `bench mujoco` default differently.
+struct Lengths {
     episodes: usize,
     behaviour_steps: usize,
-    algorithms: Vec<Algorithm>,
-    klac_alphas: Vec<f64>,
-    seeds: u64,
     steps: u64,
-    eval_interval: u64,
     eval_episodes: usize,
-    params: serde_json::Value,
-    jobs: usize,
-    kept_only: bool,
-    out: PathBuf,
 }
 
-/// Check every run's job before hours of training start, then run the protocol in `task`.
+/// Check every run's job before hours of training start, then run the protocol in `task`
+/// with the job params `params`.
 fn run_protocol(
     task: bench::continuous_task::ContinuousTask,
-    f: ProtocolFlags,
+    n: Lengths,
+    f: ProtocolArgs,
+    params: serde_json::Value,
 ) -> Result<Option<serde_json::Value>, CliError> {
-    if f.episodes < 2 {
+    if n.episodes < 2 {
         return Err(arg_err(
             "--episodes",
             "must be at least 2 (some are held out for validation)",
         ));
     }
     for alg in &f.algorithms {
-        let own: serde_json::Map<String, serde_json::Value> = f
-            .params
+        let own: serde_json::Map<String, serde_json::Value> = params
             .as_object()
             .into_iter()
             .flatten()
             .filter(|(k, _)| crate::data::continuous_params::takes_parameter(*alg, k))
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
-        crate::data::continuous_params::continuous_job_spec(*alg, &serde_json::Value::Object(own), f.episodes)
+        crate::data::continuous_params::continuous_job_spec(*alg, &serde_json::Value::Object(own), n.episodes)
             .map_err(|e| arg_err("--algorithms", e.to_string()))?;
     }
     if let Some(bad) = f.klac_alphas.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
@@ -532,14 +509,14 @@ fn run_protocol(
     algorithms.extend(variants.iter().map(|v| v.label.clone()));
     let cfg = bench::continuous_protocol::ContinuousBench {
         task,
-        episodes: f.episodes,
-        behaviour_steps: f.behaviour_steps,
+        episodes: n.episodes,
+        behaviour_steps: n.behaviour_steps,
         algorithms,
         seeds: f.seeds,
-        steps: f.steps,
+        steps: n.steps,
         eval_interval: f.eval_interval,
-        eval_episodes: f.eval_episodes,
-        params: f.params,
+        eval_episodes: n.eval_episodes,
+        params,
         variants,
         jobs: f.jobs,
         out: f.out,
@@ -552,21 +529,15 @@ fn run_protocol(
 /// `bopah bench pendulum`.
 fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError> {
     let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    let flags = ProtocolFlags {
+    let params = extra_params(&a.protocol.params)?;
+    let lengths = Lengths {
         episodes: a.data.episodes,
         behaviour_steps: a.data.behaviour_steps,
-        algorithms: a.algorithms,
-        klac_alphas: a.klac_alphas,
-        seeds: a.seeds,
         steps: a.steps,
-        eval_interval: a.eval_interval,
         eval_episodes: a.eval_episodes,
-        params: extra_params(&a.params)?,
-        jobs: a.jobs,
-        kept_only: a.kept_only,
-        out: a.out,
     };
-    run_protocol(bench::continuous_task::ContinuousTask::Pendulum(version), flags)
+    let task = bench::continuous_task::ContinuousTask::Pendulum(version);
+    run_protocol(task, lengths, a.protocol, params)
 }
 
 /// `bopah bench mujoco`: the protocol's own settings for the task (KLAC at alpha 1; the
@@ -580,28 +551,20 @@ fn bench_mujoco(a: MujocoArgs) -> Result<Option<serde_json::Value>, CliError> {
     if task == MujocoTask::Walker2dV4 {
         params["lipschitz"] = json!(100.0);
     }
-    for (k, v) in extra_params(&a.params)?.as_object().into_iter().flatten() {
+    for (k, v) in extra_params(&a.protocol.params)?.as_object().into_iter().flatten() {
         params[k] = v.clone();
     }
-    let flags = ProtocolFlags {
+    let lengths = Lengths {
         episodes: a.episodes,
         behaviour_steps: a.behaviour_steps,
-        algorithms: a.algorithms,
-        klac_alphas: a.klac_alphas,
-        seeds: a.seeds,
         steps: a.steps,
-        eval_interval: a.eval_interval,
         eval_episodes: a.eval_episodes,
-        params,
-        jobs: a.jobs,
-        kept_only: a.kept_only,
-        out: a.out,
     };
     let task = bench::continuous_task::ContinuousTask::Mujoco {
         task,
         assets: a.mujoco_assets,
     };
-    run_protocol(task, flags)
+    run_protocol(task, lengths, a.protocol, params)
 }
 
 /// `--mujoco-assets` must hold the task's model file.
