@@ -207,23 +207,32 @@ pub struct PendulumDataArgs {
     out: PathBuf,
 }
 
+/// The MuJoCo behaviour data both MuJoCo benches start from.
 #[cfg(feature = "mujoco")]
 #[derive(Args, Debug)]
-pub struct MujocoDataArgs {
+pub struct MujocoBehaviourArgs {
     /// hopper-v4, halfcheetah-v4 or walker2d-v4.
     #[arg(long)]
     env: String,
+    /// Behaviour episodes (`bench mujoco`: 20% held out for AC-BOPAH's validation).
     #[arg(long, default_value_t = 1000, value_parser = positive_usize())]
     episodes: usize,
     /// SAC steps before collecting (the paper: half a million).
     #[arg(long, default_value_t = 500_000, value_parser = positive_usize())]
     behaviour_steps: usize,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
     /// Gymnasium's `envs/mujoco/assets` folder (the model files are read from the installed
     /// package; scripts/mujoco.sh sets the variable).
     #[arg(long, env = "BOPAH_MUJOCO_ASSETS")]
     mujoco_assets: PathBuf,
+}
+
+#[cfg(feature = "mujoco")]
+#[derive(Args, Debug)]
+pub struct MujocoDataArgs {
+    #[command(flatten)]
+    data: MujocoBehaviourArgs,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
     /// FILE.jsonl (upload rows) or FILE.npz (D4RL keys).
     #[arg(long)]
     out: PathBuf,
@@ -232,15 +241,8 @@ pub struct MujocoDataArgs {
 #[cfg(feature = "mujoco")]
 #[derive(Args, Debug)]
 pub struct MujocoArgs {
-    /// hopper-v4, halfcheetah-v4 or walker2d-v4.
-    #[arg(long)]
-    env: String,
-    /// Behaviour episodes (20% held out for AC-BOPAH's validation).
-    #[arg(long, default_value_t = 1000, value_parser = positive_usize())]
-    episodes: usize,
-    /// SAC steps before collecting (the paper: half a million).
-    #[arg(long, default_value_t = 500_000, value_parser = positive_usize())]
-    behaviour_steps: usize,
+    #[command(flatten)]
+    data: MujocoBehaviourArgs,
     #[command(flatten)]
     protocol: ProtocolArgs,
     /// Training steps per run.
@@ -248,9 +250,6 @@ pub struct MujocoArgs {
     steps: u64,
     #[arg(long, default_value_t = 10, value_parser = positive_usize())]
     eval_episodes: usize,
-    /// Gymnasium's `envs/mujoco/assets` folder (scripts/mujoco.sh sets the variable).
-    #[arg(long, env = "BOPAH_MUJOCO_ASSETS")]
-    mujoco_assets: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -545,8 +544,8 @@ fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError
 #[cfg(feature = "mujoco")]
 fn bench_mujoco(a: MujocoArgs) -> Result<Option<serde_json::Value>, CliError> {
     use crate::rl::envs::mujoco::MujocoTask;
-    let task: MujocoTask = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    check_mujoco_assets(task, &a.mujoco_assets)?;
+    let task: MujocoTask = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    check_mujoco_assets(task, &a.data.mujoco_assets)?;
     let mut params = json!({"alpha": 1.0});
     if task == MujocoTask::Walker2dV4 {
         params["lipschitz"] = json!(100.0);
@@ -555,14 +554,14 @@ fn bench_mujoco(a: MujocoArgs) -> Result<Option<serde_json::Value>, CliError> {
         params[k] = v.clone();
     }
     let lengths = Lengths {
-        episodes: a.episodes,
-        behaviour_steps: a.behaviour_steps,
+        episodes: a.data.episodes,
+        behaviour_steps: a.data.behaviour_steps,
         steps: a.steps,
         eval_episodes: a.eval_episodes,
     };
     let task = bench::continuous_task::ContinuousTask::Mujoco {
         task,
-        assets: a.mujoco_assets,
+        assets: a.data.mujoco_assets,
     };
     run_protocol(task, lengths, a.protocol, params)
 }
@@ -641,17 +640,17 @@ fn bench_pendulum_data(a: PendulumDataArgs) -> Result<Option<serde_json::Value>,
 /// `bopah bench mujoco-data`.
 #[cfg(feature = "mujoco")]
 fn bench_mujoco_data(a: MujocoDataArgs) -> Result<Option<serde_json::Value>, CliError> {
-    let task: crate::rl::envs::mujoco::MujocoTask = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let task: crate::rl::envs::mujoco::MujocoTask = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
     let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
     if ext != "jsonl" && ext != "npz" {
         return Err(arg_err("--out", "must end in .jsonl or .npz"));
     }
-    check_mujoco_assets(task, &a.mujoco_assets)?;
+    check_mujoco_assets(task, &a.data.mujoco_assets)?;
     let cfg = bench::mujoco_data::MujocoData {
         task,
-        assets: a.mujoco_assets,
-        episodes: a.episodes,
-        behaviour_steps: a.behaviour_steps,
+        assets: a.data.mujoco_assets,
+        episodes: a.data.episodes,
+        behaviour_steps: a.data.behaviour_steps,
         seed: a.seed,
         out: a.out,
     };
