@@ -122,6 +122,47 @@ fn halfcheetah_v4_agrees_with_gymnasium() {
     agrees_with_gymnasium(MujocoTask::HalfCheetahV4, (17, 6));
 }
 
+#[test]
+fn hopper_v5_agrees_with_gymnasium() {
+    agrees_with_gymnasium(MujocoTask::HopperV5, (11, 3));
+}
+
+#[test]
+fn walker2d_v5_agrees_with_gymnasium() {
+    agrees_with_gymnasium(MujocoTask::Walker2dV5, (17, 6));
+}
+
+#[test]
+fn halfcheetah_v5_agrees_with_gymnasium() {
+    agrees_with_gymnasium(MujocoTask::HalfCheetahV5, (17, 6));
+}
+
+/// The v5 rule on the healthy reward shows after a fall: where v4 still pays it, v5 does not,
+/// on the same physics (Walker2d-v5's own model aside, Hopper-v4 and -v5 step alike).
+#[test]
+fn v5_stops_paying_the_healthy_reward_once_unhealthy() {
+    let (mut v4, mut v5) = (environment(MujocoTask::HopperV4), environment(MujocoTask::HopperV5));
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (qpos, qvel) = v4.start_state(&mut rng);
+    v4.set_state(&qpos, &qvel);
+    v5.set_state(&qpos, &qvel);
+    let mut unhealthy = 0;
+    for _ in 0..200 {
+        let a: Vec<f64> = (0..3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let (s4, s5) = (v4.step(&a), v5.step(&a));
+        assert_eq!((s4.observation.clone(), s4.terminal), (s5.observation, s5.terminal));
+        let gap = s4.reward - s5.reward;
+        let expected = if s4.terminal { 1.0 } else { 0.0 };
+        assert!(
+            (gap - expected).abs() < 1e-9,
+            "v4 - v5 = {gap}, terminal {}",
+            s4.terminal
+        );
+        unhealthy += usize::from(s4.terminal);
+    }
+    assert!(unhealthy > 0, "random actions make the hopper fall");
+}
+
 /// The reset rule: positions within the noise scale of the default pose, and velocities so too
 /// for Hopper (uniform), while HalfCheetah's are Gaussian (some beyond one scale).
 #[test]

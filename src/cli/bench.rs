@@ -211,7 +211,7 @@ pub struct PendulumDataArgs {
 #[cfg(feature = "mujoco")]
 #[derive(Args, Debug)]
 pub struct MujocoBehaviourArgs {
-    /// hopper-v4, halfcheetah-v4 or walker2d-v4.
+    /// hopper-v4, halfcheetah-v4 or walker2d-v4 (or their -v5).
     #[arg(long)]
     env: String,
     /// Behaviour episodes (`bench mujoco`: 20% held out for AC-BOPAH's validation).
@@ -547,7 +547,7 @@ fn bench_mujoco(a: MujocoArgs) -> Result<Option<serde_json::Value>, CliError> {
     let task: MujocoTask = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
     check_mujoco_assets(task, &a.data.mujoco_assets)?;
     let mut params = json!({"alpha": 1.0});
-    if task == MujocoTask::Walker2dV4 {
+    if matches!(task, MujocoTask::Walker2dV4 | MujocoTask::Walker2dV5) {
         params["lipschitz"] = json!(100.0);
     }
     for (k, v) in extra_params(&a.protocol.params)?.as_object().into_iter().flatten() {

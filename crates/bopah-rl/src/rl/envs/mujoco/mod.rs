@@ -161,7 +161,15 @@ impl Environment for MujocoEnv {
         let ctrl_cost = self.rules.ctrl_cost_weight * action.iter().fold(0.0, |sum, a| sum + a * a);
         let forward_reward = self.rules.forward_reward_weight * x_velocity;
         let (reward, terminal) = match self.rules.healthy {
-            Some((healthy_reward, _)) => ((forward_reward + healthy_reward) - ctrl_cost, !self.is_healthy()),
+            Some((healthy_reward, _)) => {
+                let healthy = self.is_healthy();
+                let paid = if healthy || self.rules.healthy_reward_when_unhealthy {
+                    healthy_reward
+                } else {
+                    0.0
+                };
+                ((forward_reward + paid) - ctrl_cost, !healthy)
+            }
             None => (forward_reward - ctrl_cost, false),
         };
         self.steps += 1;

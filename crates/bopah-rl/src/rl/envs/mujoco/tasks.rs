@@ -14,6 +14,10 @@
 //! skip`, `state` is `(qpos, qvel)`, and the bounds are strict. Episodes time out after 1,000
 //! steps. The healthy reward is paid on every step, the terminal one included (v4's
 //! `terminate_when_unhealthy`).
+//!
+//! The -v5 versions, an option, change two things: the healthy reward is paid only while
+//! healthy (so not on the terminal step), and Walker2d-v5 has its own model file
+//! (`walker2d_v5.xml`: the same friction under both feet). HalfCheetah-v5 computes what v4 does.
 
 /// Which task.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -22,6 +26,9 @@ pub enum MujocoTask {
     HopperV4,
     Walker2dV4,
     HalfCheetahV4,
+    HopperV5,
+    Walker2dV5,
+    HalfCheetahV5,
 }
 
 /// How the reset perturbs the initial velocities.
@@ -53,6 +60,9 @@ pub struct TaskRules {
     pub ctrl_cost_weight: f64,
     /// Paid every step, with termination when unhealthy; `None`: never terminal.
     pub healthy: Option<(f64, HealthyRanges)>,
+    /// The healthy reward is paid on the terminal (unhealthy) step too (v4), or only while
+    /// healthy (v5).
+    pub healthy_reward_when_unhealthy: bool,
     /// Observed velocities are clipped to `[-c, c]`.
     pub velocity_clip: Option<f64>,
     pub reset_noise_scale: f64,
@@ -63,7 +73,14 @@ pub struct TaskRules {
 pub const HORIZON: usize = 1000;
 
 impl MujocoTask {
-    pub const ALL: [MujocoTask; 3] = [MujocoTask::HopperV4, MujocoTask::Walker2dV4, MujocoTask::HalfCheetahV4];
+    pub const ALL: [MujocoTask; 6] = [
+        MujocoTask::HopperV4,
+        MujocoTask::Walker2dV4,
+        MujocoTask::HalfCheetahV4,
+        MujocoTask::HopperV5,
+        MujocoTask::Walker2dV5,
+        MujocoTask::HalfCheetahV5,
+    ];
 
     /// The name `gymnasium.make` takes.
     pub fn gymnasium_id(self) -> &'static str {
@@ -71,6 +88,9 @@ impl MujocoTask {
             MujocoTask::HopperV4 => "Hopper-v4",
             MujocoTask::Walker2dV4 => "Walker2d-v4",
             MujocoTask::HalfCheetahV4 => "HalfCheetah-v4",
+            MujocoTask::HopperV5 => "Hopper-v5",
+            MujocoTask::Walker2dV5 => "Walker2d-v5",
+            MujocoTask::HalfCheetahV5 => "HalfCheetah-v5",
         }
     }
 
@@ -79,6 +99,9 @@ impl MujocoTask {
             MujocoTask::HopperV4 => "hopper-v4",
             MujocoTask::Walker2dV4 => "walker2d-v4",
             MujocoTask::HalfCheetahV4 => "halfcheetah-v4",
+            MujocoTask::HopperV5 => "hopper-v5",
+            MujocoTask::Walker2dV5 => "walker2d-v5",
+            MujocoTask::HalfCheetahV5 => "halfcheetah-v5",
         }
     }
 
@@ -89,25 +112,38 @@ impl MujocoTask {
             forward_reward_weight: 1.0,
             ctrl_cost_weight: 1e-3,
             healthy: Some((1.0, HealthyRanges { z, angle, state })),
+            healthy_reward_when_unhealthy: true,
             velocity_clip: Some(10.0),
             reset_noise_scale: 5e-3,
             velocity_noise: VelocityNoise::Uniform,
         };
+        let hopper = TaskRules {
+            model_file: "hopper.xml",
+            ..walking((0.7, f64::INFINITY), (-0.2, 0.2), Some((-100.0, 100.0)))
+        };
+        let walker = walking((0.8, 2.0), (-1.0, 1.0), None);
         match self {
-            MujocoTask::HopperV4 => TaskRules {
-                model_file: "hopper.xml",
-                ..walking((0.7, f64::INFINITY), (-0.2, 0.2), Some((-100.0, 100.0)))
+            MujocoTask::HopperV4 => hopper,
+            MujocoTask::HopperV5 => TaskRules {
+                healthy_reward_when_unhealthy: false,
+                ..hopper
             },
             MujocoTask::Walker2dV4 => TaskRules {
                 model_file: "walker2d.xml",
-                ..walking((0.8, 2.0), (-1.0, 1.0), None)
+                ..walker
             },
-            MujocoTask::HalfCheetahV4 => TaskRules {
+            MujocoTask::Walker2dV5 => TaskRules {
+                model_file: "walker2d_v5.xml",
+                healthy_reward_when_unhealthy: false,
+                ..walker
+            },
+            MujocoTask::HalfCheetahV4 | MujocoTask::HalfCheetahV5 => TaskRules {
                 model_file: "half_cheetah.xml",
                 frame_skip: 5,
                 forward_reward_weight: 1.0,
                 ctrl_cost_weight: 0.1,
                 healthy: None,
+                healthy_reward_when_unhealthy: false,
                 velocity_clip: None,
                 reset_noise_scale: 0.1,
                 velocity_noise: VelocityNoise::Normal,
@@ -119,10 +155,9 @@ impl MujocoTask {
 impl std::str::FromStr for MujocoTask {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        MujocoTask::ALL
-            .into_iter()
-            .find(|t| t.as_str() == s)
-            .ok_or_else(|| format!("unknown MuJoCo task '{s}' (expected hopper-v4, walker2d-v4 or halfcheetah-v4)"))
+        MujocoTask::ALL.into_iter().find(|t| t.as_str() == s).ok_or_else(|| {
+            format!("unknown MuJoCo task '{s}' (expected hopper-v4, walker2d-v4 or halfcheetah-v4, or their -v5)")
+        })
     }
 }
 
