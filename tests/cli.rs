@@ -3,7 +3,7 @@
 
 use std::process::Command;
 
-use serde_json::{json, Value};
+use serde_json::Value;
 
 const FIXTURE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -615,7 +615,7 @@ mod mujoco_commands {
         let kept = out.join("runs/klac-seed0.json");
         let mut record: Value = serde_json::from_str(&std::fs::read_to_string(&kept).unwrap()).unwrap();
         assert_eq!(record["data_sha256"], first["behaviour_data_sha256"]);
-        record["data_sha256"] = json!("0".repeat(64));
+        record["data_sha256"] = serde_json::json!("0".repeat(64));
         std::fs::write(&kept, record.to_string()).unwrap();
         let (code, _, stderr) = bopah(&args);
         assert_eq!(code, 0, "{stderr}");
