@@ -298,7 +298,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         });
     }
     series.push(Series {
-        label: "behaviour".into(),
+        label: format!("behaviour (SAC {} steps)", cfg.behaviour_steps),
         points: vec![
             (cfg.eval_interval as f64, behaviour_mean, 0.0),
             (cfg.steps as f64, behaviour_mean, 0.0),
@@ -337,7 +337,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         &cfg.out.join("learning_curves.svg"),
         &[Panel {
             title: format!(
-                "{}: true return{} (mean ± s.e. over {}), behaviour SAC {} steps",
+                "{}: true return{} (mean ± s.e. over {})",
                 cfg.task.name(),
                 match window {
                     1 => String::new(),
@@ -348,7 +348,6 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
                 } else {
                     format!("the kept seeds of {}", cfg.seeds)
                 },
-                cfg.behaviour_steps
             ),
             x_label: "training steps".into(),
             y_label: "undiscounted return".into(),
