@@ -11,7 +11,7 @@
 #
 #   scripts/figure2.sh              start (or resume) in the background; log in target/figure2.log
 #   scripts/figure2.sh --kept-only  tables and plots from the kept runs, in the foreground
-#   FIGURE2_JOBS=1 scripts/figure2.sh  fewer runs in parallel (default 2), beside Figure 4
+#   FIGURE2_JOBS=2 scripts/figure2.sh  runs in parallel (default 1, beside Figure 4's one)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --features bench
@@ -20,7 +20,7 @@ mkdir -p target/figure2
 cp target/release/bopah target/figure2/bopah
 args=(bench pendulum --behaviour-steps 7000
   --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear --klac-alphas 1,10
-  --seeds 5 --steps 200000 --eval-interval 10000 --eval-episodes 30 --jobs "${FIGURE2_JOBS:-2}"
+  --seeds 5 --steps 200000 --eval-interval 10000 --eval-episodes 30 --jobs "${FIGURE2_JOBS:-1}"
   --out docs/results/figure2)
 if [ "${1:-}" = "--kept-only" ]; then
   exec target/figure2/bopah "${args[@]}" --kept-only
