@@ -255,7 +255,7 @@ pub async fn upload_dataset(
     caller.require(Role::Member, "uploading a dataset")?;
     let (format, dims) = upload_format(&query, &headers)?;
     // A malformed key is refused before the body is read.
-    idempotency::key_of(&headers, &caller.tenant, ROUTE, &[])?;
+    let requested_key = idempotency::requested(&headers)?;
     let limit = state.max_upload_bytes;
     if let Some(len) = headers
         .get(header::CONTENT_LENGTH)
@@ -300,8 +300,8 @@ pub async fn upload_dataset(
     }
     let sha256 = files::hex(&hasher.finalize());
     let declared = format!("{:?} {:?}", query.states.map(|c| c.0), query.actions.map(|c| c.0));
-    let key = idempotency::key_of(
-        &headers,
+    let key = idempotency::bind(
+        requested_key,
         &caller.tenant,
         ROUTE,
         &[
@@ -310,7 +310,7 @@ pub async fn upload_dataset(
             declared.as_bytes(),
             sha256.as_bytes(),
         ],
-    )?;
+    );
     if let Some(key) = &key {
         if let Some(answer) = idempotency::replay(&state.store.pool, key).await? {
             return Ok(answer);

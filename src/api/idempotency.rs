@@ -17,14 +17,9 @@ pub const HEADER: &str = "idempotency-key";
 /// Longest key, in bytes.
 pub const MAX_KEY_BYTES: usize = 255;
 
-/// The request's key for `route` (`None` without the header), with the hash of what the
-/// request asks for (`parts`, each length-prefixed).
-pub fn key_of(
-    headers: &HeaderMap,
-    tenant: &str,
-    route: &'static str,
-    parts: &[&[u8]],
-) -> Result<Option<IdempotencyKey>, ApiError> {
+/// The request's `Idempotency-Key` header, checked (`None` without it): read once per request,
+/// before the body, and then bound to what the request asks for by [`bind`].
+pub fn requested(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     let mut values = headers.get_all(HEADER).iter();
     let Some(value) = values.next() else {
         return Ok(None);
@@ -43,17 +38,24 @@ pub fn key_of(
             "Idempotency-Key must be 1 to {MAX_KEY_BYTES} visible ASCII characters"
         )));
     }
+    Ok(Some(key.to_string()))
+}
+
+/// The stored key of a [`requested`] key for `route`: with the hash of what the request asks
+/// for (`parts`, each length-prefixed).
+pub fn bind(key: Option<String>, tenant: &str, route: &'static str, parts: &[&[u8]]) -> Option<IdempotencyKey> {
+    let key = key?;
     let mut hasher = Sha256::new();
     for p in parts {
         hasher.update((p.len() as u64).to_le_bytes());
         hasher.update(p);
     }
-    Ok(Some(IdempotencyKey {
+    Some(IdempotencyKey {
         tenant: tenant.to_string(),
         route,
-        key: key.to_string(),
+        key,
         request_sha256: files::hex(&hasher.finalize()),
-    }))
+    })
 }
 
 /// The stored answer under `key`, if there is one: the replay for the same request, a 409 for

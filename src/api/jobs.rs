@@ -218,8 +218,8 @@ pub async fn submit_job(
     let seed = request.seed.map_or(0, |s| s.0);
     let params = request.params.unwrap_or(Value::Null);
     let canonical_params = params.to_string();
-    let key = idempotency::key_of(
-        &headers,
+    let key = idempotency::bind(
+        idempotency::requested(&headers)?,
         &caller.tenant,
         "POST /v1/jobs",
         &[
@@ -228,7 +228,7 @@ pub async fn submit_job(
             canonical_params.as_bytes(),
             &seed.to_le_bytes(),
         ],
-    )?;
+    );
     if let Some(key) = &key {
         if let Some(answer) = idempotency::replay(&state.store.pool, key).await? {
             return Ok(answer);
