@@ -137,6 +137,14 @@ pub struct ServeConfig {
     /// Uploads per minute per key (as many at once); past it 429 `rate_limited`.
     #[arg(long, env = "BOPAH_UPLOAD_RATE")]
     pub upload_rate: Option<u32>,
+    /// The tenant whose admin keys read the whole server's `/metrics` (every tenant's counts and
+    /// the request metrics); another tenant's admin reads its own counts only.
+    #[arg(long, env = "BOPAH_OPERATOR_TENANT", default_value = crate::auth::DEFAULT_TENANT, value_parser = tenant_name)]
+    pub operator_tenant: String,
+}
+
+fn tenant_name(name: &str) -> Result<String, String> {
+    crate::auth::check_tenant_name(name).map(|()| name.to_string())
 }
 
 /// What each tenant may hold (every tenant the same; unlimited where unset).
@@ -218,6 +226,7 @@ impl ServeConfig {
             tenant_max_steps: None,
             act_rate: None,
             upload_rate: None,
+            operator_tenant: crate::auth::DEFAULT_TENANT.into(),
         }
     }
 

@@ -1,5 +1,7 @@
 //! Request counters and latency histograms per route, kept by a middleware and rendered with the
-//! job counts as Prometheus text by `GET /metrics`.
+//! job counts as Prometheus text by `GET /metrics`. The operator tenant's admins see the whole
+//! server; another tenant's admins see their own tenant's job and dataset counts, and no request
+//! counters (those are the server's, every tenant's traffic together).
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -22,6 +24,15 @@ struct Histogram {
     buckets: [u64; LATENCY_BUCKETS.len()],
     count: u64,
     sum: f64,
+}
+
+/// Whose counts a `/metrics` answer holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MetricsScope<'a> {
+    /// Every tenant's, and the request metrics (an admin of the operator tenant).
+    Server,
+    /// This tenant's jobs and datasets only.
+    Tenant(&'a str),
 }
 
 /// Counters by (method, route, status) and latency by (method, route).
@@ -48,15 +59,30 @@ impl Metrics {
         }
     }
 
-    /// Prometheus text exposition of the request metrics plus the given gauges.
-    pub fn render(&self, jobs_by_status: &[(crate::vocabulary::JobStatus, i64)], datasets: i64) -> String {
+    /// Prometheus text exposition of the given gauges, plus the request metrics when `scope` is
+    /// the whole server.
+    pub fn render(
+        &self,
+        jobs_by_status: &[(crate::vocabulary::JobStatus, i64)],
+        datasets: i64,
+        scope: MetricsScope<'_>,
+    ) -> String {
         let mut out = String::new();
+        if let MetricsScope::Tenant(tenant) = scope {
+            let _ = writeln!(
+                out,
+                "# The counts of tenant {tenant:?} only; the server's request metrics are the operator tenant's to read."
+            );
+        }
         out.push_str("# HELP bopah_jobs Jobs by status.\n# TYPE bopah_jobs gauge\n");
         for (s, n) in jobs_by_status {
             let _ = writeln!(out, "bopah_jobs{{status=\"{s}\"}} {n}");
         }
         out.push_str("# HELP bopah_datasets Stored datasets.\n# TYPE bopah_datasets gauge\n");
         let _ = writeln!(out, "bopah_datasets {datasets}");
+        if let MetricsScope::Tenant(_) = scope {
+            return out;
+        }
         out.push_str("# HELP bopah_http_requests_total HTTP requests by route and status.\n");
         out.push_str("# TYPE bopah_http_requests_total counter\n");
         for ((m, r, s), n) in self.requests.lock().unwrap().iter() {

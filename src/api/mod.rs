@@ -56,6 +56,8 @@ pub struct Shared {
     /// The per-key limits on uploads and `act`, built once so that every router made from
     /// this state shares their buckets.
     pub rate_layers: rate_limits::RateLayers,
+    /// The tenant whose admins read the whole server's `/metrics`.
+    pub operator_tenant: String,
 }
 
 impl AppState {
@@ -77,6 +79,7 @@ impl AppState {
             authentication,
             quotas: config.quotas(),
             rate_layers: rate_limits::RateLayers::new(config.act_rate, config.upload_rate),
+            operator_tenant: config.operator_tenant.clone(),
         }))
     }
 }

@@ -9,6 +9,7 @@ use utoipa::ToSchema;
 
 use super::auth::Caller;
 use super::error::{ApiError, ErrorBody};
+use super::metrics::MetricsScope;
 use super::AppState;
 use crate::auth::Role;
 use crate::store;
@@ -26,8 +27,10 @@ pub async fn healthz() -> Json<Health> {
     Json(Health { status: "ok" })
 }
 
-/// Prometheus metrics of the whole server (every tenant): jobs by status, datasets, request
-/// counts and latencies. Under `--auth keys` it needs an admin key.
+/// Prometheus metrics: jobs by status, datasets, request counts and latencies. Under
+/// `--auth keys` it needs an admin key. An admin of the operator tenant (`--operator-tenant`,
+/// `default` unless set) sees the whole server; another tenant's admin sees its own jobs and
+/// datasets only, and no request metrics.
 #[utoipa::path(get, path = "/metrics", tag = "system",
     responses(
         (status = 200, description = "Prometheus text format", content_type = "text/plain", body = String),
@@ -36,11 +39,20 @@ pub async fn healthz() -> Json<Health> {
     ))]
 pub async fn metrics(State(state): State<AppState>, caller: Caller) -> Result<impl IntoResponse, ApiError> {
     caller.require(Role::Admin, "reading the metrics")?;
-    let jobs = store::jobs::count_by_status(&state.store.pool).await?;
-    let datasets = store::datasets::count(&state.store.pool, None).await?;
+    let scope = if caller.tenant == state.operator_tenant {
+        MetricsScope::Server
+    } else {
+        MetricsScope::Tenant(&caller.tenant)
+    };
+    let tenant = match scope {
+        MetricsScope::Server => None,
+        MetricsScope::Tenant(t) => Some(t),
+    };
+    let jobs = store::jobs::count_by_status(&state.store.pool, tenant).await?;
+    let datasets = store::datasets::count(&state.store.pool, tenant).await?;
     Ok((
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        state.metrics.render(&jobs, datasets),
+        state.metrics.render(&jobs, datasets, scope),
     ))
 }
 

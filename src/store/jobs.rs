@@ -183,10 +183,12 @@ pub async fn list(pool: &AnyPool, f: &JobFilter) -> Result<(Vec<JobRow>, i64), S
 }
 
 /// Number of jobs per status (every status, zero included).
-pub async fn count_by_status(pool: &AnyPool) -> Result<Vec<(JobStatus, i64)>, StoreError> {
-    let rows: Vec<(JobStatus, i64)> = sqlx::query_as("SELECT status, COUNT(*) FROM jobs GROUP BY status")
-        .fetch_all(pool)
-        .await?;
+pub async fn count_by_status(pool: &AnyPool, tenant: Option<&str>) -> Result<Vec<(JobStatus, i64)>, StoreError> {
+    let rows: Vec<(JobStatus, i64)> =
+        sqlx::query_as("SELECT status, COUNT(*) FROM jobs WHERE $1 IS NULL OR tenant = $1 GROUP BY status")
+            .bind(tenant)
+            .fetch_all(pool)
+            .await?;
     Ok(JobStatus::ALL
         .iter()
         .map(|&s| (s, rows.iter().find(|(k, _)| *k == s).map_or(0, |(_, n)| *n)))

@@ -568,3 +568,37 @@ async fn act_and_uploads_are_rate_limited_per_key() {
     assert_eq!(act(&two).await.status, 200, "the other key's bucket is full");
     app.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_give_a_tenants_admin_its_own_counts_and_the_operator_the_whole_server() {
+    let app = spawn_app_with_keys().await;
+    let acme = tenant(&app, "acme").await;
+    let beta = tenant(&app, "beta").await;
+    let r = call(&app, Some(&beta.member.key), "POST /v1/datasets", &beta).await;
+    assert_eq!(r.status, 201, "{}", r.text());
+    let operator = app.make_key(bopah::auth::DEFAULT_TENANT, Role::Admin).await;
+    let mut seen = Vec::new();
+    for key in [&acme.admin.key, &beta.admin.key, &operator.key] {
+        let r = app
+            .send_as(Some(key), Method::GET, "/metrics", None, String::new())
+            .await;
+        assert_eq!(r.status, 200, "{}", r.text());
+        seen.push(r.text());
+    }
+    // Each tenant's own rows (acme: 1 dataset, 1 queued job; beta: 2 and 1), and no request
+    // counters, which count every tenant's traffic.
+    for (text, datasets) in [(&seen[0], 1), (&seen[1], 2)] {
+        assert!(text.contains(&format!("\nbopah_datasets {datasets}\n")), "{text}");
+        assert!(text.contains("bopah_jobs{status=\"queued\"} 1\n"), "{text}");
+        assert!(!text.contains("bopah_http_request"), "{text}");
+    }
+    // The operator tenant's admin: the whole server.
+    let server = &seen[2];
+    assert!(server.contains("\nbopah_datasets 3\n"), "{server}");
+    assert!(server.contains("bopah_jobs{status=\"queued\"} 2\n"), "{server}");
+    assert!(
+        server.contains("bopah_http_requests_total{method=\"POST\",route=\"/v1/datasets\",status=\"201\"} 3\n"),
+        "{server}"
+    );
+    app.stop().await;
+}
