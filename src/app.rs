@@ -79,6 +79,7 @@ impl Application {
         let handles = start_workers(&queue, &self.config.queue, workers);
         tracing::info!(addr = %self.local_addr(), workers, data_dir = %store.data_dir.display(), "serving");
         let q = queue.clone();
+        let pruning = spawn_rate_limit_pruning(self.state.rate_layers.clone());
         axum::serve(self.listener, api::router(self.state))
             .with_graceful_shutdown(async move {
                 shutdown.await;
@@ -86,6 +87,7 @@ impl Application {
                 q.begin_shutdown();
             })
             .await?;
+        pruning.abort();
         stop_workers(queue, store, handles, &self.config.queue).await;
         Ok(())
     }
@@ -95,6 +97,18 @@ impl Application {
         let workers = self.config.queue.worker_count();
         self.run_until(workers, shutdown_signal()).await
     }
+}
+
+/// Every [`api::rate_limits::PRUNE_EVERY`], forget the rate limits' idle callers.
+fn spawn_rate_limit_pruning(layers: api::rate_limits::RateLayers) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut every = tokio::time::interval(api::rate_limits::PRUNE_EVERY);
+        every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            every.tick().await;
+            layers.prune();
+        }
+    })
 }
 
 /// Open the store the settings name and recover the jobs a stopped process left running: on
