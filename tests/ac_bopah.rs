@@ -259,3 +259,48 @@ fn the_validation_probe_reads_the_trainers_hypergradient_and_a_linear_lcb() {
     assert!((1.0..=4.0).contains(&ess), "{ess}");
     assert_eq!(probe.trajectories, 4);
 }
+
+/// A hypergradient taken in pieces of `HYPERGRADIENT_CHUNK` trajectories: `between` is asked
+/// after every piece but the last, the result is eq. 18 written out and the same bit for bit
+/// on three threads, and a stop at the first chance ends it there.
+#[test]
+fn a_hypergradient_in_pieces_is_eq_18_on_any_threads_and_stops_between_pieces() {
+    use bopah::jobs::threads::JobThreads;
+    use bopah::rl::continuous::ac_bopah::{HypergradientProgress, HYPERGRADIENT_CHUNK};
+    use bopah::rl::continuous::hypergradient::trajectory_hypergradient;
+    use bopah::rl::fold_map::Sequential;
+    use std::ops::ControlFlow;
+    let (agent, _) = trained_agent(17);
+    let total = 2 * HYPERGRADIENT_CHUNK + 5;
+    let (_, trajectories) = episodes(total, 12, &mut ChaCha8Rng::seed_from_u64(3));
+    let draws = || ChaCha8Rng::seed_from_u64(9);
+    let mut asked = Vec::new();
+    let whole = agent.hypergradient_interruptible(&Sequential, &trajectories, &mut draws(), &mut |p| {
+        asked.push(p);
+        ControlFlow::Continue(())
+    });
+    let ControlFlow::Continue(whole) = whole else {
+        panic!("never asked to stop")
+    };
+    let progress = |done| HypergradientProgress { done, total };
+    assert_eq!(
+        asked,
+        vec![progress(HYPERGRADIENT_CHUNK), progress(2 * HYPERGRADIENT_CHUNK)]
+    );
+    let (chi, ratios) = agent.hypergradient_parts(&trajectories, &mut draws());
+    let h = &agent.config.hypergradient;
+    let by_parts = trajectory_hypergradient(&chi, &ratios, f64::from(agent.config.gamma), h.log_clip, h.weights);
+    for (x, y) in whole.iter().zip(&by_parts) {
+        assert!((x - y).abs() <= 1e-12 * (1.0 + y.abs()), "{whole:?} vs {by_parts:?}");
+    }
+    assert_eq!(
+        whole,
+        agent.hypergradient_with(&JobThreads::new(3), &trajectories, &mut draws())
+    );
+    let mut calls = 0;
+    let stopped = agent.hypergradient_interruptible(&Sequential, &trajectories, &mut draws(), &mut |_| {
+        calls += 1;
+        ControlFlow::Break(())
+    });
+    assert_eq!((stopped, calls), (ControlFlow::Break(()), 1));
+}

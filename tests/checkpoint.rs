@@ -129,3 +129,66 @@ fn a_damaged_or_mismatched_checkpoint_is_refused_and_changes_nothing() {
     restore(&mut other, &bytes).unwrap();
     assert_eq!(other, net);
 }
+
+/// A stop asked for inside a hypergradient (AC-BOPAH's longest piece of work) ends the run
+/// there, after the first piece of validation trajectories, with no checkpoint of the
+/// half-taken step; resuming from the checkpoint before it gives the uninterrupted result.
+#[test]
+fn a_stop_inside_a_hypergradient_keeps_no_half_taken_step_and_the_resume_is_uninterrupted() {
+    use bopah::rl::continuous::ac_bopah::HYPERGRADIENT_CHUNK;
+    // 100 episodes: 20 validation trajectories, two pieces of a hypergradient.
+    let episodes = behaviour_episodes(PendulumVersion::V1, 200, 100, 3).episodes;
+    let data = ContinuousDataset::from_collected(&episodes);
+    let mut p = params("ac-bopah");
+    p["hypergradient_trajectories"] = json!("all");
+    p["checkpoint_interval"] = json!(30);
+    let spec = continuous_job_spec("ac-bopah".parse().unwrap(), &p, data.episodes.len()).unwrap();
+    let mut kept = Vec::new();
+    let mut sink = |step: u64, bytes: Vec<u8>| kept.push((step, bytes));
+    let mut messages = Vec::new();
+    let stopped = run_continuous_job(
+        &data,
+        &spec,
+        4,
+        &mut |p| {
+            let stop = p.message.contains("hypergradient");
+            messages.push((p.step, p.message));
+            if stop {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        },
+        Checkpointing {
+            sink: Some(&mut sink),
+            ..Default::default()
+        },
+    );
+    assert!(stopped.is_err(), "the run stopped");
+    // The first hypergradient is due at the warm-up's end, step 40.
+    assert_eq!(
+        messages.last().unwrap(),
+        &(
+            40,
+            format!("step 40/200: hypergradient, {HYPERGRADIENT_CHUNK} of 20 validation trajectories")
+        )
+    );
+    assert_eq!(kept.iter().map(|k| k.0).collect::<Vec<_>>(), vec![30]);
+    let run_with = |resume: Option<Vec<u8>>| {
+        run_continuous_job(
+            &data,
+            &spec,
+            4,
+            &mut |_| ControlFlow::Continue(()),
+            Checkpointing {
+                resume,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let (whole, resumed) = (run_with(None), run_with(Some(kept[0].1.clone())));
+    assert_eq!(resumed.resumed_from, Some(30));
+    assert!(whole.alpha.as_ref().unwrap().hypergradient_steps > 0);
+    same(&whole, &resumed);
+}

@@ -22,7 +22,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{default_centres, ContinuousAlgorithm, ContinuousJobSpec, Profile};
 use crate::rl::continuous::ac_bopah::{
-    AcBopah, AcBopahConfig, AlphaFeatures, HypergradientConfig, Transitions, ValidationTrajectory,
+    AcBopah, AcBopahConfig, AlphaFeatures, HypergradientConfig, HypergradientProgress, Transitions,
+    ValidationTrajectory,
 };
 use crate::rl::continuous::alpha::AlphaParameters;
 use crate::rl::continuous::bcq::{Bcq, BcqConfig};
@@ -676,7 +677,30 @@ pub fn run_continuous_job_in(
         let step = state.step;
         match &mut trainee {
             Trainee::Agent(a) => {
-                let (_, hyper) = a.step_with(map, &prepared.train, &prepared.valid, &prepared.trajectories, &mut rng);
+                // A hypergradient takes tens of seconds: it reports between its pieces, and a
+                // stop there drops the half-taken step (no checkpoint is written after it).
+                let mut between = |h: HypergradientProgress| {
+                    last_report = std::time::Instant::now();
+                    progress(ContinuousProgress {
+                        step,
+                        steps: spec.steps,
+                        message: format!(
+                            "step {step}/{}: hypergradient, {} of {} validation trajectories",
+                            spec.steps, h.done, h.total
+                        ),
+                    })
+                };
+                let stepped = a.step_interruptible(
+                    map,
+                    &prepared.train,
+                    &prepared.valid,
+                    &prepared.trajectories,
+                    &mut rng,
+                    &mut between,
+                );
+                let ControlFlow::Continue((_, hyper)) = stepped else {
+                    return Err(Canceled);
+                };
                 state.hypergradient_steps += usize::from(hyper.is_some());
             }
             Trainee::Bc(b) => {

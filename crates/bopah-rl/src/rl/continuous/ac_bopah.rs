@@ -20,6 +20,8 @@
 //! [`super::alpha`]. Observations are used as given (standardise them first); actions are in
 //! (-1, 1).
 
+use std::ops::ControlFlow;
+
 use rand::seq::index::sample as sample_indices;
 use rand::Rng;
 
@@ -162,6 +164,18 @@ pub struct StepLosses {
     pub kl_v: f32,
     pub valid_v: f32,
     pub actor: f32,
+}
+
+/// Validation trajectories in one piece of a hypergradient: between two pieces the caller of
+/// [`AcBopah::hypergradient_interruptible`] may report progress or stop (a piece is a few
+/// seconds on one core at the authors' sizes, the whole hypergradient about a minute).
+pub const HYPERGRADIENT_CHUNK: usize = 16;
+
+/// How far a hypergradient has got: `done` of its `total` validation trajectories.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HypergradientProgress {
+    pub done: usize,
+    pub total: usize,
 }
 
 /// What one hypergradient step saw and did.
@@ -459,6 +473,26 @@ impl AcBopah {
         trajectories: &[ValidationTrajectory],
         rng: &mut impl Rng,
     ) -> (StepLosses, Option<HypergradientStep>) {
+        match self.step_interruptible(map, train, valid, trajectories, rng, &mut |_| ControlFlow::Continue(())) {
+            ControlFlow::Continue(step) => step,
+            ControlFlow::Break(()) => unreachable!("a step that is never asked to stop"),
+        }
+    }
+
+    /// [`AcBopah::step_with`], asking `between` whether to go on between two pieces of a
+    /// hypergradient (every [`HYPERGRADIENT_CHUNK`] validation trajectories), so that a caller
+    /// can report on and stop a step that takes tens of seconds. `Break` leaves the agent half
+    /// stepped (its critics and actor moved, alpha not): a caller that stops drops it, or goes
+    /// back to a checkpoint. The numbers of a step that goes on are those of [`AcBopah::step_with`].
+    pub fn step_interruptible(
+        &mut self,
+        map: &impl FoldMap,
+        train: &Transitions,
+        valid: &Transitions,
+        trajectories: &[ValidationTrajectory],
+        rng: &mut impl Rng,
+        between: &mut dyn FnMut(HypergradientProgress) -> ControlFlow<()>,
+    ) -> ControlFlow<(), (StepLosses, Option<HypergradientStep>)> {
         let (od, ad, b) = (self.observation_dim, self.action_dim, self.config.batch);
         let c = self.config.clone();
         let d = self.features.len();
@@ -537,16 +571,18 @@ impl AcBopah {
             && !trajectories.is_empty()
             && self.steps >= h.warmup
             && (self.steps - h.warmup).is_multiple_of(h.interval.max(1));
-        let hyper = due.then(|| {
-            let gradient = self.hypergradient_with(map, trajectories, rng);
+        let hyper = if due {
+            let gradient = self.hypergradient_interruptible(map, trajectories, rng, between)?;
             self.ascent.ascend(&mut self.alpha, &gradient);
-            HypergradientStep {
+            Some(HypergradientStep {
                 step: self.steps,
                 gradient,
                 xi: self.alpha.xi(),
-            }
-        });
-        (losses, hyper)
+            })
+        } else {
+            None
+        };
+        ControlFlow::Continue((losses, hyper))
     }
 
     /// `log pi(a_t|s_t) - log mu_hat(a_t|s_t)` along a trajectory.
@@ -697,6 +733,22 @@ impl AcBopah {
         trajectories: &[ValidationTrajectory],
         rng: &mut impl Rng,
     ) -> Vec<f64> {
+        match self.hypergradient_interruptible(map, trajectories, rng, &mut |_| ControlFlow::Continue(())) {
+            ControlFlow::Continue(gradient) => gradient,
+            ControlFlow::Break(()) => unreachable!("a hypergradient that is never asked to stop"),
+        }
+    }
+
+    /// [`AcBopah::hypergradient_with`], run [`HYPERGRADIENT_CHUNK`] trajectories at a time with
+    /// `between` asked after each piece but the last whether to go on. The pieces' terms are
+    /// summed in the same order, so a hypergradient that goes on is the same to the last bit.
+    pub fn hypergradient_interruptible(
+        &self,
+        map: &impl FoldMap,
+        trajectories: &[ValidationTrajectory],
+        rng: &mut impl Rng,
+        between: &mut dyn FnMut(HypergradientProgress) -> ControlFlow<()>,
+    ) -> ControlFlow<(), Vec<f64>> {
         let h = &self.config.hypergradient;
         let gamma = f64::from(self.config.gamma);
         // Per picked trajectory: the states chi is estimated at, the weight that keeps the sum
@@ -719,7 +771,7 @@ impl AcBopah {
             })
             .collect();
         let picked = draws.len();
-        let terms = map.map(&mut draws, &|(i, states, scale, eps)| {
+        let term = |(i, states, scale, eps): &mut (usize, Vec<usize>, f64, Vec<f32>)| {
             let t = &trajectories[*i];
             let weights = clipped_state_weights(&self.log_ratios(t), gamma, h.log_clip, h.weights);
             let chi = self.chi_with_noise(t, states, eps);
@@ -728,7 +780,17 @@ impl AcBopah {
                 .zip(chi)
                 .map(|(&s, c)| (*scale * weights[s], c))
                 .collect::<Vec<_>>()
-        });
+        };
+        let mut terms = Vec::with_capacity(picked);
+        for chunk in draws.chunks_mut(HYPERGRADIENT_CHUNK) {
+            if !terms.is_empty() {
+                between(HypergradientProgress {
+                    done: terms.len(),
+                    total: picked,
+                })?;
+            }
+            terms.extend(map.map(chunk, &term));
+        }
         let mut total = vec![0.0f64; self.features.len()];
         for (weight, chi) in terms.iter().flatten() {
             for (acc, c) in total.iter_mut().zip(chi) {
@@ -736,7 +798,7 @@ impl AcBopah {
             }
         }
         let n = picked.max(1) as f64;
-        total.into_iter().map(|t| t / n).collect()
+        ControlFlow::Continue(total.into_iter().map(|t| t / n).collect())
     }
 
     /// The two validation-return estimates: the valid critic's mean `V_valid(s_0)` over the
