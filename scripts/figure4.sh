@@ -6,8 +6,9 @@
 # episodes every 10,000 steps. It runs for days on 2 cores and resumes like scripts/figure2.sh:
 # finished runs are kept in docs/results/figure4/TASK/runs, unfinished ones restart from their
 # last checkpoint (commit both at the end of a session), so just run it again after a restart.
-# Each sitting trains the behaviour SAC again first (about 6 minutes; the same seed gives the
-# same data, and the runs check it through their settings).
+# The behaviour data are kept in the output folder too (behaviour.npz, behaviour.json): a later
+# sitting on this machine reads them instead of training SAC again (about 6 minutes); a fresh
+# clone trains it again, and the same seed gives the same file (the runs check its sha256).
 #
 #   scripts/figure4.sh [TASK]              start (or resume); log in target/figure4-TASK.log
 #   scripts/figure4.sh [TASK] --kept-only  tables and plots from the kept runs, in the foreground

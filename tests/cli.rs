@@ -556,6 +556,7 @@ mod mujoco_commands {
         ];
         let (code, stdout, stderr) = bopah(&args);
         assert_eq!(code, 0, "{stderr}");
+        assert!(stderr.contains("behaviour data trained"), "{stderr}");
         let first: Value = serde_json::from_str(&stdout).unwrap();
         assert_eq!(first["environment"], "hopper-v4");
         let runs = first["runs"].as_array().unwrap();
@@ -608,7 +609,12 @@ mod mujoco_commands {
         assert_eq!(first["behaviour_training_returns"], report["training_returns"]);
         let (code, stdout, stderr) = bopah(&args);
         assert_eq!(code, 0, "{stderr}");
-        assert_eq!(stderr.matches("kept from").count(), 4, "{stderr}");
+        // The second sitting reads the behaviour data and the runs it kept.
+        assert!(
+            stderr.contains("behaviour data kept from an earlier sitting"),
+            "{stderr}"
+        );
+        assert_eq!(stderr.matches("kept from").count(), 5, "{stderr}");
         let again: Value = serde_json::from_str(&stdout).unwrap();
         assert_eq!(again["runs"], first["runs"], "the kept runs, as they were");
         // A record of other data (the same settings) is trained again.
@@ -619,7 +625,7 @@ mod mujoco_commands {
         std::fs::write(&kept, record.to_string()).unwrap();
         let (code, _, stderr) = bopah(&args);
         assert_eq!(code, 0, "{stderr}");
-        assert_eq!(stderr.matches("kept from").count(), 3, "{stderr}");
+        assert_eq!(stderr.matches("kept from").count(), 4, "{stderr}");
         assert!(stderr.contains("klac seed 0: started"), "{stderr}");
 
         let (code, _, stderr) = bopah(&["bench", "mujoco", "--env", "pendulum-v1", "--out", "x"]);

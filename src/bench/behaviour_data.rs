@@ -12,6 +12,8 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use serde_json::json;
 
+use crate::data::continuous::parse_npz;
+use crate::data::limits::DatasetLimits;
 use crate::data::npz::{write_npz, NpyArray};
 use sha2::{Digest, Sha256};
 
@@ -122,8 +124,38 @@ pub fn write_episodes(out: &Path, episodes: &[Vec<ContinuousStep>]) -> Result<St
     } else {
         write_jsonl(out, episodes)?;
     }
-    let bytes = std::fs::read(out).with_context(|| format!("reading {}", out.display()))?;
+    sha256_of(out)
+}
+
+/// The sha256 of a file, in hex.
+pub fn sha256_of(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     Ok(hex(&Sha256::digest(&bytes)))
+}
+
+/// The episodes of a `.npz` that [`write_episodes`] wrote, as they were (the upload parser
+/// reads it; every value was a float32, so none changes on the way).
+pub fn read_npz_episodes(path: &Path) -> Result<Vec<Vec<ContinuousStep>>> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let dataset = parse_npz(std::io::BufReader::new(file), &DatasetLimits::NONE)
+        .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    Ok(dataset
+        .episodes
+        .into_iter()
+        .map(|e| {
+            e.steps
+                .into_iter()
+                .map(|s| ContinuousStep {
+                    state: s.state,
+                    action: s.action,
+                    reward: s.reward as f32,
+                    next_state: s.next_state,
+                    terminal: s.terminal,
+                    timeout: s.timeout,
+                })
+                .collect()
+        })
+        .collect())
 }
 
 /// Train SAC for `behaviour_steps` in `env`, collect `episodes` of its stochastic policy and

@@ -8,7 +8,9 @@
 //! resumes from the checkpoint it left in `runs/ALG-seedS.checkpoint` (every
 //! `checkpoint_interval` steps, bit-identical to an uninterrupted run), so a benchmark
 //! stopped part way loses at most that many steps of each run in flight. Writes
-//! `behaviour.npz` (the data, D4RL's keys; its sha256 in the results), `results.json`,
+//! `behaviour.npz` (the data, D4RL's keys; its sha256 in the results) and `behaviour.json`,
+//! which a later sitting reads instead of training SAC again ([`super::kept_behaviour`]),
+//! `results.json`,
 //! `curves.csv`, `summary.md` (final and evaluation-averaged returns over
 //! seeds), the learning-curve plot (mean ± standard error of the true return over seeds) and,
 //! on Pendulum, the alpha(s) heat map over (theta, theta-dot) with the RBF centres marked.
@@ -23,6 +25,7 @@ use serde_json::{json, Value};
 
 use super::alpha_density::{alpha_against_density, AlphaDensity};
 use super::continuous_task::ContinuousTask;
+use super::kept_behaviour::{behaviour_settings, kept_or_trained, Behaviour};
 use super::plot::{heat_map, line_panels, Panel, Series};
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
@@ -212,10 +215,26 @@ fn alpha_heat_map(map: &AlphaMap, path: &std::path::Path, title: &str) -> Result
 pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
     let t = Instant::now();
-    let behaviour = cfg.task.behaviour(cfg.behaviour_steps, cfg.episodes)?;
+    // The data every run trains on, as `bench pendulum-data`/`mujoco-data` with seed 0 write
+    // it: kept from an earlier sitting with these settings, or trained now.
+    let settings = behaviour_settings(cfg.task.name(), cfg.behaviour_steps, cfg.episodes);
+    let Behaviour {
+        data: behaviour,
+        sha256: data_sha256,
+        kept: behaviour_kept,
+    } = kept_or_trained(&cfg.out, &settings, || {
+        cfg.task.behaviour(cfg.behaviour_steps, cfg.episodes)
+    })?;
+    eprintln!(
+        "behaviour data {} ({} episodes, sha256 {data_sha256})",
+        if behaviour_kept {
+            "kept from an earlier sitting"
+        } else {
+            "trained"
+        },
+        behaviour.episodes.len()
+    );
     let (behaviour_mean, behaviour_std) = (behaviour.return_mean, behaviour.return_std);
-    // The data every run trains on, as `bench pendulum-data`/`mujoco-data` with seed 0 write it.
-    let data_sha256 = super::behaviour_data::write_episodes(&cfg.out.join("behaviour.npz"), &behaviour.episodes)?;
     let dataset = ContinuousDataset::from_collected(&behaviour.episodes);
     let data_seconds = t.elapsed().as_secs_f64();
     let mut runs: Vec<(String, u64)> = Vec::new();
@@ -381,6 +400,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         "data_seconds": data_seconds,
         "behaviour_data": "behaviour.npz",
         "behaviour_data_sha256": data_sha256,
+        "behaviour_data_kept": behaviour_kept,
         "behaviour_transitions": behaviour.episodes.iter().map(Vec::len).sum::<usize>(),
         "behaviour_training_returns": behaviour.training_returns,
         "steps": cfg.steps,

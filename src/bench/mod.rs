@@ -8,6 +8,7 @@ pub mod chaos;
 pub mod continuous_protocol;
 pub mod continuous_task;
 pub mod critic_step;
+pub mod kept_behaviour;
 pub mod klac_step;
 pub mod load;
 #[cfg(feature = "mujoco")]
