@@ -174,12 +174,18 @@ impl Mlp {
             false,
         );
         if l > 0 {
-            for (d, a) in below.iter_mut().zip(&tape.activations[l]) {
-                if *a <= 0.0 {
-                    *d = 0.0;
-                }
-            }
+            relu_mask(below, &tape.activations[l]);
         }
+    }
+}
+
+/// The ReLU's derivative applied to `delta`: 0 where the unit's activation is not positive.
+/// Written as a select that always stores, not a conditional store, so that it compiles to
+/// vector compares and masks instead of a branch per element (it was an eighth of a training
+/// step); the values are the same.
+fn relu_mask(delta: &mut [f32], activations: &[f32]) {
+    for (d, a) in delta.iter_mut().zip(activations) {
+        *d = if *a <= 0.0 { 0.0 } else { *d };
     }
 }
 
@@ -345,11 +351,7 @@ impl Mlp {
                     fan_out,
                     false,
                 );
-                for (n, a) in next.iter_mut().zip(&tape.activations[l + 1]) {
-                    if *a <= 0.0 {
-                        *n = 0.0;
-                    }
-                }
+                relu_mask(&mut next, &tape.activations[l + 1]);
                 g = next;
             }
         }
