@@ -304,3 +304,58 @@ fn a_hypergradient_in_pieces_is_eq_18_on_any_threads_and_stops_between_pieces() 
     });
     assert_eq!((stopped, calls), (ControlFlow::Break(()), 1));
 }
+
+/// The schedule's count of hypergradient steps (what the time left is estimated from) is the
+/// trainer's, and agrees with counting the due steps one by one.
+#[test]
+fn the_hypergradients_due_by_a_step_are_the_ones_the_trainer_takes() {
+    for warmup in [0, 1, 7, 10] {
+        for interval in [1, 3, 5] {
+            let h = HypergradientConfig {
+                warmup,
+                interval,
+                ..HypergradientConfig::default()
+            };
+            let mut count = 0;
+            for step in 1..=40u64 {
+                count += u64::from(step >= warmup && (step - warmup) % interval == 0);
+                assert_eq!(
+                    h.due_by(step),
+                    count,
+                    "warm-up {warmup}, interval {interval}, step {step}"
+                );
+            }
+        }
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let (train, _) = episodes(10, 10, &mut rng);
+    let (valid, trajectories) = episodes(4, 12, &mut rng);
+    let features = rbf(&train, 3);
+    let alpha = AlphaParameters::Reference {
+        log_dep: vec![0.0; features.len()],
+        log_ind: 0.0,
+    };
+    let mut agent = AcBopah::new(2, 1, features, alpha, config(), &mut rng);
+    let taken = (0..40)
+        .filter(|_| agent.step(&train, &valid, &trajectories, &mut rng).1.is_some())
+        .count() as u64;
+    assert_eq!(taken, agent.config.hypergradient.due_by(40));
+}
+
+/// `hypergradient_flops` against the matrix products the hypergradient does, as the thread's
+/// counter counts them: every trajectory and state, a draw of states, a draw of trajectories.
+#[test]
+fn the_hypergradients_arithmetic_is_what_its_products_count() {
+    use bopah::rl::continuous::matmul::flops;
+    let (agent, trajectories) = trained_agent(23);
+    for (states, picked) in [(None, None), (Some(3), None), (None, Some(2)), (Some(5), Some(3))] {
+        let mut a = agent.clone();
+        a.config.hypergradient.states = states;
+        a.config.hypergradient.trajectories = picked;
+        let before = flops();
+        a.hypergradient(&trajectories, &mut ChaCha8Rng::seed_from_u64(1));
+        let counted = flops() - before;
+        assert_eq!(a.hypergradient_flops(&trajectories), counted, "{states:?} {picked:?}");
+        assert!(counted > 0);
+    }
+}

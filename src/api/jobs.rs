@@ -40,8 +40,10 @@ pub struct ProgressView {
     pub message: String,
     /// Steps (tabular: iterations) per second over this attempt; null until two reports.
     pub steps_per_second: Option<f64>,
-    /// Seconds the remaining steps take at that rate (tabular BOPAH: at most, as it may
-    /// converge before its iteration cap); null while unknown.
+    /// Seconds the job has left: the remaining steps at that rate (tabular BOPAH: at most, as it
+    /// may converge before its iteration cap); for a continuous job, the steps at their measured
+    /// rate plus AC-BOPAH's hypergradients still due at theirs (before the first, estimated from
+    /// its arithmetic), so the warm-up does not promise too little; null while unknown.
     pub eta_seconds: Option<f64>,
 }
 

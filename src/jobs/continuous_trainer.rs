@@ -42,6 +42,7 @@ impl Trainer for ContinuousTrainer {
                 step: p.step,
                 total: p.steps,
                 message: p.message,
+                eta_seconds: p.eta_seconds,
             })
         };
         let mut sink = |step: u64, bytes: Vec<u8>| match files::write_atomically(checkpoint, &bytes) {

@@ -34,6 +34,7 @@ impl Trainer for TabularTrainer {
                     "iteration {}/{}: validation return {:.6}, mean alpha {:.6}",
                     p.iteration, p.max_iterations, p.point.validation_return, p.point.alpha_mean
                 ),
+                eta_seconds: None,
             })
         };
         let report = run_tabular_job(&self.dataset, &self.spec, seed, &mut report).map_err(|_| TrainError::Canceled)?;

@@ -102,6 +102,9 @@ pub struct TrainProgress {
     pub step: u64,
     pub total: u64,
     pub message: String,
+    /// The engine's own estimate of the seconds left, where it knows better than the step
+    /// rate (AC-BOPAH's hypergradients, still to come in its warm-up); `None`: the step rate's.
+    pub eta_seconds: Option<f64>,
 }
 
 /// Why training ended without a policy.

@@ -42,6 +42,10 @@ pub async fn work(queue: Arc<JobQueue>, index: usize) {
     }
 }
 
+/// The latest progress a job's thread reported: step, total, message and its own estimate of
+/// the seconds left.
+type Reported = (i64, i64, String, Option<f64>);
+
 /// Read and validate the job's dataset file, parse the job against it, and train.
 fn run_blocking(
     path: &Path,
@@ -49,7 +53,7 @@ fn run_blocking(
     dims: Dimensions,
     job: &JobRow,
     control: &JobControl,
-    progress: &Mutex<Option<(i64, i64, String)>>,
+    progress: &Mutex<Option<Reported>>,
     checkpoint: &Path,
 ) -> Result<Box<dyn Trained>, TrainError> {
     let fail = |code, message: String| TrainError::Failed { code, message };
@@ -80,7 +84,7 @@ fn run_blocking(
         return Err(TrainError::Canceled);
     }
     let mut report = |p: TrainProgress| {
-        *progress.lock().unwrap() = Some((p.step as i64, p.total as i64, p.message));
+        *progress.lock().unwrap() = Some((p.step as i64, p.total as i64, p.message, p.eta_seconds));
         control.flow(p.step)
     };
     trainer.train(job.seed as u64, &mut report, checkpoint)
@@ -155,8 +159,9 @@ async fn execute(queue: &Arc<JobQueue>, job: JobRow, control: Arc<JobControl>) -
                 let relayed = async {
                     let mut held = true;
                     let latest = progress.lock().unwrap().take();
-                    if let Some((step, total, message)) = latest {
+                    if let Some((step, total, message, eta_seconds)) = latest {
                         speed = rate.observe(step, total, started.elapsed().as_secs_f64());
+                        speed.eta_seconds = eta_seconds.or(speed.eta_seconds);
                         held &= store::jobs::update_progress(pool, &job.id, &token, step, total, &message, speed).await?;
                         queue.changed(&job.id);
                         (last, last_write) = ((step, total, message), Instant::now());

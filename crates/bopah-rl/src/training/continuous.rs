@@ -31,6 +31,7 @@ use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::behaviour_model::BehaviourModel;
 use crate::rl::continuous::checkpoint::{self, CheckpointError, Checkpointed, StateViews};
 use crate::rl::continuous::features::RbfFeatures;
+use crate::rl::continuous::matmul::flops;
 use crate::rl::continuous::mlp::Mlp;
 use crate::rl::continuous::policy::{CandidateRanking, ContinuousPolicy, PolicyHead, RankingRule, Standardiser};
 use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
@@ -41,6 +42,7 @@ use crate::rl::envs::environment::Environment;
 use crate::rl::envs::pendulum::Pendulum;
 use crate::rl::fold_map::{FoldMap, Sequential};
 use crate::rl::tabular::bopah::Canceled;
+use crate::training::remaining_time::RemainingTime;
 
 /// Candidate actions of KLAC's and AC-BOPAH's best-of-n rule (the authors' 10).
 pub const AGENT_CANDIDATES: usize = 10;
@@ -136,6 +138,9 @@ pub struct ContinuousProgress {
     pub step: u64,
     pub steps: u64,
     pub message: String,
+    /// Seconds the run has left, its hypergradients included ([`RemainingTime`]); `None`
+    /// before a step is measured.
+    pub eta_seconds: Option<f64>,
 }
 
 struct Prepared {
@@ -672,9 +677,23 @@ pub fn run_continuous_job_in(
     // bar and a prompt cancel. Only the reports depend on the clock, never the arithmetic.
     let report_every = (spec.steps / 200).clamp(1, 1000);
     let mut last_report = std::time::Instant::now();
+    // The time left, from this attempt's steps and the hypergradients still due.
+    let mut remaining = RemainingTime::default();
+    let (schedule, hypergradient_flops) = trainee
+        .agent()
+        .filter(|a| a.alpha.is_learned() && !prepared.trajectories.is_empty())
+        .map_or((None, 0), |a| {
+            (
+                Some(a.config.hypergradient.clone()),
+                a.hypergradient_flops(&prepared.trajectories),
+            )
+        });
+    let mut eta_seconds = None;
     while state.step < spec.steps {
         state.step += 1;
         let step = state.step;
+        let (started, flops_before) = (std::time::Instant::now(), flops());
+        let mut took_hypergradient = false;
         match &mut trainee {
             Trainee::Agent(a) => {
                 // A hypergradient takes tens of seconds: it reports between its pieces, and a
@@ -688,6 +707,7 @@ pub fn run_continuous_job_in(
                             "step {step}/{}: hypergradient, {} of {} validation trajectories",
                             spec.steps, h.done, h.total
                         ),
+                        eta_seconds,
                     })
                 };
                 let stepped = a.step_interruptible(
@@ -701,7 +721,8 @@ pub fn run_continuous_job_in(
                 let ControlFlow::Continue((_, hyper)) = stepped else {
                     return Err(Canceled);
                 };
-                state.hypergradient_steps += usize::from(hyper.is_some());
+                took_hypergradient = hyper.is_some();
+                state.hypergradient_steps += usize::from(took_hypergradient);
             }
             Trainee::Bc(b) => {
                 prepared.train.sample_into(spec.batch_size, &mut rng, &mut batch);
@@ -757,6 +778,17 @@ pub fn run_continuous_job_in(
                 }
             }
         }
+        remaining.record(
+            started.elapsed().as_secs_f64(),
+            flops() - flops_before,
+            took_hypergradient,
+        );
+        // The hypergradients still due, and the end-of-run validation probe, which draws the
+        // critics at every validation state as one hypergradient does.
+        let hypergradients_left = schedule
+            .as_ref()
+            .map_or(0, |h| h.due_by(spec.steps) - h.due_by(step) + 1);
+        eta_seconds = remaining.eta(spec.steps - step, hypergradients_left, hypergradient_flops);
         if step % report_every == 0 || step == spec.steps || last_report.elapsed().as_secs_f64() >= REPORT_SECONDS {
             last_report = std::time::Instant::now();
             let last_eval = state
@@ -775,6 +807,7 @@ pub fn run_continuous_job_in(
                 step,
                 steps: spec.steps,
                 message,
+                eta_seconds,
             })
             .is_break()
             {

@@ -5,4 +5,5 @@
 //! blocking thread, and the benchmarks call them directly.
 
 pub mod continuous;
+pub mod remaining_time;
 pub mod tabular;

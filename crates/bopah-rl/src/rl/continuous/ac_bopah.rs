@@ -61,6 +61,20 @@ pub struct HypergradientConfig {
     pub weights: ImportanceWeights,
 }
 
+impl HypergradientConfig {
+    /// Hypergradient steps in the first `steps` steps of a run that learns alpha: at the end of
+    /// the warm-up and every `interval` steps after it (steps are counted from 1).
+    pub fn due_by(&self, steps: u64) -> u64 {
+        let interval = self.interval.max(1);
+        let first = if self.warmup >= 1 { self.warmup } else { interval };
+        if steps < first {
+            0
+        } else {
+            (steps - first) / interval + 1
+        }
+    }
+}
+
 impl Default for HypergradientConfig {
     fn default() -> Self {
         HypergradientConfig {
@@ -716,6 +730,31 @@ impl AcBopah {
                 (self.chi_at(t, &all, rng), self.log_ratios(t))
             })
             .unzip()
+    }
+
+    /// The floating-point operations of one hypergradient over `trajectories` (its matrix
+    /// products, as [`super::matmul::flops`] counts them): exact when it takes every trajectory,
+    /// the expectation over the draw when it takes `hypergradient.trajectories` of them. Per
+    /// trajectory: the actor and behaviour model at its states (the log ratios), and at
+    /// `hypergradient.actions` rows per state drawn for chi, the actor and behaviour model (the
+    /// policy's actions) and every head of the reward, KL and valid critics.
+    pub fn hypergradient_flops(&self, trajectories: &[ValidationTrajectory]) -> u64 {
+        let h = &self.config.hypergradient;
+        let n_a = h.actions.max(2);
+        let per_trajectory = |len: usize| {
+            let rows = h.states.map_or(len, |m| m.min(len)) * n_a;
+            let critics: u64 = [&self.reward, &self.kl, &self.valid]
+                .iter()
+                .flat_map(|c| &c.q.heads)
+                .map(|head| head.forward_flops(rows))
+                .sum();
+            let policies = self.actor.forward_flops(len + rows) + self.behaviour.net.forward_flops(len + rows);
+            (critics + policies) as f64
+        };
+        let all: f64 = trajectories.iter().map(|t| per_trajectory(t.rewards.len())).sum();
+        let count = trajectories.len();
+        let picked = h.trajectories.map_or(count, |m| m.min(count));
+        (all * picked as f64 / count.max(1) as f64).round() as u64
     }
 
     /// Eq. 18's `d rho_valid / d xi` over (a draw of) the validation trajectories, with `chi`

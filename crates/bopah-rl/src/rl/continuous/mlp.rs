@@ -62,6 +62,12 @@ impl Mlp {
         (off, off + self.sizes[l] * self.sizes[l + 1])
     }
 
+    /// The floating-point operations of [`Mlp::forward`] on `rows` inputs, as
+    /// [`super::matmul::flops`] counts them (`2 m k n` a product).
+    pub fn forward_flops(&self, rows: usize) -> u64 {
+        self.sizes.windows(2).map(|w| 2 * (rows * w[0] * w[1]) as u64).sum()
+    }
+
     /// Outputs (`batch x out`, row-major) for inputs `x` (`batch x in`); keeps what backward needs.
     pub fn forward<'t>(&self, x: &[f32], batch: usize, tape: &'t mut MlpTape) -> &'t [f32] {
         assert_eq!(x.len(), batch * self.sizes[0], "input shape");
