@@ -185,6 +185,19 @@ pub struct StepLosses {
 /// seconds on one core at the authors' sizes, the whole hypergradient about a minute).
 pub const HYPERGRADIENT_CHUNK: usize = 16;
 
+/// The `between` of a caller that never stops.
+fn go_on(_: HypergradientProgress) -> ControlFlow<()> {
+    ControlFlow::Continue(())
+}
+
+/// The result of an interruptible computation run with [`go_on`].
+fn went_on<T>(flow: ControlFlow<(), T>) -> T {
+    match flow {
+        ControlFlow::Continue(value) => value,
+        ControlFlow::Break(()) => unreachable!("asked to go on every time"),
+    }
+}
+
 /// How far a hypergradient has got: `done` of its `total` validation trajectories.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct HypergradientProgress {
@@ -487,10 +500,7 @@ impl AcBopah {
         trajectories: &[ValidationTrajectory],
         rng: &mut impl Rng,
     ) -> (StepLosses, Option<HypergradientStep>) {
-        match self.step_interruptible(map, train, valid, trajectories, rng, &mut |_| ControlFlow::Continue(())) {
-            ControlFlow::Continue(step) => step,
-            ControlFlow::Break(()) => unreachable!("a step that is never asked to stop"),
-        }
+        went_on(self.step_interruptible(map, train, valid, trajectories, rng, &mut go_on))
     }
 
     /// [`AcBopah::step_with`], asking `between` whether to go on between two pieces of a
@@ -772,10 +782,7 @@ impl AcBopah {
         trajectories: &[ValidationTrajectory],
         rng: &mut impl Rng,
     ) -> Vec<f64> {
-        match self.hypergradient_interruptible(map, trajectories, rng, &mut |_| ControlFlow::Continue(())) {
-            ControlFlow::Continue(gradient) => gradient,
-            ControlFlow::Break(()) => unreachable!("a hypergradient that is never asked to stop"),
-        }
+        went_on(self.hypergradient_interruptible(map, trajectories, rng, &mut go_on))
     }
 
     /// [`AcBopah::hypergradient_with`], run [`HYPERGRADIENT_CHUNK`] trajectories at a time with
