@@ -72,19 +72,23 @@ impl Mlp {
     pub fn forward<'t>(&self, x: &[f32], batch: usize, tape: &'t mut MlpTape) -> &'t [f32] {
         assert_eq!(x.len(), batch * self.sizes[0], "input shape");
         let layers = self.layers();
+        // Each layer's output starts as its bias rows, written over whatever the tape held (no
+        // zeroing first); the deltas are sized by the first backward pass that needs them.
         if tape.batch != batch || tape.activations.len() != layers + 1 {
             tape.batch = batch;
-            tape.activations = self.sizes.iter().map(|s| vec![0.0; batch * s]).collect();
-            tape.delta = self.sizes.iter().map(|s| vec![0.0; batch * s]).collect();
+            tape.activations = vec![Vec::new(); layers + 1];
+            tape.delta.clear();
         }
-        tape.activations[0].copy_from_slice(x);
+        tape.activations[0].clear();
+        tape.activations[0].extend_from_slice(x);
         for l in 0..layers {
             let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
             let (w, b) = self.offsets(l);
             let (before, after) = tape.activations.split_at_mut(l + 1);
             let (input, out) = (&before[l], &mut after[0]);
-            for row in out.chunks_mut(fan_out) {
-                row.copy_from_slice(&self.params[b..b + fan_out]);
+            out.clear();
+            for _ in 0..batch {
+                out.extend_from_slice(&self.params[b..b + fan_out]);
             }
             matmul(
                 out,
@@ -112,6 +116,7 @@ impl Mlp {
         let (layers, batch) = (self.layers(), tape.batch);
         assert_eq!(grad.len(), self.params.len(), "gradient length");
         assert_eq!(d_output.len(), batch * self.sizes[layers], "output gradient shape");
+        self.size_deltas(tape);
         tape.delta[layers].copy_from_slice(d_output);
         for l in (0..layers).rev() {
             let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
@@ -153,12 +158,23 @@ impl Mlp {
     pub fn input_gradient(&self, tape: &mut MlpTape, d_output: &[f32]) {
         let layers = self.layers();
         assert_eq!(d_output.len(), tape.batch * self.sizes[layers], "output gradient shape");
+        self.size_deltas(tape);
         tape.delta[layers].copy_from_slice(d_output);
         for l in (0..layers).rev() {
             self.delta_below(tape, l);
         }
         tape.input_grad.clear();
         tape.input_grad.extend_from_slice(&tape.delta[0]);
+    }
+
+    /// The tape's deltas at this batch's sizes (every pass writes them before it reads them).
+    fn size_deltas(&self, tape: &mut MlpTape) {
+        let batch = tape.batch;
+        let sized = tape.delta.len() == self.sizes.len()
+            && tape.delta.iter().zip(&self.sizes).all(|(d, s)| d.len() == batch * s);
+        if !sized {
+            tape.delta = self.sizes.iter().map(|s| vec![0.0; batch * s]).collect();
+        }
     }
 
     /// `delta[l] = delta[l + 1] W_l^T`, then through the ReLU of the layer below (none for the
@@ -304,6 +320,7 @@ impl Mlp {
         let (layers, batch) = (self.layers(), tape.batch);
         assert_eq!(grad.len(), self.params.len(), "gradient length");
         // Backward with d out = 1 leaves delta[l] = d f / d act_l (masked) and delta[0] = v.
+        self.size_deltas(tape);
         tape.delta[layers].fill(1.0);
         for l in (0..layers).rev() {
             self.delta_below(tape, l);
