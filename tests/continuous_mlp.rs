@@ -4,7 +4,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use bopah::rl::adam::Adam;
-use bopah::rl::continuous::mlp::{squared_error_gradient, Mlp, MlpTape};
+use bopah::rl::continuous::mlp::{predict_pieces, squared_error_gradient, Mlp, MlpTape, PREDICT_PIECE};
 use candle_core::{Device, Tensor, Var};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -218,5 +218,51 @@ fn the_penalty_after_a_loss_pass_equals_the_penalty_on_a_fresh_pass_and_skips_ex
                 assert!(reused.iter().all(|g| *g == 7.0), "grad left untouched");
             }
         }
+    }
+}
+
+#[test]
+fn a_prediction_in_pieces_is_the_whole_batchs_forward_pass_bit_for_bit() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    // The shapes the hypergradient and the baselines predict with: a reward head (one output),
+    // the KL critic (458 wide, 21 outputs), a policy head and the VAE's 750-wide decoder (an
+    // inner dimension of two blocks).
+    for sizes in [
+        &[14, 100, 100, 1][..],
+        &[4, 458, 458, 21],
+        &[11, 100, 100, 6],
+        &[4, 750, 750, 1],
+    ] {
+        let net = Mlp::new(sizes, &mut rng);
+        for batch in [1, 13, 256, 257, 1024, 1025, 1300, 2049, 4000] {
+            let x = data(batch * sizes[0], &mut rng);
+            let whole = net.forward(&x, batch, &mut MlpTape::default()).to_vec();
+            let pieces = net.predict(&x, batch);
+            assert_eq!(pieces.len(), whole.len(), "{sizes:?} at {batch} rows");
+            let differ = pieces
+                .iter()
+                .zip(&whole)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+            assert_eq!(differ, 0, "{sizes:?} at {batch} rows: {differ} outputs differ");
+        }
+    }
+}
+
+#[test]
+fn a_batch_is_split_into_the_fewest_near_equal_pieces_that_cover_it_once() {
+    for batch in [0, 1, 700, PREDICT_PIECE, PREDICT_PIECE + 1, 3000, 5 * PREDICT_PIECE + 3] {
+        let pieces: Vec<(usize, usize)> = predict_pieces(batch).collect();
+        assert_eq!(pieces.len(), batch.div_ceil(PREDICT_PIECE).max(1), "pieces of {batch}");
+        let mut next = 0;
+        for &(start, rows) in &pieces {
+            assert_eq!(start, next, "pieces of {batch} are contiguous");
+            assert!(rows <= PREDICT_PIECE, "{rows} rows in a piece of {batch}");
+            if pieces.len() > 1 {
+                assert!(rows >= PREDICT_PIECE / 2, "{rows} rows in a piece of {batch}");
+            }
+            next += rows;
+        }
+        assert_eq!(next, batch, "pieces of {batch} cover it");
     }
 }

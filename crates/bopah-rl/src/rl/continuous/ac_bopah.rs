@@ -267,7 +267,7 @@ impl ValueNet {
     }
 
     fn target_values(&self, x: &[f32], b: usize) -> Vec<f32> {
-        self.target.forward(x, b, &mut MlpTape::default()).to_vec()
+        self.target.predict(x, b)
     }
 }
 
@@ -297,7 +297,7 @@ impl Critic {
 
     /// The V net's value at observations (`batch x outputs`).
     pub fn value(&self, obs: &[f32], batch: usize) -> Vec<f32> {
-        self.v.net.forward(obs, batch, &mut MlpTape::default()).to_vec()
+        self.v.net.predict(obs, batch)
     }
 
     /// The LCB over heads at `[s, a]` rows (`batch x outputs`).
@@ -417,7 +417,7 @@ impl AcBopah {
     /// The policy's pre-tanh Gaussian at one observation: (means, log stds).
     pub fn policy_gaussian(&self, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let ad = self.action_dim;
-        let out = self.actor.forward(obs, 1, &mut MlpTape::default()).to_vec();
+        let out = self.actor.predict(obs, 1);
         (
             out[..ad].to_vec(),
             out[ad..].iter().map(|&r| clamp_log_std(r).0).collect(),
@@ -434,8 +434,8 @@ impl AcBopah {
     fn policy_actions(&self, obs: &[f32], eps: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let (od, ad) = (self.observation_dim, self.action_dim);
         let b = obs.len() / od;
-        let out = self.actor.forward(obs, b, &mut MlpTape::default()).to_vec();
-        let mu = self.behaviour.net.forward(obs, b, &mut MlpTape::default()).to_vec();
+        let out = self.actor.predict(obs, b);
+        let mu = self.behaviour.net.predict(obs, b);
         let mut a_pi = Vec::with_capacity(b * ad);
         let mut kl = vec![0.0f32; b];
         for i in 0..b {
@@ -613,12 +613,8 @@ impl AcBopah {
     pub fn log_ratios(&self, t: &ValidationTrajectory) -> Vec<f64> {
         let ad = self.action_dim;
         let n = t.rewards.len();
-        let pi = self.actor.forward(&t.observations, n, &mut MlpTape::default()).to_vec();
-        let mu = self
-            .behaviour
-            .net
-            .forward(&t.observations, n, &mut MlpTape::default())
-            .to_vec();
+        let pi = self.actor.predict(&t.observations, n);
+        let mu = self.behaviour.net.predict(&t.observations, n);
         (0..n)
             .map(|i| {
                 (0..ad)

@@ -66,7 +66,7 @@ pub struct Bcq {
 /// `clip(a + Phi tanh(f(s, a)), -1, 1)` at `[s, a]` rows, with the raw outputs `f`.
 pub fn perturbed_actions(net: &Mlp, sa: &[f32], rows: usize, ad: usize, phi: f32) -> (Vec<f32>, Vec<f32>) {
     let od = sa.len() / rows - ad;
-    let raw = net.forward(sa, rows, &mut MlpTape::default()).to_vec();
+    let raw = net.predict(sa, rows);
     let actions = (0..rows * ad)
         .map(|i| (sa[(i / ad) * (od + ad) + od + i % ad] + phi * raw[i].tanh()).clamp(-1.0, 1.0))
         .collect();

@@ -245,10 +245,7 @@ impl Bear {
             .chunks(od)
             .flat_map(|o| o.repeat(c.shared.candidates))
             .collect();
-        let out = self
-            .actor_target
-            .forward(&repeated, rows, &mut MlpTape::default())
-            .to_vec();
+        let out = self.actor_target.predict(&repeated, rows);
         let next_actions: Vec<f32> = (0..rows * ad)
             .map(|i| {
                 let (r, j) = (i / ad, i % ad);

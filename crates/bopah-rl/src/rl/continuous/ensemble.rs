@@ -145,7 +145,7 @@ impl Ensemble {
     pub fn predict_with(&self, map: &impl FoldMap, x: &[f32], batch: usize) -> Vec<f32> {
         let (k_n, d_n) = (self.heads.len(), self.outputs);
         let mut heads: Vec<&Mlp> = self.heads.iter().collect();
-        let values = map.map(&mut heads, &|h| h.forward(x, batch, &mut MlpTape::default()).to_vec());
+        let values = map.map(&mut heads, &|h| h.predict(x, batch));
         let mut out = vec![0.0f32; batch * k_n * d_n];
         for (k, v) in values.iter().enumerate() {
             for (b, v) in v.chunks(d_n).enumerate() {

@@ -16,6 +16,31 @@ pub struct Mlp {
     pub params: Vec<f32>,
 }
 
+/// The most rows [`Mlp::predict`] runs at once. Measured (`bench klac-step`'s hypergradient, a
+/// 458-wide KL head on 4,000 rows): pieces of 512-1,024 rows run at about 84 GFLOP/s, the
+/// whole batch at once at about 62, its activations (7 MB a layer) out of cache.
+pub const PREDICT_PIECE: usize = 1024;
+
+/// `(first row, rows)` of each piece [`Mlp::predict`] splits `batch` rows into: one piece up to
+/// [`PREDICT_PIECE`] rows, else the fewest pieces of at most that many, equal to within a row.
+/// Every piece of a split batch has at least `PREDICT_PIECE / 2` rows, which keeps each
+/// product on the path the whole batch's product takes: the `gemm` crate sends small products
+/// (`rows * outputs <= 256`, or `rows <= 64` with `outputs <= 64`) to kernels that block or sum
+/// the inner dimension in another order, and a split batch's pieces stay above those sizes as
+/// the whole batch is. On one path a row's result does not depend on the other rows (the inner
+/// dimension's blocks depend on its own length only), so the pieces give the whole batch's bits
+/// (tested against [`Mlp::forward`]).
+pub fn predict_pieces(batch: usize) -> impl Iterator<Item = (usize, usize)> {
+    let pieces = batch.div_ceil(PREDICT_PIECE).max(1);
+    let (base, extra) = (batch / pieces, batch % pieces);
+    (0..pieces).scan(0, move |start, p| {
+        let rows = base + usize::from(p < extra);
+        let piece = (*start, rows);
+        *start += rows;
+        Some(piece)
+    })
+}
+
 /// Activations and deltas of one forward/backward pass, reused across steps.
 #[derive(Debug, Clone, Default)]
 pub struct MlpTape {
@@ -108,6 +133,20 @@ impl Mlp {
             }
         }
         &tape.activations[layers]
+    }
+
+    /// Outputs (`batch x out`) for inputs `x`, with no tape kept: [`Mlp::forward`] bit for bit,
+    /// run over [`PREDICT_PIECE`] rows or fewer at a time so that a large batch's activations
+    /// stay in cache (the hypergradient's thousands of rows; see [`predict_pieces`]).
+    pub fn predict(&self, x: &[f32], batch: usize) -> Vec<f32> {
+        let (fan_in, outputs) = (self.sizes[0], self.sizes[self.layers()]);
+        assert_eq!(x.len(), batch * fan_in, "input shape");
+        let mut tape = MlpTape::default();
+        let mut out = Vec::with_capacity(batch * outputs);
+        for (start, rows) in predict_pieces(batch) {
+            out.extend_from_slice(self.forward(&x[start * fan_in..(start + rows) * fan_in], rows, &mut tape));
+        }
+        out
     }
 
     /// Given d loss / d output (`batch x out`), write d loss / d params into `grad` (overwritten)

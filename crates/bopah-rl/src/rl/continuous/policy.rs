@@ -144,7 +144,7 @@ impl ContinuousPolicy {
     /// The pre-tanh Gaussian at a standardised observation.
     fn gaussian_at(&self, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let ad = self.action_dim();
-        let out = self.actor.forward(obs, 1, &mut MlpTape::default()).to_vec();
+        let out = self.actor.predict(obs, 1);
         (
             out[..ad].to_vec(),
             out[ad..].iter().map(|&r| clamp_log_std(r).0).collect(),

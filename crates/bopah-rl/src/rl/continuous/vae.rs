@@ -151,7 +151,7 @@ pub fn decode_pre_tanh(decoder: &Mlp, obs: &[f32], z: &[f32], rows: usize) -> Ve
     let (od, l) = (obs.len() / rows, z.len() / rows);
     let mut x = Vec::with_capacity(rows * (od + l));
     super::concat_rows(&mut x, obs, od, z, l);
-    decoder.forward(&x, rows, &mut MlpTape::default()).to_vec()
+    decoder.predict(&x, rows)
 }
 
 /// The decoder as a policy: `a = tanh(D(s, z))` with `z` given.
