@@ -62,11 +62,14 @@ impl<F: Float> Adam<F> {
         self.step += 1;
         let t = i32::try_from(self.step).unwrap_or(i32::MAX);
         let (c1, c2) = (one - b1.powi(t), one - b2.powi(t));
-        for (((p, &g), m), v) in params.iter_mut().zip(grad).zip(&mut self.m).zip(&mut self.v) {
-            *m = b1 * *m + (one - b1) * g;
-            *v = b2 * *v + (one - b2) * g * g;
-            *p = update(*p, *m / c1, (*v / c2).sqrt() + eps);
+        let step = Moments { b1, b2, eps, c1, c2 };
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX (checked just above).
+            unsafe { step.apply_avx(params, grad, &mut self.m, &mut self.v, update) };
+            return;
         }
+        step.apply(params, grad, &mut self.m, &mut self.v, update);
     }
 
     /// One step down `grad` (a loss gradient), with the weight decay.
@@ -84,9 +87,83 @@ impl<F: Float> Adam<F> {
     }
 }
 
+/// One step's constants: the decay rates, `eps` and the two bias corrections.
+#[derive(Clone, Copy)]
+struct Moments<F> {
+    b1: F,
+    b2: F,
+    eps: F,
+    c1: F,
+    c2: F,
+}
+
+impl<F: Float> Moments<F> {
+    /// The moments and parameters, element by element.
+    #[inline(always)]
+    fn apply(self, params: &mut [F], grad: &[F], m: &mut [F], v: &mut [F], update: impl Fn(F, F, F) -> F) {
+        let Moments { b1, b2, eps, c1, c2 } = self;
+        let one = F::one();
+        for (((p, &g), m), v) in params.iter_mut().zip(grad).zip(m).zip(v) {
+            *m = b1 * *m + (one - b1) * g;
+            *v = b2 * *v + (one - b2) * g * g;
+            *p = update(*p, *m / c1, (*v / c2).sqrt() + eps);
+        }
+    }
+
+    /// [`Moments::apply`] compiled for AVX: eight `f32` lanes instead of four, for the loop's
+    /// divisions and square roots. The same operations in the same order (IEEE division and
+    /// square root are correctly rounded at every width, and nothing is fused), so the same
+    /// bits: tested against [`Moments::apply`].
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn apply_avx(self, params: &mut [F], grad: &[F], m: &mut [F], v: &mut [F], update: impl Fn(F, F, F) -> F) {
+        self.apply(params, grad, m, v, update);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX loop against the plain one, on gradients of every magnitude (subnormals, zeros,
+    /// large values), over several steps of both directions.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx_loop_gives_the_plain_loops_bits() {
+        if !std::arch::is_x86_feature_detected!("avx") {
+            return;
+        }
+        let n = 1003;
+        let grad = |s: usize| -> Vec<f32> {
+            (0..n)
+                .map(|i| {
+                    let x = ((i * 7919 + s * 104_729) as f32 * 0.618).sin();
+                    x * 10f32.powi((i % 45) as i32 - 40)
+                })
+                .collect()
+        };
+        let (mut plain, mut wide) = (vec![0.0f32; n], vec![0.0f32; n]);
+        let (mut pm, mut pv, mut wm, mut wv) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
+        for s in 1..=5u32 {
+            let (c1, c2) = (1.0 - 0.9f32.powi(s as i32), 1.0 - 0.999f32.powi(s as i32));
+            let step = Moments {
+                b1: 0.9f32,
+                b2: 0.999,
+                eps: 1e-8,
+                c1,
+                c2,
+            };
+            let update = |p: f32, m: f32, d: f32| p - 3e-4 * (m / d + 1e-2 * p);
+            let g = grad(s as usize);
+            step.apply(&mut plain, &g, &mut pm, &mut pv, update);
+            // SAFETY: AVX checked above.
+            unsafe { step.apply_avx(&mut wide, &g, &mut wm, &mut wv, update) };
+        }
+        let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&plain), bits(&wide), "parameters");
+        assert_eq!(bits(&pm), bits(&wm), "first moments");
+        assert_eq!(bits(&pv), bits(&wv), "second moments");
+    }
 
     #[test]
     fn constants_are_the_literals_in_both_precisions() {
