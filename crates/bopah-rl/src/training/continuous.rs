@@ -688,6 +688,13 @@ pub fn run_continuous_job_in(
                 a.hypergradient_flops(&prepared.trajectories),
             )
         });
+    // The hypergradients still due after `step`, and the end-of-run validation probe, which
+    // draws the critics at every validation state as one hypergradient does.
+    let hypergradients_after = |step: u64| {
+        schedule
+            .as_ref()
+            .map_or(0, |h| h.due_by(spec.steps) - h.due_by(step) + 1)
+    };
     let mut eta_seconds = None;
     while state.step < spec.steps {
         state.step += 1;
@@ -698,8 +705,12 @@ pub fn run_continuous_job_in(
             Trainee::Agent(a) => {
                 // A hypergradient takes tens of seconds: it reports between its pieces, and a
                 // stop there drops the half-taken step (no checkpoint is written after it).
+                // The ETA falls with the pieces: the rest of this hypergradient at its own pace,
+                // then what is due after this step.
+                let after = (spec.steps - step, hypergradients_after(step));
                 let mut between = |h: HypergradientProgress| {
                     last_report = std::time::Instant::now();
+                    let elapsed = started.elapsed().as_secs_f64();
                     progress(ContinuousProgress {
                         step,
                         steps: spec.steps,
@@ -707,7 +718,9 @@ pub fn run_continuous_job_in(
                             "step {step}/{}: hypergradient, {} of {} validation trajectories",
                             spec.steps, h.done, h.total
                         ),
-                        eta_seconds,
+                        eta_seconds: remaining
+                            .eta_during_hypergradient(after, elapsed, (h.done, h.total))
+                            .or(eta_seconds),
                     })
                 };
                 let stepped = a.step_interruptible(
@@ -783,12 +796,7 @@ pub fn run_continuous_job_in(
             flops() - flops_before,
             took_hypergradient,
         );
-        // The hypergradients still due, and the end-of-run validation probe, which draws the
-        // critics at every validation state as one hypergradient does.
-        let hypergradients_left = schedule
-            .as_ref()
-            .map_or(0, |h| h.due_by(spec.steps) - h.due_by(step) + 1);
-        eta_seconds = remaining.eta(spec.steps - step, hypergradients_left, hypergradient_flops);
+        eta_seconds = remaining.eta(spec.steps - step, hypergradients_after(step), hypergradient_flops);
         if step % report_every == 0 || step == spec.steps || last_report.elapsed().as_secs_f64() >= REPORT_SECONDS {
             last_report = std::time::Instant::now();
             let last_eval = state

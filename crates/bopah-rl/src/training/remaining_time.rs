@@ -9,7 +9,10 @@
 //! estimated from its arithmetic: [`crate::rl::continuous::ac_bopah::AcBopah::hypergradient_flops`]
 //! at the seconds per floating-point operation the training steps ran at (counted by
 //! [`crate::rl::continuous::matmul::flops`] on the job's thread). Forward passes on large
-//! batches run faster than a step's small products, so that first estimate errs long.
+//! batches run faster than a step's small products, so that first estimate errs long, until
+//! the first hypergradient's first piece is done: while a hypergradient runs, the estimate is
+//! the rest of it at its own pace plus what is due after it
+//! ([`RemainingTime::eta_during_hypergradient`]), so it falls between the pieces' reports.
 
 /// Wall time and arithmetic of the steps taken so far in this attempt.
 #[derive(Debug, Clone, Default)]
@@ -37,19 +40,49 @@ impl RemainingTime {
     /// about `hypergradient_flops` floating-point operations; `None` before a plain step is
     /// measured.
     pub fn eta(&self, steps: u64, hypergradients: u64, hypergradient_flops: u64) -> Option<f64> {
-        let (seconds, flops, n) = self.plain;
-        if n == 0 {
+        let per_step = self.per_step()?;
+        let per_hypergradient = self.per_hypergradient(per_step).unwrap_or_else(|| {
+            let (seconds, flops, _) = self.plain;
+            if flops > 0 {
+                hypergradient_flops as f64 * seconds / flops as f64
+            } else {
+                0.0
+            }
+        });
+        Some(steps as f64 * per_step + hypergradients as f64 * per_hypergradient)
+    }
+
+    /// Seconds left while a hypergradient is under way, `done` of its `total` validation
+    /// trajectories taken in `elapsed` seconds: the rest of this one at its own pace, then
+    /// `steps` more steps and `hypergradients` more hypergradients, at their measured costs or,
+    /// before any hypergradient has finished, at this one's pace. So the estimate falls while a
+    /// hypergradient runs, and the first one corrects the arithmetic's guess as soon as its
+    /// first piece is done. `None` before a plain step is measured or a piece is done.
+    pub fn eta_during_hypergradient(
+        &self,
+        (steps, hypergradients): (u64, u64),
+        elapsed: f64,
+        (done, total): (usize, usize),
+    ) -> Option<f64> {
+        let per_step = self.per_step()?;
+        if done == 0 {
             return None;
         }
-        let per_step = seconds / n as f64;
-        let per_hypergradient = if self.hyper.1 > 0 {
-            (self.hyper.0 / self.hyper.1 as f64 - per_step).max(0.0)
-        } else if flops > 0 {
-            hypergradient_flops as f64 * seconds / flops as f64
-        } else {
-            0.0
-        };
-        Some(steps as f64 * per_step + hypergradients as f64 * per_hypergradient)
+        let this_one = elapsed * total as f64 / done as f64;
+        let per_hypergradient = self.per_hypergradient(per_step).unwrap_or(this_one);
+        Some((this_one - elapsed) + steps as f64 * per_step + hypergradients as f64 * per_hypergradient)
+    }
+
+    /// Seconds per plain step, once one is measured.
+    fn per_step(&self) -> Option<f64> {
+        let (seconds, _, n) = self.plain;
+        (n > 0).then(|| seconds / n as f64)
+    }
+
+    /// Seconds per hypergradient (its step's time less a plain step's), once one is measured.
+    fn per_hypergradient(&self, per_step: f64) -> Option<f64> {
+        let (seconds, n) = self.hyper;
+        (n > 0).then(|| (seconds / n as f64 - per_step).max(0.0))
     }
 }
 
@@ -71,5 +104,27 @@ mod tests {
         // Then measured: a step with a hypergradient took 10.5 s, so a hypergradient 10 s.
         t.record(10.5, 7, true);
         assert_eq!(t.eta(100, 2, 60_000_000_000), Some(50.0 + 2.0 * 10.0));
+    }
+
+    #[test]
+    fn during_a_hypergradient_the_rest_falls_with_its_pieces() {
+        let mut t = RemainingTime::default();
+        assert_eq!(
+            t.eta_during_hypergradient((10, 1), 1.0, (1, 4)),
+            None,
+            "no step measured"
+        );
+        for _ in 0..4 {
+            t.record(0.5, 1_000_000_000, false);
+        }
+        assert_eq!(t.eta_during_hypergradient((10, 1), 0.0, (0, 4)), None, "no piece done");
+        // The first hypergradient: 1 of 4 pieces in 3 s, so 12 s for it, 9 s of it left; then
+        // 10 steps (5 s) and 1 more hypergradient at this one's pace (12 s).
+        assert_eq!(t.eta_during_hypergradient((10, 1), 3.0, (1, 4)), Some(9.0 + 5.0 + 12.0));
+        // Later in the same one, at the same pace: 3 s left of it.
+        assert_eq!(t.eta_during_hypergradient((10, 1), 9.0, (3, 4)), Some(3.0 + 5.0 + 12.0));
+        // Once one is measured (10 s), the later ones cost that; this one still at its own pace.
+        t.record(10.5, 7, true);
+        assert_eq!(t.eta_during_hypergradient((10, 1), 4.0, (2, 4)), Some(4.0 + 5.0 + 10.0));
     }
 }
