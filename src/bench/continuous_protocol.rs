@@ -613,6 +613,17 @@ struct CheckpointNote {
     seconds: f64,
 }
 
+/// `seconds` for a log line: seconds up to two minutes, minutes up to two hours, then hours.
+fn wall_time(seconds: f64) -> String {
+    if seconds < 120.0 {
+        format!("{seconds:.0} s")
+    } else if seconds < 7200.0 {
+        format!("{:.0} min", seconds / 60.0)
+    } else {
+        format!("{:.1} h", seconds / 3600.0)
+    }
+}
+
 /// Write `bytes` whole (the store's temp file, fsync, rename): a killed benchmark leaves no
 /// torn file.
 fn write_whole(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -664,6 +675,8 @@ fn run_or_load(
     eprintln!("{algorithm} seed {seed}: started");
     let started = Instant::now();
     let mut failed_write = None;
+    // The run's latest estimate of the time it has left, for the log line at each checkpoint.
+    let eta = std::cell::Cell::new(None::<f64>);
     let mut sink = |step: u64, bytes: Vec<u8>| {
         let note = CheckpointNote {
             settings: settings.clone(),
@@ -673,8 +686,18 @@ fn run_or_load(
         };
         let written =
             write_whole(&checkpoint, &bytes).and_then(|()| write_whole(&note_path, &serde_json::to_vec_pretty(&note)?));
-        if let Err(e) = written {
-            failed_write.get_or_insert(e);
+        match written {
+            Ok(()) => eprintln!(
+                "{algorithm} seed {seed}: checkpoint at step {step} of {} ({} of training){}",
+                cfg.steps,
+                wall_time(note.seconds),
+                eta.get()
+                    .map(|s| format!(", about {} left", wall_time(s)))
+                    .unwrap_or_default()
+            ),
+            Err(e) => {
+                failed_write.get_or_insert(e);
+            }
         }
     };
     let mut evaluation = cfg.task.evaluation_environment()?;
@@ -684,7 +707,10 @@ fn run_or_load(
         dataset,
         &spec,
         seed,
-        &mut |_| ControlFlow::Continue(()),
+        &mut |p| {
+            eta.set(p.eta_seconds.or(eta.get()));
+            ControlFlow::Continue(())
+        },
         Checkpointing {
             resume: earlier.map(|(bytes, _)| bytes),
             sink: Some(&mut sink),
@@ -743,7 +769,17 @@ fn run_or_load(
 
 #[cfg(test)]
 mod tests {
-    use super::{in_order, moving_average_curve, same_run, EvaluationPoint, RunSummary};
+    use super::{in_order, moving_average_curve, same_run, wall_time, EvaluationPoint, RunSummary};
+
+    #[test]
+    fn wall_times_are_written_in_the_unit_that_reads_best() {
+        assert_eq!(wall_time(8.4), "8 s");
+        assert_eq!(wall_time(119.0), "119 s");
+        assert_eq!(wall_time(120.0), "2 min");
+        assert_eq!(wall_time(5430.0), "90 min");
+        assert_eq!(wall_time(7200.0), "2.0 h");
+        assert_eq!(wall_time(26_640.0), "7.4 h");
+    }
 
     #[test]
     fn the_moving_average_curve_averages_each_runs_last_evaluations_then_the_runs() {
