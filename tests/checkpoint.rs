@@ -11,7 +11,7 @@ use bopah::rl::continuous::behaviour_data::behaviour_episodes;
 use bopah::rl::continuous::checkpoint::{restore, save, CheckpointError};
 use bopah::rl::continuous::mlp::Mlp;
 use bopah::rl::envs::pendulum::PendulumVersion;
-use bopah::training::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
+use bopah::training::continuous::{checkpoint_evaluations, run_continuous_job, Checkpointing, ContinuousReport};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
@@ -89,6 +89,16 @@ fn resuming_from_a_checkpoint_gives_the_uninterrupted_result() {
             "{alg}"
         );
         assert_eq!(whole.resumed_from, None);
+        // Each checkpoint reports the evaluations made before it (every 60 steps here).
+        for (step, bytes) in &kept {
+            let so_far: Vec<_> = whole.evaluations.iter().filter(|e| e.step <= *step).cloned().collect();
+            assert!(!so_far.is_empty() || *step < 60, "{alg}");
+            assert_eq!(checkpoint_evaluations(bytes).unwrap(), so_far, "{alg} at {step}");
+        }
+        assert!(
+            checkpoint_evaluations(&kept[0].1[..100]).is_err(),
+            "{alg}: a torn checkpoint"
+        );
         let (resumed, _) = run(&data, alg, 9, Some(kept[1].1.clone()));
         assert_eq!(resumed.resumed_from, Some(100), "{alg}");
         same(&whole, &resumed);

@@ -37,7 +37,9 @@ use crate::rl::continuous::validation_probe::ValidationProbe;
 use crate::rl::envs::environment::Environment;
 use crate::rl::fold_map::Sequential;
 use crate::rl::metrics::summarise;
-use crate::training::continuous::{run_continuous_job_in, Checkpointing, ContinuousReport, EvaluationPoint};
+use crate::training::continuous::{
+    checkpoint_evaluations, run_continuous_job_in, Checkpointing, ContinuousReport, EvaluationPoint,
+};
 use crate::vocabulary::Algorithm;
 
 /// Settings.
@@ -613,6 +615,20 @@ struct CheckpointNote {
     seconds: f64,
 }
 
+/// An unfinished run's latest evaluation, for the `--kept-only` log line.
+fn describe_evaluation(e: &EvaluationPoint) -> String {
+    let yardstick = |name: &str, mean: Option<f64>, se: Option<f64>| {
+        mean.map(|m| format!(", {name} {m:.1} ± {:.1}", se.unwrap_or(f64::NAN)))
+            .unwrap_or_default()
+    };
+    format!(
+        "; evaluation at step {}{}{}",
+        e.step,
+        yardstick("mean action", e.mean_action_return, e.mean_action_std_error),
+        yardstick("best of 10", e.best_of_n_return, e.best_of_n_std_error)
+    )
+}
+
 /// `seconds` for a log line: seconds up to two minutes, minutes up to two hours, then hours.
 fn wall_time(seconds: f64) -> String {
     if seconds < 120.0 {
@@ -665,7 +681,16 @@ fn run_or_load(
         .filter(|n| same_run((&n.settings, n.data_sha256.as_deref()), (&settings, data_sha256)));
     if cfg.kept_only {
         match &note {
-            Some(n) => eprintln!("{algorithm} seed {seed}: unfinished, checkpoint at step {}", n.step),
+            Some(n) => eprintln!(
+                "{algorithm} seed {seed}: unfinished, checkpoint at step {} ({} of training){}",
+                n.step,
+                wall_time(n.seconds),
+                std::fs::read(&checkpoint)
+                    .ok()
+                    .and_then(|b| checkpoint_evaluations(&b).ok())
+                    .and_then(|e| e.last().map(describe_evaluation))
+                    .unwrap_or_default()
+            ),
             None => eprintln!("{algorithm} seed {seed}: not run yet"),
         }
         return Ok(None);

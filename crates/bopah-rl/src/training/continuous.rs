@@ -520,6 +520,18 @@ fn restore_checkpoint(
     Ok(state)
 }
 
+/// The evaluations a job's checkpoint has recorded so far (to report an unfinished run without
+/// resuming it).
+pub fn checkpoint_evaluations(bytes: &[u8]) -> Result<Vec<EvaluationPoint>, CheckpointError> {
+    let (_, header) =
+        safetensors::SafeTensors::read_metadata(bytes).map_err(|e| CheckpointError::Format(e.to_string()))?;
+    let m = header.metadata().clone().unwrap_or_default();
+    if m.get("format").map(String::as_str) != Some(CHECKPOINT_FORMAT) {
+        return Err(CheckpointError::Metadata("format".into()));
+    }
+    Ok(metadata_json::<LoopState>(&m, "job.loop")?.evaluations)
+}
+
 /// How a run starts and where its checkpoints go.
 #[derive(Default)]
 pub struct Checkpointing<'a> {
