@@ -117,6 +117,43 @@ fn resuming_from_a_checkpoint_gives_the_uninterrupted_result() {
     }
 }
 
+/// A stop asked for between checkpoints (a benchmark told to end) writes a checkpoint of the
+/// step it came at, and ends the run there; the resume from it is the uninterrupted run.
+#[test]
+fn a_stop_between_checkpoints_writes_one_of_its_step_and_the_resume_is_uninterrupted() {
+    let data = dataset();
+    for alg in ["ac-bopah", "bc", "vae-bc", "bcq", "bear"] {
+        let (whole, _) = run(&data, alg, 4, None);
+        let spec = continuous_job_spec(alg.parse().unwrap(), &params(alg), data.episodes.len()).unwrap();
+        let mut kept = Vec::new();
+        let mut sink = |step: u64, bytes: Vec<u8>| kept.push((step, bytes));
+        let asked = std::cell::Cell::new(0u64);
+        // Asked once after each step: yes after step 73, between the checkpoints at 50 and 100
+        // (and, for AC-BOPAH, between two hypergradient steps).
+        let stop = || {
+            asked.set(asked.get() + 1);
+            asked.get() >= 73
+        };
+        let stopped = run_continuous_job(
+            &data,
+            &spec,
+            4,
+            &mut |_| ControlFlow::Continue(()),
+            Checkpointing {
+                sink: Some(&mut sink),
+                stop: Some(&stop),
+                ..Default::default()
+            },
+        );
+        assert!(stopped.is_err(), "{alg}: the run ended early");
+        assert_eq!(asked.get(), 73, "{alg}: asked after each step until the stop");
+        assert_eq!(kept.iter().map(|k| k.0).collect::<Vec<_>>(), vec![50, 73], "{alg}");
+        let (resumed, _) = run(&data, alg, 4, Some(kept[1].1.clone()));
+        assert_eq!(resumed.resumed_from, Some(73), "{alg}");
+        same(&whole, &resumed);
+    }
+}
+
 #[test]
 fn a_damaged_or_mismatched_checkpoint_is_refused_and_changes_nothing() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);

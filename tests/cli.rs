@@ -304,6 +304,120 @@ mod bench_commands {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// SIGTERM in the middle of a run (as `pkill` at the end of a session): the run writes a
+    /// checkpoint of the step it is at, not only of the last multiple of `checkpoint_interval`,
+    /// the benchmark ends, and the next sitting resumes from that step to the record an
+    /// uninterrupted sitting writes.
+    #[cfg(unix)]
+    #[test]
+    fn a_stopped_protocol_keeps_the_step_it_was_at() {
+        use std::io::{BufRead, BufReader};
+        let dir = std::env::temp_dir().join(format!("bopah-stop-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let args = |out: &str| -> Vec<String> {
+            [
+                "bench",
+                "pendulum",
+                "--behaviour-steps",
+                "600",
+                "--episodes",
+                "10",
+                "--algorithms",
+                "klac",
+                "--seeds",
+                "1",
+                "--steps",
+                "4000",
+                "--eval-interval",
+                "2000",
+                "--eval-episodes",
+                "1",
+                "--out",
+                out,
+            ]
+            .map(String::from)
+            .to_vec()
+        };
+        let (stopped, whole) = (dir.join("stopped"), dir.join("whole"));
+        let mut child = Command::new(env!("CARGO_BIN_EXE_bopah"))
+            .args(args(stopped.to_str().unwrap()))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("binary runs");
+        let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+        let mut log = String::new();
+        for line in lines.by_ref() {
+            let line = line.unwrap();
+            log.push_str(&line);
+            log.push('\n');
+            if line.contains("klac seed 0: started") {
+                break;
+            }
+        }
+        // KLAC's 4,000 steps at the default sizes take several seconds.
+        std::thread::sleep(std::time::Duration::from_millis(1000));
+        let killed = Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        for line in lines {
+            log.push_str(&line.unwrap());
+            log.push('\n');
+        }
+        let status = child.wait().unwrap();
+        assert!(!status.success(), "a stopped benchmark does not claim success: {log}");
+        assert!(
+            log.contains("stopping: each run in flight writes a checkpoint"),
+            "{log}"
+        );
+        let note: Value =
+            serde_json::from_str(&std::fs::read_to_string(stopped.join("runs/klac-seed0.checkpoint.json")).unwrap())
+                .unwrap();
+        let step = note["step"].as_u64().unwrap();
+        assert!(step > 0 && step < 4000, "{note}");
+        assert!(
+            log.contains(&format!("klac seed 0: checkpoint at step {step} of 4000")),
+            "{log}"
+        );
+        assert!(
+            !stopped.join("runs/klac-seed0.json").exists(),
+            "no record of an unfinished run"
+        );
+
+        let (code, _, stderr) = bopah(
+            &args(stopped.to_str().unwrap())
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
+        assert_eq!(code, 0, "{stderr}");
+        assert!(stderr.contains(&format!("(resumed from step {step})")), "{stderr}");
+        let (code, _, stderr) = bopah(
+            &args(whole.to_str().unwrap())
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
+        assert_eq!(code, 0, "{stderr}");
+        let summary = |d: &std::path::Path| -> Value {
+            let mut r: Value =
+                serde_json::from_str(&std::fs::read_to_string(d.join("runs/klac-seed0.json")).unwrap()).unwrap();
+            let s = r["summary"].as_object_mut().unwrap();
+            for timing in ["seconds", "steps_per_second", "resumed_from"] {
+                s.remove(timing);
+            }
+            r["summary"].take()
+        };
+        assert_eq!(
+            summary(&stopped),
+            summary(&whole),
+            "the resumed run is the uninterrupted one"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     /// A short crash campaign on SQLite: 3 SIGKILLs under load, every invariant of the ledger
     /// held, no 5xx, and the load did reach the server (datasets, jobs and reruns compared).
     #[test]

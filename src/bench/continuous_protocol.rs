@@ -27,6 +27,7 @@ use super::alpha_density::{alpha_against_density, AlphaDensity};
 use super::continuous_task::ContinuousTask;
 use super::kept_behaviour::{behaviour_settings, kept_or_trained, Behaviour};
 use super::plot::{heat_map, line_panels, Panel, Series};
+use super::stop_signal;
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
 use crate::rl::continuous::alpha::alpha_at;
@@ -216,6 +217,9 @@ fn alpha_heat_map(map: &AlphaMap, path: &std::path::Path, title: &str) -> Result
 
 pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
+    if !cfg.kept_only {
+        stop_signal::stop_on_signal();
+    }
     let t = Instant::now();
     // The data every run trains on, as `bench pendulum-data`/`mujoco-data` with seed 0 write
     // it: kept from an earlier sitting with these settings, or trained now.
@@ -695,6 +699,9 @@ fn run_or_load(
         }
         return Ok(None);
     }
+    if stop_signal::requested() {
+        anyhow::bail!("{algorithm} seed {seed}: not started, the benchmark is stopping");
+    }
     let earlier = note.and_then(|n| Some((std::fs::read(&checkpoint).ok()?, n.seconds)));
     let seconds_before = earlier.as_ref().map_or(0.0, |(_, s)| *s);
     eprintln!("{algorithm} seed {seed}: started");
@@ -740,6 +747,7 @@ fn run_or_load(
             resume: earlier.map(|(bytes, _)| bytes),
             sink: Some(&mut sink),
             problems: Some(&mut |p| eprintln!("{algorithm} seed {seed}: {p:?}")),
+            stop: Some(&stop_signal::requested),
         },
     )
     .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;

@@ -18,4 +18,5 @@ pub mod plot;
 pub mod queue;
 pub mod random_mdp;
 pub mod speed;
+pub mod stop_signal;
 pub mod yardsticks;

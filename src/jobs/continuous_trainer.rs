@@ -65,6 +65,7 @@ impl Trainer for ContinuousTrainer {
             resume,
             sink: Some(&mut sink),
             problems: Some(&mut problems),
+            stop: None,
         };
         let threads = JobThreads::new(self.spec.threads);
         let report = run_continuous_job_with(&threads, &self.dataset, &self.spec, seed, &mut report, checkpoints)

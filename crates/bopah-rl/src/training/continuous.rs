@@ -542,6 +542,11 @@ pub struct Checkpointing<'a> {
     /// Told of a checkpoint to resume from that does not fit this job (the run starts over), or
     /// of one that could not be written (the run goes on).
     pub problems: Option<&'a mut dyn FnMut(CheckpointProblem)>,
+    /// Asked after every step but the last: when it answers true, the run hands `sink` a
+    /// checkpoint of that step (unless it just did) and ends as [`Canceled`], so that a
+    /// process asked to stop (a benchmark at the end of a session) loses no step. A
+    /// hypergradient under way finishes first: no checkpoint holds a half-taken step.
+    pub stop: Option<&'a dyn Fn() -> bool>,
 }
 
 /// What went wrong with a checkpoint, for the caller to log.
@@ -791,8 +796,10 @@ pub fn run_continuous_job_in(
                 state.last_return = Some(primary.mean);
             }
         }
+        let stopping = step < spec.steps && checkpoints.stop.is_some_and(|stop| stop());
         if let Some(sink) = checkpoints.sink.as_mut() {
-            if spec.checkpoint_interval > 0 && step % spec.checkpoint_interval == 0 && step < spec.steps {
+            let due = spec.checkpoint_interval > 0 && step % spec.checkpoint_interval == 0;
+            if (due || stopping) && step < spec.steps {
                 match save_checkpoint(&mut trainee, &state, (&rng, &eval_rng), &fingerprint) {
                     Ok(bytes) => sink(step, bytes),
                     Err(error) => {
@@ -802,6 +809,9 @@ pub fn run_continuous_job_in(
                     }
                 }
             }
+        }
+        if stopping {
+            return Err(Canceled);
         }
         remaining.record(
             started.elapsed().as_secs_f64(),
