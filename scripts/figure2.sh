@@ -6,8 +6,10 @@
 # (commit them as they appear) and unfinished ones restart from their last checkpoint, so just
 # run this script again after a restart. The checkpoints of the runs in flight are committed
 # too, at the end of a session (git add docs/results/figure2/runs): a later session may start on
-# a new machine, where an uncommitted checkpoint is lost. With --kept-only it writes the tables and plots from
-# the finished runs and trains nothing.
+# a new machine, where an uncommitted checkpoint is lost. Stop it with
+# `pkill -f "target/figure2/bopah bench pendulum"` (SIGTERM): the run in flight checkpoints the step
+# it is at, then the process exits (within a minute), so nothing is lost; commit after it has exited.
+# With --kept-only it writes the tables and plots from the finished runs and trains nothing.
 #
 #   scripts/figure2.sh              start (or resume) in the background; log in target/figure2.log
 #   scripts/figure2.sh --kept-only  tables and plots from the kept runs, in the foreground

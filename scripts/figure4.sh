@@ -6,6 +6,8 @@
 # episodes every 10,000 steps. It runs for days on 2 cores and resumes like scripts/figure2.sh:
 # finished runs are kept in docs/results/figure4/TASK/runs, unfinished ones restart from their
 # last checkpoint (commit both at the end of a session), so just run it again after a restart.
+# Stop it with `pkill -f "target/figure4/bopah bench mujoco"` (SIGTERM): the run in flight checkpoints
+# the step it is at (after its hypergradient under way) and the process exits; commit after that.
 # The behaviour data are kept in the output folder too (behaviour.npz, behaviour.json): a later
 # sitting on this machine reads them instead of training SAC again (about 6 minutes); a fresh
 # clone trains it again, and the same seed gives the same file (the runs check its sha256).
