@@ -386,20 +386,14 @@ mod bench_commands {
             "no record of an unfinished run"
         );
 
-        let (code, _, stderr) = bopah(
-            &args(stopped.to_str().unwrap())
-                .iter()
-                .map(String::as_str)
-                .collect::<Vec<_>>(),
-        );
+        let sitting = |out: &std::path::Path| {
+            let a = args(out.to_str().unwrap());
+            bopah(&a.iter().map(String::as_str).collect::<Vec<_>>())
+        };
+        let (code, _, stderr) = sitting(&stopped);
         assert_eq!(code, 0, "{stderr}");
         assert!(stderr.contains(&format!("(resumed from step {step})")), "{stderr}");
-        let (code, _, stderr) = bopah(
-            &args(whole.to_str().unwrap())
-                .iter()
-                .map(String::as_str)
-                .collect::<Vec<_>>(),
-        );
+        let (code, _, stderr) = sitting(&whole);
         assert_eq!(code, 0, "{stderr}");
         let summary = |d: &std::path::Path| -> Value {
             let mut r: Value =
