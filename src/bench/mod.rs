@@ -1,5 +1,6 @@
 //! Experiment drivers that reproduce the paper's figures, and speed benchmarks.
 
+pub mod ablation;
 pub mod alpha_density;
 pub mod alpha_sweep;
 pub mod alpha_sweep_continuous;

@@ -81,6 +81,49 @@ pub enum BenchCommand {
     /// The continuous Figure 1: true return, validation estimates and hypergradient against a
     /// frozen alpha (single-alpha AC-BOPAH) on Pendulum behaviour data.
     AlphaSweepContinuous(AlphaSweepContinuousArgs),
+    /// Issue 12 §1's ablation: AC-BOPAH with every one of the authors' details beside one run
+    /// per detail turned off, on Pendulum behaviour data, on a shorter schedule; resumable.
+    Ablation(AblationArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct AblationArgs {
+    /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
+    #[arg(long, default_value = "pendulum-v1")]
+    env: String,
+    #[arg(long, default_value_t = 1000, value_parser = at_least_usize(2))]
+    episodes: usize,
+    /// SAC steps before collecting: 7,000 give Figure 2's sub-optimal behaviour.
+    #[arg(long, default_value_t = 7_000)]
+    behaviour_steps: usize,
+    #[arg(long, default_value_t = 3, value_parser = positive_u64())]
+    seeds: u64,
+    #[arg(long, default_value_t = 20_000, value_parser = positive_u64())]
+    steps: u64,
+    /// Steps before the first hypergradient step.
+    #[arg(long, default_value_t = 10_000)]
+    hypergradient_warmup: u64,
+    /// `H_f`: steps between hypergradient steps.
+    #[arg(long, default_value_t = 50, value_parser = positive_u64())]
+    h_f: u64,
+    /// Validation trajectories per hypergradient step (the `trajectories-5` variant: 5).
+    #[arg(long, default_value_t = 10, value_parser = positive_u64())]
+    hypergradient_trajectories: u64,
+    #[arg(long, default_value_t = 5_000, value_parser = positive_u64())]
+    eval_interval: u64,
+    #[arg(long, default_value_t = 30, value_parser = positive_usize())]
+    eval_episodes: usize,
+    /// Extra job params as a JSON object, given to every run (a variant's own win).
+    #[arg(long, default_value = "{}")]
+    params: String,
+    /// Runs in parallel (one thread each).
+    #[arg(long, default_value_t = 1, value_parser = positive_usize())]
+    jobs: usize,
+    /// Train nothing: summarise the runs already kept in OUT/runs.
+    #[arg(long)]
+    kept_only: bool,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -619,6 +662,40 @@ fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<se
     Ok(Some(bench::alpha_sweep_continuous::run(&protocol, &alphas)?))
 }
 
+/// `bopah bench ablation`.
+fn bench_ablation(a: AblationArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let mut params = json!({
+        "hypergradient_warmup": a.hypergradient_warmup,
+        "h_f": a.h_f,
+        "hypergradient_trajectories": a.hypergradient_trajectories,
+    });
+    if let (Some(p), Some(extra)) = (params.as_object_mut(), extra_params(&a.params)?.as_object()) {
+        p.extend(extra.clone());
+    }
+    let protocol = bench::continuous_protocol::ContinuousBench {
+        task: bench::continuous_task::ContinuousTask::Pendulum(version),
+        episodes: a.episodes,
+        behaviour_steps: a.behaviour_steps,
+        algorithms: bench::ablation::labels(),
+        seeds: a.seeds,
+        steps: a.steps,
+        eval_interval: a.eval_interval,
+        eval_episodes: a.eval_episodes,
+        params,
+        variants: bench::ablation::variants(),
+        jobs: a.jobs,
+        out: a.out,
+        kept_only: a.kept_only,
+    };
+    // Every variant's job must be valid before hours of training start.
+    for label in &protocol.algorithms {
+        bench::continuous_protocol::job_spec(&protocol, label, a.episodes)
+            .map_err(|e| arg_err("--params", e.to_string()))?;
+    }
+    Ok(Some(bench::ablation::run(&protocol)?))
+}
+
 /// `bopah bench pendulum-data`.
 fn bench_pendulum_data(a: PendulumDataArgs) -> Result<Option<serde_json::Value>, CliError> {
     let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
@@ -758,6 +835,7 @@ pub fn run(command: BenchCommand) -> Result<Option<serde_json::Value>, CliError>
         BenchCommand::KlacStep(a) => bench_klac_step(a),
         BenchCommand::Pendulum(a) => bench_pendulum(a),
         BenchCommand::AlphaSweepContinuous(a) => bench_alpha_sweep_continuous(a),
+        BenchCommand::Ablation(a) => bench_ablation(a),
         BenchCommand::PendulumData(a) => bench_pendulum_data(a),
         BenchCommand::CriticStep(a) => bench_critic_step(a),
         BenchCommand::Load(a) => bench_load(a),

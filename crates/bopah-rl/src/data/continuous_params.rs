@@ -14,6 +14,8 @@
 use serde_json::{Map, Value};
 
 use super::params::{ParamError, ParamErrorKind};
+use crate::rl::continuous::alpha::REFERENCE_DEP_GRADIENT_SCALE;
+use crate::rl::continuous::ensemble::Bootstrap;
 use crate::rl::continuous::hypergradient::ImportanceWeights;
 use crate::rl::envs::pendulum::PendulumVersion;
 use crate::vocabulary::{Algorithm, DatasetKind};
@@ -123,6 +125,54 @@ pub struct ContinuousJobSpec {
     /// [`ContinuousJobSpec::fingerprint`] and a checkpoint resumes under another count.
     #[serde(skip_serializing, default = "one_thread")]
     pub threads: usize,
+    /// The authors' details of §1 of issue 12, each a parameter so that an ablation can turn
+    /// it off; at its default a field is left out of the JSON form, so the fingerprints of
+    /// jobs and kept runs made before it existed stay the same.
+    #[serde(flatten)]
+    pub details: ReferenceDetails,
+}
+
+/// The authors' code's details that the paper does not state (the `reference` profile).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ReferenceDetails {
+    /// KLAC's and AC-BOPAH's critic heads: bootstrap weights fixed per dataset sample (the
+    /// authors') or redrawn for every minibatch.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub bootstrap: Bootstrap,
+    /// Turns off the authors' total loss of AC-BOPAH's vector KL critic (`true` leaves it out).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub no_kl_total_loss: bool,
+    /// The factor on the reference profile's per-feature gradient fed to Adam; `None`: the
+    /// authors' 0.1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dep_gradient_scale: Option<f64>,
+    /// Where the discount enters the importance weights; `None`: the profile's rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub importance_weights: Option<ImportanceWeights>,
+}
+
+fn is_default<T: Default + PartialEq>(x: &T) -> bool {
+    *x == T::default()
+}
+
+impl ReferenceDetails {
+    /// Whether the vector KL critic takes the authors' total loss.
+    pub fn kl_total_loss(&self) -> bool {
+        !self.no_kl_total_loss
+    }
+
+    pub fn dep_gradient_scale(&self) -> f64 {
+        self.dep_gradient_scale.unwrap_or(REFERENCE_DEP_GRADIENT_SCALE)
+    }
+}
+
+/// The importance-weight rule of a profile: the authors' (the discount inside the clip) for
+/// `reference`, the discount outside it for `paper`.
+fn profile_rule(profile: Profile) -> ImportanceWeights {
+    match profile {
+        Profile::Reference => ImportanceWeights::DiscountInsideClip,
+        Profile::Paper => ImportanceWeights::DiscountOutsideClip,
+    }
 }
 
 fn one_thread() -> usize {
@@ -136,14 +186,13 @@ impl ContinuousJobSpec {
     /// clip) for `reference`, the discount outside it for `paper`; KLAC's clipped-IS estimate
     /// follows the reference.
     pub fn importance_weights(&self) -> ImportanceWeights {
+        if let Some(rule) = self.details.importance_weights {
+            return rule;
+        }
         match self.algorithm {
-            ContinuousAlgorithm::AcBopah {
-                profile: Profile::Paper,
-                ..
+            ContinuousAlgorithm::AcBopah { profile, .. } | ContinuousAlgorithm::AcBopahSingle { profile } => {
+                profile_rule(profile)
             }
-            | ContinuousAlgorithm::AcBopahSingle {
-                profile: Profile::Paper,
-            } => ImportanceWeights::DiscountOutsideClip,
             _ => ImportanceWeights::DiscountInsideClip,
         }
     }
@@ -182,8 +231,8 @@ const COMMON: [&str; 13] = [
 ];
 
 /// Parameters of AC-BOPAH beyond the common ones (the single-alpha variant takes all but
-/// `centres`, the last).
-const AC_BOPAH: [&str; 11] = [
+/// the last two, `centres` and `kl_total_loss`: its KL critic has one output).
+const AC_BOPAH: [&str; 15] = [
     "profile",
     "alpha_init",
     "alpha_learning_rate",
@@ -194,14 +243,18 @@ const AC_BOPAH: [&str; 11] = [
     "hypergradient_states",
     "lipschitz",
     "kl_hidden",
+    "bootstrap",
+    "dep_gradient_scale",
+    "importance_weights",
     "centres",
+    "kl_total_loss",
 ];
 
 fn allowed(algorithm: Algorithm) -> &'static [&'static str] {
     match algorithm {
         Algorithm::AcBopah => &AC_BOPAH,
-        Algorithm::AcBopahSingle => &AC_BOPAH[..10],
-        Algorithm::Klac => &["alpha", "lipschitz", "kl_hidden"],
+        Algorithm::AcBopahSingle => &AC_BOPAH[..13],
+        Algorithm::Klac => &["alpha", "lipschitz", "kl_hidden", "bootstrap"],
         Algorithm::Bcq => &["phi", "vae_hidden", "candidates"],
         Algorithm::Bear => &[
             "vae_hidden",
@@ -245,6 +298,62 @@ fn integer(p: &Map<String, Value>, field: &str, default: u64, lo: u64, hi: u64) 
             _ => Err(invalid(field, format!("must be an integer in [{lo}, {hi}], got {v}"))),
         },
     }
+}
+
+/// A string naming one variant of `T` (its serde name), or `None` when absent.
+fn choice<T: serde::de::DeserializeOwned>(
+    p: &Map<String, Value>,
+    field: &str,
+    choices: &str,
+) -> Result<Option<T>, ParamError> {
+    match p.get(field) {
+        None | Some(Value::Null) => Ok(None),
+        Some(v @ Value::String(_)) => serde_json::from_value(v.clone())
+            .map(Some)
+            .map_err(|_| invalid(field, format!("expected one of {choices}, got {v}"))),
+        Some(v) => Err(invalid(field, format!("expected one of {choices}, got {v}"))),
+    }
+}
+
+/// The authors' details, each at its default unless the params turn it off.
+fn reference_details(p: &Map<String, Value>, profile: Profile) -> Result<ReferenceDetails, ParamError> {
+    let dep_gradient_scale = p
+        .get("dep_gradient_scale")
+        .filter(|v| !v.is_null())
+        .map(|_| {
+            number(
+                p,
+                "dep_gradient_scale",
+                0.1,
+                |x| x > 0.0 && x <= 100.0,
+                "a number in (0, 100]",
+            )
+        })
+        .transpose()?
+        .filter(|&x| x != REFERENCE_DEP_GRADIENT_SCALE);
+    if dep_gradient_scale.is_some() && profile != Profile::Reference {
+        return Err(invalid(
+            "dep_gradient_scale",
+            "applies to the reference profile's per-feature gradient; the paper profile has no shared level",
+        ));
+    }
+    let no_kl_total_loss = match p.get("kl_total_loss") {
+        None | Some(Value::Null) => false,
+        Some(Value::Bool(b)) => !b,
+        Some(v) => return Err(invalid("kl_total_loss", format!("expected true or false, got {v}"))),
+    };
+    Ok(ReferenceDetails {
+        bootstrap: choice(p, "bootstrap", "\"per_sample\", \"per_minibatch\"")?.unwrap_or_default(),
+        no_kl_total_loss,
+        dep_gradient_scale,
+        // Named at the profile's own rule, it is the job without it.
+        importance_weights: choice(
+            p,
+            "importance_weights",
+            "\"discount_inside_clip\", \"discount_outside_clip\"",
+        )?
+        .filter(|&rule| rule != profile_rule(profile)),
+    })
 }
 
 fn profile(p: &Map<String, Value>) -> Result<Profile, ParamError> {
@@ -296,6 +405,7 @@ pub fn continuous_job_spec(
     }
     let learned = matches!(algorithm, Algorithm::AcBopah | Algorithm::AcBopahSingle);
     let profile = profile(p)?;
+    let details = reference_details(p, profile)?;
     let alpha_algorithm = match algorithm {
         Algorithm::AcBopah => ContinuousAlgorithm::AcBopah {
             profile,
@@ -422,6 +532,7 @@ pub fn continuous_job_spec(
             .transpose()?,
         checkpoint_interval: integer(p, "checkpoint_interval", 10_000, 0, 100_000_000)?,
         threads: integer(p, "threads", 1, 1, MAX_THREADS as u64)? as usize,
+        details,
     })
 }
 

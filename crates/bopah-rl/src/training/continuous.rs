@@ -30,6 +30,7 @@ use crate::rl::continuous::bcq::{Bcq, BcqConfig};
 use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::behaviour_model::BehaviourModel;
 use crate::rl::continuous::checkpoint::{self, CheckpointError, Checkpointed, StateViews};
+use crate::rl::continuous::ensemble::Bootstrap;
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::matmul::flops;
 use crate::rl::continuous::mlp::Mlp;
@@ -194,9 +195,10 @@ fn prepare(dataset: &ContinuousDataset, spec: &ContinuousJobSpec, seed: u64) -> 
     };
     let valid_episodes = &dataset.episodes[n_train..];
     let (mut train, mut valid) = (transitions(&dataset.episodes[..n_train]), transitions(valid_episodes));
-    if !spec.algorithm.uses_all_data() {
+    if !spec.algorithm.uses_all_data() && spec.details.bootstrap == Bootstrap::PerSample {
         // KLAC's and AC-BOPAH's critic heads: one bootstrap weight per sample and head, drawn
         // once for the whole split from a stream of its own (a resumed job draws the same).
+        // Without them every minibatch draws its own (`Bootstrap::PerMinibatch`).
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(BOOTSTRAP_STREAM);
         train = train.with_bootstrap(spec.heads, &mut rng);
@@ -296,8 +298,10 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
             states: spec.hypergradient_states,
             learning_rate: spec.alpha_learning_rate,
             weights: spec.importance_weights(),
+            dep_gradient_scale: spec.details.dep_gradient_scale(),
             ..HypergradientConfig::default()
         },
+        kl_total_loss: spec.details.kl_total_loss(),
         ..AcBopahConfig::default()
     };
     let parameters = |profile: Profile, d: usize| match profile {

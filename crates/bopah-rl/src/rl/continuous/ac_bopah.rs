@@ -59,6 +59,9 @@ pub struct HypergradientConfig {
     pub log_clip: f64,
     /// Where the discount enters those weights (the authors' code: inside the clip).
     pub weights: ImportanceWeights,
+    /// The factor on the reference profile's per-feature gradient fed to Adam (the authors'
+    /// [`super::alpha::REFERENCE_DEP_GRADIENT_SCALE`]).
+    pub dep_gradient_scale: f64,
 }
 
 impl HypergradientConfig {
@@ -86,6 +89,7 @@ impl Default for HypergradientConfig {
             learning_rate: 1e-2,
             log_clip: 7.0,
             weights: ImportanceWeights::DiscountInsideClip,
+            dep_gradient_scale: super::alpha::REFERENCE_DEP_GRADIENT_SCALE,
         }
     }
 }
@@ -597,7 +601,7 @@ impl AcBopah {
             && (self.steps - h.warmup).is_multiple_of(h.interval.max(1));
         let hyper = if due {
             let gradient = self.hypergradient_interruptible(map, trajectories, rng, between)?;
-            self.ascent.ascend(&mut self.alpha, &gradient);
+            self.ascent.ascend(&mut self.alpha, &gradient, h.dep_gradient_scale);
             Some(HypergradientStep {
                 step: self.steps,
                 gradient,

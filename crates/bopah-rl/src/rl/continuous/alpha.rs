@@ -13,7 +13,8 @@
 //! `d rho / d dep_k = xi_k d rho / d xi_k` and `d rho / d ind = sum_k xi_k d rho / d xi_k`.
 //! The shared level `ind` carries the coherent part of the signal (the sum over features); the
 //! authors' code feeds Adam the per-feature part scaled by [`REFERENCE_DEP_GRADIENT_SCALE`]
-//! (0.1) and the shared part unscaled, and so does [`AlphaAscent::ascend`].
+//! (0.1) and the shared part unscaled, and so does [`AlphaAscent::ascend`] (the scale is a
+//! job parameter, so that an ablation can feed the per-feature part whole).
 
 use crate::rl::adam::Adam;
 
@@ -104,12 +105,12 @@ impl AlphaParameters {
     }
 
     /// What Adam ascends along: [`Self::log_gradient`], with the reference profile's `dep`
-    /// entries scaled by [`REFERENCE_DEP_GRADIENT_SCALE`].
-    pub fn ascent_direction(&self, d_xi: &[f64]) -> Vec<f64> {
+    /// entries scaled by `dep_scale` (the authors' [`REFERENCE_DEP_GRADIENT_SCALE`]).
+    pub fn ascent_direction(&self, d_xi: &[f64], dep_scale: f64) -> Vec<f64> {
         let mut g = self.log_gradient(d_xi);
         if let AlphaParameters::Reference { log_dep, .. } = self {
             for x in &mut g[..log_dep.len()] {
-                *x *= REFERENCE_DEP_GRADIENT_SCALE;
+                *x *= dep_scale;
             }
         }
         g
@@ -151,12 +152,13 @@ impl AlphaAscent {
         }
     }
 
-    /// One ascent step of `alpha` along the hypergradient `d rho / d xi`, then the clip.
-    pub fn ascend(&mut self, alpha: &mut AlphaParameters, d_xi: &[f64]) {
+    /// One ascent step of `alpha` along the hypergradient `d rho / d xi` (the reference
+    /// profile's per-feature part scaled by `dep_scale`), then the clip.
+    pub fn ascend(&mut self, alpha: &mut AlphaParameters, d_xi: &[f64], dep_scale: f64) {
         if !alpha.is_learned() {
             return;
         }
-        let g = alpha.ascent_direction(d_xi);
+        let g = alpha.ascent_direction(d_xi, dep_scale);
         let mut p = alpha.log_parameters();
         self.adam.ascend(&mut p, &g);
         alpha.set_log_parameters(&p);

@@ -9,6 +9,19 @@ use super::mlp::{Mlp, MlpTape};
 use crate::rl::adam::Adam;
 use crate::rl::fold_map::{FoldMap, Sequential};
 
+/// Where a critic ensemble's bootstrap weights come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Bootstrap {
+    /// One multinomial(N, 1/N) count per dataset sample and head, drawn once for the whole
+    /// dataset (the authors' code; [`super::transitions::Transitions::with_bootstrap`]).
+    #[default]
+    PerSample,
+    /// A fresh multinomial resample of every minibatch ([`bootstrap_weights`]): this
+    /// project's rule before it took the authors', which shrinks the spread between heads.
+    PerMinibatch,
+}
+
 /// Multinomial bootstrap counts: for each of `heads` heads, `batch` draws with replacement
 /// from the batch; `weights[b * heads + k]` is how often head `k` drew sample `b`.
 pub fn bootstrap_weights(batch: usize, heads: usize, rng: &mut impl Rng) -> Vec<f32> {

@@ -22,7 +22,7 @@
 //! included, under the same rule.
 
 /// Where the discount enters a clipped importance weight.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ImportanceWeights {
     /// `exp(clip(sum [log pi/mu + log gamma]))`: the authors' code (the reference profile).
