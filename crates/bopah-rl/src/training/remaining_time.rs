@@ -13,26 +13,61 @@
 //! the first hypergradient's first piece is done: while a hypergradient runs, the estimate is
 //! the rest of it at its own pace plus what is due after it
 //! ([`RemainingTime::eta_during_hypergradient`]), so it falls between the pieces' reports.
+//!
+//! The costs are those of the recent past, not of the whole attempt: a run that shares its core
+//! with other work for hours slows down and speeds up with it. Each cost is measured over the
+//! last one to two blocks of [`PLAIN_BLOCK`] plain steps or [`HYPERGRADIENT_BLOCK`]
+//! hypergradients (the block under way and the one before it).
 
-/// Wall time and arithmetic of the steps taken so far in this attempt.
+/// Plain steps per block of the recent rate.
+pub const PLAIN_BLOCK: u64 = 1000;
+/// Hypergradient steps per block of their recent cost.
+pub const HYPERGRADIENT_BLOCK: u64 = 5;
+
+/// Sums over the block under way and the one before it.
+#[derive(Debug, Clone, Copy, Default)]
+struct Recent {
+    /// Seconds, floating-point operations and count.
+    current: (f64, u64, u64),
+    previous: (f64, u64, u64),
+}
+
+impl Recent {
+    fn add(&mut self, seconds: f64, flops: u64, block: u64) {
+        if self.current.2 == block {
+            self.previous = self.current;
+            self.current = (0.0, 0, 0);
+        }
+        self.current.0 += seconds;
+        self.current.1 += flops;
+        self.current.2 += 1;
+    }
+
+    fn sums(&self) -> (f64, u64, u64) {
+        (
+            self.current.0 + self.previous.0,
+            self.current.1 + self.previous.1,
+            self.current.2 + self.previous.2,
+        )
+    }
+}
+
+/// Wall time and arithmetic of the recent steps of this attempt.
 #[derive(Debug, Clone, Default)]
 pub struct RemainingTime {
-    /// Seconds, floating-point operations and count of the steps without a hypergradient.
-    plain: (f64, u64, u64),
-    /// Seconds and count of the steps with one.
-    hyper: (f64, u64),
+    /// The steps without a hypergradient.
+    plain: Recent,
+    /// The steps with one (their operations are not counted).
+    hyper: Recent,
 }
 
 impl RemainingTime {
     /// One step took `seconds` and `flops` (on this thread), with a hypergradient or not.
     pub fn record(&mut self, seconds: f64, flops: u64, hypergradient: bool) {
         if hypergradient {
-            self.hyper.0 += seconds;
-            self.hyper.1 += 1;
+            self.hyper.add(seconds, 0, HYPERGRADIENT_BLOCK);
         } else {
-            self.plain.0 += seconds;
-            self.plain.1 += flops;
-            self.plain.2 += 1;
+            self.plain.add(seconds, flops, PLAIN_BLOCK);
         }
     }
 
@@ -42,7 +77,7 @@ impl RemainingTime {
     pub fn eta(&self, steps: u64, hypergradients: u64, hypergradient_flops: u64) -> Option<f64> {
         let per_step = self.per_step()?;
         let per_hypergradient = self.per_hypergradient(per_step).unwrap_or_else(|| {
-            let (seconds, flops, _) = self.plain;
+            let (seconds, flops, _) = self.plain.sums();
             if flops > 0 {
                 hypergradient_flops as f64 * seconds / flops as f64
             } else {
@@ -75,13 +110,13 @@ impl RemainingTime {
 
     /// Seconds per plain step, once one is measured.
     fn per_step(&self) -> Option<f64> {
-        let (seconds, _, n) = self.plain;
+        let (seconds, _, n) = self.plain.sums();
         (n > 0).then(|| seconds / n as f64)
     }
 
     /// Seconds per hypergradient (its step's time less a plain step's), once one is measured.
     fn per_hypergradient(&self, per_step: f64) -> Option<f64> {
-        let (seconds, n) = self.hyper;
+        let (seconds, _, n) = self.hyper.sums();
         (n > 0).then(|| (seconds / n as f64 - per_step).max(0.0))
     }
 }
@@ -104,6 +139,39 @@ mod tests {
         // Then measured: a step with a hypergradient took 10.5 s, so a hypergradient 10 s.
         t.record(10.5, 7, true);
         assert_eq!(t.eta(100, 2, 60_000_000_000), Some(50.0 + 2.0 * 10.0));
+    }
+
+    #[test]
+    fn the_costs_are_those_of_the_last_blocks() {
+        let mut t = RemainingTime::default();
+        // 3 blocks of steps at 0.5 s, then the machine gets busy: 1.5 blocks at 1 s. The rate
+        // of the attempt would be 0.65 s; the last two blocks are all at 1 s.
+        for _ in 0..3 * PLAIN_BLOCK {
+            t.record(0.5, 1_000, false);
+        }
+        assert_eq!(t.eta(10, 0, 0), Some(5.0));
+        for _ in 0..PLAIN_BLOCK + PLAIN_BLOCK / 2 {
+            t.record(1.0, 1_000, false);
+        }
+        assert_eq!(t.eta(10, 0, 0), Some(10.0));
+        // Half a block later the window holds the block before (all 1 s) and the new one.
+        for _ in 0..PLAIN_BLOCK / 2 {
+            t.record(0.25, 1_000, false);
+        }
+        let expected = (PLAIN_BLOCK as f64 * 1.0 + (PLAIN_BLOCK / 2) as f64 * (1.0 + 0.25)) / (2 * PLAIN_BLOCK) as f64;
+        assert_eq!(t.eta(1, 0, 0), Some(expected));
+        // Hypergradients the same way: 5 of 10.25 s (10 s each beyond a step), then 5 of 20.25 s
+        // and 2 of 30.25 s: the window is the last 7, at (5 x 20 + 2 x 30) / 7 each.
+        for seconds in [10.25; 5].into_iter().chain([20.25; 5]).chain([30.25; 2]) {
+            t.record(seconds, 0, true);
+        }
+        let (step, hyper) = (expected, (5.0 * 20.25 + 2.0 * 30.25) / 7.0 - expected);
+        assert!(
+            (t.eta(0, 1, 0).unwrap() - hyper).abs() < 1e-9,
+            "{:?} vs {hyper}",
+            t.eta(0, 1, 0)
+        );
+        assert!((t.eta(2, 0, 0).unwrap() - 2.0 * step).abs() < 1e-12);
     }
 
     #[test]
