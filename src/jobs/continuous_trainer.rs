@@ -1,5 +1,6 @@
 //! The continuous engine behind the [`Trainer`] seam: [`run_continuous_job_with`] on the dataset
-//! and the job's [`JobThreads`], resuming from and writing the job's checkpoint file, then the
+//! and the job's [`JobThreads`], resuming from and writing the job's checkpoint file (also of
+//! the step it is at when the server shuts down, so the requeued job loses no step), then the
 //! policy file (`bopah.continuous-policy`, with the learned `alpha(s)` at the dataset's distinct
 //! states) and the job's result.
 
@@ -36,6 +37,7 @@ impl Trainer for ContinuousTrainer {
         seed: u64,
         progress: &mut dyn FnMut(TrainProgress) -> ControlFlow<()>,
         checkpoint: &Path,
+        stopping: &dyn Fn() -> bool,
     ) -> Result<Box<dyn Trained>, TrainError> {
         let mut report = |p: crate::training::continuous::ContinuousProgress| {
             progress(TrainProgress {
@@ -65,7 +67,7 @@ impl Trainer for ContinuousTrainer {
             resume,
             sink: Some(&mut sink),
             problems: Some(&mut problems),
-            stop: None,
+            stop: Some(stopping),
         };
         let threads = JobThreads::new(self.spec.threads);
         let report = run_continuous_job_with(&threads, &self.dataset, &self.spec, seed, &mut report, checkpoints)

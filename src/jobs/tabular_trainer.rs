@@ -25,6 +25,7 @@ impl Trainer for TabularTrainer {
         seed: u64,
         progress: &mut dyn FnMut(TrainProgress) -> ControlFlow<()>,
         _checkpoint: &Path,
+        _stopping: &dyn Fn() -> bool,
     ) -> Result<Box<dyn Trained>, TrainError> {
         let mut report = |p: crate::rl::tabular::bopah::Progress| {
             progress(TrainProgress {

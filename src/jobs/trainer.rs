@@ -154,11 +154,14 @@ pub trait Trained: Send + Sync {
 pub trait Trainer: Send {
     /// Train with `seed`, reporting every step to `progress` (which answers `Break` to stop),
     /// resuming from and writing checkpoints at `checkpoint` where the engine takes them.
+    /// `stopping` answers true once the process is shutting down: an engine that checkpoints
+    /// writes one of the step it is at before it ends, so the requeued job loses nothing.
     fn train(
         self: Box<Self>,
         seed: u64,
         progress: &mut dyn FnMut(TrainProgress) -> ControlFlow<()>,
         checkpoint: &Path,
+        stopping: &dyn Fn() -> bool,
     ) -> Result<Box<dyn Trained>, TrainError>;
 }
 

@@ -87,7 +87,13 @@ fn run_blocking(
         *progress.lock().unwrap() = Some((p.step as i64, p.total as i64, p.message, p.eta_seconds));
         control.flow(p.step)
     };
-    trainer.train(job.seed as u64, &mut report, checkpoint)
+    // Shutting down, and the job still this attempt's to keep (neither canceled nor lost to
+    // another attempt, which owns the checkpoint then).
+    let stopping = || {
+        use std::sync::atomic::Ordering::Relaxed;
+        control.shutdown.load(Relaxed) && !control.cancel.load(Relaxed) && !control.lost.load(Relaxed)
+    };
+    trainer.train(job.seed as u64, &mut report, checkpoint, &stopping)
 }
 
 /// Claim and run the oldest queued job, if any.

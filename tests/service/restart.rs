@@ -249,3 +249,103 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
         .collect();
     assert_eq!(xi, direct.alpha.unwrap().xi);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sigterm_checkpoints_the_step_a_continuous_job_is_at() {
+    use bopah::data::continuous_params::continuous_job_spec;
+    use bopah::training::continuous::run_continuous_job;
+
+    let dir = tempfile::tempdir().unwrap();
+    let db = crate::postgres::fresh_database().await;
+    let body = jsonl(&pendulum_rows(300, 5, 2));
+    // No periodic checkpoint: the only one is the shutdown's.
+    let params = json!({
+        "steps": 6000, "batch_size": 16, "hidden": 16, "kl_hidden": 16, "heads": 2, "centres": 3,
+        "h_f": 100, "hypergradient_warmup": 500, "hypergradient_actions": 3, "hypergradient_trajectories": 1,
+        "checkpoint_interval": 0, "eval_interval": 3000, "eval_episodes": 1, "environment": "pendulum-v1",
+    });
+    let mut a = start(dir.path(), db.as_deref()).await;
+    let r = a
+        .client
+        .send(
+            hyper::http::Method::POST,
+            "/v1/datasets?name=pendulum&format=jsonl",
+            Some("application/x-ndjson"),
+            body.clone(),
+        )
+        .await
+        .unwrap();
+    assert_eq!(r.status, 201, "{}", r.text());
+    let ds = r.json()["id"].as_str().unwrap().to_string();
+    let r = a
+        .client
+        .post_json(
+            "/v1/jobs",
+            &json!({"dataset_id": ds, "algorithm": "ac-bopah", "params": params, "seed": 4}),
+        )
+        .await
+        .unwrap();
+    assert_eq!(r.status, 202, "{}", r.text());
+    let job = r.json()["id"].as_str().unwrap().to_string();
+    let start_wait = Instant::now();
+    let at = loop {
+        let j = a.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
+        let step = j["progress"]["step"].as_u64().unwrap_or(0);
+        if step >= 700 {
+            assert_eq!(j["status"], "running", "{j}");
+            break step;
+        }
+        assert!(start_wait.elapsed() < Duration::from_secs(120), "no progress: {j}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    };
+    let term = Command::new("kill")
+        .args(["-TERM", &a.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    let status = a.child.wait().unwrap();
+    assert!(status.success(), "graceful shutdown exits 0, got {status:?}");
+    let checkpoint = dir.path().join("checkpoints").join(format!("{job}.safetensors"));
+    assert!(checkpoint.exists(), "the shutdown wrote a checkpoint");
+
+    let mut b = start(dir.path(), db.as_deref()).await;
+    let done = wait_finished(&b.client, &job).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["attempts"], 1, "the SIGTERM-interrupted attempt is not counted");
+    let result = b.client.get(&format!("/v1/jobs/{job}/result")).await.unwrap().json();
+    let resumed = result["resumed_from_step"]
+        .as_u64()
+        .expect("resumed from the shutdown's checkpoint");
+    assert!(
+        resumed >= at && resumed < 6000,
+        "resumed at {resumed}, the job was at {at} when stopped"
+    );
+    let policy = result["policy_id"].as_str().unwrap();
+    let file = b
+        .client
+        .get(&format!("/v1/policies/{policy}/download"))
+        .await
+        .unwrap()
+        .json();
+    b.child.kill().unwrap();
+    b.child.wait().unwrap();
+
+    // The same job straight through the library, never interrupted.
+    let data = bopah::data::continuous::parse_jsonl(body.as_bytes(), &DatasetLimits::default()).unwrap();
+    let spec = continuous_job_spec(bopah::vocabulary::Algorithm::AcBopah, &params, data.episodes.len()).unwrap();
+    let direct = run_continuous_job(
+        &data,
+        &spec,
+        4,
+        &mut |_| std::ops::ControlFlow::Continue(()),
+        Default::default(),
+    )
+    .unwrap();
+    let served: Vec<f32> = file["actor"]["params"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    assert_eq!(served, direct.policy.actor.params);
+}
