@@ -30,9 +30,9 @@ use anyhow::Result;
 use serde::Serialize;
 use serde_json::{json, Value};
 
+use super::alpha_sweep_continuous::{over_seeds, OverSeeds};
 use super::continuous_protocol::{run as run_protocol, ContinuousBench, RunSummary, RunVariant};
 use super::yardsticks;
-use crate::rl::metrics::summarise;
 use crate::vocabulary::Algorithm;
 
 /// The label of the run with every detail: the protocol's own AC-BOPAH.
@@ -105,26 +105,6 @@ pub fn labels() -> Vec<String> {
     std::iter::once(FULL.to_string())
         .chain(ablated().into_iter().map(|a| a.label.to_string()))
         .collect()
-}
-
-/// Mean ± standard error over the seeds that have a value.
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct OverSeeds {
-    pub mean: f64,
-    pub std_error: f64,
-    pub seeds: usize,
-}
-
-fn over_seeds(values: impl Iterator<Item = Option<f64>>) -> Option<OverSeeds> {
-    let v: Vec<f64> = values.flatten().collect();
-    (!v.is_empty()).then(|| {
-        let s = summarise(&v);
-        OverSeeds {
-            mean: s.mean,
-            std_error: s.standard_error,
-            seeds: v.len(),
-        }
-    })
 }
 
 /// Where one variant's alpha went.

@@ -48,7 +48,8 @@ pub struct OverSeeds {
     pub seeds: usize,
 }
 
-fn over_seeds(values: impl Iterator<Item = Option<f64>>) -> Option<OverSeeds> {
+/// Mean ± standard error of the values present (`None` when none is).
+pub fn over_seeds(values: impl Iterator<Item = Option<f64>>) -> Option<OverSeeds> {
     let v: Vec<f64> = values.flatten().collect();
     (!v.is_empty()).then(|| {
         let s = summarise(&v);

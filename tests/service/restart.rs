@@ -84,6 +84,59 @@ async fn wait_finished(client: &Client, job: &str) -> serde_json::Value {
     }
 }
 
+/// Upload `body` (Pendulum JSONL) and submit AC-BOPAH with `params` and `seed`: the job's id.
+async fn submit_pendulum_job(client: &Client, body: &str, params: &serde_json::Value, seed: u64) -> String {
+    let r = client
+        .send(
+            hyper::http::Method::POST,
+            "/v1/datasets?name=pendulum&format=jsonl",
+            Some("application/x-ndjson"),
+            body.to_string(),
+        )
+        .await
+        .unwrap();
+    assert_eq!(r.status, 201, "{}", r.text());
+    let ds = r.json()["id"].as_str().unwrap().to_string();
+    let r = client
+        .post_json(
+            "/v1/jobs",
+            &json!({"dataset_id": ds, "algorithm": "ac-bopah", "params": params, "seed": seed}),
+        )
+        .await
+        .unwrap();
+    assert_eq!(r.status, 202, "{}", r.text());
+    r.json()["id"].as_str().unwrap().to_string()
+}
+
+/// The same job straight through the library, never interrupted.
+fn uninterrupted(body: &str, params: &serde_json::Value, seed: u64) -> bopah::training::continuous::ContinuousReport {
+    let data = bopah::data::continuous::parse_jsonl(body.as_bytes(), &DatasetLimits::default()).unwrap();
+    let spec = bopah::data::continuous_params::continuous_job_spec(
+        bopah::vocabulary::Algorithm::AcBopah,
+        params,
+        data.episodes.len(),
+    )
+    .unwrap();
+    bopah::training::continuous::run_continuous_job(
+        &data,
+        &spec,
+        seed,
+        &mut |_| std::ops::ControlFlow::Continue(()),
+        Default::default(),
+    )
+    .unwrap()
+}
+
+/// The actor's parameters of a downloaded continuous policy file.
+fn served_actor(file: &serde_json::Value) -> Vec<f32> {
+    file["actor"]["params"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
     let dir = tempfile::tempdir().unwrap();
@@ -151,9 +204,6 @@ async fn a_killed_server_finishes_the_job_after_restart_with_the_same_result() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
-    use bopah::data::continuous_params::continuous_job_spec;
-    use bopah::training::continuous::run_continuous_job;
-
     let dir = tempfile::tempdir().unwrap();
     let db = crate::postgres::fresh_database().await;
     let rows = pendulum_rows(300, 5, 2);
@@ -164,28 +214,7 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
         "checkpoint_interval": 500, "eval_interval": 4000, "eval_episodes": 1, "environment": "pendulum-v1",
     });
     let mut a = start(dir.path(), db.as_deref()).await;
-    let r = a
-        .client
-        .send(
-            hyper::http::Method::POST,
-            "/v1/datasets?name=pendulum&format=jsonl",
-            Some("application/x-ndjson"),
-            body.clone(),
-        )
-        .await
-        .unwrap();
-    assert_eq!(r.status, 201, "{}", r.text());
-    let ds = r.json()["id"].as_str().unwrap().to_string();
-    let r = a
-        .client
-        .post_json(
-            "/v1/jobs",
-            &json!({"dataset_id": ds, "algorithm": "ac-bopah", "params": params, "seed": 3}),
-        )
-        .await
-        .unwrap();
-    assert_eq!(r.status, 202, "{}", r.text());
-    let job = r.json()["id"].as_str().unwrap().to_string();
+    let job = submit_pendulum_job(&a.client, &body, &params, 3).await;
     // Kill -9 once a checkpoint is on disk and the job has gone past it.
     let checkpoint = dir.path().join("checkpoints").join(format!("{job}.safetensors"));
     let start_wait = Instant::now();
@@ -223,24 +252,8 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
     b.child.kill().unwrap();
     b.child.wait().unwrap();
 
-    // The same job straight through the library, never interrupted.
-    let data = bopah::data::continuous::parse_jsonl(body.as_bytes(), &DatasetLimits::default()).unwrap();
-    let spec = continuous_job_spec(bopah::vocabulary::Algorithm::AcBopah, &params, data.episodes.len()).unwrap();
-    let direct = run_continuous_job(
-        &data,
-        &spec,
-        3,
-        &mut |_| std::ops::ControlFlow::Continue(()),
-        Default::default(),
-    )
-    .unwrap();
-    let served: Vec<f32> = file["actor"]["params"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap() as f32)
-        .collect();
-    assert_eq!(served, direct.policy.actor.params);
+    let direct = uninterrupted(&body, &params, 3);
+    assert_eq!(served_actor(&file), direct.policy.actor.params);
     let xi: Vec<f64> = result["alpha"]["xi"]
         .as_array()
         .unwrap()
@@ -252,9 +265,6 @@ async fn a_continuous_job_killed_mid_run_resumes_from_its_checkpoint() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_sigterm_checkpoints_the_step_a_continuous_job_is_at() {
-    use bopah::data::continuous_params::continuous_job_spec;
-    use bopah::training::continuous::run_continuous_job;
-
     let dir = tempfile::tempdir().unwrap();
     let db = crate::postgres::fresh_database().await;
     let body = jsonl(&pendulum_rows(300, 5, 2));
@@ -265,28 +275,7 @@ async fn a_sigterm_checkpoints_the_step_a_continuous_job_is_at() {
         "checkpoint_interval": 0, "eval_interval": 3000, "eval_episodes": 1, "environment": "pendulum-v1",
     });
     let mut a = start(dir.path(), db.as_deref()).await;
-    let r = a
-        .client
-        .send(
-            hyper::http::Method::POST,
-            "/v1/datasets?name=pendulum&format=jsonl",
-            Some("application/x-ndjson"),
-            body.clone(),
-        )
-        .await
-        .unwrap();
-    assert_eq!(r.status, 201, "{}", r.text());
-    let ds = r.json()["id"].as_str().unwrap().to_string();
-    let r = a
-        .client
-        .post_json(
-            "/v1/jobs",
-            &json!({"dataset_id": ds, "algorithm": "ac-bopah", "params": params, "seed": 4}),
-        )
-        .await
-        .unwrap();
-    assert_eq!(r.status, 202, "{}", r.text());
-    let job = r.json()["id"].as_str().unwrap().to_string();
+    let job = submit_pendulum_job(&a.client, &body, &params, 4).await;
     let start_wait = Instant::now();
     let at = loop {
         let j = a.client.get(&format!("/v1/jobs/{job}")).await.unwrap().json();
@@ -330,22 +319,6 @@ async fn a_sigterm_checkpoints_the_step_a_continuous_job_is_at() {
     b.child.kill().unwrap();
     b.child.wait().unwrap();
 
-    // The same job straight through the library, never interrupted.
-    let data = bopah::data::continuous::parse_jsonl(body.as_bytes(), &DatasetLimits::default()).unwrap();
-    let spec = continuous_job_spec(bopah::vocabulary::Algorithm::AcBopah, &params, data.episodes.len()).unwrap();
-    let direct = run_continuous_job(
-        &data,
-        &spec,
-        4,
-        &mut |_| std::ops::ControlFlow::Continue(()),
-        Default::default(),
-    )
-    .unwrap();
-    let served: Vec<f32> = file["actor"]["params"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap() as f32)
-        .collect();
-    assert_eq!(served, direct.policy.actor.params);
+    let direct = uninterrupted(&body, &params, 4);
+    assert_eq!(served_actor(&file), direct.policy.actor.params);
 }
