@@ -372,6 +372,10 @@ mod bench_commands {
             log.contains("stopping: each run in flight writes a checkpoint"),
             "{log}"
         );
+        assert!(
+            log.contains("stopped by a signal: klac seed 0 checkpointed at the step it was at, 0 runs not started"),
+            "the last line names the run that checkpointed: {log}"
+        );
         let note: Value =
             serde_json::from_str(&std::fs::read_to_string(stopped.join("runs/klac-seed0.checkpoint.json")).unwrap())
                 .unwrap();

@@ -173,6 +173,37 @@ struct RunRecord {
     alpha_map: Option<AlphaMap>,
 }
 
+/// A run a stop signal ended or kept from starting.
+#[derive(Debug, thiserror::Error)]
+enum Stopped {
+    #[error("{0}: stopped at a checkpoint")]
+    Checkpointed(String),
+    #[error("{0}: not started")]
+    NotStarted(String),
+}
+
+/// What a stop signal left, for the benchmark's last line: the runs that checkpointed the
+/// step they were at, and how many did not start.
+fn stop_report(stopped: &[Stopped]) -> String {
+    let checkpointed: Vec<&str> = stopped
+        .iter()
+        .filter_map(|s| match s {
+            Stopped::Checkpointed(run) => Some(run.as_str()),
+            Stopped::NotStarted(_) => None,
+        })
+        .collect();
+    let not_started = stopped.len() - checkpointed.len();
+    let in_flight = match checkpointed.len() {
+        0 => "no run was in flight".to_string(),
+        1 => format!("{} checkpointed at the step it was at", checkpointed[0]),
+        _ => format!("{} checkpointed at the steps they were at", checkpointed.join(", ")),
+    };
+    format!(
+        "stopped by a signal: {in_flight}, {not_started} run{} not started; the same command resumes",
+        if not_started == 1 { "" } else { "s" },
+    )
+}
+
 /// The alpha(s) heat map of one AC-BOPAH run over (theta, theta-dot).
 fn alpha_heat_map(map: &AlphaMap, path: &std::path::Path, title: &str) -> Result<()> {
     let (features, standardiser) = (map.features(), map.standardiser());
@@ -259,21 +290,29 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         let (algorithm, seed) = (&runs[i].0, &runs[i].1);
         run_or_load(cfg, (&dataset, &data_sha256), &runs_dir, algorithm, *seed)
     });
-    let done = outcomes.iter().filter(|o| matches!(o, Ok(Some(_)))).count();
-    if done == 0 {
-        anyhow::bail!("no run is kept in {} for these settings", runs_dir.display());
-    }
     let mut summaries = Vec::new();
     let mut records = Vec::new();
     let mut missing = Vec::new();
+    let mut stopped = Vec::new();
     for (o, (algorithm, seed)) in outcomes.into_iter().zip(&runs) {
-        match o? {
-            Some(r) => {
+        match o.map_err(|e| e.downcast::<Stopped>()) {
+            Ok(Some(r)) => {
                 summaries.push(r.summary.clone());
                 records.push(r);
             }
-            None => missing.push(format!("{algorithm}-seed{seed}")),
+            Ok(None) => missing.push(format!("{algorithm}-seed{seed}")),
+            Err(Ok(stop)) => {
+                missing.push(format!("{algorithm}-seed{seed}"));
+                stopped.push(stop);
+            }
+            Err(Err(e)) => return Err(e),
         }
+    }
+    if !stopped.is_empty() {
+        anyhow::bail!(stop_report(&stopped));
+    }
+    if summaries.is_empty() {
+        anyhow::bail!("no run is kept in {} for these settings", runs_dir.display());
     }
 
     // Learning curves: mean ± standard error over seeds at each evaluation step.
@@ -700,7 +739,7 @@ fn run_or_load(
         return Ok(None);
     }
     if stop_signal::requested() {
-        anyhow::bail!("{algorithm} seed {seed}: not started, the benchmark is stopping");
+        return Err(Stopped::NotStarted(format!("{algorithm} seed {seed}")).into());
     }
     let earlier = note.and_then(|n| Some((std::fs::read(&checkpoint).ok()?, n.seconds)));
     let seconds_before = earlier.as_ref().map_or(0.0, |(_, s)| *s);
@@ -750,7 +789,7 @@ fn run_or_load(
             stop: Some(&stop_signal::requested),
         },
     )
-    .map_err(|_| anyhow::anyhow!("{algorithm} seed {seed} stopped"))?;
+    .map_err(|_| Stopped::Checkpointed(format!("{algorithm} seed {seed}")))?;
     if let Some(e) = failed_write {
         eprintln!("{algorithm} seed {seed}: a checkpoint could not be written: {e:#}");
     }
@@ -802,7 +841,26 @@ fn run_or_load(
 
 #[cfg(test)]
 mod tests {
-    use super::{in_order, moving_average_curve, same_run, wall_time, EvaluationPoint, RunSummary};
+    use super::{
+        in_order, moving_average_curve, same_run, stop_report, wall_time, EvaluationPoint, RunSummary, Stopped,
+    };
+
+    #[test]
+    fn a_stop_names_the_runs_it_checkpointed_and_counts_the_rest() {
+        let stopped = [
+            Stopped::NotStarted("ac-bopah seed 1".into()),
+            Stopped::Checkpointed("bear seed 0".into()),
+            Stopped::NotStarted("bcq seed 1".into()),
+        ];
+        assert_eq!(
+            stop_report(&stopped),
+            "stopped by a signal: bear seed 0 checkpointed at the step it was at, 2 runs not started; the same command resumes"
+        );
+        assert_eq!(
+            stop_report(&stopped[..1]),
+            "stopped by a signal: no run was in flight, 1 run not started; the same command resumes"
+        );
+    }
 
     #[test]
     fn wall_times_are_written_in_the_unit_that_reads_best() {
