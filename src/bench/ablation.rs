@@ -30,7 +30,7 @@ use anyhow::Result;
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use super::alpha_sweep_continuous::{over_seeds, OverSeeds};
+use super::alpha_sweep_continuous::{cell_with, gradient_cell, over_seeds, OverSeeds};
 use super::continuous_protocol::{run as run_protocol, ContinuousBench, RunSummary, RunVariant};
 use super::yardsticks;
 use crate::vocabulary::Algorithm;
@@ -157,33 +157,21 @@ pub fn alpha_outcomes(runs: &[RunSummary]) -> Vec<AlphaOutcome> {
         .collect()
 }
 
-fn cell(v: &Option<OverSeeds>, digits: usize) -> String {
-    match v {
-        Some(s) if s.seeds > 1 => format!("{:.digits$} ± {:.digits$}", s.mean, s.std_error),
-        Some(s) => format!("{:.digits$}", s.mean),
-        None => String::new(),
-    }
-}
-
 /// The alpha outcomes as a Markdown table.
 pub fn alpha_table(outcomes: &[AlphaOutcome]) -> String {
     let mut md = String::from(
         "| run | what it runs | runs | mean xi at the end | smallest xi_k | largest xi_k | level gradient sum_k xi_k d rho / d xi_k at the end | runs with it positive |\n| --- | --- | --- | --- | --- | --- | --- | --- |\n",
     );
     for o in outcomes {
-        let gradient = match o.level_gradient {
-            Some(s) if s.seeds > 1 => format!("{:.2e} ± {:.1e}", s.mean, s.std_error),
-            Some(s) => format!("{:.2e}", s.mean),
-            None => String::new(),
-        };
+        let gradient = gradient_cell(&o.level_gradient);
         md.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} | {gradient} | {} of {} |\n",
             o.label,
             o.detail,
             o.runs,
-            cell(&o.xi_mean, 2),
-            cell(&o.xi_min, 2),
-            cell(&o.xi_max, 2),
+            cell_with(&o.xi_mean, 2),
+            cell_with(&o.xi_min, 2),
+            cell_with(&o.xi_max, 2),
             o.level_gradient_positive,
             o.runs,
         ));

@@ -143,12 +143,17 @@ pub fn sweep_points(alphas: &[f64], runs: &[RunSummary]) -> Vec<SweepPoint> {
         .collect()
 }
 
-fn cell(v: &Option<OverSeeds>) -> String {
+/// `mean ± s.e.` with `digits` decimals (the mean alone for one seed; empty for none).
+pub fn cell_with(v: &Option<OverSeeds>, digits: usize) -> String {
     match v {
-        Some(s) if s.seeds > 1 => format!("{:.1} ± {:.1}", s.mean, s.std_error),
-        Some(s) => format!("{:.1}", s.mean),
+        Some(s) if s.seeds > 1 => format!("{:.digits$} ± {:.digits$}", s.mean, s.std_error),
+        Some(s) => format!("{:.digits$}", s.mean),
         None => String::new(),
     }
+}
+
+fn cell(v: &Option<OverSeeds>) -> String {
+    cell_with(v, 1)
 }
 
 /// The sweep as a Markdown table.
@@ -172,7 +177,8 @@ pub fn sweep_table(points: &[SweepPoint]) -> String {
     md
 }
 
-fn gradient_cell(v: &Option<OverSeeds>) -> String {
+/// A hypergradient's `mean ± s.e.` in scientific notation.
+pub fn gradient_cell(v: &Option<OverSeeds>) -> String {
     match v {
         Some(s) if s.seeds > 1 => format!("{:.3e} ± {:.1e}", s.mean, s.std_error),
         Some(s) => format!("{:.3e}", s.mean),

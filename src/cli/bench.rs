@@ -86,16 +86,23 @@ pub enum BenchCommand {
     Ablation(AblationArgs),
 }
 
+/// The Pendulum data of the continuous Figure 1 and the ablation: Figure 2's sub-optimal SAC.
 #[derive(Args, Debug)]
-pub struct AblationArgs {
+pub struct SubOptimalPendulumArgs {
     /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
     #[arg(long, default_value = "pendulum-v1")]
     env: String,
     #[arg(long, default_value_t = 1000, value_parser = at_least_usize(2))]
     episodes: usize,
-    /// SAC steps before collecting: 7,000 give Figure 2's sub-optimal behaviour.
+    /// SAC steps before collecting: 7,000 give a clearly sub-optimal behaviour (about -600).
     #[arg(long, default_value_t = 7_000)]
     behaviour_steps: usize,
+}
+
+#[derive(Args, Debug)]
+pub struct AblationArgs {
+    #[command(flatten)]
+    data: SubOptimalPendulumArgs,
     #[arg(long, default_value_t = 3, value_parser = positive_u64())]
     seeds: u64,
     #[arg(long, default_value_t = 20_000, value_parser = positive_u64())]
@@ -131,14 +138,8 @@ pub struct AlphaSweepContinuousArgs {
     /// Comma-separated frozen alphas.
     #[arg(long, default_value = "0.3,1,3,10,30,100")]
     alphas: String,
-    /// pendulum-v1 (gymnasium's) or pendulum-v0 (the paper's gym 0.17).
-    #[arg(long, default_value = "pendulum-v1")]
-    env: String,
-    #[arg(long, default_value_t = 1000, value_parser = at_least_usize(2))]
-    episodes: usize,
-    /// SAC steps before collecting: 7,000 give a clearly sub-optimal behaviour (about -600).
-    #[arg(long, default_value_t = 7_000)]
-    behaviour_steps: usize,
+    #[command(flatten)]
+    data: SubOptimalPendulumArgs,
     #[arg(long, default_value_t = 3, value_parser = positive_u64())]
     seeds: u64,
     #[arg(long, default_value_t = 100_000, value_parser = positive_u64())]
@@ -627,7 +628,7 @@ fn check_mujoco_assets(task: crate::rl::envs::mujoco::MujocoTask, assets: &std::
 
 /// `bopah bench alpha-sweep-continuous`.
 fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<serde_json::Value>, CliError> {
-    let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
     let params = extra_params(&a.params)?;
     let alphas: Vec<f64> = a
         .alphas
@@ -637,8 +638,8 @@ fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<se
         .ok_or_else(|| arg_err("--alphas", "expected comma-separated positive numbers"))?;
     let protocol = bench::continuous_protocol::ContinuousBench {
         task: bench::continuous_task::ContinuousTask::Pendulum(version),
-        episodes: a.episodes,
-        behaviour_steps: a.behaviour_steps,
+        episodes: a.data.episodes,
+        behaviour_steps: a.data.behaviour_steps,
         algorithms: Vec::new(),
         seeds: a.seeds,
         steps: a.steps,
@@ -656,7 +657,7 @@ fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<se
         ..protocol.clone()
     };
     for alpha in &alphas {
-        bench::continuous_protocol::job_spec(&probe, &bench::alpha_sweep_continuous::label(*alpha), a.episodes)
+        bench::continuous_protocol::job_spec(&probe, &bench::alpha_sweep_continuous::label(*alpha), a.data.episodes)
             .map_err(|e| arg_err("--params", e.to_string()))?;
     }
     Ok(Some(bench::alpha_sweep_continuous::run(&protocol, &alphas)?))
@@ -664,7 +665,7 @@ fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<se
 
 /// `bopah bench ablation`.
 fn bench_ablation(a: AblationArgs) -> Result<Option<serde_json::Value>, CliError> {
-    let version = a.env.parse().map_err(|e: String| arg_err("--env", e))?;
+    let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
     let mut params = json!({
         "hypergradient_warmup": a.hypergradient_warmup,
         "h_f": a.h_f,
@@ -675,8 +676,8 @@ fn bench_ablation(a: AblationArgs) -> Result<Option<serde_json::Value>, CliError
     }
     let protocol = bench::continuous_protocol::ContinuousBench {
         task: bench::continuous_task::ContinuousTask::Pendulum(version),
-        episodes: a.episodes,
-        behaviour_steps: a.behaviour_steps,
+        episodes: a.data.episodes,
+        behaviour_steps: a.data.behaviour_steps,
         algorithms: bench::ablation::labels(),
         seeds: a.seeds,
         steps: a.steps,
@@ -690,7 +691,7 @@ fn bench_ablation(a: AblationArgs) -> Result<Option<serde_json::Value>, CliError
     };
     // Every variant's job must be valid before hours of training start.
     for label in &protocol.algorithms {
-        bench::continuous_protocol::job_spec(&protocol, label, a.episodes)
+        bench::continuous_protocol::job_spec(&protocol, label, a.data.episodes)
             .map_err(|e| arg_err("--params", e.to_string()))?;
     }
     Ok(Some(bench::ablation::run(&protocol)?))
