@@ -261,6 +261,102 @@ mod bench_commands {
         assert!(stderr.contains("--out"));
     }
 
+    /// `bench ablation`: the full setting and its seven variants, each run with its own
+    /// detail (alpha-from-100 starts at 100), and the tables computed from the kept records:
+    /// the paired difference is the full run's final return minus the variant's, and the level
+    /// gradient is `sum_k xi_k d rho / d xi_k` of the record.
+    #[test]
+    fn ablation_runs_every_variant_and_pairs_them_with_the_full_setting() {
+        let dir = std::env::temp_dir().join(format!("bopah-ablation-{}", std::process::id()));
+        let (code, stdout, stderr) = bopah(&[
+            "bench",
+            "ablation",
+            "--episodes",
+            "10",
+            "--behaviour-steps",
+            "300",
+            "--seeds",
+            "1",
+            "--steps",
+            "40",
+            "--hypergradient-warmup",
+            "20",
+            "--h-f",
+            "10",
+            "--hypergradient-trajectories",
+            "1",
+            "--eval-interval",
+            "40",
+            "--eval-episodes",
+            "1",
+            "--params",
+            r#"{"hidden": 12, "kl_hidden": 16, "heads": 2, "hypergradient_actions": 3}"#,
+            "--jobs",
+            "2",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{stderr}");
+        let report: Value = serde_json::from_str(&stdout).unwrap();
+        let record = |label: &str| -> Value {
+            let text = std::fs::read_to_string(dir.join(format!("runs/{label}-seed0.json"))).unwrap();
+            serde_json::from_str::<Value>(&text).unwrap()["summary"].clone()
+        };
+        let full = record("ac-bopah");
+        let alpha = report["alpha"].as_array().unwrap();
+        assert_eq!(alpha.len(), 8, "the full setting and seven variants");
+        for row in alpha {
+            let label = row["label"].as_str().unwrap();
+            let r = record(label);
+            assert_eq!(r["hypergradient_steps"], 3, "{label}");
+            let xi: Vec<f64> = r["xi"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect();
+            let g: Vec<f64> = r["final_hypergradient"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect();
+            let level: f64 = xi.iter().zip(&g).map(|(x, d)| x * d).sum();
+            assert!((row["level_gradient"]["mean"].as_f64().unwrap() - level).abs() <= 1e-9 * level.abs().max(1.0));
+            let mean_xi = xi.iter().sum::<f64>() / xi.len() as f64;
+            if label == "alpha-from-100" {
+                assert!(mean_xi > 50.0, "{label} starts at 100: {mean_xi}");
+            } else {
+                assert!(mean_xi < 3.0, "{label} starts at 1: {mean_xi}");
+            }
+            if label == "centres-20" {
+                assert_eq!(xi.len(), 21, "20 centres and the remainder");
+            }
+        }
+        for table in report["yardsticks"].as_array().unwrap() {
+            let mean_action = table["yardstick"] == "mean action";
+            let key = if mean_action {
+                "final_mean_action_return"
+            } else {
+                "final_best_of_n_return"
+            };
+            let paired = table["paired"].as_array().unwrap();
+            assert_eq!(paired.len(), 7);
+            for p in paired {
+                let theirs = record(p["algorithm"].as_str().unwrap())[key].as_f64().unwrap();
+                let expected = full[key].as_f64().unwrap() - theirs;
+                assert!(
+                    (p["final_difference"]["mean"].as_f64().unwrap() - expected).abs() < 1e-9,
+                    "{p}"
+                );
+            }
+        }
+        assert!(std::fs::read_to_string(dir.join("ablation.md"))
+            .unwrap()
+            .contains("| no-shared-level |"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     /// `--klac-alphas 3`: a KLAC run labelled `klac-alpha-3` that trains at alpha 3 (its
     /// reported xi), beside the plain `klac` at its default alpha of 100.
     #[test]
