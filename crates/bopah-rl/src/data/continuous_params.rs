@@ -180,11 +180,9 @@ fn one_thread() -> usize {
 }
 
 impl ContinuousJobSpec {
-    /// A stable serialisation of the resolved spec and the seed: field names and values as
-    /// JSON, independent of how `Debug` prints them.
-    /// The importance-weight rule of the job's profile: the authors' (discount inside the
-    /// clip) for `reference`, the discount outside it for `paper`; KLAC's clipped-IS estimate
-    /// follows the reference.
+    /// The importance-weight rule of the job: the one it names, else its profile's (the
+    /// authors', discount inside the clip, for `reference`; the discount outside it for
+    /// `paper`); KLAC's clipped-IS estimate follows the reference.
     pub fn importance_weights(&self) -> ImportanceWeights {
         if let Some(rule) = self.details.importance_weights {
             return rule;
@@ -197,6 +195,8 @@ impl ContinuousJobSpec {
         }
     }
 
+    /// A stable serialisation of the resolved spec and the seed: field names and values as
+    /// JSON, independent of how `Debug` prints them.
     pub fn fingerprint(&self, seed: u64) -> String {
         let spec = serde_json::to_string(self).expect("a job spec serialises");
         format!("{{\"spec\":{spec},\"seed\":{seed}}}")
