@@ -139,7 +139,9 @@ pub struct ReferenceDetails {
     /// authors') or redrawn for every minibatch.
     #[serde(default, skip_serializing_if = "is_default")]
     pub bootstrap: Bootstrap,
-    /// Turns off the authors' total loss of AC-BOPAH's vector KL critic (`true` leaves it out).
+    /// Turns off the authors' total loss of AC-BOPAH's vector KL critic (`true` leaves it out;
+    /// the job parameter is `kl_total_loss: false`). A negative, so that its default is the
+    /// type's and the JSON form leaves it out: kept runs are matched on that form.
     #[serde(default, skip_serializing_if = "is_default")]
     pub no_kl_total_loss: bool,
     /// The factor on the reference profile's per-feature gradient fed to Adam; `None`: the
