@@ -133,8 +133,12 @@ pub fn tables(runs: &[RunSummary], algorithms: &[String], reference: &str) -> Ve
         .collect()
 }
 
+/// `mean ± s.e. (n seeds)`; one seed has no standard error to show.
 fn pm(e: &Estimate) -> String {
-    format!("{:.1} ± {:.1} ({} seeds)", e.mean, e.std_error, e.seeds)
+    match e.seeds {
+        1 => format!("{:.1} (1 seed)", e.mean),
+        n => format!("{:.1} ± {:.1} ({n} seeds)", e.mean, e.std_error),
+    }
 }
 
 /// The tables as markdown.
@@ -232,6 +236,11 @@ mod tests {
         assert!((p.average_difference.mean - 2.0).abs() < 1e-12);
         // Mean action: ten times the numbers.
         assert!((t[1].paired[0].final_difference.mean - 30.0).abs() < 1e-12);
-        assert!(markdown(&t).contains("a minus each, paired by seed"));
+        let md = markdown(&t);
+        assert!(md.contains("a minus each, paired by seed"));
+        // a's three seeds (finals 3, 5, 9: sd 3.06, s.e. 1.76); one seed shows no s.e.
+        assert!(md.contains("| a | 5.7 ± 1.8 (3 seeds) |"), "{md}");
+        let one = tables(&runs[..1], &algorithms[..1], "a");
+        assert!(markdown(&one).contains("| a | 3.0 (1 seed) |"), "{}", markdown(&one));
     }
 }
