@@ -266,3 +266,54 @@ fn a_batch_is_split_into_the_fewest_near_equal_pieces_that_cover_it_once() {
         assert_eq!(next, batch, "pieces of {batch} cover it");
     }
 }
+
+#[test]
+fn a_backward_pass_on_some_rows_is_the_whole_batchs_with_the_others_zero_bit_for_bit() {
+    // The bootstrap's undrawn rows (output gradient exactly 0) are left out of a critic head's
+    // backward pass: the kept rows' tape must give the whole batch's gradient, every bit, at the
+    // shapes the critics have (the KL critic's 458-wide, 21-output heads among them).
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for sizes in [vec![4, 458, 458, 21], vec![4, 100, 100, 1], vec![14, 458, 458, 21]] {
+        let net = Mlp::new(&sizes, &mut rng);
+        let batch = 64;
+        let x = data(batch * sizes[0], &mut rng);
+        let out_dim = *sizes.last().unwrap();
+        let mut d_out = data(batch * out_dim, &mut rng);
+        // About e^-1 of the rows undrawn, as a multinomial(64, 1/64) count leaves them.
+        let kept: Vec<usize> = (0..batch).filter(|b| (b * 37 + sizes[0]) % 8 >= 3).collect();
+        for b in (0..batch).filter(|b| !kept.contains(b)) {
+            d_out[b * out_dim..(b + 1) * out_dim].fill(0.0);
+        }
+        let mut whole = MlpTape::default();
+        net.forward(&x, batch, &mut whole);
+        let mut want = vec![0.0f32; net.params.len()];
+        net.backward(&mut whole, &d_out, &mut want, false);
+
+        let mut fresh = MlpTape::default();
+        net.forward(&x, batch, &mut fresh);
+        let mut some = MlpTape::default();
+        fresh.keep_rows(&kept, &mut some);
+        let d_kept: Vec<f32> = kept
+            .iter()
+            .flat_map(|&b| d_out[b * out_dim..(b + 1) * out_dim].to_vec())
+            .collect();
+        let mut got = vec![1.0f32; net.params.len()];
+        net.backward(&mut some, &d_kept, &mut got, false);
+        let differing = want
+            .iter()
+            .zip(&got)
+            .filter(|(a, b)| a.to_bits() != b.to_bits())
+            .count();
+        assert_eq!(
+            differing,
+            0,
+            "{sizes:?}: {differing} of {} gradients differ",
+            want.len()
+        );
+        assert!(want.iter().any(|g| *g != 0.0));
+        // The whole tape still holds its forward pass: a later pass over it sees every row.
+        let mut again = vec![0.0f32; net.params.len()];
+        net.backward(&mut fresh, &d_out, &mut again, false);
+        assert_eq!(again, want);
+    }
+}

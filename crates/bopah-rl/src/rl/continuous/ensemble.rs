@@ -69,15 +69,25 @@ pub struct Ensemble {
     /// error of the outputs' sum ([`Ensemble::head_loss_gradient`]).
     pub total_loss: bool,
     pub(crate) opts: Vec<Adam<f32>>,
-    /// Per head: its tape, its loss gradient and its penalty gradient (scratch).
+    /// Per head: its tapes, its loss gradient and its penalty gradient (scratch).
     scratch: Vec<HeadScratch>,
 }
 
 #[derive(Debug, Clone, Default)]
 struct HeadScratch {
     tape: MlpTape,
+    drawn: DrawnRows,
     grad: Vec<f32>,
     penalty_grad: Vec<f32>,
+}
+
+/// The rows a head's bootstrap drew (weight above 0), their output gradients and their tape:
+/// the loss's backward pass runs on these alone ([`HeadLoss::loss_gradient`]).
+#[derive(Debug, Clone, Default)]
+struct DrawnRows {
+    rows: Vec<usize>,
+    d_out: Vec<f32>,
+    tape: MlpTape,
 }
 
 /// What one head's loss needs to know about the ensemble and the batch.
@@ -93,8 +103,12 @@ struct HeadLoss<'a> {
 
 impl HeadLoss<'_> {
     /// Head `k`'s bootstrapped loss and its gradient (into `grad`); see
-    /// [`Ensemble::head_loss_gradient`].
-    fn loss_gradient(&self, head: &Mlp, tape: &mut MlpTape, grad: &mut Vec<f32>) -> f32 {
+    /// [`Ensemble::head_loss_gradient`]. A sample the head's bootstrap did not draw (weight 0,
+    /// about e^-1 of them) has an output gradient of exactly zero, so the backward pass runs on
+    /// the drawn rows alone ([`MlpTape::keep_rows`]): the same gradient bit for bit with about
+    /// a third fewer products in it. `tape` keeps the whole batch's forward pass (the gradient
+    /// penalty's input).
+    fn loss_gradient(&self, head: &Mlp, tape: &mut MlpTape, drawn: &mut DrawnRows, grad: &mut Vec<f32>) -> f32 {
         let (k, k_n, d_n) = (self.k, self.heads, self.outputs);
         let (y, weights) = (self.y, self.weights);
         let batch = y.len() / d_n;
@@ -122,7 +136,20 @@ impl HeadLoss<'_> {
             }
         }
         grad.resize(head.params.len(), 0.0);
-        head.backward(tape, &d_out, grad, false);
+        drawn.rows.clear();
+        drawn.rows.extend((0..batch).filter(|&b| weights[b * k_n + k] != 0.0));
+        if drawn.rows.len() == batch {
+            head.backward(tape, &d_out, grad, false);
+        } else if drawn.rows.is_empty() {
+            grad.fill(0.0);
+        } else {
+            drawn.d_out.clear();
+            for &b in &drawn.rows {
+                drawn.d_out.extend_from_slice(&d_out[b * d_n..(b + 1) * d_n]);
+            }
+            tape.keep_rows(&drawn.rows, &mut drawn.tape);
+            head.backward(&mut drawn.tape, &drawn.d_out, grad, false);
+        }
         loss
     }
 }
@@ -173,7 +200,8 @@ impl Ensemble {
     /// sample also adds `(sum_d (q_k(x_b) - y_b)_d)^2`, the squared error of the outputs' sum.
     pub fn head_loss_gradient(&mut self, k: usize, x: &[f32], y: &[f32], weights: &[f32], grad: &mut Vec<f32>) -> f32 {
         let loss = self.head_loss(k, x, y, weights);
-        loss.loss_gradient(&self.heads[k], &mut self.scratch[k].tape, grad)
+        let scratch = &mut self.scratch[k];
+        loss.loss_gradient(&self.heads[k], &mut scratch.tape, &mut scratch.drawn, grad)
     }
 
     fn head_loss<'a>(&self, k: usize, x: &'a [f32], y: &'a [f32], weights: &'a [f32]) -> HeadLoss<'a> {
@@ -210,10 +238,11 @@ impl Ensemble {
         let per_head = map.map(&mut slots, &|(((head, opt), scratch), loss)| {
             let HeadScratch {
                 tape,
+                drawn,
                 grad,
                 penalty_grad,
             } = scratch;
-            let value = loss.loss_gradient(head, tape, grad);
+            let value = loss.loss_gradient(head, tape, drawn, grad);
             if let Some((coefficient, threshold)) = penalty {
                 // The loss's forward pass on `x` is still on the tape.
                 penalty_grad.resize(grad.len(), 0.0);

@@ -52,6 +52,27 @@ pub struct MlpTape {
     pub input_grad: Vec<f32>,
 }
 
+impl MlpTape {
+    /// The rows `rows` (in that order) of this tape's forward pass, as the tape of a forward
+    /// pass on those rows alone (its activations copied into `into`; the deltas are sized by
+    /// the next backward pass). A row's activations do not depend on the other rows, so
+    /// [`Mlp::backward`] on `into` is the full tape's backward with the other rows' output
+    /// gradients zero: bit for bit, as `tests/continuous_mlp.rs` checks, since a row whose
+    /// output gradient is zero adds exactly zero to every parameter gradient.
+    pub fn keep_rows(&self, rows: &[usize], into: &mut MlpTape) {
+        let batch = self.batch.max(1);
+        into.batch = rows.len();
+        into.activations.resize(self.activations.len(), Vec::new());
+        for (kept, all) in into.activations.iter_mut().zip(&self.activations) {
+            let width = all.len() / batch;
+            kept.clear();
+            for &r in rows {
+                kept.extend_from_slice(&all[r * width..(r + 1) * width]);
+            }
+        }
+    }
+}
+
 impl Mlp {
     /// Weights `N(0, 1 / fan_in)`, biases 0 (the peer benchmark's initialisation).
     pub fn new(sizes: &[usize], rng: &mut impl Rng) -> Mlp {
