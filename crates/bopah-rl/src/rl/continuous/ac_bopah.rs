@@ -227,6 +227,17 @@ pub(crate) struct ValueNet {
     pub(crate) opt: Adam<f32>,
     /// Regress with [`total_squared_error_gradient`] (the KL critic's vector V net).
     total_loss: bool,
+    /// The step's tape, output gradient, loss gradient and penalty gradient, kept between
+    /// steps (each pass overwrites what it reads), so a step allocates and zeroes nothing.
+    scratch: ValueScratch,
+}
+
+#[derive(Debug, Clone, Default)]
+struct ValueScratch {
+    tape: MlpTape,
+    d_output: Vec<f32>,
+    grad: Vec<f32>,
+    penalty_grad: Vec<f32>,
 }
 
 impl ValueNet {
@@ -238,31 +249,38 @@ impl ValueNet {
             net,
             opt,
             total_loss: false,
+            scratch: ValueScratch::default(),
         }
     }
 
     /// Regression to `y` (`batch x outputs`) plus the gradient penalty; returns the squared error.
     fn step(&mut self, x: &[f32], y: &[f32], coefficient: f32, threshold: f32) -> f32 {
         let b = x.len() / self.net.sizes[0];
-        let (mut tape, mut d, mut g) = (MlpTape::default(), Vec::new(), vec![0.0; self.net.params.len()]);
+        let ValueScratch {
+            tape,
+            d_output,
+            grad,
+            penalty_grad,
+        } = &mut self.scratch;
+        grad.resize(self.net.params.len(), 0.0);
+        penalty_grad.resize(self.net.params.len(), 0.0);
         let regression = if self.total_loss {
             total_squared_error_gradient
         } else {
             squared_error_gradient
         };
-        let loss = regression(&self.net, x, y, b, &mut tape, &mut d, &mut g);
+        let loss = regression(&self.net, x, y, b, tape, d_output, grad);
         // The loss's forward pass on `x` is still on the tape.
-        let mut gp = vec![0.0; self.net.params.len()];
         if self
             .net
-            .gradient_penalty_after_forward(coefficient, threshold, &mut tape, &mut gp)
+            .gradient_penalty_after_forward(coefficient, threshold, tape, penalty_grad)
             .is_some()
         {
-            for (a, p) in g.iter_mut().zip(&gp) {
+            for (a, p) in grad.iter_mut().zip(penalty_grad.iter()) {
                 *a += p;
             }
         }
-        self.opt.descend(&mut self.net.params, &g);
+        self.opt.descend(&mut self.net.params, grad);
         loss
     }
 

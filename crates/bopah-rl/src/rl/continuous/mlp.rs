@@ -133,6 +133,8 @@ impl Mlp {
             let (before, after) = tape.activations.split_at_mut(l + 1);
             let (input, out) = (&before[l], &mut after[0]);
             out.clear();
+            // One allocation for a fresh tape, not a doubling per few rows.
+            out.reserve(batch * fan_out);
             for _ in 0..batch {
                 out.extend_from_slice(&self.params[b..b + fan_out]);
             }
