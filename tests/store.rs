@@ -39,7 +39,7 @@ async fn queued_jobs(store: &Store, n: usize) -> Vec<String> {
             spec: None,
             tenant: "default",
         };
-        bopah::store::jobs::insert(&store.pool, job, i64::MAX, None)
+        bopah::store::jobs::insert(&store.pool, job, &Default::default(), None)
             .await
             .unwrap();
         ids.push(id);
@@ -306,7 +306,7 @@ async fn running_job(store: &Store, id: &str) -> String {
         spec: None,
         tenant: "default",
     };
-    let enqueued = bopah::store::jobs::insert(&store.pool, job, i64::MAX, None)
+    let enqueued = bopah::store::jobs::insert(&store.pool, job, &Default::default(), None)
         .await
         .unwrap();
     assert!(
@@ -487,8 +487,9 @@ async fn a_database_made_by_the_previous_migrations_opens_and_keeps_its_policies
 }
 
 /// Quotas hold under concurrency: 16 inserts of one tenant at once, against a quota of 5
-/// datasets and then of 3 active jobs, store exactly 5 datasets and 3 jobs, on either backend
-/// (on PostgreSQL the tenant's quota lock orders them; without it several see the same count).
+/// datasets (the server's) and then of 3 active jobs (the tenant's own, the server's being
+/// 10), store exactly 5 datasets and 3 jobs, on either backend (on PostgreSQL the tenant's
+/// quota lock orders them; without it several see the same count).
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn racing_inserts_of_one_tenant_stop_exactly_at_its_quotas() {
     use bopah::store::datasets::Stored;
@@ -515,7 +516,7 @@ async fn racing_inserts_of_one_tenant_stop_exactly_at_its_quotas() {
     for upload in uploads {
         match upload.await.unwrap() {
             (id, Stored::Inserted) => inserted.push(id),
-            (_, Stored::OverQuota(quota)) => assert_eq!(quota, bopah::config::Quota::Datasets),
+            (_, Stored::OverQuota(quota, limit)) => assert_eq!((quota, limit), (bopah::config::Quota::Datasets, 5)),
             (_, Stored::KeyTaken) => panic!("no key was given"),
         }
     }
@@ -525,10 +526,21 @@ async fn racing_inserts_of_one_tenant_stop_exactly_at_its_quotas() {
         .unwrap();
     assert_eq!(count, 5, "rows: exactly the quota stored");
 
+    let own = bopah::store::tenant_quotas::QuotaOverrides {
+        max_active_jobs: Some(3),
+        ..Default::default()
+    };
+    bopah::store::tenant_quotas::set(&store.pool, "default", &own)
+        .await
+        .unwrap();
     let submissions: Vec<_> = (0..16)
         .map(|i| {
             let store = store.clone();
             let dataset = inserted[0].clone();
+            let defaults = bopah::config::TenantQuotas {
+                max_active_jobs: 10,
+                ..Default::default()
+            };
             tokio::spawn(async move {
                 let id = format!("j{i}");
                 let job = bopah::store::jobs::NewJob {
@@ -540,7 +552,9 @@ async fn racing_inserts_of_one_tenant_stop_exactly_at_its_quotas() {
                     spec: None,
                     tenant: "default",
                 };
-                bopah::store::jobs::insert(&store.pool, job, 3, None).await.unwrap()
+                bopah::store::jobs::insert(&store.pool, job, &defaults, None)
+                    .await
+                    .unwrap()
             })
         })
         .collect();
@@ -548,7 +562,7 @@ async fn racing_inserts_of_one_tenant_stop_exactly_at_its_quotas() {
     for submission in submissions {
         match submission.await.unwrap() {
             Enqueued::Queued(_) => queued += 1,
-            Enqueued::OverQuota => {}
+            Enqueued::OverQuota(limit) => assert_eq!(limit, 3, "the tenant's own quota"),
             other => panic!("unexpected {other:?}"),
         }
     }
@@ -558,4 +572,104 @@ async fn racing_inserts_of_one_tenant_stop_exactly_at_its_quotas() {
         .await
         .unwrap();
     assert_eq!(rows, 3);
+}
+
+/// A tenant's own quotas replace the server's one by one, `set` makes a new tenant and drops
+/// the row of one left with none, a negative limit is refused by the table, and the usage
+/// counts only the tenant's own datasets and its queued and running jobs.
+#[tokio::test]
+async fn a_tenants_own_quotas_replace_the_servers_one_by_one() {
+    use bopah::store::tenant_quotas::{self, QuotaOverrides};
+    let dir = tempfile::tempdir().unwrap();
+    let store = test_store(dir.path()).await;
+    let defaults = bopah::config::TenantQuotas {
+        max_bytes: 100,
+        max_datasets: 4,
+        max_active_jobs: i64::MAX,
+        max_steps: 1000,
+    };
+    let own = QuotaOverrides {
+        max_datasets: Some(9),
+        max_steps: Some(5),
+        ..Default::default()
+    };
+    tenant_quotas::set(&store.pool, "acme", &own).await.unwrap();
+    let tenant: Option<String> = sqlx::query_scalar("SELECT name FROM tenants WHERE name = 'acme'")
+        .fetch_optional(&store.pool)
+        .await
+        .unwrap();
+    assert_eq!(tenant.as_deref(), Some("acme"), "the tenant is made");
+    let effective = tenant_quotas::effective(&store.pool, "acme", &defaults).await.unwrap();
+    assert_eq!(
+        effective,
+        bopah::config::TenantQuotas {
+            max_bytes: 100,
+            max_datasets: 9,
+            max_active_jobs: i64::MAX,
+            max_steps: 5,
+        }
+    );
+    assert_eq!(own.names(), vec!["max_datasets", "max_steps"]);
+    assert_eq!(
+        tenant_quotas::effective(&store.pool, "beta", &defaults).await.unwrap(),
+        defaults,
+        "another tenant keeps the server's"
+    );
+    let listed = tenant_quotas::list(&store.pool).await.unwrap();
+    assert_eq!(
+        (listed.len(), listed[0].tenant.as_str(), listed[0].quotas),
+        (1, "acme", own)
+    );
+
+    // Usage: acme's datasets and active jobs only.
+    let mut row = dataset_row("a1");
+    row.tenant = "acme".into();
+    row.bytes = 30;
+    let stored = bopah::store::datasets::insert(&store.pool, &row, &defaults, None)
+        .await
+        .unwrap();
+    assert!(matches!(stored, bopah::store::datasets::Stored::Inserted));
+    bopah::store::datasets::insert(&store.pool, &dataset_row("d1"), &defaults, None)
+        .await
+        .unwrap();
+    let job = bopah::store::jobs::NewJob {
+        id: "j1",
+        dataset_id: "a1",
+        algorithm: Algorithm::Bopah,
+        params: "{}",
+        seed: 0,
+        spec: None,
+        tenant: "acme",
+    };
+    bopah::store::jobs::insert(&store.pool, job, &defaults, None)
+        .await
+        .unwrap();
+    let usage = tenant_quotas::usage(&store.pool, "acme").await.unwrap();
+    assert_eq!((usage.bytes, usage.datasets, usage.active_jobs), (30, 1, 1));
+
+    // The bytes quota is still the server's 100: 30 + 80 is past it, and names that limit.
+    let mut big = dataset_row("a2");
+    big.tenant = "acme".into();
+    big.bytes = 80;
+    let refused = bopah::store::datasets::insert(&store.pool, &big, &defaults, None)
+        .await
+        .unwrap();
+    assert!(matches!(
+        refused,
+        bopah::store::datasets::Stored::OverQuota(bopah::config::Quota::Bytes, 100)
+    ));
+
+    // A negative limit never reaches the table; no quota left drops the row.
+    let negative = sqlx::query("UPDATE tenant_quotas SET max_bytes = -1 WHERE tenant = 'acme'")
+        .execute(&store.pool)
+        .await;
+    assert!(negative.is_err(), "the CHECK refuses a negative limit");
+    tenant_quotas::set(&store.pool, "acme", &QuotaOverrides::default())
+        .await
+        .unwrap();
+    assert!(tenant_quotas::list(&store.pool).await.unwrap().is_empty());
+    assert_eq!(
+        tenant_quotas::effective(&store.pool, "acme", &defaults).await.unwrap(),
+        defaults
+    );
 }

@@ -380,15 +380,15 @@ pub async fn upload_dataset(
         Stored::Inserted => {}
         // Another request with this key won: its dataset stands, this file goes.
         Stored::KeyTaken => return idempotency::after_lost_race(&state.store.pool, key.as_ref().expect("a key")).await,
-        Stored::OverQuota(quota) => {
+        Stored::OverQuota(quota, limit) => {
             let message = match quota {
                 Quota::Datasets => format!(
-                    "tenant {} already has {} datasets, its quota; delete one first",
-                    caller.tenant, state.quotas.max_datasets
+                    "tenant {} already has {limit} datasets, its quota; delete one first",
+                    caller.tenant
                 ),
                 _ => format!(
-                    "this upload of {bytes} bytes would take tenant {} past its quota of {} stored bytes",
-                    caller.tenant, state.quotas.max_bytes
+                    "this upload of {bytes} bytes would take tenant {} past its quota of {limit} stored bytes",
+                    caller.tenant
                 ),
             };
             return Err(ApiError::OverQuota { quota, message });

@@ -259,13 +259,13 @@ pub async fn submit_job(
     })?;
     let spec = JobSpec::parse(algorithm, &params, facts)?;
     if let JobSpec::Continuous(c) = &spec {
-        if c.steps > state.quotas.max_steps {
+        let max_steps = store::tenant_quotas::effective(&state.store.pool, &caller.tenant, &state.quotas)
+            .await?
+            .max_steps;
+        if c.steps > max_steps {
             return Err(ApiError::OverQuota {
                 quota: Quota::Steps,
-                message: format!(
-                    "{} steps is past the quota of {} steps per job",
-                    c.steps, state.quotas.max_steps
-                ),
+                message: format!("{} steps is past the quota of {max_steps} steps per job", c.steps),
             });
         }
     }
@@ -296,15 +296,15 @@ pub async fn submit_job(
         location: Some(location.clone()),
     };
     let keyed = key.as_ref().map(|k| (k, &render as _));
-    let row = match store::jobs::insert(&state.store.pool, job, state.quotas.max_active_jobs, keyed).await? {
+    let row = match store::jobs::insert(&state.store.pool, job, &state.quotas, keyed).await? {
         Enqueued::Queued(row) => *row,
         Enqueued::NoDataset => return Err(dataset_missing()),
-        Enqueued::OverQuota => {
+        Enqueued::OverQuota(limit) => {
             return Err(ApiError::OverQuota {
                 quota: Quota::ActiveJobs,
                 message: format!(
-                    "tenant {} already has {} queued or running jobs, its quota; wait for one to end or cancel it",
-                    caller.tenant, state.quotas.max_active_jobs
+                    "tenant {} already has {limit} queued or running jobs, its quota; wait for one to end or cancel it",
+                    caller.tenant
                 ),
             })
         }

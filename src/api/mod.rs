@@ -13,6 +13,7 @@ pub mod metrics;
 pub mod policies;
 pub mod problem;
 pub mod query;
+pub mod quota;
 pub mod rate_limits;
 pub mod refusals;
 pub mod system;
@@ -109,6 +110,7 @@ impl std::ops::Deref for AppState {
         (name = "jobs", description = "Training jobs on the queue"),
         (name = "policies", description = "Trained policies and action queries"),
         (name = "system", description = "Health, metrics, this document"),
+        (name = "tenant", description = "The caller's tenant: its quotas and what it holds"),
     )
 )]
 struct ApiDoc;
@@ -156,6 +158,7 @@ fn routes(rates: &rate_limits::RateLayers) -> OpenApiRouter<AppState> {
         .routes(routes!(policies::list_policies))
         .routes(routes!(policies::get_policy, policies::delete_policy))
         .routes(routes!(policies::download_policy))
+        .routes(routes!(quota::get_quota))
         .routes(routes!(system::healthz))
         .routes(routes!(system::metrics))
         .routes(routes!(system::openapi_json))

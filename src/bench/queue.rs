@@ -161,7 +161,7 @@ async fn claims_per_second(cfg: &QueueBench, postgres: bool, workers: usize) -> 
             spec: None,
             tenant: "default",
         };
-        store::jobs::insert(&store.pool, job, i64::MAX, None).await?;
+        store::jobs::insert(&store.pool, job, &Default::default(), None).await?;
     }
     let start = Instant::now();
     let tasks: Vec<_> = (0..workers)

@@ -22,7 +22,7 @@ pub enum KeysCommand {
 }
 
 #[derive(Args, Debug)]
-pub struct DataDir {
+pub(super) struct DataDir {
     /// The server's data directory.
     #[arg(long, env = "BOPAH_DATA_DIR", default_value = "bopah-data")]
     data_dir: PathBuf,
@@ -37,7 +37,7 @@ pub struct DataDir {
 
 impl DataDir {
     /// The database, and the directory that holds `auth.secret`.
-    async fn open(&self) -> Result<(sqlx::AnyPool, PathBuf), CliError> {
+    pub(super) async fn open(&self) -> Result<(sqlx::AnyPool, PathBuf), CliError> {
         let database = store::Database::from_url(self.database_url.as_deref()).map_err(anyhow::Error::from)?;
         let dir = match (&database, &self.payload_dir) {
             (store::Database::Postgres(_), Some(p)) => p.clone(),

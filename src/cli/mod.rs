@@ -4,6 +4,7 @@
 #[cfg_attr(not(feature = "bench"), path = "no_bench.rs")]
 mod bench;
 mod keys;
+mod tenants;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,6 +39,9 @@ enum Command {
     /// API keys for `serve --auth keys`: create, list, revoke.
     #[command(subcommand)]
     Keys(keys::KeysCommand),
+    /// Tenants' own quotas, in place of the server's `--tenant-max-*` flags: set, list.
+    #[command(subcommand)]
+    Tenants(tenants::TenantsCommand),
     /// Tabular (model-based) algorithms on a problem file.
     #[command(subcommand)]
     Tabular(TabularCommand),
@@ -280,6 +284,7 @@ fn run(cli: Cli) -> Result<Option<serde_json::Value>, CliError> {
         Command::Serve(config) => serve(config),
         Command::Worker(config) => worker(config),
         Command::Keys(k) => keys::run(k),
+        Command::Tenants(t) => tenants::run(t),
         Command::Tabular(TabularCommand::Solve(a)) => solve(&a).map(Some),
         Command::Tabular(TabularCommand::Hypergradient(a)) => hypergradient_cmd(&a).map(Some),
         Command::Bench(b) => bench::run(b),

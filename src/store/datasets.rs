@@ -2,8 +2,8 @@
 
 use sqlx::{Any, AnyPool, Transaction};
 
-use super::api_keys;
 use super::idempotency::{self, Answer, IdempotencyKey};
+use super::{api_keys, tenant_quotas};
 
 use super::StoreError;
 use crate::config::{Quota, TenantQuotas};
@@ -40,17 +40,17 @@ pub enum Stored {
     Inserted,
     /// The idempotency key is already taken (nothing written).
     KeyTaken,
-    /// The tenant would be past this quota (nothing written).
-    OverQuota(Quota),
+    /// The tenant would be past this quota, whose limit is given (nothing written).
+    OverQuota(Quota, i64),
 }
 
 /// Register an uploaded dataset whose file is already in place, unless its tenant would then
-/// be past `quotas` (checked in the inserting statement); with a key, the answer is recorded
-/// under it in the same transaction.
+/// be past its quotas (its own where it has them, `defaults` elsewhere; checked in the
+/// inserting statement); with a key, the answer is recorded under it in the same transaction.
 pub async fn insert(
     pool: &AnyPool,
     row: &DatasetRow,
-    quotas: &TenantQuotas,
+    defaults: &TenantQuotas,
     key: Option<(&IdempotencyKey, &Answer)>,
 ) -> Result<Stored, StoreError> {
     let mut tx = pool.begin().await?;
@@ -60,31 +60,40 @@ pub async fn insert(
             return Ok(Stored::KeyTaken);
         }
     }
-    if !insert_in(&mut tx, row, quotas).await? {
+    if !insert_in(&mut tx, row, defaults).await? {
+        // (Read after the insert, which made this transaction SQLite's writer: a read first
+        // would make it a reader that cannot then write if another wrote in between.)
+        let quotas = tenant_quotas::effective_in(&mut tx, &row.tenant, defaults).await?;
         let (count, bytes): (i64, i64) =
             sqlx::query_as("SELECT COUNT(*), CAST(COALESCE(SUM(bytes), 0) AS BIGINT) FROM datasets WHERE tenant = $1")
                 .bind(&row.tenant)
                 .fetch_one(&mut *tx)
                 .await?;
-        let quota = if count >= quotas.max_datasets {
-            Quota::Datasets
+        return Ok(if count >= quotas.max_datasets {
+            Stored::OverQuota(Quota::Datasets, quotas.max_datasets)
         } else {
             debug_assert!(bytes.saturating_add(row.bytes) > quotas.max_bytes);
-            Quota::Bytes
-        };
-        return Ok(Stored::OverQuota(quota));
+            Stored::OverQuota(Quota::Bytes, quotas.max_bytes)
+        });
     }
     tx.commit().await?;
     Ok(Stored::Inserted)
 }
 
-/// `false` (nothing written) if the tenant would be past a quota.
-async fn insert_in(tx: &mut Transaction<'_, Any>, row: &DatasetRow, quotas: &TenantQuotas) -> Result<bool, StoreError> {
+/// `false` (nothing written) if the tenant would be past a quota: its own where it has one
+/// (`tenant_quotas`), `defaults` elsewhere.
+async fn insert_in(
+    tx: &mut Transaction<'_, Any>,
+    row: &DatasetRow,
+    defaults: &TenantQuotas,
+) -> Result<bool, StoreError> {
     let inserted = sqlx::query(
         "INSERT INTO datasets (id, name, kind, format, episodes, transitions, states, actions, bytes, sha256, path, summary, created_at, observation_dim, action_dim, tenant)
          SELECT $1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16
-         WHERE (SELECT COUNT(*) FROM datasets WHERE tenant = $16) < $17
-           AND (SELECT CAST(COALESCE(SUM(bytes), 0) AS BIGINT) FROM datasets WHERE tenant = $16) <= $18 - $9",
+         WHERE (SELECT COUNT(*) FROM datasets WHERE tenant = $16)
+                 < COALESCE((SELECT max_datasets FROM tenant_quotas WHERE tenant = $16), $17)
+           AND (SELECT CAST(COALESCE(SUM(bytes), 0) AS BIGINT) FROM datasets WHERE tenant = $16)
+                 <= COALESCE((SELECT max_bytes FROM tenant_quotas WHERE tenant = $16), $18) - $9",
     )
     .bind(&row.id)
     .bind(&row.name)
@@ -102,8 +111,8 @@ async fn insert_in(tx: &mut Transaction<'_, Any>, row: &DatasetRow, quotas: &Ten
     .bind(row.observation_dim)
     .bind(row.action_dim)
     .bind(&row.tenant)
-    .bind(quotas.max_datasets)
-    .bind(quotas.max_bytes)
+    .bind(defaults.max_datasets)
+    .bind(defaults.max_bytes)
     .execute(&mut **tx)
     .await?
     .rows_affected();

@@ -15,9 +15,10 @@ use std::time::Duration;
 
 use sqlx::AnyPool;
 
-use super::api_keys;
 use super::idempotency::{self, Answer, IdempotencyKey};
+use super::{api_keys, tenant_quotas};
 use super::{now, Backend, StoreError};
+use crate::config::TenantQuotas;
 use crate::vocabulary::{Algorithm, ErrorCode, JobStatus};
 
 /// A job as stored.
@@ -84,18 +85,19 @@ pub enum Enqueued {
     NoDataset,
     /// The idempotency key is already taken (nothing written).
     KeyTaken,
-    /// The tenant has `max_active_jobs` queued and running jobs already (nothing written).
-    OverQuota,
+    /// The tenant already has as many queued and running jobs as its quota, given (nothing
+    /// written).
+    OverQuota(i64),
 }
 
 /// Enqueue a job on an existing dataset of its tenant, atomically with the checks that the
-/// dataset exists and that the tenant has fewer than `max_active_jobs` queued and running
-/// jobs; with a key, the answer `render` makes of the new row is recorded under it in the same
-/// transaction.
+/// dataset exists and that the tenant has fewer queued and running jobs than its quota (its
+/// own if it has one, `defaults` otherwise); with a key, the answer `render` makes of the new
+/// row is recorded under it in the same transaction.
 pub async fn insert(
     pool: &AnyPool,
     job: NewJob<'_>,
-    max_active_jobs: i64,
+    defaults: &TenantQuotas,
     key: Option<(&IdempotencyKey, &RenderAnswer<'_>)>,
 ) -> Result<Enqueued, StoreError> {
     let mut tx = pool.begin().await?;
@@ -104,7 +106,8 @@ pub async fn insert(
         "INSERT INTO jobs (id, dataset_id, algorithm, params, seed, status, enqueued_at, spec, tenant)
          SELECT $1, $2, $3, $4, $5, 'queued', $6, $7, $8
          WHERE EXISTS (SELECT 1 FROM datasets WHERE id = $2 AND tenant = $8)
-           AND (SELECT COUNT(*) FROM jobs WHERE tenant = $8 AND status IN ('queued', 'running')) < $9
+           AND (SELECT COUNT(*) FROM jobs WHERE tenant = $8 AND status IN ('queued', 'running'))
+                 < COALESCE((SELECT max_active_jobs FROM tenant_quotas WHERE tenant = $8), $9)
          RETURNING *",
     )
     .bind(job.id)
@@ -115,7 +118,7 @@ pub async fn insert(
     .bind(now())
     .bind(job.spec)
     .bind(job.tenant)
-    .bind(max_active_jobs)
+    .bind(defaults.max_active_jobs)
     .fetch_optional(&mut *tx)
     .await?;
     let Some(row) = row else {
@@ -125,7 +128,9 @@ pub async fn insert(
             .fetch_optional(&mut *tx)
             .await?;
         return Ok(if dataset.is_some() {
-            Enqueued::OverQuota
+            // (Read after the insert made this transaction SQLite's writer.)
+            let quotas = tenant_quotas::effective_in(&mut tx, job.tenant, defaults).await?;
+            Enqueued::OverQuota(quotas.max_active_jobs)
         } else {
             Enqueued::NoDataset
         });

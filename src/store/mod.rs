@@ -24,6 +24,7 @@ pub mod files;
 pub mod idempotency;
 pub mod jobs;
 pub mod policies;
+pub mod tenant_quotas;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;

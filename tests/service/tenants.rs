@@ -602,3 +602,176 @@ async fn metrics_give_a_tenants_admin_its_own_counts_and_the_operator_the_whole_
     );
     app.stop().await;
 }
+
+/// A tenant's own quotas, set with `bopah tenants quota` beside the running server, replace
+/// the server's flags for that tenant alone from its next request on; `GET /v1/quota` reports
+/// the limits that hold and what the tenant holds; `default` goes back to the server's value;
+/// a bad value is a usage error naming the flag.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_tenants_own_quotas_from_the_cli_replace_the_servers_for_it_alone() {
+    let bin = env!("CARGO_BIN_EXE_bopah");
+    let app = crate::helpers::spawn_app_with(0, |c| {
+        c.auth = bopah::config::AuthMode::Keys;
+        c.tenant_max_datasets = Some(2);
+        c.tenant_max_steps = Some(1000);
+    })
+    .await;
+    let dir = app.dir.path().to_path_buf();
+    let store_args: Vec<String> = match &app.database_url {
+        Some(url) => vec!["--database-url".into(), url.clone()],
+        None => vec!["--data-dir".into(), dir.display().to_string()],
+    };
+    let cli = |args: &[&str]| {
+        let out = std::process::Command::new(bin)
+            .args(args)
+            .args(&store_args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let (acme, beta) = (
+        app.make_key("acme", Role::Member).await,
+        app.make_key("beta", Role::Member).await,
+    );
+    let quota = |key: &NewKey| {
+        let key = key.key.clone();
+        let app = &app;
+        async move { app.send_as(Some(&key), Method::GET, "/v1/quota", None, "").await }
+    };
+    let before = quota(&acme).await;
+    assert_eq!(before.status, 200, "{}", before.text());
+    let q = before.json();
+    assert_eq!(
+        (
+            &q["tenant"],
+            &q["max_datasets"],
+            &q["max_bytes"],
+            &q["max_steps"],
+            &q["datasets"],
+            &q["own"]
+        ),
+        (
+            &json!("acme"),
+            &json!(2),
+            &Value::Null,
+            &json!(1000),
+            &json!(0),
+            &json!([])
+        )
+    );
+
+    let (code, out, err) = cli(&[
+        "tenants",
+        "quota",
+        "--tenant",
+        "acme",
+        "--max-datasets",
+        "3",
+        "--max-steps",
+        "10",
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    let set: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(set["own"], json!(["max_datasets", "max_steps"]));
+
+    // Steps: acme's own 10, on a continuous dataset.
+    let r = app
+        .send_as(
+            Some(&acme.key),
+            Method::POST,
+            "/v1/datasets?name=p&format=jsonl",
+            Some("application/x-ndjson"),
+            jsonl(&crate::helpers::pendulum_rows(200, 2, 5)),
+        )
+        .await;
+    assert_eq!(r.status, 201, "{}", r.text());
+    let continuous = r.json()["id"].as_str().unwrap().to_string();
+    let job = |steps: u64| {
+        app.send_as(
+            Some(&acme.key),
+            Method::POST,
+            "/v1/jobs",
+            Some("application/json"),
+            json!({"dataset_id": continuous, "algorithm": "bc", "params": {"steps": steps}}).to_string(),
+        )
+    };
+    let r = job(100).await;
+    assert_eq!((r.status, r.error_code()), (429, "quota_steps_exceeded".to_string()));
+    assert!(r.text().contains("quota of 10 steps"), "{}", r.text());
+
+    // Datasets: acme's own 3 (the continuous one and two more), beta's the server's 2.
+    let small = jsonl(&fixture_rows("N100")[..10]);
+    for _ in 0..2 {
+        assert_eq!(upload(&app, &acme, &small).await.status, 201);
+    }
+    let r = upload(&app, &acme, &small).await;
+    assert_eq!((r.status, r.error_code()), (429, "quota_datasets_exceeded".to_string()));
+    assert!(r.text().contains("already has 3 datasets"), "{}", r.text());
+    for _ in 0..2 {
+        assert_eq!(upload(&app, &beta, &small).await.status, 201);
+    }
+    let r = upload(&app, &beta, &small).await;
+    assert_eq!((r.status, r.error_code()), (429, "quota_datasets_exceeded".to_string()));
+    assert!(r.text().contains("already has 2 datasets"), "{}", r.text());
+
+    // What acme holds: its three datasets' bytes, as the datasets report them.
+    let listed = app
+        .send_as(Some(&acme.key), Method::GET, "/v1/datasets", None, "")
+        .await
+        .json();
+    let bytes: i64 = listed["datasets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["bytes"].as_i64().unwrap())
+        .sum();
+    let q = quota(&acme).await.json();
+    assert_eq!(
+        (
+            &q["max_datasets"],
+            &q["max_steps"],
+            &q["datasets"],
+            &q["bytes"],
+            &q["active_jobs"]
+        ),
+        (&json!(3), &json!(10), &json!(3), &json!(bytes), &json!(0))
+    );
+    assert_eq!(q["own"], json!(["max_datasets", "max_steps"]));
+    assert_eq!(quota(&beta).await.json()["datasets"], 2);
+
+    // `default`: the server's 1000 steps again; the other quota stays.
+    let (code, _, err) = cli(&["tenants", "quota", "--tenant", "acme", "--max-steps", "default"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(job(100).await.status, 202);
+    assert_eq!(quota(&acme).await.json()["active_jobs"], 1);
+    let (code, out, _) = cli(&["tenants", "list"]);
+    assert_eq!(code, Some(0));
+    let listed: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(listed["tenants"].as_array().unwrap().len(), 1);
+    assert_eq!(
+        (
+            &listed["tenants"][0]["tenant"],
+            &listed["tenants"][0]["max_datasets"],
+            &listed["tenants"][0]["max_steps"]
+        ),
+        (&json!("acme"), &json!(3), &Value::Null)
+    );
+
+    // Bad values: usage errors naming the flag, nothing changed.
+    for (args, flag) in [
+        (vec!["--tenant", "acme", "--max-datasets", "-1"], "--max-datasets"),
+        (vec!["--tenant", "acme", "--max-bytes", "lots"], "--max-bytes"),
+        (vec!["--tenant", "Not A Name", "--max-bytes", "5"], "--tenant"),
+    ] {
+        let (code, _, err) = cli(&[&["tenants", "quota"][..], &args].concat());
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(err.contains(flag), "{args:?}: {err}");
+    }
+    assert_eq!(quota(&acme).await.json()["max_datasets"], 3);
+    app.run_pending_jobs().await;
+    app.stop().await;
+}

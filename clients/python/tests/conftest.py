@@ -80,10 +80,16 @@ def make_key(data_dir: Path, tenant: str, role: str) -> str:
 
 @pytest.fixture(scope="session")
 def keyed_server(tmp_path_factory):
-    """A server with ``--auth keys``, and a function that makes keys for it."""
+    """A server with ``--auth keys``, and a function that makes keys for it (its
+    ``data_dir``: the server's data directory, for the other operator commands)."""
     data_dir = tmp_path_factory.mktemp("bopah-keyed")
+
+    def make(tenant: str, role: str = "member") -> str:
+        return make_key(data_dir, tenant, role)
+
+    make.data_dir = data_dir  # type: ignore[attr-defined]
     for url in _serve(data_dir, "--auth", "keys"):
-        yield url, lambda tenant, role="member": make_key(data_dir, tenant, role)
+        yield url, make
 
 
 @pytest.fixture()

@@ -7,7 +7,7 @@ submits jobs and follows them, and serves the trained ``Policy`` (``act``, ``dow
 
 from .client import Client, Dataset, Job, OnnxPolicy, Policy
 from .errors import BopahError, JobFailed
-from .types import DatasetInfo, Evaluation, JobInfo, JobResult, PolicyInfo, Progress
+from .types import DatasetInfo, Evaluation, JobInfo, JobResult, PolicyInfo, Progress, Quota
 
 __all__ = [
     "Client",
@@ -23,5 +23,6 @@ __all__ = [
     "JobResult",
     "PolicyInfo",
     "Progress",
+    "Quota",
 ]
 __version__ = "0.1.0"

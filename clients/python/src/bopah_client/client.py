@@ -21,7 +21,7 @@ import numpy as np
 
 from . import formats
 from .errors import BopahError, JobFailed, from_response
-from .types import DatasetInfo, JobInfo, JobResult, PolicyInfo
+from .types import DatasetInfo, JobInfo, JobResult, PolicyInfo, Quota
 
 DatasetRef = Union[str, DatasetInfo, "Dataset"]
 
@@ -65,6 +65,10 @@ class Client:
     def health(self) -> Dict[str, Any]:
         """``GET /healthz``."""
         return self._json("GET", "/healthz")
+
+    def quota(self) -> Quota:
+        """``GET /v1/quota``: the tenant's limits and what it holds against them."""
+        return Quota.of(self._json("GET", "/v1/quota"))
 
     # -- datasets -------------------------------------------------------------------------
 

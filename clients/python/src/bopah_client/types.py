@@ -203,3 +203,25 @@ class PolicyInfo:
     @staticmethod
     def of(d: Dict[str, Any]) -> "PolicyInfo":
         return _flat(PolicyInfo, d)
+
+
+@dataclass(frozen=True)
+class Quota:
+    """The caller's tenant's quotas (``GET /v1/quota``): each ``max_*`` the limit that holds
+    (``None``: no limit), what the tenant holds, and which limits are its own (``own``; the
+    rest are the server's ``--tenant-max-*``)."""
+
+    tenant: str
+    bytes: int
+    datasets: int
+    active_jobs: int
+    max_bytes: Optional[int] = None
+    max_datasets: Optional[int] = None
+    max_active_jobs: Optional[int] = None
+    max_steps: Optional[int] = None
+    own: List[str] = field(default_factory=list)
+    raw: Dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @staticmethod
+    def of(d: Dict[str, Any]) -> "Quota":
+        return _flat(Quota, d)
