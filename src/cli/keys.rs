@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use clap::{Args, Subcommand};
 use serde_json::json;
 
-use super::{arg_err, CliError};
+use super::{arg_err, on_store, CliError};
 use crate::auth::{check_tenant_name, NewKey, Role};
 use crate::store::{self, api_keys};
 
@@ -78,11 +78,7 @@ pub struct RevokeArgs {
 }
 
 pub fn run(command: KeysCommand) -> Result<Option<serde_json::Value>, CliError> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(anyhow::Error::from)?;
-    runtime.block_on(async {
+    on_store(async {
         match command {
             KeysCommand::Create(a) => {
                 check_tenant_name(&a.tenant).map_err(|e| arg_err("--tenant", e))?;

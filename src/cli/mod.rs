@@ -123,6 +123,17 @@ pub enum CliError {
     Other(#[from] anyhow::Error),
 }
 
+/// Run an operator command on the store (`keys`, `tenants`) on a runtime of its own.
+fn on_store(
+    command: impl std::future::Future<Output = Result<Option<serde_json::Value>, CliError>>,
+) -> Result<Option<serde_json::Value>, CliError> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(anyhow::Error::from)?
+        .block_on(command)
+}
+
 fn arg_err(field: &str, message: impl Into<String>) -> CliError {
     CliError::Argument {
         field: field.into(),

@@ -5,7 +5,7 @@ use clap::{Args, Subcommand};
 use serde_json::json;
 
 use super::keys::DataDir;
-use super::{arg_err, CliError};
+use super::{arg_err, on_store, CliError};
 use crate::auth::check_tenant_name;
 use crate::store::tenant_quotas::{self, QuotaOverrides};
 
@@ -77,11 +77,7 @@ fn apply(current: Option<i64>, new: Option<Setting>) -> Option<i64> {
 }
 
 pub fn run(command: TenantsCommand) -> Result<Option<serde_json::Value>, CliError> {
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(anyhow::Error::from)?;
-    runtime.block_on(async {
+    on_store(async {
         match command {
             TenantsCommand::Quota(a) => {
                 check_tenant_name(&a.tenant).map_err(|e| arg_err("--tenant", e))?;

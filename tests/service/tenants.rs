@@ -295,27 +295,7 @@ async fn the_keys_commands_work_beside_a_running_server_and_serve_refuses_keyles
     // The commands run on the data directory of a server that is up and holds its lock.
     let app = spawn_app_with_keys().await;
     let dir = app.dir.path().to_path_buf();
-    let store_args: Vec<String> = match &app.database_url {
-        Some(url) => vec![
-            "--database-url".into(),
-            url.clone(),
-            "--payload-dir".into(),
-            dir.display().to_string(),
-        ],
-        None => vec!["--data-dir".into(), dir.display().to_string()],
-    };
-    let run = |args: &[&str]| {
-        let out = std::process::Command::new(bin)
-            .args(args)
-            .args(&store_args)
-            .output()
-            .unwrap();
-        (
-            out.status.code(),
-            String::from_utf8_lossy(&out.stdout).to_string(),
-            String::from_utf8_lossy(&out.stderr).to_string(),
-        )
-    };
+    let run = operator_command(&app);
     let (code, out, err) = run(&["keys", "create", "--tenant", "acme", "--role", "reader"]);
     assert_eq!(code, Some(0), "{err}");
     let made: Value = serde_json::from_str(&out).unwrap();
@@ -452,9 +432,20 @@ async fn quotas_refuse_past_their_limit_per_tenant_and_store_nothing() {
     })
     .await;
     let acme = app.make_key("acme", Role::Member).await;
+    let continuous = upload_pendulum(&app, &acme).await;
+    let job = |steps: u64| bc_job(&app, &acme, &continuous, steps);
+    let r = job(5000).await;
+    assert_eq!((r.status, r.error_code()), (429, "quota_steps_exceeded".to_string()));
+    assert_eq!(r.json()["error"]["field"], "params.steps");
+    assert_eq!(job(1000).await.status, 202);
+    app.stop().await;
+}
+
+/// A small continuous (Pendulum) dataset of `key`'s tenant; its id.
+async fn upload_pendulum(app: &TestApp, key: &NewKey) -> String {
     let r = app
         .send_as(
-            Some(&acme.key),
+            Some(&key.key),
             Method::POST,
             "/v1/datasets?name=p&format=jsonl",
             Some("application/x-ndjson"),
@@ -462,21 +453,42 @@ async fn quotas_refuse_past_their_limit_per_tenant_and_store_nothing() {
         )
         .await;
     assert_eq!(r.status, 201, "{}", r.text());
-    let continuous = r.json()["id"].as_str().unwrap().to_string();
-    let job = |steps: u64| {
-        app.send_as(
-            Some(&acme.key),
-            Method::POST,
-            "/v1/jobs",
-            Some("application/json"),
-            json!({"dataset_id": continuous, "algorithm": "bc", "params": {"steps": steps}}).to_string(),
-        )
+    r.json()["id"].as_str().unwrap().to_string()
+}
+
+/// A BC job of `steps` steps on `dataset`.
+async fn bc_job(app: &TestApp, key: &NewKey, dataset: &str, steps: u64) -> Reply {
+    let body = json!({"dataset_id": dataset, "algorithm": "bc", "params": {"steps": steps}});
+    app.send_as(
+        Some(&key.key),
+        Method::POST,
+        "/v1/jobs",
+        Some("application/json"),
+        body.to_string(),
+    )
+    .await
+}
+
+/// An operator command (`bopah keys ...`, `bopah tenants ...`) on `app`'s store, beside the
+/// running server: its exit code, stdout and stderr.
+fn operator_command(app: &TestApp) -> impl Fn(&[&str]) -> (Option<i32>, String, String) {
+    let dir = app.dir.path().display().to_string();
+    let store_args: Vec<String> = match &app.database_url {
+        Some(url) => vec!["--database-url".into(), url.clone(), "--payload-dir".into(), dir],
+        None => vec!["--data-dir".into(), dir],
     };
-    let r = job(5000).await;
-    assert_eq!((r.status, r.error_code()), (429, "quota_steps_exceeded".to_string()));
-    assert_eq!(r.json()["error"]["field"], "params.steps");
-    assert_eq!(job(1000).await.status, 202);
-    app.stop().await;
+    move |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_bopah"))
+            .args(args)
+            .args(&store_args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    }
 }
 
 async fn upload(app: &TestApp, key: &NewKey, body: &str) -> Reply {
@@ -609,30 +621,13 @@ async fn metrics_give_a_tenants_admin_its_own_counts_and_the_operator_the_whole_
 /// a bad value is a usage error naming the flag.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_tenants_own_quotas_from_the_cli_replace_the_servers_for_it_alone() {
-    let bin = env!("CARGO_BIN_EXE_bopah");
     let app = crate::helpers::spawn_app_with(0, |c| {
         c.auth = bopah::config::AuthMode::Keys;
         c.tenant_max_datasets = Some(2);
         c.tenant_max_steps = Some(1000);
     })
     .await;
-    let dir = app.dir.path().to_path_buf();
-    let store_args: Vec<String> = match &app.database_url {
-        Some(url) => vec!["--database-url".into(), url.clone()],
-        None => vec!["--data-dir".into(), dir.display().to_string()],
-    };
-    let cli = |args: &[&str]| {
-        let out = std::process::Command::new(bin)
-            .args(args)
-            .args(&store_args)
-            .output()
-            .unwrap();
-        (
-            out.status.code(),
-            String::from_utf8_lossy(&out.stdout).to_string(),
-            String::from_utf8_lossy(&out.stderr).to_string(),
-        )
-    };
+    let cli = operator_command(&app);
     let (acme, beta) = (
         app.make_key("acme", Role::Member).await,
         app.make_key("beta", Role::Member).await,
@@ -679,26 +674,8 @@ async fn a_tenants_own_quotas_from_the_cli_replace_the_servers_for_it_alone() {
     assert_eq!(set["own"], json!(["max_datasets", "max_steps"]));
 
     // Steps: acme's own 10, on a continuous dataset.
-    let r = app
-        .send_as(
-            Some(&acme.key),
-            Method::POST,
-            "/v1/datasets?name=p&format=jsonl",
-            Some("application/x-ndjson"),
-            jsonl(&crate::helpers::pendulum_rows(200, 2, 5)),
-        )
-        .await;
-    assert_eq!(r.status, 201, "{}", r.text());
-    let continuous = r.json()["id"].as_str().unwrap().to_string();
-    let job = |steps: u64| {
-        app.send_as(
-            Some(&acme.key),
-            Method::POST,
-            "/v1/jobs",
-            Some("application/json"),
-            json!({"dataset_id": continuous, "algorithm": "bc", "params": {"steps": steps}}).to_string(),
-        )
-    };
+    let continuous = upload_pendulum(&app, &acme).await;
+    let job = |steps: u64| bc_job(&app, &acme, &continuous, steps);
     let r = job(100).await;
     assert_eq!((r.status, r.error_code()), (429, "quota_steps_exceeded".to_string()));
     assert!(r.text().contains("quota of 10 steps"), "{}", r.text());
