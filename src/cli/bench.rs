@@ -697,13 +697,26 @@ fn bench_ablation(a: AblationArgs) -> Result<Option<serde_json::Value>, CliError
     Ok(Some(bench::ablation::run(&protocol)?))
 }
 
+/// `--out` of the data commands: a `.jsonl` or `.npz` file.
+fn data_file(out: &std::path::Path) -> Result<(), CliError> {
+    match out.extension().and_then(|e| e.to_str()) {
+        Some("jsonl" | "npz") => Ok(()),
+        _ => Err(arg_err("--out", "must end in .jsonl or .npz")),
+    }
+}
+
+/// The runtime of the benchmarks that run a server and its clients.
+fn multi_thread_runtime() -> Result<tokio::runtime::Runtime, CliError> {
+    Ok(tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(anyhow::Error::from)?)
+}
+
 /// `bopah bench pendulum-data`.
 fn bench_pendulum_data(a: PendulumDataArgs) -> Result<Option<serde_json::Value>, CliError> {
     let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
-    if ext != "jsonl" && ext != "npz" {
-        return Err(arg_err("--out", "must end in .jsonl or .npz"));
-    }
+    data_file(&a.out)?;
     let cfg = bench::pendulum_data::PendulumData {
         version,
         episodes: a.data.episodes,
@@ -719,10 +732,7 @@ fn bench_pendulum_data(a: PendulumDataArgs) -> Result<Option<serde_json::Value>,
 #[cfg(feature = "mujoco")]
 fn bench_mujoco_data(a: MujocoDataArgs) -> Result<Option<serde_json::Value>, CliError> {
     let task: crate::rl::envs::mujoco::MujocoTask = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
-    if ext != "jsonl" && ext != "npz" {
-        return Err(arg_err("--out", "must end in .jsonl or .npz"));
-    }
+    data_file(&a.out)?;
     check_mujoco_assets(task, &a.data.mujoco_assets)?;
     let cfg = bench::mujoco_data::MujocoData {
         task,
@@ -744,9 +754,6 @@ fn bench_critic_step(a: CriticStepArgs) -> Result<Option<serde_json::Value>, Cli
 
 /// `bopah bench load`.
 fn bench_load(a: LoadArgs) -> Result<Option<serde_json::Value>, CliError> {
-    if !a.seconds.is_finite() || a.seconds <= 0.0 {
-        return Err(arg_err("--seconds", "must be a positive number of seconds"));
-    }
     let cfg = bench::load::LoadBench {
         rows: a.rows,
         upload_repeats: a.upload_repeats,
@@ -755,10 +762,7 @@ fn bench_load(a: LoadArgs) -> Result<Option<serde_json::Value>, CliError> {
         rounds: a.rounds,
         seed: a.seed,
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(anyhow::Error::from)?;
+    let runtime = multi_thread_runtime()?;
     let report = runtime.block_on(bench::load::run(&cfg))?;
     Ok(Some(serde_json::to_value(report).map_err(anyhow::Error::from)?))
 }
@@ -768,9 +772,6 @@ fn bench_chaos(a: ChaosArgs) -> Result<Option<serde_json::Value>, CliError> {
     if let Some(url) = &a.database_url {
         crate::store::Database::from_url(Some(url)).map_err(|e| arg_err("--database-url", e.to_string()))?;
     }
-    if !a.seconds.is_finite() || a.seconds <= 0.0 {
-        return Err(arg_err("--seconds", "must be a positive number of seconds"));
-    }
     let cfg = bench::chaos::ChaosBench {
         kills: a.kills,
         seed: a.seed,
@@ -778,10 +779,7 @@ fn bench_chaos(a: ChaosArgs) -> Result<Option<serde_json::Value>, CliError> {
         seconds: a.seconds,
         database_url: a.database_url,
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(anyhow::Error::from)?;
+    let runtime = multi_thread_runtime()?;
     let report = runtime.block_on(bench::chaos::run(&cfg))?;
     let value = serde_json::to_value(report).map_err(anyhow::Error::from)?;
     if let Some(out) = &a.out {
@@ -807,10 +805,7 @@ fn bench_queue(a: QueueArgs) -> Result<Option<serde_json::Value>, CliError> {
         database_url: a.database_url,
         seed: a.seed,
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .map_err(anyhow::Error::from)?;
+    let runtime = multi_thread_runtime()?;
     let report = runtime.block_on(bench::queue::run(&cfg))?;
     Ok(Some(serde_json::to_value(report).map_err(anyhow::Error::from)?))
 }
