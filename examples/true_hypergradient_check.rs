@@ -8,6 +8,9 @@
 //!   differentiates (sampled actions), beside the mean action and the best of 10;
 //! - the hypergradient the trainer would take (the end-of-run probe: the valid critic, along the
 //!   validation trajectories with clipped importance weights, eq. 17-18);
+//! - the effective number of validation trajectories behind the validation signal (the probe's
+//!   `(sum w)^2 / sum w^2` of the full-trajectory density ratios): how far `pi` is from the
+//!   validation data;
 //! - the true hypergradient, eq. 17 with the true `Q^pi` in place of the valid critic, in its
 //!   on-policy form: `d J / d alpha = sum_t gamma^t E_{s_t ~ pi}[-Cov_{a ~ pi}[Q_r(s_t, a),
 //!   Q^pi(s_t, a)] / alpha^2]`, where `pi ∝ mu exp(Q_r / alpha + Q_kl)` is the policy the actor
@@ -201,6 +204,8 @@ fn main() {
                 "return_mean_action": last.mean_action_return, "return_mean_action_se": last.mean_action_std_error,
                 "return_best_of_10": last.best_of_n_return, "return_best_of_10_se": last.best_of_n_std_error,
                 "valid_critic_value": trainer_reading.value,
+                "effective_trajectories": probe.effective_trajectories,
+                "validation_trajectories": probe.trajectories,
                 "hypergradient_valid_critic": trainer_reading.hypergradient[0],
                 "hypergradient_true": t.mean, "hypergradient_true_se": t.standard_error,
                 "hypergradient_if_critics_agreed": g.mean,
