@@ -24,8 +24,12 @@
 //! Boltzmann policy. If it is positive where the valid critic's is negative, the valid critic's
 //! error is what points alpha down.
 //!
-//! `cargo run --release --example true_hypergradient_check -- [STEPS] [ALPHAS] [SEEDS]`
-//! (defaults 50000, 1,3,10,30 and 0); prints one JSON object per seed and alpha.
+//! `cargo run --release --example true_hypergradient_check -- [STEPS] [ALPHAS] [SEEDS] [PARAMS]
+//! [EPISODES]` (defaults 50000, 1,3,10,30, 0, `{}` and 10); prints one JSON object per seed and
+//! alpha. `PARAMS` is a JSON object of job parameters added to the run's (for example
+//! `{"valid_conservatism": 10}`); `EPISODES` is the number of on-policy episodes of the true
+//! hypergradient (0 skips it: with alpha frozen, a parameter of the valid critic alone leaves
+//! the policy, its returns and the true hypergradient as they were, bit for bit).
 
 use std::ops::ControlFlow;
 
@@ -49,7 +53,7 @@ const ROLLOUTS: usize = 4;
 const ACTIONS: usize = 20;
 /// One state in `STRIDE` of each on-policy episode.
 const STRIDE: usize = 10;
-/// On-policy episodes whose states the true hypergradient averages over.
+/// On-policy episodes whose states the true hypergradient averages over, by default.
 const EPISODES: usize = 10;
 
 fn env_at(obs: &[f64; 3]) -> Pendulum {
@@ -124,13 +128,18 @@ fn main() {
     let seeds: Vec<u64> = args
         .next()
         .map_or(vec![0], |s| s.split(',').map(|a| a.parse().expect("SEEDS")).collect());
+    let extra: serde_json::Map<String, serde_json::Value> = args.next().map_or_else(Default::default, |s| {
+        serde_json::from_str(&s).expect("PARAMS: a JSON object")
+    });
+    let episodes: usize = args.next().map_or(EPISODES, |s| s.parse().expect("EPISODES"));
     let data = bopah::rl::continuous::behaviour_data::behaviour_episodes(PendulumVersion::V1, 7000, 1000, 0);
     let dataset = bopah::data::continuous::ContinuousDataset::from_collected(&data.episodes);
     for (seed, alpha) in seeds.iter().flat_map(|&s| alphas.iter().map(move |&a| (s, a))) {
         let started = std::time::Instant::now();
-        let params = json!({"profile": "paper", "alpha_init": alpha, "hypergradient_warmup": steps + 1,
-                            "steps": steps, "environment": "pendulum-v1", "max_action": 2.0,
-                            "eval_interval": steps, "eval_episodes": 30});
+        let mut params = json!({"profile": "paper", "alpha_init": alpha, "hypergradient_warmup": steps + 1,
+                                "steps": steps, "environment": "pendulum-v1", "max_action": 2.0,
+                                "eval_interval": steps, "eval_episodes": 30});
+        params.as_object_mut().expect("an object").extend(extra.clone());
         let spec = bopah::data::continuous_params::continuous_job_spec(Algorithm::AcBopahSingle, &params, 1000)
             .expect("a valid job");
         let checkpoints = Checkpointing {
@@ -157,7 +166,7 @@ fn main() {
         let mut rng = ChaCha8Rng::seed_from_u64(11 + seed);
         let (mut per_episode_true, mut per_episode_agree) = (Vec::new(), Vec::new());
         let mut correlations = Vec::new();
-        for _ in 0..EPISODES {
+        for _ in 0..episodes {
             let mut env = Pendulum::reset(PendulumVersion::V1, &mut rng);
             let (mut chi_true, mut chi_agree) = (0.0, 0.0);
             for t in 0..200 {
@@ -191,15 +200,21 @@ fn main() {
             per_episode_true.push(chi_true);
             per_episode_agree.push(chi_agree);
         }
+        // Absent (null) where the true hypergradient was skipped.
+        let mean_se = |v: &[f64]| {
+            (!v.is_empty())
+                .then(|| summarise(v))
+                .map(|s| (s.mean, s.standard_error))
+        };
         let (t, g, c) = (
-            summarise(&per_episode_true),
-            summarise(&per_episode_agree),
-            summarise(&correlations),
+            mean_se(&per_episode_true),
+            mean_se(&per_episode_agree),
+            mean_se(&correlations),
         );
         println!(
             "{}",
             json!({
-                "alpha": alpha, "seed": seed, "steps": steps,
+                "alpha": alpha, "seed": seed, "steps": steps, "params": extra,
                 "return_sampled": sampled_return, "return_sampled_se": sampled_se,
                 "return_mean_action": last.mean_action_return, "return_mean_action_se": last.mean_action_std_error,
                 "return_best_of_10": last.best_of_n_return, "return_best_of_10_se": last.best_of_n_std_error,
@@ -207,9 +222,9 @@ fn main() {
                 "effective_trajectories": probe.effective_trajectories,
                 "validation_trajectories": probe.trajectories,
                 "hypergradient_valid_critic": trainer_reading.hypergradient[0],
-                "hypergradient_true": t.mean, "hypergradient_true_se": t.standard_error,
-                "hypergradient_if_critics_agreed": g.mean,
-                "corr_reward_critic_true_q": c.mean, "corr_se": c.standard_error,
+                "hypergradient_true": t.map(|x| x.0), "hypergradient_true_se": t.map(|x| x.1),
+                "hypergradient_if_critics_agreed": g.map(|x| x.0),
+                "corr_reward_critic_true_q": c.map(|x| x.0), "corr_se": c.map(|x| x.1),
                 "seconds": started.elapsed().as_secs_f64(),
             })
         );

@@ -263,3 +263,58 @@ fn the_total_loss_adds_the_error_of_the_outputs_sum_and_its_gradient_matches_fin
     }
     assert!(p95(errors) < 2e-2);
 }
+
+#[test]
+fn conservative_head_objective_and_its_gradient_match_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (batch, heads, outputs, beta) = (6, 3, 4, 0.7);
+    let mut ens = Ensemble::new(heads, &[5, 7, outputs], 1e-2, &mut rng);
+    let x = gaussian(batch * 5, &mut rng);
+    let y = gaussian(batch * outputs, &mut rng);
+    let w = bootstrap_weights(batch, heads, &mut rng);
+    let x_off = gaussian(batch * 5, &mut rng);
+    let k = 2;
+    assert!(
+        (0..batch).any(|b| w[b * heads + k] == 0.0),
+        "a row the head did not draw"
+    );
+    let mut grad = Vec::new();
+    let objective = ens.head_conservative_objective_gradient(k, &x, &y, &w, &x_off, beta, &mut grad);
+    // The objective against a direct computation from predict(): the loss plus beta times the
+    // bootstrap-weighted gap between the other actions' values and the logged ones'.
+    let loss = ens.head_loss_gradient(k, &x, &y, &w, &mut Vec::new());
+    let (q, q_off) = (ens.predict(&x, batch), ens.predict(&x_off, batch));
+    let total: f32 = (0..batch).map(|b| w[b * heads + k]).sum();
+    let gap: f32 = (0..batch)
+        .map(|b| {
+            (0..outputs)
+                .map(|d| q_off[(b * heads + k) * outputs + d] - q[(b * heads + k) * outputs + d])
+                .sum::<f32>()
+                * w[b * heads + k]
+                / total
+        })
+        .sum();
+    let direct = loss + beta * gap;
+    assert!(
+        (objective - direct).abs() < 1e-5 * (1.0 + direct.abs()),
+        "{objective} vs {direct}"
+    );
+    assert!(gap.abs() > 1e-3, "a gap to differentiate");
+    let base = ens.heads[k].params.clone();
+    let mut errors = Vec::new();
+    for i in 0..base.len() {
+        let mut at = |d: f32| {
+            ens.heads[k].params[i] = base[i] + d;
+            ens.head_conservative_objective_gradient(k, &x, &y, &w, &x_off, beta, &mut Vec::new())
+        };
+        let fd = (at(1e-3) - at(-1e-3)) / 2e-3;
+        ens.heads[k].params[i] = base[i];
+        errors.push((fd - grad[i]).abs() / (5e-3 + grad[i].abs()));
+    }
+    assert!(p95(errors) < 2e-2);
+    // Beta 0 is the plain loss's gradient, bit for bit.
+    let (mut plain, mut zero) = (Vec::new(), Vec::new());
+    ens.head_loss_gradient(k, &x, &y, &w, &mut plain);
+    ens.head_conservative_objective_gradient(k, &x, &y, &w, &x_off, 0.0, &mut zero);
+    assert_eq!(plain, zero);
+}

@@ -1,7 +1,8 @@
 //! The authors' details of AC-BOPAH (issue 12 §1) as job parameters, for the ablation of
 //! `bopah bench ablation`: each one named at its default value trains the very run it trains
 //! without it (and keeps the job's fingerprint, so kept runs and checkpoints stay valid), and
-//! each one turned off trains another run, so the switch reaches the trainer.
+//! each one turned off trains another run, so the switch reaches the trainer. The same holds
+//! for this project's conservative valid critic (`valid_conservatism`, 0 by default).
 
 use std::ops::ControlFlow;
 
@@ -57,6 +58,7 @@ fn each_detail_at_its_default_is_the_run_without_it_and_turned_off_is_another() 
             json!("discount_inside_clip"),
             json!("discount_outside_clip"),
         ),
+        ("valid_conservatism", json!(0.0), json!(5.0)),
     ];
     for (key, default, off) in cases {
         let (same, fingerprint) = run(&data, "ac-bopah", &with(key, &default));
@@ -105,6 +107,9 @@ fn bad_details_are_named() {
         ("ac-bopah", "importance_weights", json!("inside")),
         ("ac-bopah-single", "kl_total_loss", json!(false)),
         ("klac", "dep_gradient_scale", json!(1.0)),
+        ("ac-bopah", "valid_conservatism", json!(-1.0)),
+        ("ac-bopah", "valid_conservatism", json!("high")),
+        ("klac", "valid_conservatism", json!(1.0)),
         ("bcq", "bootstrap", json!("per_minibatch")),
     ] {
         let params = if alg == "ac-bopah" {

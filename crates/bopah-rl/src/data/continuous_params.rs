@@ -125,6 +125,11 @@ pub struct ContinuousJobSpec {
     /// [`ContinuousJobSpec::fingerprint`] and a checkpoint resumes under another count.
     #[serde(skip_serializing, default = "one_thread")]
     pub threads: usize,
+    /// `beta` of AC-BOPAH's conservative valid critic (this project's option, not the paper's;
+    /// [`crate::rl::continuous::ac_bopah::AcBopahConfig::valid_conservatism`]); 0, the paper's
+    /// valid critic, is left out of the JSON form.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub valid_conservatism: f64,
     /// The authors' details of §1 of issue 12, each a parameter so that an ablation can turn
     /// it off; at its default a field is left out of the JSON form, so the fingerprints of
     /// jobs and kept runs made before it existed stay the same.
@@ -234,7 +239,7 @@ const COMMON: [&str; 13] = [
 
 /// Parameters of AC-BOPAH beyond the common ones (the single-alpha variant takes all but
 /// the last two, `centres` and `kl_total_loss`: its KL critic has one output).
-const AC_BOPAH: [&str; 15] = [
+const AC_BOPAH: [&str; 16] = [
     "profile",
     "alpha_init",
     "alpha_learning_rate",
@@ -248,6 +253,7 @@ const AC_BOPAH: [&str; 15] = [
     "bootstrap",
     "dep_gradient_scale",
     "importance_weights",
+    "valid_conservatism",
     "centres",
     "kl_total_loss",
 ];
@@ -255,7 +261,7 @@ const AC_BOPAH: [&str; 15] = [
 fn allowed(algorithm: Algorithm) -> &'static [&'static str] {
     match algorithm {
         Algorithm::AcBopah => &AC_BOPAH,
-        Algorithm::AcBopahSingle => &AC_BOPAH[..13],
+        Algorithm::AcBopahSingle => &AC_BOPAH[..14],
         Algorithm::Klac => &["alpha", "lipschitz", "kl_hidden", "bootstrap"],
         Algorithm::Bcq => &["phi", "vae_hidden", "candidates"],
         Algorithm::Bear => &[
@@ -534,6 +540,13 @@ pub fn continuous_job_spec(
             .transpose()?,
         checkpoint_interval: integer(p, "checkpoint_interval", 10_000, 0, 100_000_000)?,
         threads: integer(p, "threads", 1, 1, MAX_THREADS as u64)? as usize,
+        valid_conservatism: number(
+            p,
+            "valid_conservatism",
+            0.0,
+            |x| (0.0..=1e4).contains(&x),
+            "a number in [0, 10000]",
+        )?,
         details,
     })
 }

@@ -302,6 +302,7 @@ fn agent_for(spec: &ContinuousJobSpec, prepared: &Prepared, rng: &mut ChaCha8Rng
             ..HypergradientConfig::default()
         },
         kl_total_loss: spec.details.kl_total_loss(),
+        valid_conservatism: spec.valid_conservatism as f32,
         ..AcBopahConfig::default()
     };
     let parameters = |profile: Profile, d: usize| match profile {

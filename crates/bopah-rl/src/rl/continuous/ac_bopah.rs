@@ -112,6 +112,13 @@ pub struct AcBopahConfig {
     /// The authors' `total_loss` for the vector KL critic (more than one output): its Q heads'
     /// and V net's squared errors also take the error of the outputs' sum.
     pub kl_total_loss: bool,
+    /// `beta` of a conservative valid critic (0: none, the paper's): its Q heads' loss gains
+    /// `beta (Q_valid(s, a_pi) - Q_valid(s, a))` on each validation batch
+    /// ([`super::ensemble::Ensemble::conservative_step_with`]), so that it rates the policy's
+    /// actions away from the validation data below the logged ones. Not in the paper: the
+    /// continuous Figure 1 found the valid critic as optimistic there as the reward critic,
+    /// which turns the hypergradient (eq. 17's covariance) towards ever smaller alpha.
+    pub valid_conservatism: f32,
     pub hypergradient: HypergradientConfig,
 }
 
@@ -129,6 +136,7 @@ impl Default for AcBopahConfig {
             penalty_coefficient: 0.02,
             lipschitz: 30.0,
             kl_total_loss: true,
+            valid_conservatism: 0.0,
             hypergradient: HypergradientConfig::default(),
         }
     }
@@ -488,10 +496,15 @@ impl AcBopah {
             .map(|i| batch.rewards[i] + c.gamma * (1.0 - batch.terminals[i]) * v_next[i])
             .collect();
         let w = batch.bootstrap_weights(c.heads, rng);
-        let q_loss =
+        let sa = rows_with(&batch.observations, od, &batch.actions, ad);
+        let q_loss = if valid && c.valid_conservatism > 0.0 {
+            let sa_pi = rows_with(&batch.observations, od, a_pi, ad);
             critic
                 .q
-                .regression_step_with(map, &rows_with(&batch.observations, od, &batch.actions, ad), &y, &w);
+                .conservative_step_with(map, &sa, &y, &w, &sa_pi, c.valid_conservatism)
+        } else {
+            critic.q.regression_step_with(map, &sa, &y, &w)
+        };
         let lcb = critic.lcb_with(map, &rows_with(&batch.observations, od, a_pi, ad), b, c.lcb_kappa);
         let threshold = c.lipschitz * (od as f32).sqrt();
         let v_loss = critic

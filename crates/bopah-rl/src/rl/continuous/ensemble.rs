@@ -2,6 +2,12 @@
 //! trained on its own multinomial resample of the batch, and value targets use the lower
 //! confidence bound `LCB = mean - kappa * std` over heads (kappa = 1), the pessimism that
 //! keeps KLAC / AC-BOPAH away from actions the data does not support.
+//!
+//! A head may also be made conservative off the data ([`Ensemble::conservative_step_with`]): its
+//! loss gains `beta sum_b w_b (q(s_b, a'_b) - q(s_b, a_b)) / sum_b w_b`, which pushes its value
+//! down at other actions `a'` (the policy's) and up at the logged ones, the penalty of
+//! conservative Q-learning (Kumar et al. 2020, eq. 2, with one sampled action). Not in the
+//! paper: it is this project's option for the valid critic ([`super::ac_bopah`]).
 
 use rand::Rng;
 
@@ -79,6 +85,9 @@ struct HeadScratch {
     drawn: DrawnRows,
     grad: Vec<f32>,
     penalty_grad: Vec<f32>,
+    /// The conservative term's other actions: their rows, tape and gradient.
+    off: DrawnRows,
+    off_grad: Vec<f32>,
 }
 
 /// The rows a head's bootstrap drew (weight above 0), their output gradients and their tape:
@@ -99,6 +108,8 @@ struct HeadLoss<'a> {
     x: &'a [f32],
     y: &'a [f32],
     weights: &'a [f32],
+    /// The conservative term: `[s, a']` rows (as `x`) and `beta`.
+    off: Option<(&'a [f32], f32)>,
 }
 
 impl HeadLoss<'_> {
@@ -108,7 +119,20 @@ impl HeadLoss<'_> {
     /// the drawn rows alone ([`MlpTape::keep_rows`]): the same gradient bit for bit with about
     /// a third fewer products in it. `tape` keeps the whole batch's forward pass (the gradient
     /// penalty's input).
-    fn loss_gradient(&self, head: &Mlp, tape: &mut MlpTape, drawn: &mut DrawnRows, grad: &mut Vec<f32>) -> f32 {
+    ///
+    /// With the conservative term its value is returned apart, `(loss, gap)` with `gap =
+    /// sum_b w_b (q(x'_b) - q(x_b)) / sum_b w_b`, and `beta` times its gradient is added: `-beta
+    /// w_b / sum w` to each drawn row's output gradient, and the backward pass of `+beta w_b /
+    /// sum w` at the drawn rows of `x'`.
+    fn loss_gradient(&self, head: &Mlp, scratch: &mut HeadScratch) -> (f32, f32) {
+        let HeadScratch {
+            tape,
+            drawn,
+            grad,
+            off,
+            off_grad,
+            ..
+        } = scratch;
         let (k, k_n, d_n) = (self.k, self.heads, self.outputs);
         let (y, weights) = (self.y, self.weights);
         let batch = y.len() / d_n;
@@ -135,6 +159,14 @@ impl HeadLoss<'_> {
                 }
             }
         }
+        let mut gap = 0.0;
+        if let Some((_, beta)) = self.off {
+            for (i, (g, qv)) in d_out.iter_mut().zip(q).enumerate() {
+                let w = weights[(i / d_n) * k_n + k] / total;
+                gap -= w * qv;
+                *g -= beta * w;
+            }
+        }
         grad.resize(head.params.len(), 0.0);
         drawn.rows.clear();
         drawn.rows.extend((0..batch).filter(|&b| weights[b * k_n + k] != 0.0));
@@ -150,7 +182,32 @@ impl HeadLoss<'_> {
             tape.keep_rows(&drawn.rows, &mut drawn.tape);
             head.backward(&mut drawn.tape, &drawn.d_out, grad, false);
         }
-        loss
+        if let Some((x_off, beta)) = self.off {
+            if !drawn.rows.is_empty() {
+                let width = x_off.len() / batch;
+                off.rows.clone_from(&drawn.rows);
+                let rows: Vec<f32> = off
+                    .rows
+                    .iter()
+                    .flat_map(|&b| x_off[b * width..(b + 1) * width].iter().copied())
+                    .collect();
+                let q_off = head.forward(&rows, off.rows.len(), &mut off.tape);
+                off.d_out.clear();
+                for (j, &b) in off.rows.iter().enumerate() {
+                    let w = weights[b * k_n + k] / total;
+                    for qv in &q_off[j * d_n..(j + 1) * d_n] {
+                        gap += w * qv;
+                        off.d_out.push(beta * w);
+                    }
+                }
+                off_grad.resize(grad.len(), 0.0);
+                head.backward(&mut off.tape, &off.d_out, off_grad, false);
+                for (g, o) in grad.iter_mut().zip(off_grad.iter()) {
+                    *g += o;
+                }
+            }
+        }
+        (loss, gap)
     }
 }
 
@@ -199,12 +256,43 @@ impl Ensemble {
     /// `batch x outputs`) and its gradient (into `grad`). With [`Ensemble::total_loss`] each
     /// sample also adds `(sum_d (q_k(x_b) - y_b)_d)^2`, the squared error of the outputs' sum.
     pub fn head_loss_gradient(&mut self, k: usize, x: &[f32], y: &[f32], weights: &[f32], grad: &mut Vec<f32>) -> f32 {
-        let loss = self.head_loss(k, x, y, weights);
-        let scratch = &mut self.scratch[k];
-        loss.loss_gradient(&self.heads[k], &mut scratch.tape, &mut scratch.drawn, grad)
+        self.head_objective_gradient(k, self.head_loss(k, x, y, weights, None), grad)
+            .0
     }
 
-    fn head_loss<'a>(&self, k: usize, x: &'a [f32], y: &'a [f32], weights: &'a [f32]) -> HeadLoss<'a> {
+    /// Head `k`'s conservative objective, its loss plus `beta sum_b w_bk (q_k(x_off_b) -
+    /// q_k(x_b)) / sum_b w_bk` (`x_off`: the same states with other actions), and its
+    /// gradient (into `grad`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn head_conservative_objective_gradient(
+        &mut self,
+        k: usize,
+        x: &[f32],
+        y: &[f32],
+        weights: &[f32],
+        x_off: &[f32],
+        beta: f32,
+        grad: &mut Vec<f32>,
+    ) -> f32 {
+        let (loss, gap) = self.head_objective_gradient(k, self.head_loss(k, x, y, weights, Some((x_off, beta))), grad);
+        loss + beta * gap
+    }
+
+    fn head_objective_gradient(&mut self, k: usize, loss: HeadLoss, grad: &mut Vec<f32>) -> (f32, f32) {
+        let scratch = &mut self.scratch[k];
+        let value = loss.loss_gradient(&self.heads[k], scratch);
+        grad.clone_from(&scratch.grad);
+        value
+    }
+
+    fn head_loss<'a>(
+        &self,
+        k: usize,
+        x: &'a [f32],
+        y: &'a [f32],
+        weights: &'a [f32],
+        off: Option<(&'a [f32], f32)>,
+    ) -> HeadLoss<'a> {
         HeadLoss {
             k,
             heads: self.heads.len(),
@@ -213,6 +301,7 @@ impl Ensemble {
             x,
             y,
             weights,
+            off,
         }
     }
 
@@ -224,8 +313,35 @@ impl Ensemble {
 
     /// [`Ensemble::regression_step`] with the heads run by `map`.
     pub fn regression_step_with(&mut self, map: &impl FoldMap, x: &[f32], y: &[f32], weights: &[f32]) -> f32 {
+        self.step_on(map, x, y, weights, None)
+    }
+
+    /// [`Ensemble::regression_step_with`] with each head's conservative term at `x_off` (the
+    /// batch's states with other actions) and `beta`; returns the mean head loss (without the
+    /// penalty and the conservative term).
+    pub fn conservative_step_with(
+        &mut self,
+        map: &impl FoldMap,
+        x: &[f32],
+        y: &[f32],
+        weights: &[f32],
+        x_off: &[f32],
+        beta: f32,
+    ) -> f32 {
+        assert_eq!(x_off.len(), x.len(), "x_off: the same states with other actions");
+        self.step_on(map, x, y, weights, Some((x_off, beta)))
+    }
+
+    fn step_on(
+        &mut self,
+        map: &impl FoldMap,
+        x: &[f32],
+        y: &[f32],
+        weights: &[f32],
+        off: Option<(&[f32], f32)>,
+    ) -> f32 {
         let losses: Vec<HeadLoss> = (0..self.heads.len())
-            .map(|k| self.head_loss(k, x, y, weights))
+            .map(|k| self.head_loss(k, x, y, weights, off))
             .collect();
         let penalty = self.gradient_penalty;
         let mut slots: Vec<_> = self
@@ -236,13 +352,13 @@ impl Ensemble {
             .zip(&losses)
             .collect();
         let per_head = map.map(&mut slots, &|(((head, opt), scratch), loss)| {
+            let (value, _) = loss.loss_gradient(head, scratch);
             let HeadScratch {
                 tape,
-                drawn,
                 grad,
                 penalty_grad,
+                ..
             } = scratch;
-            let value = loss.loss_gradient(head, tape, drawn, grad);
             if let Some((coefficient, threshold)) = penalty {
                 // The loss's forward pass on `x` is still on the tape.
                 penalty_grad.resize(grad.len(), 0.0);
