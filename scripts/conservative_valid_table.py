@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """The markdown table of the conservative valid critic's check: `examples/true_hypergradient_check.rs`
-run with `{"valid_conservatism": beta}` and no Monte Carlo part (EPISODES 0), beside the check's
-plain runs (beta 0, with the Monte Carlo true hypergradient), joined on (alpha, seed). With alpha
-frozen the valid critic does not touch the actor, so both runs' policies must be the same: the
-script checks that their mean-action returns are equal to the last digit and stops if not.
-Per alpha, over seeds: the true hypergradient, the valid critic's with beta 0 and with beta, how
-many seeds have each sign, and the valid critic's V(s_0) both ways (means ± standard errors).
-Usage: scripts/conservative_valid_table.py PLAIN.jsonl CONSERVATIVE.jsonl
+run with `{"valid_conservatism": beta}` and no Monte Carlo part (EPISODES 0), one file per beta,
+beside the check's plain runs (beta 0, with the Monte Carlo true hypergradient), joined on
+(alpha, seed) over the seeds that every file holds. With alpha frozen the valid critic does not
+touch the actor, so all runs of one (alpha, seed) must have the same policy: the script checks
+that their mean-action returns are equal to the last digit and stops if not.
+Per alpha, over seeds: the true hypergradient, the valid critic's with beta 0 and with each beta,
+how many seeds have it positive, and the valid critic's V(s_0) (means ± standard errors).
+Usage: scripts/conservative_valid_table.py PLAIN.jsonl CONSERVATIVE.jsonl [CONSERVATIVE.jsonl ...]
 """
 import json
 import statistics
@@ -23,43 +24,52 @@ def load(path):
     return {(r["alpha"], r["seed"]): r for r in (json.loads(l) for l in open(path) if l.strip())}
 
 
-def main(plain_path, conservative_path):
-    plain, conservative = load(plain_path), load(conservative_path)
-    betas = {r["params"]["valid_conservatism"] for r in conservative.values()}
+def beta_of(runs):
+    betas = {r["params"]["valid_conservatism"] for r in runs.values()}
     if len(betas) != 1:
         sys.exit(f"one beta per file, got {sorted(betas)}")
-    beta = betas.pop()
-    for key, r in conservative.items():
-        if key not in plain:
-            sys.exit(f"alpha {key[0]} seed {key[1]}: no plain run to pair with")
-        if r["return_mean_action"] != plain[key]["return_mean_action"]:
-            sys.exit(f"alpha {key[0]} seed {key[1]}: the policies differ")
-    print(f"| alpha | seeds | mean action (same policy both ways) | true hypergradient | > 0 "
-          f"| valid critic's, beta 0 | > 0 | valid critic's, beta {beta:g} | > 0 "
-          f"| V_valid(s_0), beta 0 | V_valid(s_0), beta {beta:g} |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for alpha in sorted({a for a, _ in conservative}):
-        keys = sorted(k for k in conservative if k[0] == alpha)
-        p = [plain[k] for k in keys]
-        c = [conservative[k] for k in keys]
+    return betas.pop()
+
+
+def main(plain_path, *paths):
+    plain = load(plain_path)
+    columns = [(0, plain)] + [(beta_of(c), c) for c in map(load, paths)]
+    keys = set.intersection(*(set(c) for _, c in columns[1:]))
+    for key in keys:
+        for beta, c in columns:
+            if key not in c:
+                sys.exit(f"alpha {key[0]} seed {key[1]}: no run with beta {beta:g}")
+            if c[key]["return_mean_action"] != plain[key]["return_mean_action"]:
+                sys.exit(f"alpha {key[0]} seed {key[1]}: the policies with beta 0 and {beta:g} differ")
+    seeds = sorted({s for _, s in keys})
+    print(f"Seeds {', '.join(map(str, seeds))}.\n")
+    head = "| alpha | mean action (the same policy for every beta) | true hypergradient | > 0 |"
+    for beta, _ in columns:
+        head += f" valid critic's, beta {beta:g} | > 0 | V_valid(s_0), beta {beta:g} |"
+    print(head)
+    print("|" + " --- |" * (4 + 3 * len(columns)))
+    for alpha in sorted({a for a, _ in keys}):
+        ks = sorted(k for k in keys if k[0] == alpha)
         digits = 3 if alpha >= 10 else 2
 
         def cell(runs, key, places=digits):
             m, se = mean_se([r[key] for r in runs])
-            return f"{m:.{places}f} ± {se:.{places}f}"
+            return f"{m:.{places}f}" if len(runs) == 1 else f"{m:.{places}f} ± {se:.{places}f}"
 
         def up(runs, key):
             return f"{sum(r[key] > 0 for r in runs)} of {len(runs)}"
 
-        true = [r for r in p if r.get("hypergradient_true") is not None]
-        print(f"| {alpha:g} | {len(keys)} | {cell(p, 'return_mean_action', 0)} "
-              f"| {cell(true, 'hypergradient_true')} | {up(true, 'hypergradient_true')} "
-              f"| {cell(p, 'hypergradient_valid_critic')} | {up(p, 'hypergradient_valid_critic')} "
-              f"| {cell(c, 'hypergradient_valid_critic')} | {up(c, 'hypergradient_valid_critic')} "
-              f"| {cell(p, 'valid_critic_value', 1)} | {cell(c, 'valid_critic_value', 1)} |")
+        p = [plain[k] for k in ks]
+        row = f"| {alpha:g} | {cell(p, 'return_mean_action', 0)} | {cell(p, 'hypergradient_true')} " \
+              f"| {up(p, 'hypergradient_true')} |"
+        for _, c in columns:
+            runs = [c[k] for k in ks]
+            row += f" {cell(runs, 'hypergradient_valid_critic')} | {up(runs, 'hypergradient_valid_critic')} " \
+                   f"| {cell(runs, 'valid_critic_value', 1)} |"
+        print(row)
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3:
+    if len(sys.argv) < 3:
         sys.exit(__doc__)
-    main(sys.argv[1], sys.argv[2])
+    main(*sys.argv[1:])
