@@ -10,7 +10,8 @@
 //! - the vector KL critic on train data (eq. 14; `|xi|` outputs, hidden `100 sqrt |xi|`):
 //!   `Q_kl <- gamma (1 - d) V_kl'(s')`, `V_kl <- LCB_k Q_kl,k(s, a_pi) - phi(s) KL(s)`;
 //! - the valid critic on validation data (eq. 16), as the reward critic (only when `xi` is
-//!   learned: it exists for the hypergradient);
+//!   learned: it exists for the hypergradient), optionally conservative off the validation data
+//!   ([`AcBopahConfig::valid_conservatism`], not in the paper);
 //!
 //! and the actor of [`super::klac`] with `alpha(s) = xi . phi(s)` (eq. 13).
 //!
