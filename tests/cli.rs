@@ -261,6 +261,39 @@ mod bench_commands {
         assert!(stderr.contains("--out"));
     }
 
+    /// A `--params` key that no algorithm of the run takes is refused before anything is
+    /// written: each run gets only the keys its algorithm takes, so it would otherwise train,
+    /// and be kept, without it.
+    #[test]
+    fn protocol_params_that_no_algorithm_takes_are_refused_before_training() {
+        let dir = std::env::temp_dir().join(format!("bopah-params-{}", std::process::id()));
+        let args = |algorithms: &'static str, params: &'static str| {
+            let out = dir.to_str().unwrap().to_string();
+            move || {
+                bopah(&[
+                    "bench",
+                    "pendulum",
+                    "--algorithms",
+                    algorithms,
+                    "--params",
+                    params,
+                    "--out",
+                    &out,
+                ])
+            }
+        };
+        let (code, _, stderr) = args("bc,klac", r#"{"valid_conservatism": 10}"#)();
+        assert_eq!(code, 2, "{stderr}");
+        assert!(
+            stderr.contains("--params") && stderr.contains("'valid_conservatism'"),
+            "{stderr}"
+        );
+        let (code, _, stderr) = args("ac-bopah", r#"{"valid_conservatisn": 10}"#)();
+        assert_eq!(code, 2, "{stderr}");
+        assert!(stderr.contains("'valid_conservatisn'"), "{stderr}");
+        assert!(!dir.exists(), "nothing is written");
+    }
+
     /// `bench ablation`: the full setting and its seven variants, each run with its own
     /// detail (alpha-from-100 starts at 100), and the tables computed from the kept records:
     /// the paired difference is the full run's final return minus the variant's, and the level

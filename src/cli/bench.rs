@@ -33,14 +33,41 @@ fn at_least_usize(min: u64) -> clap::builder::RangedU64ValueParser<usize> {
     clap::builder::RangedU64ValueParser::new().range(min..)
 }
 
-/// `--params`: extra job params, a JSON object.
-fn extra_params(text: &str) -> Result<serde_json::Value, CliError> {
+/// `--params`: extra job params, a JSON object, for runs of `algorithms`. A protocol gives each
+/// run the params its algorithm takes, so a key that none of them takes (a misspelling, or a
+/// parameter of a newer build) is refused here: it would otherwise be dropped without a word,
+/// and the runs would train, and be kept, without it.
+fn extra_params(text: &str, algorithms: &[Algorithm]) -> Result<serde_json::Value, CliError> {
     let params: serde_json::Value =
         serde_json::from_str(text).map_err(|e| arg_err("--params", format!("not JSON: {e}")))?;
-    if !params.is_object() {
+    let Some(keys) = params.as_object() else {
         return Err(arg_err("--params", "must be a JSON object"));
+    };
+    let taken = |k: &str| {
+        algorithms
+            .iter()
+            .any(|a| crate::data::continuous_params::takes_parameter(*a, k))
+    };
+    if let Some(key) = keys.keys().find(|k| !taken(k)) {
+        let names: Vec<String> = algorithms.iter().map(|a| a.to_string()).collect();
+        return Err(arg_err(
+            "--params",
+            format!(
+                "'{key}' is a parameter of none of this run's algorithms ({})",
+                names.join(", ")
+            ),
+        ));
     }
     Ok(params)
+}
+
+/// The algorithms a protocol's `--params` go to: `--algorithms`, and KLAC for `--klac-alphas`.
+fn protocol_algorithms(f: &ProtocolArgs) -> Vec<Algorithm> {
+    let mut algorithms = f.algorithms.clone();
+    if !f.klac_alphas.is_empty() {
+        algorithms.push(Algorithm::Klac);
+    }
+    algorithms
 }
 
 #[derive(Subcommand, Debug)]
@@ -572,7 +599,7 @@ fn run_protocol(
 /// `bopah bench pendulum`.
 fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError> {
     let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    let params = extra_params(&a.protocol.params)?;
+    let params = extra_params(&a.protocol.params, &protocol_algorithms(&a.protocol))?;
     let lengths = Lengths {
         episodes: a.data.episodes,
         behaviour_steps: a.data.behaviour_steps,
@@ -594,7 +621,11 @@ fn bench_mujoco(a: MujocoArgs) -> Result<Option<serde_json::Value>, CliError> {
     if matches!(task, MujocoTask::Walker2dV4 | MujocoTask::Walker2dV5) {
         params["lipschitz"] = json!(100.0);
     }
-    for (k, v) in extra_params(&a.protocol.params)?.as_object().into_iter().flatten() {
+    for (k, v) in extra_params(&a.protocol.params, &protocol_algorithms(&a.protocol))?
+        .as_object()
+        .into_iter()
+        .flatten()
+    {
         params[k] = v.clone();
     }
     let lengths = Lengths {
@@ -629,7 +660,7 @@ fn check_mujoco_assets(task: crate::rl::envs::mujoco::MujocoTask, assets: &std::
 /// `bopah bench alpha-sweep-continuous`.
 fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<serde_json::Value>, CliError> {
     let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
-    let params = extra_params(&a.params)?;
+    let params = extra_params(&a.params, &[Algorithm::AcBopahSingle])?;
     let alphas: Vec<f64> = a
         .alphas
         .split(',')
@@ -671,7 +702,10 @@ fn bench_ablation(a: AblationArgs) -> Result<Option<serde_json::Value>, CliError
         "h_f": a.h_f,
         "hypergradient_trajectories": a.hypergradient_trajectories,
     });
-    if let (Some(p), Some(extra)) = (params.as_object_mut(), extra_params(&a.params)?.as_object()) {
+    if let (Some(p), Some(extra)) = (
+        params.as_object_mut(),
+        extra_params(&a.params, &[Algorithm::AcBopah])?.as_object(),
+    ) {
         p.extend(extra.clone());
     }
     let protocol = bench::continuous_protocol::ContinuousBench {

@@ -85,8 +85,10 @@ struct HeadScratch {
     drawn: DrawnRows,
     grad: Vec<f32>,
     penalty_grad: Vec<f32>,
-    /// The conservative term's other actions: their rows, tape and gradient.
+    /// The conservative term's other actions: their drawn rows, those rows' inputs, tape and
+    /// gradient.
     off: DrawnRows,
+    off_x: Vec<f32>,
     off_grad: Vec<f32>,
 }
 
@@ -130,6 +132,7 @@ impl HeadLoss<'_> {
             drawn,
             grad,
             off,
+            off_x,
             off_grad,
             ..
         } = scratch;
@@ -186,12 +189,11 @@ impl HeadLoss<'_> {
             if !drawn.rows.is_empty() {
                 let width = x_off.len() / batch;
                 off.rows.clone_from(&drawn.rows);
-                let rows: Vec<f32> = off
-                    .rows
-                    .iter()
-                    .flat_map(|&b| x_off[b * width..(b + 1) * width].iter().copied())
-                    .collect();
-                let q_off = head.forward(&rows, off.rows.len(), &mut off.tape);
+                off_x.clear();
+                for &b in &off.rows {
+                    off_x.extend_from_slice(&x_off[b * width..(b + 1) * width]);
+                }
+                let q_off = head.forward(off_x, off.rows.len(), &mut off.tape);
                 off.d_out.clear();
                 for (j, &b) in off.rows.iter().enumerate() {
                     let w = weights[b * k_n + k] / total;
