@@ -6,7 +6,7 @@
 # core shared with another protocol. It resumes: finished runs are kept in
 # docs/results/ablation/runs (commit them as they appear) and unfinished ones restart from their
 # last checkpoint, so just run this script again after a restart. Stop it with
-# `pkill -f "target/ablation/bopah bench ablation"` (SIGTERM): the run in flight checkpoints the
+# `pkill -f target/ablation/bopah` (SIGTERM): the run in flight checkpoints the
 # step it is at, then the process exits; commit after it has exited.
 #
 #   scripts/ablation.sh              start (or resume) in the background; log in target/ablation.log
@@ -14,18 +14,5 @@
 #   ABLATION_JOBS=2 scripts/ablation.sh  runs in parallel (default 1)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --features bench
-# A copy, so that later builds do not replace the binary under the running protocol.
-mkdir -p target/ablation
-cp target/release/bopah target/ablation/bopah
-args=(bench ablation --jobs "${ABLATION_JOBS:-1}" --out docs/results/ablation)
-if [ "${1:-}" = "--kept-only" ]; then
-  exec target/ablation/bopah "${args[@]}" --kept-only
-fi
-setsid nohup nice -n 19 target/ablation/bopah "${args[@]}" >>target/ablation.log 2>&1 </dev/null &
-pid=$!
-# A session's own scheduling group (setsid) ignores plain nice against other groups: lower the
-# group's weight too, where the kernel has autogroups (once setsid has made the new group).
-sleep 1
-[ -w "/proc/$pid/autogroup" ] && echo 19 >"/proc/$pid/autogroup" || true
-echo "Ablation running as pid $pid; log: target/ablation.log"
+scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
+exec scripts/background.sh ablation bench ablation --jobs "${ABLATION_JOBS:-1}" --out docs/results/ablation "$@"

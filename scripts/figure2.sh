@@ -7,7 +7,7 @@
 # run this script again after a restart. The checkpoints of the runs in flight are committed
 # too, at the end of a session (git add docs/results/figure2/runs): a later session may start on
 # a new machine, where an uncommitted checkpoint is lost. Stop it with
-# `pkill -f "target/figure2/bopah bench pendulum"` (SIGTERM): the run in flight checkpoints the step
+# `pkill -f target/figure2/bopah` (SIGTERM): the run in flight checkpoints the step
 # it is at, then the process exits (within a minute), so nothing is lost; commit after it has exited.
 # With --kept-only it writes the tables and plots from the finished runs and trains nothing.
 #
@@ -16,21 +16,8 @@
 #   FIGURE2_JOBS=2 scripts/figure2.sh  runs in parallel (default 1, beside Figure 4's one)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --features bench
-# A copy, so that later builds do not replace the binary under the running protocol.
-mkdir -p target/figure2
-cp target/release/bopah target/figure2/bopah
-args=(bench pendulum --behaviour-steps 7000
-  --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear --klac-alphas 1,10
-  --seeds 5 --steps 200000 --eval-interval 10000 --eval-episodes 30 --jobs "${FIGURE2_JOBS:-1}"
-  --out docs/results/figure2)
-if [ "${1:-}" = "--kept-only" ]; then
-  exec target/figure2/bopah "${args[@]}" --kept-only
-fi
-setsid nohup nice -n 19 target/figure2/bopah "${args[@]}" >>target/figure2.log 2>&1 </dev/null &
-pid=$!
-# A session's own scheduling group (setsid) ignores plain nice against other groups: lower the
-# group's weight too, where the kernel has autogroups (once setsid has made the new group).
-sleep 1
-[ -w "/proc/$pid/autogroup" ] && echo 19 >"/proc/$pid/autogroup" || true
-echo "Figure 2 protocol running as pid $pid; log: target/figure2.log"
+scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
+exec scripts/background.sh figure2 bench pendulum --behaviour-steps 7000 \
+  --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear --klac-alphas 1,10 \
+  --seeds 5 --steps 200000 --eval-interval 10000 --eval-episodes 30 --jobs "${FIGURE2_JOBS:-1}" \
+  --out docs/results/figure2 "$@"

@@ -6,7 +6,7 @@
 # episodes every 10,000 steps. It runs for days on 2 cores and resumes like scripts/figure2.sh:
 # finished runs are kept in docs/results/figure4/TASK/runs, unfinished ones restart from their
 # last checkpoint (commit both at the end of a session), so just run it again after a restart.
-# Stop it with `pkill -f "target/figure4/bopah bench mujoco"` (SIGTERM): the run in flight checkpoints
+# Stop it with `pkill -f target/figure4-TASK/bopah` (SIGTERM): the run in flight checkpoints
 # the step it is at (after its hypergradient under way) and the process exits; commit after that.
 # The behaviour data are kept in the output folder too (behaviour.npz, behaviour.json): a later
 # sitting on this machine reads them instead of training SAC again (about 6 minutes); a fresh
@@ -18,20 +18,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 task=${1:-hopper-v4}
-scripts/mujoco.sh cargo build --release --features bench,mujoco
-# A copy, so that later builds do not replace the binary under the running protocol.
-mkdir -p target/figure4
-cp target/release/bopah target/figure4/bopah
-args=(bench mujoco --env "$task" --episodes 1000 --behaviour-steps 500000
-  --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear
-  --seeds 5 --steps 300000 --eval-interval 10000 --eval-episodes 10 --jobs "${FIGURE4_JOBS:-1}"
-  --out "docs/results/figure4/$task")
-if [ "${2:-}" = "--kept-only" ]; then
-  exec scripts/mujoco.sh target/figure4/bopah "${args[@]}" --kept-only
-fi
-setsid nohup nice -n 19 scripts/mujoco.sh target/figure4/bopah "${args[@]}" >>"target/figure4-$task.log" 2>&1 </dev/null &
-pid=$!
-# As in scripts/figure2.sh: lower the session group's weight too, where the kernel has autogroups.
-sleep 1
-[ -w "/proc/$pid/autogroup" ] && echo 19 >"/proc/$pid/autogroup" || true
-echo "Figure 4 protocol ($task) running as pid $pid; log: target/figure4-$task.log"
+[ $# -gt 0 ] && shift
+scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
+exec scripts/background.sh "figure4-$task" bench mujoco --env "$task" --episodes 1000 --behaviour-steps 500000 \
+  --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear \
+  --seeds 5 --steps 300000 --eval-interval 10000 --eval-episodes 10 --jobs "${FIGURE4_JOBS:-1}" \
+  --out "docs/results/figure4/$task" "$@"

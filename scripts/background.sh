@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Run a resumable benchmark protocol of the freshly built target/release/bopah in the
+# background and at the lowest priority, or in the foreground with --kept-only (tables and
+# plots from the kept runs, nothing trained), with MuJoCo at hand (scripts/mujoco.sh). The
+# protocol scripts (figure2.sh, figure4.sh, ablation.sh, conservative_valid.sh) build the binary
+# (`--features bench,mujoco`, one build for all of them) and call this.
+#
+#   scripts/background.sh NAME BOPAH_ARGS...
+#
+# The binary is copied to target/NAME/bopah first, so that later builds do not replace it under
+# the running protocol; the log is target/NAME.log. A protocol already running from that copy is
+# left alone (and this refuses, naming its pid). Stop one with `pkill -f target/NAME/bopah`
+# (SIGTERM): the run in flight checkpoints the step it is at, then the process exits.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+name=$1
+shift
+bin="target/$name/bopah"
+kept_only=false
+for a in "$@"; do
+  [ "$a" = "--kept-only" ] && kept_only=true
+done
+if pid=$(pgrep -f "^([^ ]*/)?$bin " | head -1) && [ -n "$pid" ]; then
+  if $kept_only; then
+    exec scripts/mujoco.sh "$bin" "$@"
+  fi
+  echo "$name is already running as pid $pid (log: target/$name.log)" >&2
+  exit 1
+fi
+mkdir -p "target/$name"
+cp target/release/bopah "$bin"
+if $kept_only; then
+  exec scripts/mujoco.sh "$bin" "$@"
+fi
+setsid nohup nice -n 19 scripts/mujoco.sh "$bin" "$@" >>"target/$name.log" 2>&1 </dev/null &
+pid=$!
+# A session's own scheduling group (setsid) ignores plain nice against other groups: lower the
+# group's weight too, where the kernel has autogroups (once setsid has made the new group).
+sleep 1
+[ -w "/proc/$pid/autogroup" ] && echo 19 >"/proc/$pid/autogroup" || true
+echo "$name running as pid $pid; log: target/$name.log"
