@@ -3,9 +3,14 @@
 //! the best of 10 policy draws by the reward critic's mean Q against the mean action, by their
 //! critic values and by the truth, a 61-step discounted rollout from the state that takes the
 //! action first and then follows the mean action (the Pendulum state recovered from the
-//! observation). Also how large the chosen actions are (are they at the torque bounds?).
+//! observation). Also how large the chosen actions are (are they at the torque bounds?), and
+//! whether the critic orders 10 draws of `pi` at a state as their rollouts do: Kendall's tau
+//! between the two, averaged over the states (0: no better than chance); and the reward critic's
+//! input gradient there (its norm, which the gradient penalty holds near `L sqrt(dim)`).
 //!
-//! `cargo run --release --example best_of_n_check -- [STEPS]` (default 10,000).
+//! `cargo run --release --example best_of_n_check -- [STEPS] [PARAMS]` (default 10,000 and
+//! `{}`); `PARAMS` is a JSON object of job parameters over the run's (for example
+//! `{"lipschitz": 1e9}`, the gradient penalty off in effect).
 
 use std::ops::ControlFlow;
 
@@ -42,12 +47,46 @@ fn rollout(policy: &ContinuousPolicy, mut env: Pendulum, first: f32, rng: &mut C
     total
 }
 
+/// The first reward head's input gradient at `[standardised obs, a / max_action]`: its norm (what
+/// the gradient penalty thresholds at `L sqrt(dim)`) and its action part.
+fn input_gradient(policy: &ContinuousPolicy, obs: &[f32], a: &[f32]) -> (f64, f64) {
+    let ranking = policy.ranking.as_ref().expect("KLAC ranks by its reward critic");
+    let mut sa = policy.observations.apply(obs);
+    sa.extend(a.iter().map(|x| x / policy.max_action));
+    let mut tape = MlpTape::default();
+    ranking.critic.forward(&sa, 1, &mut tape);
+    ranking.critic.input_gradient(&mut tape, &[1.0]);
+    let g = &tape.input_grad;
+    let norm = g.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    (norm, f64::from(g[g.len() - 1]))
+}
+
+/// Kendall's tau between the critic's values and the rollouts' of 10 draws of `pi` at `obs`.
+fn draws_tau(policy: &ContinuousPolicy, obs: &[f32], env: Pendulum, rng: &mut ChaCha8Rng) -> f64 {
+    let draws: Vec<Vec<f32>> = (0..10).map(|_| policy.act(obs, true, rng).action).collect();
+    let critic: Vec<f64> = draws.iter().map(|a| critic_value(policy, obs, a)).collect();
+    let truth: Vec<f64> = draws.iter().map(|a| rollout(policy, env, a[0], rng)).collect();
+    let (mut concordant, mut pairs) = (0.0, 0.0);
+    for i in 0..draws.len() {
+        for j in i + 1..draws.len() {
+            concordant += ((critic[i] - critic[j]) * (truth[i] - truth[j])).signum();
+            pairs += 1.0;
+        }
+    }
+    concordant / pairs
+}
+
 fn main() {
     let steps: u64 = std::env::args().nth(1).map_or(10_000, |s| s.parse().expect("STEPS"));
+    let extra: serde_json::Map<String, serde_json::Value> =
+        std::env::args().nth(2).map_or_else(Default::default, |s| {
+            serde_json::from_str(&s).expect("PARAMS: a JSON object")
+        });
     let data = bopah::rl::continuous::behaviour_data::behaviour_episodes(PendulumVersion::V1, 7000, 200, 0);
     let dataset = bopah::data::continuous::ContinuousDataset::from_collected(&data.episodes);
-    let params = json!({"alpha": 10, "steps": steps, "environment": "pendulum-v1", "max_action": 2.0,
+    let mut params = json!({"alpha": 10, "steps": steps, "environment": "pendulum-v1", "max_action": 2.0,
                         "eval_interval": steps, "eval_episodes": 10});
+    params.as_object_mut().expect("an object").extend(extra.clone());
     let spec = bopah::data::continuous_params::continuous_job_spec(Algorithm::Klac, &params, 200).unwrap();
     let checkpoints = Checkpointing {
         resume: None,
@@ -58,7 +97,7 @@ fn main() {
     let last = report.evaluations.last().unwrap();
     let policy = &report.policy;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let mut sums = [0.0f64; 7];
+    let mut sums = [0.0f64; 10];
     let mut n = 0.0;
     for episode in data.episodes.iter().step_by(10) {
         for s in episode.iter().step_by(20) {
@@ -78,6 +117,9 @@ fn main() {
                 critic_value(policy, o, &mean),
                 rollout(policy, env, best[0], &mut rng),
                 rollout(policy, env, mean[0], &mut rng),
+                draws_tau(policy, o, env, &mut rng),
+                input_gradient(policy, o, &mean).0,
+                input_gradient(policy, o, &mean).1.abs(),
             ];
             for (t, x) in sums.iter_mut().zip(row) {
                 *t += x;
@@ -91,6 +133,8 @@ fn main() {
         "return_mean_action": last.mean_action_return, "return_best_of_10": last.best_of_n_return,
         "states": n, "abs_action_best": m[0], "abs_action_mean": m[1], "best_at_torque_bound": m[2],
         "critic_best": m[3], "critic_mean": m[4], "rollout_best": m[5], "rollout_mean": m[6],
+        "kendall_tau_critic_vs_rollout": m[7], "input_gradient_norm": m[8],
+        "abs_action_gradient": m[9], "params": extra,
     });
     println!("{out}");
 }
