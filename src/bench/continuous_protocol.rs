@@ -30,6 +30,7 @@ use super::plot::{heat_map, line_panels, Panel, Series};
 use super::stop_signal;
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
+use crate::rl::continuous::ac_bopah::CriticPenaltyBinding;
 use crate::rl::continuous::alpha::alpha_at;
 use crate::rl::continuous::behaviour_data::MEAN_ACTION_EPISODES;
 use crate::rl::continuous::features::RbfFeatures;
@@ -116,6 +117,10 @@ pub struct RunSummary {
     /// it existed have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_validation_probe: Option<ValidationProbe>,
+    /// How hard the critics' gradient penalty bound at the last evaluation (KLAC, AC-BOPAH;
+    /// runs kept before it existed have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_gradient_penalty: Option<CriticPenaltyBinding>,
 }
 
 /// What the alpha(s) heat map of an AC-BOPAH run needs: xi, the RBF features and the
@@ -825,6 +830,7 @@ fn run_or_load(
                 .and_then(|p| p.trainer_hypergradient())
                 .map(<[f64]>::to_vec),
             final_validation_probe: report.validation_probe.clone(),
+            final_gradient_penalty: report.validation_curve.last().and_then(|c| c.gradient_penalty),
         },
         alpha_map: AlphaMap::of(&report),
     };
@@ -903,6 +909,7 @@ mod tests {
             final_is_estimate: None,
             final_hypergradient: None,
             final_validation_probe: None,
+            final_gradient_penalty: None,
         };
         let (a, b) = (run(0, &[1.0, 2.0, 3.0, 4.0]), run(1, &[3.0, 6.0, 9.0, 12.0]));
         let curve = moving_average_curve(&[&a, &b], &[10, 20, 30, 40], 2);

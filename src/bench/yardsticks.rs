@@ -210,6 +210,7 @@ mod tests {
             final_is_estimate: None,
             final_hypergradient: None,
             final_validation_probe: None,
+            final_gradient_penalty: None,
         }
     }
 

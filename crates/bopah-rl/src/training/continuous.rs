@@ -22,8 +22,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{default_centres, ContinuousAlgorithm, ContinuousJobSpec, Profile};
 use crate::rl::continuous::ac_bopah::{
-    AcBopah, AcBopahConfig, AlphaFeatures, HypergradientConfig, HypergradientProgress, Transitions,
-    ValidationTrajectory,
+    AcBopah, AcBopahConfig, AlphaFeatures, CriticPenaltyBinding, HypergradientConfig, HypergradientProgress,
+    Transitions, ValidationTrajectory,
 };
 use crate::rl::continuous::alpha::AlphaParameters;
 use crate::rl::continuous::bcq::{Bcq, BcqConfig};
@@ -65,7 +65,14 @@ pub struct ContinuousCurvePoint {
     pub is_estimate: Option<f64>,
     /// Mean of `xi` (AC-BOPAH) or the fixed alpha (KLAC).
     pub xi_mean: Option<f64>,
+    /// How hard the critics' gradient penalty binds, at the first [`PENALTY_BINDING_ROWS`]
+    /// samples of each critic's data (KLAC, AC-BOPAH; absent from records made before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gradient_penalty: Option<CriticPenaltyBinding>,
 }
+
+/// Samples at which [`ContinuousCurvePoint::gradient_penalty`] is read.
+pub const PENALTY_BINDING_ROWS: usize = 1000;
 
 /// A true evaluation in the environment, under both yardsticks from the same start states.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
@@ -783,6 +790,7 @@ pub fn run_continuous_job_in(
                     critic_estimate: a.alpha.is_learned().then_some(critic),
                     is_estimate: Some(is),
                     xi_mean: Some(xi.iter().sum::<f64>() / xi.len() as f64),
+                    gradient_penalty: Some(a.penalty_binding(&prepared.train, &prepared.valid, PENALTY_BINDING_ROWS)),
                 });
             }
             if let Some(env) = evaluation.as_deref_mut() {

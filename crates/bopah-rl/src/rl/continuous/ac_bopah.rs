@@ -33,6 +33,7 @@ use super::features::RbfFeatures;
 use super::hypergradient::{clipped_is_return, clipped_state_weights, state_hypergradient, ImportanceWeights};
 use super::klac::kl_regularised_actor_loss_gradient_with;
 use super::mlp::{polyak, squared_error_gradient, total_squared_error_gradient, Mlp, MlpTape};
+use super::penalty_binding::{penalty_binding, PenaltyBinding};
 use super::standard_normal;
 use super::tanh_gaussian::{clamp_log_std, gaussian_kl, log_prob_of, sample};
 pub use super::transitions::Transitions;
@@ -345,6 +346,15 @@ impl Critic {
     pub fn lcb_of(&self, heads: &[f32], kappa: f32) -> Vec<f32> {
         vector_lower_confidence_bound(heads, self.q.len(), self.q.outputs, kappa)
     }
+}
+
+/// How hard the gradient penalty binds on each critic's Q heads ([`AcBopah::penalty_binding`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
+pub struct CriticPenaltyBinding {
+    pub reward: Option<PenaltyBinding>,
+    pub kl: Option<PenaltyBinding>,
+    /// None where alpha is fixed (KLAC has no valid critic).
+    pub valid: Option<PenaltyBinding>,
 }
 
 /// The critics at policy actions drawn at some states of a validation trajectory
@@ -877,6 +887,27 @@ impl AcBopah {
         }
         let n = picked.max(1) as f64;
         ControlFlow::Continue(total.into_iter().map(|t| t / n).collect())
+    }
+
+    /// How hard the gradient penalty binds on the Q heads ([`super::penalty_binding`]) at the
+    /// first `rows` samples of `train` (reward and KL critics) and of `valid` (the valid critic,
+    /// where alpha is learned), with their logged actions. Reads the networks only.
+    pub fn penalty_binding(&self, train: &Transitions, valid: &Transitions, rows: usize) -> CriticPenaltyBinding {
+        let at = |critic: &Critic, t: &Transitions| {
+            let (coefficient_threshold, n) = (critic.q.gradient_penalty?, rows.min(t.rewards.len()));
+            let (od, ad) = (t.observation_dim, t.action_dim);
+            let x = rows_with(&t.observations[..n * od], od, &t.actions[..n * ad], ad);
+            penalty_binding(&critic.q.heads, &x, n, coefficient_threshold.1)
+        };
+        CriticPenaltyBinding {
+            reward: at(&self.reward, train),
+            kl: at(&self.kl, train),
+            valid: if self.alpha.is_learned() {
+                at(&self.valid, valid)
+            } else {
+                None
+            },
+        }
     }
 
     /// The two validation-return estimates: the valid critic's mean `V_valid(s_0)` over the

@@ -5,7 +5,8 @@
 //! fixed-alpha case; `behaviour_model` is BC, `vae` VAE-BC, `bcq` and `bear` the
 //! support-constrained baselines (on the critics of `q_critics`), `sac` the online behaviour policy;
 //! `policy` is what is served and `checkpoint` what is saved; `validation_probe` reads the
-//! validation signal at the end of a run; `subnormals` flushes subnormal
+//! validation signal at the end of a run, `penalty_binding` how hard the critics' gradient
+//! penalty binds; `subnormals` flushes subnormal
 //! floats to zero while a job trains.
 
 pub mod ac_bopah;
@@ -22,6 +23,7 @@ pub mod hypergradient;
 pub mod klac;
 pub mod matmul;
 pub mod mlp;
+pub mod penalty_binding;
 pub mod policy;
 pub mod q_critics;
 pub mod sac;
