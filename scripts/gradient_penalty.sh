@@ -12,16 +12,31 @@
 #
 #   scripts/gradient_penalty.sh              start (or resume); log in target/gradient-penalty.log
 #   scripts/gradient_penalty.sh --kept-only  tables and plots from the kept runs
+#   scripts/gradient_penalty.sh conservative [--kept-only]  AC-BOPAH and single-alpha with
+#       valid_conservatism 10 as well (docs/results/gradient-penalty/lipschitz-300-beta10): at
+#       lipschitz 300 alone the valid critic still points alpha below the return's peak
 set -euo pipefail
 cd "$(dirname "$0")/.."
+name=gradient-penalty
 out=docs/results/gradient-penalty/lipschitz-300
+algorithms=ac-bopah,ac-bopah-single,klac
+klac=(--klac-alphas 1,10)
+params='{"lipschitz": 300}'
+if [ "${1:-}" = conservative ]; then
+  shift
+  name=gradient-penalty-conservative
+  out=docs/results/gradient-penalty/lipschitz-300-beta10
+  algorithms=ac-bopah-single,ac-bopah
+  klac=()
+  params='{"lipschitz": 300, "valid_conservatism": 10}'
+fi
 mkdir -p "$out"
 # Figure 2's data where this machine has them (the same file either way; else SAC trains again).
 for f in behaviour.npz behaviour.json; do
   [ -f "$out/$f" ] || [ ! -f "docs/results/figure2/$f" ] || cp "docs/results/figure2/$f" "$out/$f"
 done
 scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
-exec scripts/background.sh gradient-penalty bench pendulum --behaviour-steps 7000 \
-  --algorithms ac-bopah,ac-bopah-single,klac --klac-alphas 1,10 --params '{"lipschitz": 300}' \
+exec scripts/background.sh "$name" bench pendulum --behaviour-steps 7000 \
+  --algorithms "$algorithms" "${klac[@]}" --params "$params" \
   --seeds "${GRADIENT_PENALTY_SEEDS:-5}" --steps 200000 --eval-interval 10000 --eval-episodes 30 \
   --jobs "${GRADIENT_PENALTY_JOBS:-2}" --out "$out" "$@"
