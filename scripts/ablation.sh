@@ -14,5 +14,4 @@
 #   ABLATION_JOBS=2 scripts/ablation.sh  runs in parallel (default 1)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
 exec scripts/background.sh ablation bench ablation --jobs "${ABLATION_JOBS:-1}" --out docs/results/ablation "$@"

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Run a resumable benchmark protocol of the freshly built target/release/bopah in the
 # background and at the lowest priority, or in the foreground with --kept-only (tables and
-# plots from the kept runs, nothing trained), with MuJoCo at hand (scripts/mujoco.sh). The
-# protocol scripts (figure2.sh, figure4.sh, ablation.sh, conservative_valid.sh) build the binary
-# (`--features bench,mujoco`, one build for all of them) and call this.
+# plots from the kept runs, nothing trained), with MuJoCo at hand (scripts/mujoco.sh). It builds
+# the binary first (`--features bench,mujoco`, one build for every protocol). The protocol
+# scripts (figure2.sh, figure4.sh, ablation.sh, conservative_valid.sh, gradient_penalty.sh)
+# call this.
 #
 #   scripts/background.sh NAME BOPAH_ARGS...
 #
@@ -27,6 +28,7 @@ if pid=$(pgrep -f "^([^ ]*/)?$bin " | head -1) && [ -n "$pid" ]; then
   echo "$name is already running as pid $pid (log: target/$name.log)" >&2
   exit 1
 fi
+scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
 mkdir -p "target/$name"
 cp target/release/bopah "$bin"
 if $kept_only; then

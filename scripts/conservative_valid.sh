@@ -33,7 +33,6 @@ case "$variant" in
       --eval-episodes 10) ;;
   *) protocol=(bench pendulum --behaviour-steps 7000 --steps 200000 --eval-episodes 30) ;;
 esac
-scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
 exec scripts/background.sh "conservative-$variant" "${protocol[@]}" \
   --algorithms "$algorithm" --params '{"valid_conservatism": 10}' \
   --seeds "${CONSERVATIVE_SEEDS:-5}" --eval-interval 10000 --jobs 1 --out "$out" "$@"

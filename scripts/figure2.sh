@@ -16,7 +16,6 @@
 #   FIGURE2_JOBS=2 scripts/figure2.sh  runs in parallel (default 1, beside Figure 4's one)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
 exec scripts/background.sh figure2 bench pendulum --behaviour-steps 7000 \
   --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear --klac-alphas 1,10 \
   --seeds 5 --steps 200000 --eval-interval 10000 --eval-episodes 30 --jobs "${FIGURE2_JOBS:-1}" \

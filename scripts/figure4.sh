@@ -19,7 +19,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 task=${1:-hopper-v4}
 [ $# -gt 0 ] && shift
-scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
 exec scripts/background.sh "figure4-$task" bench mujoco --env "$task" --episodes 1000 --behaviour-steps 500000 \
   --algorithms ac-bopah,ac-bopah-single,klac,bc,vae-bc,bcq,bear \
   --seeds 5 --steps 300000 --eval-interval 10000 --eval-episodes 10 --jobs "${FIGURE4_JOBS:-1}" \

@@ -35,7 +35,6 @@ mkdir -p "$out"
 for f in behaviour.npz behaviour.json; do
   [ -f "$out/$f" ] || [ ! -f "docs/results/figure2/$f" ] || cp "docs/results/figure2/$f" "$out/$f"
 done
-scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
 exec scripts/background.sh "$name" bench pendulum --behaviour-steps 7000 \
   --algorithms "$algorithms" "${klac[@]}" --params "$params" \
   --seeds "${GRADIENT_PENALTY_SEEDS:-5}" --steps 200000 --eval-interval 10000 --eval-episodes 30 \
