@@ -894,10 +894,10 @@ impl AcBopah {
     /// where alpha is learned), with their logged actions. Reads the networks only.
     pub fn penalty_binding(&self, train: &Transitions, valid: &Transitions, rows: usize) -> CriticPenaltyBinding {
         let at = |critic: &Critic, t: &Transitions| {
-            let (coefficient_threshold, n) = (critic.q.gradient_penalty?, rows.min(t.rewards.len()));
-            let (od, ad) = (t.observation_dim, t.action_dim);
+            let (_, threshold) = critic.q.gradient_penalty?;
+            let (n, od, ad) = (rows.min(t.rewards.len()), t.observation_dim, t.action_dim);
             let x = rows_with(&t.observations[..n * od], od, &t.actions[..n * ad], ad);
-            penalty_binding(&critic.q.heads, &x, n, coefficient_threshold.1)
+            penalty_binding(&critic.q.heads, &x, n, threshold)
         };
         CriticPenaltyBinding {
             reward: at(&self.reward, train),
