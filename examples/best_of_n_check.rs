@@ -10,7 +10,8 @@
 //!
 //! `cargo run --release --example best_of_n_check -- [STEPS] [PARAMS]` (default 10,000 and
 //! `{}`); `PARAMS` is a JSON object of job parameters over the run's (for example
-//! `{"lipschitz": 1e9}`, the gradient penalty off in effect).
+//! `{"lipschitz": 1e9}`, the gradient penalty off in effect). The run is at the authors'
+//! `lipschitz: 30`, as the benchmarks are, unless `PARAMS` says otherwise.
 
 use std::ops::ControlFlow;
 
@@ -85,7 +86,7 @@ fn main() {
     let data = bopah::rl::continuous::behaviour_data::behaviour_episodes(PendulumVersion::V1, 7000, 200, 0);
     let dataset = bopah::data::continuous::ContinuousDataset::from_collected(&data.episodes);
     let mut params = json!({"alpha": 10, "steps": steps, "environment": "pendulum-v1", "max_action": 2.0,
-                        "eval_interval": steps, "eval_episodes": 10});
+                        "eval_interval": steps, "eval_episodes": 10, "lipschitz": 30});
     params.as_object_mut().expect("an object").extend(extra.clone());
     let spec = bopah::data::continuous_params::continuous_job_spec(Algorithm::Klac, &params, 200).unwrap();
     let checkpoints = Checkpointing {

@@ -27,7 +27,8 @@
 //! `cargo run --release --example true_hypergradient_check -- [STEPS] [ALPHAS] [SEEDS] [PARAMS]
 //! [EPISODES]` (defaults 50000, 1,3,10,30, 0, `{}` and 10); prints one JSON object per seed and
 //! alpha. `PARAMS` is a JSON object of job parameters added to the run's (for example
-//! `{"valid_conservatism": 10}`); `EPISODES` is the number of on-policy episodes of the true
+//! `{"valid_conservatism": 10}`; the runs are at the authors' `lipschitz: 30`, as the benchmarks
+//! are, unless it says otherwise); `EPISODES` is the number of on-policy episodes of the true
 //! hypergradient (0 skips it: with alpha frozen, a parameter of the valid critic alone leaves
 //! the policy, its returns and the true hypergradient as they were, bit for bit).
 
@@ -138,7 +139,7 @@ fn main() {
         let started = std::time::Instant::now();
         let mut params = json!({"profile": "paper", "alpha_init": alpha, "hypergradient_warmup": steps + 1,
                                 "steps": steps, "environment": "pendulum-v1", "max_action": 2.0,
-                                "eval_interval": steps, "eval_episodes": 30});
+                                "eval_interval": steps, "eval_episodes": 30, "lipschitz": 30});
         params.as_object_mut().expect("an object").extend(extra.clone());
         let spec = bopah::data::continuous_params::continuous_job_spec(Algorithm::AcBopahSingle, &params, 1000)
             .expect("a valid job");

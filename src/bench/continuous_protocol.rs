@@ -601,8 +601,9 @@ fn in_order<T: Send>(order: &[usize], jobs: usize, work: impl Fn(usize) -> T + S
     done.into_iter().map(|(_, t)| t).collect()
 }
 
-/// The job one run of `label` trains: the protocol's settings plus those of `cfg.params`
-/// that its algorithm takes, then (for a variant) the variant's own params.
+/// The job one run of `label` trains: the protocol's settings, the paper's settings for the
+/// task ([`ContinuousTask::authors_settings`]), then those of `cfg.params` that its algorithm
+/// takes, then (for a variant) the variant's own params; each only where the algorithm takes it.
 pub fn job_spec(cfg: &ContinuousBench, label: &str, episodes: usize) -> Result<ContinuousJobSpec> {
     let variant = cfg.variants.iter().find(|v| v.label == label);
     let algorithm: Algorithm = match variant {
@@ -619,7 +620,8 @@ pub fn job_spec(cfg: &ContinuousBench, label: &str, episodes: usize) -> Result<C
         p.insert("environment".into(), env.into());
     }
     let own = variant.map(|v| &v.params);
-    for extra in [Some(&cfg.params), own].into_iter().flatten() {
+    let authors = cfg.task.authors_settings();
+    for extra in [Some(&authors), Some(&cfg.params), own].into_iter().flatten() {
         if let (Some(extra), Some(p)) = (extra.as_object(), params.as_object_mut()) {
             for (k, v) in extra {
                 if takes_parameter(algorithm, k) {
@@ -848,8 +850,55 @@ fn run_or_load(
 #[cfg(test)]
 mod tests {
     use super::{
-        in_order, moving_average_curve, same_run, stop_report, wall_time, EvaluationPoint, RunSummary, Stopped,
+        in_order, job_spec, moving_average_curve, same_run, stop_report, wall_time, ContinuousBench, EvaluationPoint,
+        RunSummary, Stopped,
     };
+    use crate::bench::continuous_task::ContinuousTask;
+    use crate::data::continuous_params::{continuous_job_spec, DEFAULT_LIPSCHITZ};
+    use crate::rl::envs::pendulum::PendulumVersion;
+    use serde_json::{json, Value};
+
+    fn pendulum_bench(params: Value) -> ContinuousBench {
+        ContinuousBench {
+            task: ContinuousTask::Pendulum(PendulumVersion::V1),
+            episodes: 10,
+            behaviour_steps: 10,
+            algorithms: vec!["ac-bopah".into()],
+            seeds: 1,
+            steps: 100,
+            eval_interval: 10,
+            eval_episodes: 1,
+            params,
+            variants: Vec::new(),
+            jobs: 1,
+            out: "unused".into(),
+            kept_only: false,
+        }
+    }
+
+    #[test]
+    fn the_benchmarks_run_at_the_authors_settings_where_the_job_defaults_left_them() {
+        let job = continuous_job_spec("ac-bopah".parse().unwrap(), &Value::Null, 10).unwrap();
+        assert_eq!((job.lipschitz, DEFAULT_LIPSCHITZ), (300.0, 300.0));
+        let bench = job_spec(&pendulum_bench(json!({})), "ac-bopah", 10).unwrap();
+        assert_eq!((bench.lipschitz, bench.valid_conservatism), (30.0, 0.0));
+        // BC has no penalty: its spec (and so the kept BC runs' fingerprint) is the job's own.
+        let protocol = json!({"steps": 100, "eval_interval": 10, "eval_episodes": 1, "max_action": 2.0,
+                              "environment": "pendulum-v1"});
+        let bc = continuous_job_spec("bc".parse().unwrap(), &protocol, 10).unwrap();
+        assert_eq!(
+            job_spec(&pendulum_bench(json!({})), "bc", 10).unwrap().fingerprint(0),
+            bc.fingerprint(0)
+        );
+        assert_eq!(bc.lipschitz, 30.0);
+        let over = job_spec(
+            &pendulum_bench(json!({"lipschitz": 300, "valid_conservatism": 10})),
+            "ac-bopah",
+            10,
+        )
+        .unwrap();
+        assert_eq!((over.lipschitz, over.valid_conservatism), (300.0, 10.0));
+    }
 
     #[test]
     fn a_stop_names_the_runs_it_checkpointed_and_counts_the_rest() {

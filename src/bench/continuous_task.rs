@@ -59,6 +59,27 @@ impl ContinuousTask {
         }
     }
 
+    /// The paper's settings that the service's job defaults no longer follow, under every run of
+    /// a benchmark on this task (a benchmark's `--params` go over them): the authors' gradient
+    /// penalty `lipschitz` (30; 100 on Walker2d) and the paper's valid critic
+    /// (`valid_conservatism` 0). The benchmarks reproduce the paper, and their kept runs keep
+    /// matching; the job defaults are the ones the evidence chose (docs/api.md).
+    pub fn authors_settings(&self) -> serde_json::Value {
+        let lipschitz = match self {
+            ContinuousTask::Pendulum(_) => 30.0,
+            #[cfg(feature = "mujoco")]
+            ContinuousTask::Mujoco { task, .. } => {
+                use crate::rl::envs::mujoco::MujocoTask;
+                if matches!(task, MujocoTask::Walker2dV4 | MujocoTask::Walker2dV5) {
+                    100.0
+                } else {
+                    30.0
+                }
+            }
+        };
+        serde_json::json!({"lipschitz": lipschitz, "valid_conservatism": 0.0})
+    }
+
     /// The job parameter `environment` (only Pendulum's: a job evaluates in it by itself).
     pub fn job_environment(&self) -> Option<&'static str> {
         self.is_pendulum().then(|| self.name())

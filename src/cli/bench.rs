@@ -611,16 +611,13 @@ fn bench_pendulum(a: PendulumArgs) -> Result<Option<serde_json::Value>, CliError
 }
 
 /// `bopah bench mujoco`: the protocol's own settings for the task (KLAC at alpha 1; the
-/// gradient penalty's Lipschitz constant 100 on Walker2d), under the flags' `--params`.
+/// authors' gradient penalty, `ContinuousTask::authors_settings`), under the flags' `--params`.
 #[cfg(feature = "mujoco")]
 fn bench_mujoco(a: MujocoArgs) -> Result<Option<serde_json::Value>, CliError> {
     use crate::rl::envs::mujoco::MujocoTask;
     let task: MujocoTask = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
     check_mujoco_assets(task, &a.data.mujoco_assets)?;
     let mut params = json!({"alpha": 1.0});
-    if matches!(task, MujocoTask::Walker2dV4 | MujocoTask::Walker2dV5) {
-        params["lipschitz"] = json!(100.0);
-    }
     for (k, v) in extra_params(&a.protocol.params, &protocol_algorithms(&a.protocol))?
         .as_object()
         .into_iter()

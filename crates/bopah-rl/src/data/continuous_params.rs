@@ -110,6 +110,10 @@ pub struct ContinuousJobSpec {
     /// States per trajectory at which the hypergradient's covariances are estimated; `None`:
     /// all (the authors' estimator).
     pub hypergradient_states: Option<usize>,
+    /// `L` of the critics' gradient penalty (threshold `L sqrt(input dim)`). 300 by default,
+    /// where it no longer binds on Pendulum's reward critic; the authors' 30 binds there on
+    /// almost every sample and turns the critic's ranking of actions around (docs/results.md,
+    /// "The gradient penalty"). The benchmarks run at the authors' values.
     pub lipschitz: f64,
     pub validation_fraction: f64,
     /// Known environment for true evaluation returns.
@@ -528,7 +532,20 @@ pub fn continuous_job_spec(
         hypergradient_actions: integer(p, "hypergradient_actions", 20, 2, 10_000)? as usize,
         hypergradient_trajectories: trajectories,
         hypergradient_states: states,
-        lipschitz: number(p, "lipschitz", 30.0, |x| x > 0.0, "a positive number")?,
+        // BC, VAE-BC, BCQ and BEAR have no gradient penalty: their field keeps the former
+        // default, never read, so that their fingerprints (and the kept runs matched on them)
+        // stay as they were.
+        lipschitz: number(
+            p,
+            "lipschitz",
+            if takes_parameter(algorithm, "lipschitz") {
+                DEFAULT_LIPSCHITZ
+            } else {
+                30.0
+            },
+            |x| x > 0.0,
+            "a positive number",
+        )?,
         validation_fraction,
         environment,
         eval_interval: integer(p, "eval_interval", 10_000, 1, 100_000_000)?,
@@ -550,6 +567,9 @@ pub fn continuous_job_spec(
         details,
     })
 }
+
+/// The job default of `lipschitz` ([`ContinuousJobSpec::lipschitz`]).
+pub const DEFAULT_LIPSCHITZ: f64 = 300.0;
 
 #[cfg(test)]
 mod tests {
