@@ -2,7 +2,7 @@
 //! norms against central finite differences of the network in f64, the pooled fraction above
 //! the threshold and the median ratio against a direct count, and a job's curve reading it for
 //! every critic (none above a threshold no gradient reaches, all above one every gradient
-//! passes; KLAC has no valid critic).
+//! passes; KLAC has no valid critic), and the job's cautions from it.
 
 use std::ops::ControlFlow;
 
@@ -12,6 +12,7 @@ use bopah::rl::continuous::behaviour_data::behaviour_episodes;
 use bopah::rl::continuous::mlp::{Mlp, MlpTape};
 use bopah::rl::continuous::penalty_binding::{input_gradient_norms, penalty_binding};
 use bopah::rl::envs::pendulum::PendulumVersion;
+use bopah::training::cautions::{cautions, CautionCode};
 use bopah::training::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -94,6 +95,13 @@ fn a_job_reads_the_binding_of_every_critic_at_each_evaluation() {
     for (lipschitz, want) in [(1e9, 0.0), (1e-9, 1.0)] {
         let report = run("ac-bopah", lipschitz);
         assert_eq!(report.validation_curve.len(), 2, "evaluations at steps 20 and 40");
+        // The result's cautions: one per critic where every sample binds, none where none does.
+        let dim = report.policy.observation_dim() + report.policy.action_dim();
+        let c = cautions(&report.validation_curve, lipschitz, dim);
+        assert_eq!(c.len(), if want == 1.0 { 3 } else { 0 }, "{c:?}");
+        assert!(c
+            .iter()
+            .all(|c| c.code == CautionCode::GradientPenaltyBinds && c.message.contains("100%")));
         for point in &report.validation_curve {
             let reading = point.gradient_penalty.expect("AC-BOPAH's critics are penalised");
             for (critic, binding) in [("reward", reading.reward), ("kl", reading.kl), ("valid", reading.valid)] {

@@ -2,7 +2,7 @@
 //! and the job's [`JobThreads`], resuming from and writing the job's checkpoint file (also of
 //! the step it is at when the server shuts down, so the requeued job loses no step), then the
 //! policy file (`bopah.continuous-policy`, with the learned `alpha(s)` at the dataset's distinct
-//! states) and the job's result.
+//! states) and the job's result, with its cautions.
 
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -16,6 +16,7 @@ use crate::data::continuous_policy_file::{
     ActorNetwork, AlphaAtStates, ContinuousPolicyFile, LearnedAlphaFile, RankingFile, CONTINUOUS_POLICY_FORMAT,
 };
 use crate::store::files;
+use crate::training::cautions::cautions;
 use crate::training::continuous::{run_continuous_job_with, CheckpointProblem, Checkpointing, ContinuousReport};
 use crate::vocabulary::{Algorithm, DatasetKind};
 
@@ -29,6 +30,8 @@ pub struct ContinuousTrainer {
 struct ContinuousOutcome {
     report: ContinuousReport,
     alpha: Option<LearnedAlphaFile>,
+    /// The job's `lipschitz`, for the result's cautions.
+    lipschitz: f64,
 }
 
 impl Trainer for ContinuousTrainer {
@@ -73,7 +76,11 @@ impl Trainer for ContinuousTrainer {
         let report = run_continuous_job_with(&threads, &self.dataset, &self.spec, seed, &mut report, checkpoints)
             .map_err(|_| TrainError::Canceled)?;
         let alpha = alpha_file(&self.dataset, &report);
-        Ok(Box::new(ContinuousOutcome { report, alpha }))
+        Ok(Box::new(ContinuousOutcome {
+            report,
+            alpha,
+            lipschitz: self.spec.lipschitz,
+        }))
     }
 }
 
@@ -178,6 +185,7 @@ impl Trained for ContinuousOutcome {
             validation_curve: report.validation_curve.clone(),
             evaluations: report.evaluations.clone(),
             resumed_from_step: report.resumed_from,
+            cautions: cautions(&report.validation_curve, self.lipschitz, od + ad),
         };
         Ok(StoredPolicy {
             file: serde_json::to_vec(&file)?,

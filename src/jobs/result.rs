@@ -158,6 +158,10 @@ pub struct ContinuousJobResult {
     pub evaluations: Vec<crate::training::continuous::EvaluationPoint>,
     /// The checkpoint step the last attempt resumed from (null: it ran from step 0).
     pub resumed_from_step: Option<u64>,
+    /// What the run's own readings say to distrust, each with what to change (empty: none;
+    /// absent from results stored before it existed).
+    #[serde(default)]
+    pub cautions: Vec<crate::training::cautions::Caution>,
 }
 
 /// What `GET /v1/jobs/{id}/result` returns: a tabular or a continuous result.

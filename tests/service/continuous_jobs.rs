@@ -1,12 +1,13 @@
 //! Continuous-control jobs through the service: AC-BOPAH, its single-alpha variant, KLAC, BC,
 //! VAE-BC, BCQ and BEAR trained on uploaded Pendulum behaviour data; each result and policy
-//! file against the library run of the same job; act in sample, mean and distribution modes
+//! file (and the result's cautions) against the library run of the same job; act in sample, mean and distribution modes
 //! against a forward pass of the downloaded networks computed here; and refusals that store
 //! nothing.
 
 use bopah::data::continuous::parse_jsonl;
 use bopah::data::continuous_params::continuous_job_spec;
 use bopah::data::limits::DatasetLimits;
+use bopah::training::cautions::cautions as cautions_of;
 use bopah::training::continuous::run_continuous_job;
 use rand::SeedableRng;
 use serde_json::{json, Value};
@@ -102,7 +103,8 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
             "ac-bopah-single",
             small(json!({"h_f": 50, "hypergradient_warmup": 100, "profile": "reference"})),
         ),
-        ("klac", small(json!({"alpha": 3.0}))),
+        // A gradient penalty that binds on every sample: the result cautions about it.
+        ("klac", small(json!({"alpha": 3.0, "lipschitz": 1e-9}))),
         ("bc", small(json!({}))),
         ("vae-bc", small(json!({"hidden": 24}))),
         ("bcq", small(json!({"vae_hidden": 24, "phi": 0.2}))),
@@ -137,6 +139,22 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
         .unwrap();
         let served: Vec<f32> = floats(&file["actor"]["params"]).iter().map(|&x| x as f32).collect();
         assert_eq!(served, report.policy.actor.params, "{alg}: actor parameters");
+        let cautions = result["cautions"].as_array().unwrap();
+        let binds = cautions
+            .iter()
+            .filter(|c| c["code"] == "gradient_penalty_binds")
+            .count();
+        // KLAC's reward and KL critics; nobody else's at the default lipschitz 300.
+        assert_eq!(
+            (cautions.len(), binds),
+            if *alg == "klac" { (2, 2) } else { (0, 0) },
+            "{alg}: {cautions:?}"
+        );
+        let dim = report.policy.observation_dim() + report.policy.action_dim();
+        assert_eq!(
+            result["cautions"],
+            serde_json::to_value(cautions_of(&report.validation_curve, spec.lipschitz, dim)).unwrap()
+        );
         let evals: Vec<u64> = result["evaluations"]
             .as_array()
             .unwrap()

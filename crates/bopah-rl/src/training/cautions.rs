@@ -1,0 +1,118 @@
+//! What a finished continuous job cautions its user about: readings of the run which say that
+//! its policy deserves less trust than its curves suggest, each with what to change.
+//!
+//! One so far: the critics' gradient penalty (§6.2's critics with the authors'
+//! `c mean max(||dQ/d[s, a]|| - L sqrt(dim), 0)^2`) binding on most samples of a critic at the
+//! last evaluation ([`ContinuousCurvePoint::gradient_penalty`]). Held at the threshold, a critic
+//! whose own slope is steeper no longer follows its targets' shape: on Pendulum at the authors'
+//! `L = 30` the reward critic then ranked a state's actions against their true order, which
+//! turned the best-of-n rule and the actor's objective (eq. 16) around (docs/results.md, "The
+//! gradient penalty binds on Pendulum").
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::continuous::ContinuousCurvePoint;
+use crate::rl::continuous::penalty_binding::PenaltyBinding;
+
+/// A critic is cautioned about where more than this fraction of its samples has an input
+/// gradient above the penalty's threshold.
+pub const BINDING_FRACTION: f64 = 0.5;
+
+/// What a caution is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CautionCode {
+    /// The gradient penalty binds on most of a critic's samples (`lipschitz` too small).
+    GradientPenaltyBinds,
+}
+
+/// One caution: a code for scripts, a sentence for people.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Caution {
+    pub code: CautionCode,
+    /// What was read, what it means and what to change.
+    pub message: String,
+}
+
+/// The cautions of a run whose validation curve is `curve`, trained with the penalty's
+/// `lipschitz` over inputs of `input_dim` coordinates (observation and action): one per critic
+/// on which the penalty binds at the last point that read it.
+pub fn cautions(curve: &[ContinuousCurvePoint], lipschitz: f64, input_dim: usize) -> Vec<Caution> {
+    let Some(point) = curve.iter().rev().find(|p| p.gradient_penalty.is_some()) else {
+        return Vec::new();
+    };
+    let binding = point.gradient_penalty.expect("found above");
+    let threshold = lipschitz * (input_dim as f64).sqrt();
+    [("reward", binding.reward), ("KL", binding.kl), ("valid", binding.valid)]
+        .into_iter()
+        .filter_map(|(critic, b)| Some((critic, b?)))
+        .filter(|(_, b)| b.above_threshold > BINDING_FRACTION)
+        .map(|(critic, b): (&str, PenaltyBinding)| Caution {
+            code: CautionCode::GradientPenaltyBinds,
+            message: format!(
+                "the gradient penalty binds on {:.0}% of the {critic} critic's samples at step {} (median \
+             input-gradient norm {:.2} times the threshold lipschitz sqrt(dim) = {lipschitz} sqrt({input_dim}) = \
+             {threshold:.1}): held there, the critic cannot follow its targets' slope and may rank actions \
+             against their true order; train again with a larger `lipschitz` (on Pendulum the authors' 30 \
+             bound the reward critic this way and 300 did not)",
+                100.0 * b.above_threshold,
+                point.step,
+                b.median_norm_ratio,
+            ),
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rl::continuous::ac_bopah::CriticPenaltyBinding;
+
+    fn point(step: u64, reward: f64, kl: f64, valid: Option<f64>) -> ContinuousCurvePoint {
+        let b = |above| PenaltyBinding {
+            above_threshold: above,
+            median_norm_ratio: 0.5 + above,
+        };
+        ContinuousCurvePoint {
+            step,
+            critic_estimate: None,
+            is_estimate: None,
+            xi_mean: None,
+            gradient_penalty: Some(CriticPenaltyBinding {
+                reward: Some(b(reward)),
+                kl: Some(b(kl)),
+                valid: valid.map(b),
+            }),
+        }
+    }
+
+    #[test]
+    fn a_critic_is_cautioned_about_where_most_of_its_samples_pass_the_threshold_at_the_last_reading() {
+        // Earlier points do not count: only the last reading.
+        let mut curve = vec![point(10, 0.9, 0.9, Some(0.9)), point(20, 0.97, 0.5, Some(0.2))];
+        let c = cautions(&curve, 30.0, 4);
+        assert_eq!(c.len(), 1, "{c:?}");
+        assert_eq!(c[0].code, CautionCode::GradientPenaltyBinds);
+        for part in ["97%", "reward critic", "step 20", "1.47 times", "= 60.0", "`lipschitz`"] {
+            assert!(c[0].message.contains(part), "{part}: {}", c[0].message);
+        }
+        // Exactly at the fraction is not more than it.
+        assert!(!c[0].message.contains("KL"));
+        // A last point without a reading (BC-like) defers to the one before it.
+        curve.push(ContinuousCurvePoint {
+            gradient_penalty: None,
+            ..point(30, 0.0, 0.0, None)
+        });
+        assert_eq!(cautions(&curve, 30.0, 4), c);
+        let all = cautions(&[point(10, 0.6, 0.7, Some(0.8))], 30.0, 4);
+        let critics: Vec<bool> = ["reward", "KL", "valid"]
+            .iter()
+            .zip(&all)
+            .map(|(name, c)| c.message.contains(&format!("of the {name} critic's")))
+            .collect();
+        assert_eq!(critics, [true, true, true]);
+        assert!(cautions(&[point(10, 0.1, 0.0, None)], 30.0, 4).is_empty());
+        assert!(cautions(&[], 30.0, 4).is_empty());
+    }
+}
