@@ -6,7 +6,11 @@
 # scripts (figure2.sh, figure4.sh, ablation.sh, conservative_valid.sh, gradient_penalty.sh)
 # call this.
 #
-#   scripts/background.sh NAME BOPAH_ARGS...
+#   scripts/background.sh [--data-from DIR] NAME BOPAH_ARGS...
+#
+# --data-from DIR: another protocol's folder whose behaviour data (behaviour.npz, behaviour.json)
+# this one's `--out` folder takes where it has none: the same file either way (the data are
+# seed 0's), and without them SAC trains again.
 #
 # The binary is copied to target/NAME/bopah first, so that later builds do not replace it under
 # the running protocol; the log is target/NAME.log. A protocol already running from that copy is
@@ -14,8 +18,26 @@
 # (SIGTERM): the run in flight checkpoints the step it is at, then the process exits.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+data_from=
+if [ "${1:-}" = --data-from ]; then
+  data_from=$2
+  shift 2
+fi
 name=$1
 shift
+if [ -n "$data_from" ]; then
+  out=
+  prev=
+  for a in "$@"; do
+    [ "$prev" = --out ] && out=$a
+    prev=$a
+  done
+  [ -n "$out" ] || { echo "--data-from needs the protocol's --out" >&2; exit 2; }
+  mkdir -p "$out"
+  for f in behaviour.npz behaviour.json; do
+    [ -f "$out/$f" ] || [ ! -f "$data_from/$f" ] || cp "$data_from/$f" "$out/$f"
+  done
+fi
 bin="target/$name/bopah"
 kept_only=false
 for a in "$@"; do

@@ -23,16 +23,14 @@ esac
 out="docs/results/conservative-valid/$variant-beta10"
 case "$variant" in
   hopper-*)
-    # Figure 4's Hopper data: copied from its protocol's folder where that has them (the same
-    # file either way; without them SAC trains again, about 6 minutes).
-    mkdir -p "$out"
-    for f in behaviour.npz behaviour.json; do
-      [ -f "$out/$f" ] || [ ! -f "docs/results/figure4/hopper-v4/$f" ] || cp "docs/results/figure4/hopper-v4/$f" "$out/$f"
-    done
+    # Figure 4's Hopper data, from its protocol's folder where that has them.
+    data=(--data-from docs/results/figure4/hopper-v4)
     protocol=(bench mujoco --env hopper-v4 --episodes 1000 --behaviour-steps 500000 --steps 300000
       --eval-episodes 10) ;;
-  *) protocol=(bench pendulum --behaviour-steps 7000 --steps 200000 --eval-episodes 30) ;;
+  *)
+    data=()
+    protocol=(bench pendulum --behaviour-steps 7000 --steps 200000 --eval-episodes 30) ;;
 esac
-exec scripts/background.sh "conservative-$variant" "${protocol[@]}" \
+exec scripts/background.sh "${data[@]}" "conservative-$variant" "${protocol[@]}" \
   --algorithms "$algorithm" --params '{"valid_conservatism": 10}' \
   --seeds "${CONSERVATIVE_SEEDS:-5}" --eval-interval 10000 --jobs 1 --out "$out" "$@"

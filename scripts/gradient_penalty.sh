@@ -30,12 +30,8 @@ if [ "${1:-}" = conservative ]; then
   klac=()
   params='{"lipschitz": 300, "valid_conservatism": 10}'
 fi
-mkdir -p "$out"
-# Figure 2's data where this machine has them (the same file either way; else SAC trains again).
-for f in behaviour.npz behaviour.json; do
-  [ -f "$out/$f" ] || [ ! -f "docs/results/figure2/$f" ] || cp "docs/results/figure2/$f" "$out/$f"
-done
-exec scripts/background.sh "$name" bench pendulum --behaviour-steps 7000 \
+# Figure 2's data where this machine has them.
+exec scripts/background.sh --data-from docs/results/figure2 "$name" bench pendulum --behaviour-steps 7000 \
   --algorithms "$algorithms" "${klac[@]}" --params "$params" \
   --seeds "${GRADIENT_PENALTY_SEEDS:-5}" --steps 200000 --eval-interval 10000 --eval-episodes 30 \
   --jobs "${GRADIENT_PENALTY_JOBS:-2}" --out "$out" "$@"
