@@ -6,7 +6,9 @@
 //! observation). Also how large the chosen actions are (are they at the torque bounds?), and
 //! whether the critic orders 10 draws of `pi` at a state as their rollouts do: Kendall's tau
 //! between the two, averaged over the states (0: no better than chance); and the reward critic's
-//! input gradient there (its norm, which the gradient penalty holds near `L sqrt(dim)`).
+//! input gradient there (its norm, which the gradient penalty holds near `L sqrt(dim)`). Also the
+//! rollouts of the best of 10 fresh draws ranked by the heads' mean minus 0, 1 and 2 of their
+//! standard deviations: does a pessimistic ranking pick better actions?
 //!
 //! `cargo run --release --example best_of_n_check -- [STEPS] [PARAMS]` (default 10,000 and
 //! `{}`); `PARAMS` is a JSON object of job parameters over the run's (for example
@@ -24,15 +26,41 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 
-/// The ranking's value of `a` (environment units) at observation `obs`.
+/// The ranking's value of `a` (environment units) at observation `obs`: the mean of the reward
+/// critic's heads.
 fn critic_value(policy: &ContinuousPolicy, obs: &[f32], a: &[f32]) -> f64 {
+    critic_lcb(policy, obs, a, 0.0)
+}
+
+/// The mean minus `kappa` standard deviations of the reward critic's heads at `(obs, a)`.
+fn critic_lcb(policy: &ContinuousPolicy, obs: &[f32], a: &[f32], kappa: f64) -> f64 {
     let ranking = policy.ranking.as_ref().expect("KLAC ranks by its reward critic");
     let mut sa = policy.observations.apply(obs);
     sa.extend(a.iter().map(|x| x / policy.max_action));
     let mut tape = MlpTape::default();
-    let heads = std::iter::once(&ranking.critic).chain(&ranking.more_critics);
-    let total: f32 = heads.map(|h| h.forward(&sa, 1, &mut tape)[0]).sum();
-    f64::from(total) / (1 + ranking.more_critics.len()) as f64
+    let heads: Vec<f64> = std::iter::once(&ranking.critic)
+        .chain(&ranking.more_critics)
+        .map(|h| f64::from(h.forward(&sa, 1, &mut tape)[0]))
+        .collect();
+    let n = heads.len() as f64;
+    let mean = heads.iter().sum::<f64>() / n;
+    let std = (heads.iter().map(|q| (q - mean).powi(2)).sum::<f64>() / n).sqrt();
+    mean - kappa * std
+}
+
+/// Of 10 draws of `pi` at `obs`, the one with the largest `critic_lcb` at each of `kappas`.
+fn best_by_lcb(policy: &ContinuousPolicy, obs: &[f32], kappas: &[f64], rng: &mut ChaCha8Rng) -> Vec<f32> {
+    let draws: Vec<f32> = (0..10).map(|_| policy.act(obs, true, rng).action[0]).collect();
+    kappas
+        .iter()
+        .map(|&k| {
+            let value = |a: f32| critic_lcb(policy, obs, &[a], k);
+            draws
+                .iter()
+                .copied()
+                .fold(draws[0], |b, a| if value(a) > value(b) { a } else { b })
+        })
+        .collect()
 }
 
 /// Discounted return of `first`, then 60 mean actions, from `env`.
@@ -77,6 +105,9 @@ fn draws_tau(policy: &ContinuousPolicy, obs: &[f32], env: Pendulum, rng: &mut Ch
     concordant / pairs
 }
 
+/// The LCB widths the best of 10 is also ranked by (0: the heads' mean, the authors' rule).
+const LCB_KAPPAS: [f64; 3] = [0.0, 1.0, 2.0];
+
 fn main() {
     let steps: u64 = std::env::args().nth(1).map_or(10_000, |s| s.parse().expect("STEPS"));
     let extra: serde_json::Map<String, serde_json::Value> =
@@ -99,6 +130,7 @@ fn main() {
     let policy = &report.policy;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut sums = [0.0f64; 10];
+    let mut lcb_sums = [0.0f64; LCB_KAPPAS.len()];
     let mut n = 0.0;
     for episode in data.episodes.iter().step_by(10) {
         for s in episode.iter().step_by(20) {
@@ -122,6 +154,12 @@ fn main() {
                 input_gradient(policy, o, &mean).0,
                 input_gradient(policy, o, &mean).1.abs(),
             ];
+            // The same 10 draws ranked by the heads' mean and by LCBs one and two heads'
+            // standard deviations down, each rolled out.
+            let by_lcb = best_by_lcb(policy, o, &LCB_KAPPAS, &mut rng);
+            for (t, a) in lcb_sums.iter_mut().zip(by_lcb) {
+                *t += rollout(policy, env, a, &mut rng);
+            }
             for (t, x) in sums.iter_mut().zip(row) {
                 *t += x;
             }
@@ -136,6 +174,8 @@ fn main() {
         "critic_best": m[3], "critic_mean": m[4], "rollout_best": m[5], "rollout_mean": m[6],
         "kendall_tau_critic_vs_rollout": m[7], "input_gradient_norm": m[8],
         "abs_action_gradient": m[9], "params": extra,
+        "rollout_best_by_lcb": LCB_KAPPAS.iter().zip(lcb_sums).map(|(k, t)| json!({"kappa": k, "rollout": t / n}))
+            .collect::<Vec<_>>(),
     });
     println!("{out}");
 }

@@ -65,15 +65,16 @@ impl ContinuousTask {
     /// (`valid_conservatism` 0). The benchmarks reproduce the paper, and their kept runs keep
     /// matching; the job defaults are the ones the evidence chose (docs/api.md).
     pub fn authors_settings(&self) -> serde_json::Value {
+        use crate::data::continuous_params::AUTHORS_LIPSCHITZ;
         let lipschitz = match self {
-            ContinuousTask::Pendulum(_) => 30.0,
+            ContinuousTask::Pendulum(_) => AUTHORS_LIPSCHITZ,
             #[cfg(feature = "mujoco")]
             ContinuousTask::Mujoco { task, .. } => {
                 use crate::rl::envs::mujoco::MujocoTask;
                 if matches!(task, MujocoTask::Walker2dV4 | MujocoTask::Walker2dV5) {
                     100.0
                 } else {
-                    30.0
+                    AUTHORS_LIPSCHITZ
                 }
             }
         };

@@ -541,7 +541,7 @@ pub fn continuous_job_spec(
             if takes_parameter(algorithm, "lipschitz") {
                 DEFAULT_LIPSCHITZ
             } else {
-                30.0
+                AUTHORS_LIPSCHITZ
             },
             |x| x > 0.0,
             "a positive number",
@@ -570,6 +570,9 @@ pub fn continuous_job_spec(
 
 /// The job default of `lipschitz` ([`ContinuousJobSpec::lipschitz`]).
 pub const DEFAULT_LIPSCHITZ: f64 = 300.0;
+
+/// The authors' `lipschitz` (Walker2d aside: 100), the benchmarks' and the default before.
+pub const AUTHORS_LIPSCHITZ: f64 = 30.0;
 
 #[cfg(test)]
 mod tests {
