@@ -12,8 +12,9 @@
 # this one's `--out` folder takes where it has none: the same file either way (the data are
 # seed 0's), and without them SAC trains again.
 #
-# The binary is copied to target/NAME/bopah first, so that later builds do not replace it under
-# the running protocol; the log is target/NAME.log. A protocol already running from that copy is
+# With `--seeds A..B` (a share of the seeds, beside a process running the others) NAME becomes
+# NAME-seeds-A-B. The binary is copied to target/NAME/bopah first, so that later builds do not
+# replace it under the running protocol; the log is target/NAME.log. A protocol already running from that copy is
 # left alone (and this refuses, naming its pid). Stop one with `pkill -f target/NAME/bopah`
 # (SIGTERM): the run in flight checkpoints the step it is at, then the process exits.
 set -euo pipefail
@@ -38,6 +39,14 @@ if [ -n "$data_from" ]; then
     [ -f "$out/$f" ] || [ ! -f "$data_from/$f" ] || cp "$data_from/$f" "$out/$f"
   done
 fi
+# A share of a protocol's seeds (`--seeds A..B`) runs beside the rest under a name of its own.
+prev=
+for a in "$@"; do
+  if [ "$prev" = --seeds ] && [[ "$a" == *..* ]]; then
+    name="$name-seeds-${a/../-}"
+  fi
+  prev=$a
+done
 bin="target/$name/bopah"
 kept_only=false
 for a in "$@"; do

@@ -104,7 +104,7 @@ fn the_pendulum_bench_resumes_run_by_run() {
         episodes: 4,
         behaviour_steps: 200,
         algorithms: vec!["bc".into(), "ac-bopah".into()],
-        seeds: 2,
+        seeds: 0..2,
         steps,
         eval_interval: 10,
         eval_episodes: 1,
@@ -190,6 +190,35 @@ fn the_pendulum_bench_resumes_run_by_run() {
         ..cfg(40)
     });
     assert!(none.unwrap_err().to_string().contains("no run is kept"));
+    // A share of the seeds (`--seeds 1..2`, beside another process running seed 0) trains
+    // seed 1 alone, to the same numbers as the whole protocol's seed 1.
+    let share_dir = tempfile::tempdir().unwrap();
+    let share = pendulum(&ContinuousBench {
+        seeds: 1..2,
+        out: share_dir.path().to_path_buf(),
+        ..cfg(30)
+    })
+    .unwrap();
+    let kept_runs: Vec<String> = std::fs::read_dir(share_dir.path().join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(kept_runs.len(), 2, "{kept_runs:?}");
+    assert!(kept_runs.iter().all(|n| n.ends_with("-seed1.json")), "{kept_runs:?}");
+    assert_eq!(
+        (share["seeds"].as_u64(), share["first_seed"].as_u64()),
+        (Some(1), Some(1))
+    );
+    for (i, alg) in ["bc", "ac-bopah"].iter().enumerate() {
+        let whole = &longer["runs"][2 * i + 1];
+        assert_eq!(
+            (whole["algorithm"].as_str(), whole["seed"].as_u64()),
+            (Some(*alg), Some(1))
+        );
+        assert_eq!(share["runs"][i]["evaluations"], whole["evaluations"], "{alg} seed 1");
+    }
+    let plot = std::fs::read_to_string(share_dir.path().join("learning_curves.svg")).unwrap();
+    assert!(plot.contains("over seeds 1..2"), "the title names the share");
 }
 
 /// A run a stopped sitting left unfinished resumes from its checkpoint in `runs/` and ends
@@ -209,7 +238,7 @@ fn an_unfinished_pendulum_run_resumes_from_its_checkpoint() {
         episodes: 4,
         behaviour_steps: 200,
         algorithms: vec!["ac-bopah".into()],
-        seeds: 1,
+        seeds: 0..1,
         steps: 30,
         eval_interval: 10,
         eval_episodes: 1,
@@ -304,7 +333,7 @@ fn the_continuous_alpha_sweep_freezes_alpha_and_summarises_its_kept_runs() {
         episodes: 4,
         behaviour_steps: 200,
         algorithms: Vec::new(),
-        seeds: 2,
+        seeds: 0..2,
         steps: 20,
         eval_interval: 10,
         eval_episodes: 2,

@@ -572,6 +572,8 @@ mod bench_commands {
                 "--episodes",
             ),
             (vec!["bench", "pendulum", "--seeds", "0", "--out", &out], "--seeds"),
+            (vec!["bench", "pendulum", "--seeds", "3..3", "--out", &out], "--seeds"),
+            (vec!["bench", "mujoco", "--seeds", "2..x", "--out", &out], "--seeds"),
             (
                 vec!["bench", "pendulum", "--klac-alphas", "1,-3", "--out", &out],
                 "--klac-alphas",

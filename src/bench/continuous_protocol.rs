@@ -51,7 +51,8 @@ pub struct ContinuousBench {
     pub episodes: usize,
     pub behaviour_steps: usize,
     pub algorithms: Vec<String>,
-    pub seeds: u64,
+    /// The seeds run (and summarised): `0..5` for five, `2..4` for a later sitting's share.
+    pub seeds: std::ops::Range<u64>,
     pub steps: u64,
     pub eval_interval: u64,
     pub eval_episodes: usize,
@@ -279,9 +280,10 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     let (behaviour_mean, behaviour_std) = (behaviour.return_mean, behaviour.return_std);
     let dataset = ContinuousDataset::from_collected(&behaviour.episodes);
     let data_seconds = t.elapsed().as_secs_f64();
+    let seed_count = cfg.seeds.end.saturating_sub(cfg.seeds.start);
     let mut runs: Vec<(String, u64)> = Vec::new();
     for a in &cfg.algorithms {
-        for s in 0..cfg.seeds {
+        for s in cfg.seeds.clone() {
             runs.push((a.clone(), s));
         }
     }
@@ -355,10 +357,10 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
             );
         }
         series.push(Series {
-            label: if runs.len() as u64 == cfg.seeds {
+            label: if runs.len() as u64 == seed_count {
                 a.clone()
             } else {
-                format!("{a} ({} of {} seeds)", runs.len(), cfg.seeds)
+                format!("{a} ({} of {seed_count} seeds)", runs.len())
             },
             points: match window {
                 1 => points,
@@ -393,7 +395,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         &table,
         behaviour_mean,
         behaviour.mean_action_return,
-        cfg.seeds,
+        seed_count,
         cfg.steps,
     );
     summary.push_str(&format!(
@@ -413,9 +415,9 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
                     w => format!(", moving average of {w} evaluations"),
                 },
                 if missing.is_empty() {
-                    format!("{} seeds", cfg.seeds)
+                    seeds_named(&cfg.seeds, "")
                 } else {
-                    format!("the kept seeds of {}", cfg.seeds)
+                    seeds_named(&cfg.seeds, "the kept seeds of ")
                 },
             ),
             x_label: "training steps".into(),
@@ -454,7 +456,8 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         "behaviour_transitions": behaviour.episodes.iter().map(Vec::len).sum::<usize>(),
         "behaviour_training_returns": behaviour.training_returns,
         "steps": cfg.steps,
-        "seeds": cfg.seeds,
+        "seeds": seed_count,
+        "first_seed": cfg.seeds.start,
         "params": cfg.params,
         "summary": table,
         "yardsticks": yardsticks,
@@ -552,6 +555,17 @@ fn alpha_density_markdown(v: &Value) -> String {
 fn mean_and_std_error(values: &[f64]) -> (f64, f64) {
     let s = summarise(values);
     (s.mean, s.standard_error)
+}
+
+/// The seeds a plot's title names: `5 seeds` for `0..5`, `seeds 2..4` for a later share
+/// (`prefix` before either: `the kept seeds of 5`).
+fn seeds_named(seeds: &std::ops::Range<u64>, prefix: &str) -> String {
+    let n = seeds.end.saturating_sub(seeds.start);
+    match (seeds.start, prefix.is_empty()) {
+        (0, true) => format!("{n} seeds"),
+        (0, false) => format!("{prefix}{n}"),
+        (a, _) => format!("{prefix}seeds {a}..{}", seeds.end),
+    }
 }
 
 /// The summary as a Markdown table (what the README quotes).
@@ -864,7 +878,7 @@ mod tests {
             episodes: 10,
             behaviour_steps: 10,
             algorithms: vec!["ac-bopah".into()],
-            seeds: 1,
+            seeds: 0..1,
             steps: 100,
             eval_interval: 10,
             eval_episodes: 1,

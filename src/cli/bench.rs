@@ -17,6 +17,20 @@ fn positive_u64() -> clap::builder::RangedU64ValueParser<u64> {
     clap::value_parser!(u64).range(1..)
 }
 
+/// `--seeds` of a continuous protocol: `N` (at least 1) for `0..N`, or `A..B` with `A < B`.
+fn seed_range(text: &str) -> Result<std::ops::Range<u64>, String> {
+    let bad = || format!("expected a count N >= 1 or a range A..B with A < B, got '{text}'");
+    let number = |t: &str| t.trim().parse::<u64>().map_err(|_| bad());
+    let range = match text.split_once("..") {
+        Some((a, b)) => number(a)?..number(b)?,
+        None => 0..number(text)?,
+    };
+    if range.is_empty() {
+        return Err(bad());
+    }
+    Ok(range)
+}
+
 /// A finite number of seconds above 0 (refused naming the flag otherwise, negative ones too).
 fn positive_seconds(text: &str) -> Result<f64, String> {
     match text.trim().parse::<f64>() {
@@ -216,8 +230,10 @@ pub struct ProtocolArgs {
     /// the plain `klac` at its default (Figure 2's KLAC at 1, 100 and the hindsight best).
     #[arg(long, value_delimiter = ',')]
     klac_alphas: Vec<f64>,
-    #[arg(long, default_value_t = 5, value_parser = positive_u64())]
-    seeds: u64,
+    /// Seeds: `N` for seeds 0 to N-1, or `A..B` for A to B-1 (a share of a protocol that
+    /// another process, or a later sitting, runs beside the rest).
+    #[arg(long, default_value = "5", value_parser = seed_range)]
+    seeds: std::ops::Range<u64>,
     #[arg(long, default_value_t = 10_000, value_parser = positive_u64())]
     eval_interval: u64,
     /// Extra job params as a JSON object (e.g. '{"hypergradient_warmup": 5000}'), given to
@@ -669,7 +685,7 @@ fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<se
         episodes: a.data.episodes,
         behaviour_steps: a.data.behaviour_steps,
         algorithms: Vec::new(),
-        seeds: a.seeds,
+        seeds: 0..a.seeds,
         steps: a.steps,
         eval_interval: a.eval_interval,
         eval_episodes: a.eval_episodes,
@@ -710,7 +726,7 @@ fn bench_ablation(a: AblationArgs) -> Result<Option<serde_json::Value>, CliError
         episodes: a.data.episodes,
         behaviour_steps: a.data.behaviour_steps,
         algorithms: bench::ablation::labels(),
-        seeds: a.seeds,
+        seeds: 0..a.seeds,
         steps: a.steps,
         eval_interval: a.eval_interval,
         eval_episodes: a.eval_episodes,
