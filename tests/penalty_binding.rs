@@ -12,7 +12,7 @@ use bopah::rl::continuous::behaviour_data::behaviour_episodes;
 use bopah::rl::continuous::mlp::{Mlp, MlpTape};
 use bopah::rl::continuous::penalty_binding::{input_gradient_norms, penalty_binding};
 use bopah::rl::envs::pendulum::PendulumVersion;
-use bopah::training::cautions::{cautions, CautionCode};
+use bopah::training::cautions::{penalty_cautions, CautionCode};
 use bopah::training::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -97,7 +97,7 @@ fn a_job_reads_the_binding_of_every_critic_at_each_evaluation() {
         assert_eq!(report.validation_curve.len(), 2, "evaluations at steps 20 and 40");
         // The result's cautions: one per critic where every sample binds, none where none does.
         let dim = report.policy.observation_dim() + report.policy.action_dim();
-        let c = cautions(&report.validation_curve, lipschitz, dim);
+        let c = penalty_cautions(&report.validation_curve, lipschitz, dim);
         assert_eq!(c.len(), if want == 1.0 { 3 } else { 0 }, "{c:?}");
         assert!(c
             .iter()

@@ -145,15 +145,11 @@ async fn continuous_jobs_match_the_library_and_their_policies_answer_in_three_mo
             .filter(|c| c["code"] == "gradient_penalty_binds")
             .count();
         // KLAC's reward and KL critics; nobody else's at the default lipschitz 300.
-        assert_eq!(
-            (cautions.len(), binds),
-            if *alg == "klac" { (2, 2) } else { (0, 0) },
-            "{alg}: {cautions:?}"
-        );
+        assert_eq!(binds, if *alg == "klac" { 2 } else { 0 }, "{alg}: {cautions:?}");
         let dim = report.policy.observation_dim() + report.policy.action_dim();
         assert_eq!(
             result["cautions"],
-            serde_json::to_value(cautions_of(&report.validation_curve, spec.lipschitz, dim)).unwrap()
+            serde_json::to_value(cautions_of(&report, spec.lipschitz, dim)).unwrap()
         );
         let evals: Vec<u64> = result["evaluations"]
             .as_array()

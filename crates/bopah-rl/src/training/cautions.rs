@@ -1,18 +1,23 @@
 //! What a finished continuous job cautions its user about: readings of the run which say that
 //! its policy deserves less trust than its curves suggest, each with what to change.
 //!
-//! One so far: the critics' gradient penalty (§6.2's critics with the authors'
+//! Two so far. The critics' gradient penalty (§6.2's critics with the authors'
 //! `c mean max(||dQ/d[s, a]|| - L sqrt(dim), 0)^2`) binding on most samples of a critic at the
 //! last evaluation ([`ContinuousCurvePoint::gradient_penalty`]). Held at the threshold, a critic
 //! whose own slope is steeper no longer follows its targets' shape: on Pendulum at the authors'
 //! `L = 30` the reward critic then ranked a state's actions against their true order, which
 //! turned the best-of-n rule and the actor's objective (eq. 16) around (docs/results.md, "The
-//! gradient penalty binds on Pendulum").
+//! gradient penalty binds on Pendulum"). And a learned alpha held at the end of its range by
+//! the clip, with the final hypergradient (eq. 18) still pointing further out
+//! ([`LearnedAlpha::pressed_bound`]): the tuning stopped at the range, not where the
+//! validation signal levelled off (on Pendulum single-alpha AC-BOPAH ended so at the floor after
+//! losing what it had learned; on Hopper it ended so with a good policy).
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::continuous::ContinuousCurvePoint;
+use super::continuous::{ContinuousCurvePoint, ContinuousReport, LearnedAlpha};
+use crate::rl::continuous::alpha::AlphaBound;
 use crate::rl::continuous::penalty_binding::PenaltyBinding;
 
 /// A critic is cautioned about where more than this fraction of its samples has an input
@@ -25,6 +30,9 @@ pub const BINDING_FRACTION: f64 = 0.5;
 pub enum CautionCode {
     /// The gradient penalty binds on most of a critic's samples (`lipschitz` too small).
     GradientPenaltyBinds,
+    /// The learned alpha ends at the floor or ceiling of its range, the hypergradient still
+    /// pointing past it.
+    AlphaAtBound,
 }
 
 /// One caution: a code for scripts, a sentence for people.
@@ -35,10 +43,51 @@ pub struct Caution {
     pub message: String,
 }
 
-/// The cautions of a run whose validation curve is `curve`, trained with the penalty's
-/// `lipschitz` over inputs of `input_dim` coordinates (observation and action): one per critic
-/// on which the penalty binds at the last point that read it.
-pub fn cautions(curve: &[ContinuousCurvePoint], lipschitz: f64, input_dim: usize) -> Vec<Caution> {
+/// The cautions of a finished run trained with the penalty's `lipschitz` over inputs of
+/// `input_dim` coordinates (observation and action): [`penalty_cautions`], then
+/// [`alpha_bound_caution`].
+pub fn cautions(report: &ContinuousReport, lipschitz: f64, input_dim: usize) -> Vec<Caution> {
+    let mut all = penalty_cautions(&report.validation_curve, lipschitz, input_dim);
+    all.extend(report.alpha.as_ref().and_then(alpha_bound_caution));
+    all
+}
+
+/// A learned alpha that the clip holds at an end of its range with the final hypergradient
+/// pointing further out: `None` inside the range, for a fixed alpha, or without a probe.
+pub fn alpha_bound_caution(alpha: &LearnedAlpha) -> Option<Caution> {
+    let bound = alpha.pressed_bound?;
+    let mean = alpha.xi.iter().sum::<f64>() / alpha.xi.len().max(1) as f64;
+    let (end, way, reading) = match bound {
+        AlphaBound::Floor => (
+            "floor",
+            "lower",
+            "the validation data ask for less regularisation than the range allows. Compare the policy's \
+             returns with a fixed alpha (KLAC) before trusting it: far from the data a valid critic can miss \
+             what a lower alpha loses (on Pendulum single-alpha AC-BOPAH reached its floor this way after \
+             losing what it had learned; `valid_conservatism` made its critic see the loss); on other data \
+             the floor is simply the best alpha in the range",
+        ),
+        AlphaBound::Ceiling => (
+            "ceiling",
+            "higher",
+            "the validation data favour staying as close to the behaviour policy as the range allows: \
+             expect the behaviour's returns, not an improvement on them",
+        ),
+    };
+    Some(Caution {
+        code: CautionCode::AlphaAtBound,
+        message: format!(
+            "alpha ends at the {end} of its range (mean xi {mean:.3} after {} hypergradient steps) with the \
+             final hypergradient still pointing {way}: the tuning stopped at the range, not where the \
+             validation signal levelled off; {reading}",
+            alpha.hypergradient_steps
+        ),
+    })
+}
+
+/// One caution per critic on which the penalty binds at the last point of `curve` that read
+/// it.
+pub fn penalty_cautions(curve: &[ContinuousCurvePoint], lipschitz: f64, input_dim: usize) -> Vec<Caution> {
     let Some(point) = curve.iter().rev().find(|p| p.gradient_penalty.is_some()) else {
         return Vec::new();
     };
@@ -91,7 +140,7 @@ mod tests {
     fn a_critic_is_cautioned_about_where_most_of_its_samples_pass_the_threshold_at_the_last_reading() {
         // Earlier points do not count: only the last reading.
         let mut curve = vec![point(10, 0.9, 0.9, Some(0.9)), point(20, 0.97, 0.5, Some(0.2))];
-        let c = cautions(&curve, 30.0, 4);
+        let c = penalty_cautions(&curve, 30.0, 4);
         assert_eq!(c.len(), 1, "{c:?}");
         assert_eq!(c[0].code, CautionCode::GradientPenaltyBinds);
         for part in ["97%", "reward critic", "step 20", "1.47 times", "= 60.0", "`lipschitz`"] {
@@ -104,15 +153,15 @@ mod tests {
             gradient_penalty: None,
             ..point(30, 0.0, 0.0, None)
         });
-        assert_eq!(cautions(&curve, 30.0, 4), c);
-        let all = cautions(&[point(10, 0.6, 0.7, Some(0.8))], 30.0, 4);
+        assert_eq!(penalty_cautions(&curve, 30.0, 4), c);
+        let all = penalty_cautions(&[point(10, 0.6, 0.7, Some(0.8))], 30.0, 4);
         let critics: Vec<bool> = ["reward", "KL", "valid"]
             .iter()
             .zip(&all)
             .map(|(name, c)| c.message.contains(&format!("of the {name} critic's")))
             .collect();
         assert_eq!(critics, [true, true, true]);
-        assert!(cautions(&[point(10, 0.1, 0.0, None)], 30.0, 4).is_empty());
-        assert!(cautions(&[], 30.0, 4).is_empty());
+        assert!(penalty_cautions(&[point(10, 0.1, 0.0, None)], 30.0, 4).is_empty());
+        assert!(penalty_cautions(&[], 30.0, 4).is_empty());
     }
 }

@@ -25,7 +25,7 @@ use crate::rl::continuous::ac_bopah::{
     AcBopah, AcBopahConfig, AlphaFeatures, CriticPenaltyBinding, HypergradientConfig, HypergradientProgress,
     Transitions, ValidationTrajectory,
 };
-use crate::rl::continuous::alpha::AlphaParameters;
+use crate::rl::continuous::alpha::{AlphaBound, AlphaParameters};
 use crate::rl::continuous::bcq::{Bcq, BcqConfig};
 use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::behaviour_model::BehaviourModel;
@@ -117,6 +117,10 @@ pub struct LearnedAlpha {
     /// `None`: one global alpha.
     pub features: Option<RbfFeatures>,
     pub hypergradient_steps: usize,
+    /// The end of its range at which the clip holds alpha with the final hypergradient (the
+    /// validation probe's, at the trainer's LCB width) pointing further out: there the tuning
+    /// stopped at the range, not where the validation signal levelled off.
+    pub pressed_bound: Option<AlphaBound>,
 }
 
 /// Everything a finished continuous job reports.
@@ -869,6 +873,10 @@ pub fn run_continuous_job_in(
             AlphaFeatures::Constant => None,
         },
         hypergradient_steps: state.hypergradient_steps,
+        pressed_bound: validation_probe
+            .as_ref()
+            .and_then(ValidationProbe::trainer_hypergradient)
+            .and_then(|d_xi| a.alpha.pressed_bound(d_xi)),
     });
     Ok(ContinuousReport {
         policy: policy_of(&trainee),

@@ -34,6 +34,14 @@ pub enum AlphaParameters {
     },
 }
 
+/// Which end of its range a learned alpha is held at ([`AlphaParameters::pressed_bound`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlphaBound {
+    Floor,
+    Ceiling,
+}
+
 /// The factor on `d rho / d dep` fed to the reference profile's Adam (`ind`'s is 1).
 pub const REFERENCE_DEP_GRADIENT_SCALE: f64 = 0.1;
 
@@ -116,6 +124,40 @@ impl AlphaParameters {
         g
     }
 
+    /// The bound that an ascent along `d_xi` (`d rho / d xi`) presses against: the end of its
+    /// range where the parameters sit with the gradient pointing further out, so that the clip
+    /// of [`Self::set_log_parameters`] holds them there. For the reference profile its shared
+    /// level `ind` (the sum over features, which carries the coherent signal); for a bounded
+    /// `Log` profile (single-alpha AC-BOPAH's one `xi`) every coordinate, pressed the same way.
+    /// `None` inside the range, where the gradient points back in, and for fixed or unbounded
+    /// parameters.
+    pub fn pressed_bound(&self, d_xi: &[f64]) -> Option<AlphaBound> {
+        let g = self.log_gradient(d_xi);
+        let pressed = |v: f64, (lo, hi): (f64, f64), g: f64| {
+            if v <= lo && g < 0.0 {
+                Some(AlphaBound::Floor)
+            } else if v >= hi && g > 0.0 {
+                Some(AlphaBound::Ceiling)
+            } else {
+                None
+            }
+        };
+        match self {
+            AlphaParameters::Fixed { .. } | AlphaParameters::Log { bounds: None, .. } => None,
+            AlphaParameters::Log {
+                log_xi,
+                bounds: Some((lo, hi)),
+            } => {
+                let mut each = log_xi.iter().zip(&g).map(|(v, g)| pressed(*v, (lo.ln(), hi.ln()), *g));
+                let first = each.next()??;
+                each.all(|b| b == Some(first)).then_some(first)
+            }
+            AlphaParameters::Reference { log_dep, log_ind } => {
+                pressed(*log_ind, REFERENCE_IND_BOUNDS, g[log_dep.len()])
+            }
+        }
+    }
+
     /// `d rho / d log-parameters` from `d rho / d xi`.
     pub fn log_gradient(&self, d_xi: &[f64]) -> Vec<f64> {
         let scaled: Vec<f64> = self.xi().iter().zip(d_xi).map(|(x, g)| x * g).collect();
@@ -162,5 +204,64 @@ impl AlphaAscent {
         let mut p = alpha.log_parameters();
         self.adam.ascend(&mut p, &g);
         alpha.set_log_parameters(&p);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{AlphaAscent, AlphaBound, AlphaParameters};
+
+    /// Ascend along a constant `d rho / d xi` until the clip holds the parameters.
+    fn ascended(mut alpha: AlphaParameters, d_xi: &[f64]) -> AlphaParameters {
+        let mut ascent = AlphaAscent::new(alpha.log_parameters().len(), 0.1);
+        for _ in 0..500 {
+            ascent.ascend(&mut alpha, d_xi, 1.0);
+        }
+        alpha
+    }
+
+    #[test]
+    fn a_bound_is_pressed_where_the_ascent_ends_at_the_clip_and_the_gradient_still_points_out() {
+        let reference = AlphaParameters::Reference {
+            log_dep: vec![0.0; 3],
+            log_ind: 0.0,
+        };
+        let single = AlphaParameters::Log {
+            log_xi: vec![0.0],
+            bounds: Some((0.75, 500.0)),
+        };
+        for (start, down, up) in [
+            (reference, vec![-1.0, -2.0, -0.5], vec![1.0, 0.5, 0.2]),
+            (single, vec![-1.0], vec![1.0]),
+        ] {
+            let flip = |g: &[f64]| g.iter().map(|x| -x).collect::<Vec<f64>>();
+            let floor = ascended(start.clone(), &down);
+            let xi = floor.xi();
+            assert!(xi.iter().all(|x| *x < 1.0), "held low: {xi:?}");
+            assert_eq!(floor.pressed_bound(&down), Some(AlphaBound::Floor), "{floor:?}");
+            assert_eq!(floor.pressed_bound(&flip(&down)), None, "pointing back in");
+            let ceiling = ascended(start.clone(), &up);
+            assert!(ceiling.xi().iter().all(|x| *x > 100.0), "{ceiling:?}");
+            assert_eq!(ceiling.pressed_bound(&up), Some(AlphaBound::Ceiling));
+            assert_eq!(ceiling.pressed_bound(&flip(&up)), None);
+            // Inside the range (a few steps from alpha 1): nothing pressed either way.
+            let mut inside = start.clone();
+            let mut ascent = AlphaAscent::new(inside.log_parameters().len(), 0.1);
+            for _ in 0..5 {
+                ascent.ascend(&mut inside, &up, 1.0);
+            }
+            assert_eq!((inside.pressed_bound(&up), inside.pressed_bound(&down)), (None, None));
+        }
+        // Fixed (KLAC) and the unbounded paper profile have no bound to press.
+        let fixed = AlphaParameters::Fixed { xi: vec![1.0] };
+        assert_eq!(fixed.pressed_bound(&[-1.0]), None);
+        let paper = ascended(
+            AlphaParameters::Log {
+                log_xi: vec![0.0; 2],
+                bounds: None,
+            },
+            &[-1.0, -1.0],
+        );
+        assert_eq!(paper.pressed_bound(&[-1.0, -1.0]), None);
     }
 }
