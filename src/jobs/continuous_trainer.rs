@@ -185,7 +185,7 @@ impl Trained for ContinuousOutcome {
             validation_curve: report.validation_curve.clone(),
             evaluations: report.evaluations.clone(),
             resumed_from_step: report.resumed_from,
-            cautions: cautions(&report, self.lipschitz, od + ad),
+            cautions: cautions(report, self.lipschitz, od + ad),
         };
         Ok(StoredPolicy {
             file: serde_json::to_vec(&file)?,
