@@ -574,6 +574,7 @@ mod bench_commands {
             (vec!["bench", "pendulum", "--seeds", "0", "--out", &out], "--seeds"),
             (vec!["bench", "pendulum", "--seeds", "3..3", "--out", &out], "--seeds"),
             (vec!["bench", "mujoco", "--seeds", "2..x", "--out", &out], "--seeds"),
+            (vec!["bench", "random-mdp", "--seeds", "5..2", "--out", &out], "--seeds"),
             (
                 vec!["bench", "pendulum", "--klac-alphas", "1,-3", "--out", &out],
                 "--klac-alphas",

@@ -17,7 +17,7 @@ fn positive_u64() -> clap::builder::RangedU64ValueParser<u64> {
     clap::value_parser!(u64).range(1..)
 }
 
-/// `--seeds` of a continuous protocol: `N` (at least 1) for `0..N`, or `A..B` with `A < B`.
+/// `--seeds`: `N` (at least 1) for `0..N`, or `A..B` with `A < B` (B exclusive).
 fn seed_range(text: &str) -> Result<std::ops::Range<u64>, String> {
     let bad = || format!("expected a count N >= 1 or a range A..B with A < B, got '{text}'");
     let number = |t: &str| t.trim().parse::<u64>().map_err(|_| bad());
@@ -422,9 +422,9 @@ pub struct QueueArgs {
 
 #[derive(Args, Debug)]
 pub struct RandomMdpArgs {
-    /// Seed range `A..B` (B exclusive).
-    #[arg(long, default_value = "0..100")]
-    seeds: String,
+    /// Seed range `A..B` (B exclusive), or a count `N` for `0..N`.
+    #[arg(long, default_value = "0..100", value_parser = seed_range)]
+    seeds: std::ops::Range<u64>,
     #[arg(long, default_value = "0.9,0.5", value_delimiter = ',')]
     zeta: Vec<f64>,
     #[arg(long, default_value = "10,20,50,100,200,500,1000,2000", value_delimiter = ',')]
@@ -482,22 +482,8 @@ pub struct ScaleArgs {
     out: PathBuf,
 }
 
-fn parse_range(text: &str) -> Result<std::ops::Range<u64>, CliError> {
-    let bad = || arg_err("--seeds", format!("expected A..B with A < B, got '{text}'"));
-    let (a, b) = text.split_once("..").ok_or_else(bad)?;
-    let (a, b) = (
-        a.trim().parse::<u64>().map_err(|_| bad())?,
-        b.trim().parse::<u64>().map_err(|_| bad())?,
-    );
-    if a >= b {
-        return Err(bad());
-    }
-    Ok(a..b)
-}
-
 /// `bopah bench random-mdp`.
 fn bench_random_mdp(a: RandomMdpArgs) -> Result<Option<serde_json::Value>, CliError> {
-    let seeds = parse_range(&a.seeds)?;
     let protocol: Protocol = a.protocol.parse().map_err(|e: String| arg_err("--protocol", e))?;
     if let Some(z) = a.zeta.iter().find(|z| !(0.0..=1.0).contains(*z)) {
         return Err(arg_err("--zeta", format!("must be in [0, 1], got {z}")));
@@ -506,7 +492,7 @@ fn bench_random_mdp(a: RandomMdpArgs) -> Result<Option<serde_json::Value>, CliEr
         return Err(arg_err("--trajectories", "sizes must be positive"));
     }
     let cfg = bench::random_mdp::RandomMdpBench {
-        seeds,
+        seeds: a.seeds,
         zetas: a.zeta,
         trajectories: a.trajectories,
         protocol,
