@@ -4,7 +4,7 @@
 # evaluation episodes every 10,000 steps), or on Figure 4's Hopper (300,000 steps, 10 episodes):
 # AC-BOPAH or single-alpha AC-BOPAH with beta 10, 5 seeds (CONSERVATIVE_SEEDS), in the
 # background and at the lowest priority; paired by seed with scripts/figure2.sh's or
-# scripts/figure4.sh's plain runs (scripts/paired_runs.py). It resumes like scripts/figure2.sh: finished runs are kept in
+# scripts/figure4.sh's plain runs (`bopah bench compare`). It resumes like scripts/figure2.sh: finished runs are kept in
 # docs/results/conservative-valid/VARIANT-beta10/runs, unfinished ones restart from their last
 # checkpoint. Stop it with `pkill -f target/conservative-VARIANT/bopah` (SIGTERM).
 #

@@ -382,3 +382,88 @@ fn the_continuous_alpha_sweep_freezes_alpha_and_summarises_its_kept_runs() {
     assert!(md.contains("| 0.5 |") && md.contains("| 20 |"), "{md}");
     assert!(dir.path().join("sweep.svg").exists());
 }
+
+/// `bench compare`: one algorithm's kept runs from two protocol folders trained with other
+/// settings on the same data, under both yardsticks, the reference minus the other paired by
+/// seed (against the run records' own final returns); folders with other data, unknown
+/// labels and missing runs are refused naming the flag.
+#[test]
+fn kept_runs_of_two_folders_compare_paired_by_seed() {
+    use bopah::bench::compare::{compare, markdown, CompareError, Entry};
+    use bopah::bench::continuous_protocol::{run as pendulum, ContinuousBench};
+    use bopah::rl::envs::pendulum::PendulumVersion;
+    let cfg = |out: &std::path::Path, hidden: usize, episodes: usize| ContinuousBench {
+        task: bopah::bench::continuous_task::ContinuousTask::Pendulum(PendulumVersion::V1),
+        episodes,
+        behaviour_steps: 200,
+        algorithms: vec!["bc".into()],
+        seeds: 0..3,
+        steps: 20,
+        eval_interval: 10,
+        eval_episodes: 1,
+        params: serde_json::json!({"hidden": hidden, "batch_size": 8}),
+        variants: Vec::new(),
+        jobs: 1,
+        out: out.to_path_buf(),
+        kept_only: false,
+    };
+    let (a, b, other) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    pendulum(&cfg(a.path(), 8, 4)).unwrap();
+    pendulum(&cfg(b.path(), 16, 4)).unwrap();
+    // B keeps seeds 0 and 2 only: the pairs are the seeds both have.
+    std::fs::remove_file(b.path().join("runs/bc-seed1.json")).unwrap();
+    let entry = |label: &str, dir: &std::path::Path, alg: &str| -> Entry {
+        format!("{label}={}:{alg}", dir.display()).parse().unwrap()
+    };
+    let entries = [entry("bc-8", a.path(), "bc"), entry("bc-16", b.path(), "bc")];
+    let c = compare(&entries, "bc-16").unwrap();
+    let finals = |dir: &std::path::Path, seed: u64| -> (f64, f64) {
+        let path = dir.join(format!("runs/bc-seed{seed}.json"));
+        let record: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+        let e = record["summary"]["evaluations"].as_array().unwrap();
+        let last = e.last().unwrap()["mean_return"].as_f64().unwrap();
+        let average = e.iter().map(|p| p["mean_return"].as_f64().unwrap()).sum::<f64>() / e.len() as f64;
+        (last, average)
+    };
+    let d: Vec<(f64, f64)> = [0, 2]
+        .iter()
+        .map(|&s| {
+            let (x, y) = (finals(b.path(), s), finals(a.path(), s));
+            (x.0 - y.0, x.1 - y.1)
+        })
+        .collect();
+    for table in &c.yardsticks {
+        assert_eq!(table.reference.as_deref(), Some("bc-16"));
+        let p = &table.paired[0];
+        assert_eq!((p.algorithm.as_str(), p.final_difference.seeds), ("bc-8", 2));
+        assert!((p.final_difference.mean - (d[0].0 + d[1].0) / 2.0).abs() < 1e-9);
+        assert!((p.final_difference.std_error - (d[0].0 - d[1].0).abs() / 2.0).abs() < 1e-9);
+        assert!((p.average_difference.mean - (d[0].1 + d[1].1) / 2.0).abs() < 1e-9);
+        assert_eq!(table.rows[0].final_return.seeds, 3, "bc-8 keeps 3 seeds");
+    }
+    let md = markdown(&c);
+    assert!(md.contains("| bc-16 | 2 | "), "{md}");
+    assert!(
+        md.contains(&format!("| bc-8 | {} | bc | 0, 1, 2 |", a.path().display())),
+        "{md}"
+    );
+    // Other data, an unknown reference, a label twice, no runs: refused, naming the flag.
+    pendulum(&cfg(other.path(), 8, 5)).unwrap();
+    let with_other = [entries[0].clone(), entry("five", other.path(), "bc")];
+    let e = compare(&with_other, "bc-8").unwrap_err();
+    assert!(
+        matches!(e, CompareError::OtherData { .. }) && e.flag() == Some("--run"),
+        "{e}"
+    );
+    let e = compare(&entries, "bcq").unwrap_err();
+    assert_eq!(e.flag(), Some("--reference"), "{e}");
+    let e = compare(&[entries[0].clone(), entries[0].clone()], "bc-8").unwrap_err();
+    assert!(matches!(e, CompareError::DuplicateLabel(_)), "{e}");
+    let e = compare(&[entries[0].clone(), entry("bcq", a.path(), "bcq")], "bc-8").unwrap_err();
+    assert!(e.to_string().contains("no finished run of bcq"), "{e}");
+    assert!("no-equals-sign".parse::<Entry>().is_err() && "x=dir-only".parse::<Entry>().is_err());
+}

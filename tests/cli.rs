@@ -576,6 +576,14 @@ mod bench_commands {
             (vec!["bench", "mujoco", "--seeds", "2..x", "--out", &out], "--seeds"),
             (vec!["bench", "random-mdp", "--seeds", "5..2", "--out", &out], "--seeds"),
             (
+                vec!["bench", "compare", "--run", "no-label", "--reference", "x"],
+                "--run",
+            ),
+            (
+                vec!["bench", "compare", "--run", &format!("a={out}:bc"), "--reference", "b"],
+                "--reference",
+            ),
+            (
                 vec!["bench", "pendulum", "--klac-alphas", "1,-3", "--out", &out],
                 "--klac-alphas",
             ),

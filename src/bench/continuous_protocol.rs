@@ -179,6 +179,28 @@ struct RunRecord {
     alpha_map: Option<AlphaMap>,
 }
 
+/// The finished runs of `algorithm` kept in `runs_dir` (`ALG-seedS.json`, any seed, whatever
+/// settings they ran with), by seed.
+pub fn kept_runs(runs_dir: &Path, algorithm: &str) -> Result<Vec<RunSummary>> {
+    let prefix = format!("{algorithm}-seed");
+    let mut runs = Vec::new();
+    for entry in std::fs::read_dir(runs_dir).with_context(|| format!("reading {}", runs_dir.display()))? {
+        let path = entry?.path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        let seed = name
+            .strip_prefix(&prefix)
+            .and_then(|rest| rest.strip_suffix(".json"))
+            .and_then(|seed| seed.parse::<u64>().ok());
+        if seed.is_some() {
+            let record: RunRecord = serde_json::from_slice(&std::fs::read(&path)?)
+                .with_context(|| format!("reading the run record {}", path.display()))?;
+            runs.push(record.summary);
+        }
+    }
+    runs.sort_by_key(|r| r.seed);
+    Ok(runs)
+}
+
 /// A run a stop signal ended or kept from starting.
 #[derive(Debug, thiserror::Error)]
 enum Stopped {

@@ -41,6 +41,15 @@ pub struct Behaviour {
     pub kept: bool,
 }
 
+/// The sha256 of the behaviour data that `dir/behaviour.json` records.
+pub fn recorded_sha256(dir: &Path) -> Result<String> {
+    let path = dir.join(RECORD_FILE);
+    let record: Record =
+        serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?)
+            .with_context(|| format!("reading {}", path.display()))?;
+    Ok(record.sha256)
+}
+
 /// The settings string a kept behaviour is matched on.
 pub fn behaviour_settings(task: &str, behaviour_steps: usize, episodes: usize) -> String {
     format!("{task} behaviour_steps {behaviour_steps} episodes {episodes} seed 0")

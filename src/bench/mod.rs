@@ -6,6 +6,7 @@ pub mod alpha_sweep;
 pub mod alpha_sweep_continuous;
 pub mod behaviour_data;
 pub mod chaos;
+pub mod compare;
 pub mod continuous_protocol;
 pub mod continuous_task;
 pub mod critic_step;

@@ -115,6 +115,9 @@ pub enum BenchCommand {
     /// Figure 2: AC-BOPAH beside the baselines on Pendulum behaviour data, learning curves and
     /// the alpha(s) heat map.
     Pendulum(PendulumArgs),
+    /// Kept runs of several protocol folders side by side (the same behaviour data, other
+    /// settings): both yardsticks, a reference minus each paired by seed, each run's returns.
+    Compare(CompareArgs),
     /// Figure 4: AC-BOPAH beside the baselines on MuJoCo behaviour data (hopper-v4,
     /// halfcheetah-v4, walker2d-v4), learning curves and paired tables; resumable.
     #[cfg(feature = "mujoco")]
@@ -249,6 +252,20 @@ pub struct ProtocolArgs {
     kept_only: bool,
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct CompareArgs {
+    /// `LABEL=DIR:ALGORITHM`, once per entry: the finished runs of ALGORITHM (a protocol's
+    /// label, e.g. klac-alpha-1) kept in DIR/runs, shown as LABEL.
+    #[arg(long = "run", required = true, value_parser = clap::value_parser!(bench::compare::Entry))]
+    runs: Vec<bench::compare::Entry>,
+    /// The label the others are subtracted from, paired by seed.
+    #[arg(long)]
+    reference: String,
+    /// Also write the comparison as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -693,6 +710,23 @@ fn bench_alpha_sweep_continuous(a: AlphaSweepContinuousArgs) -> Result<Option<se
     Ok(Some(bench::alpha_sweep_continuous::run(&protocol, &alphas)?))
 }
 
+/// `bopah bench compare`: the markdown on stdout.
+fn bench_compare(a: CompareArgs) -> Result<Option<serde_json::Value>, CliError> {
+    let comparison = bench::compare::compare(&a.runs, &a.reference).map_err(|e| match e.flag() {
+        Some(flag) => arg_err(flag, e.to_string()),
+        None => CliError::Other(anyhow::Error::from(e)),
+    })?;
+    print!("{}", bench::compare::markdown(&comparison));
+    if let Some(out) = a.out {
+        std::fs::write(
+            &out,
+            serde_json::to_vec_pretty(&comparison).map_err(anyhow::Error::from)?,
+        )
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", out.display()))?;
+    }
+    Ok(None)
+}
+
 /// `bopah bench ablation`.
 fn bench_ablation(a: AblationArgs) -> Result<Option<serde_json::Value>, CliError> {
     let version = a.data.env.parse().map_err(|e: String| arg_err("--env", e))?;
@@ -863,6 +897,7 @@ pub fn run(command: BenchCommand) -> Result<Option<serde_json::Value>, CliError>
         BenchCommand::Speed(a) => bench_speed(a),
         BenchCommand::KlacStep(a) => bench_klac_step(a),
         BenchCommand::Pendulum(a) => bench_pendulum(a),
+        BenchCommand::Compare(a) => bench_compare(a),
         BenchCommand::AlphaSweepContinuous(a) => bench_alpha_sweep_continuous(a),
         BenchCommand::Ablation(a) => bench_ablation(a),
         BenchCommand::PendulumData(a) => bench_pendulum_data(a),
