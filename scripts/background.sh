@@ -14,8 +14,8 @@
 #
 # With `--seeds A..B` (a share of the seeds, beside a process running the others) NAME becomes
 # NAME-seeds-A-B. The binary is copied to target/NAME/bopah first, so that later builds do not
-# replace it under the running protocol; the log is target/NAME.log. A protocol already running from that copy is
-# left alone (and this refuses, naming its pid). Stop one with `pkill -f target/NAME/bopah`
+# replace it under the running protocol; the log is target/NAME.log. A protocol already running
+# from that copy is left alone (and this refuses, naming its pid). Stop one with `pkill -f target/NAME/bopah`
 # (SIGTERM): the run in flight checkpoints the step it is at, then the process exits.
 set -euo pipefail
 cd "$(dirname "$0")/.."

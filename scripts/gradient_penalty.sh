@@ -2,7 +2,7 @@
 # Figure 2's protocol for the KLAC family with the gradient penalty loosened to Lipschitz 300
 # (docs/results.md "The gradient penalty"): AC-BOPAH, single-alpha AC-BOPAH and KLAC at alpha
 # 1, 10 and 100 on Figure 2's Pendulum data, 5 seeds (GRADIENT_PENALTY_SEEDS: a count, or A..B
-# for a share run beside another process, as target/gradient-penalty-seeds-A-B) x 200,000 steps,
+# for a share run beside another process, as target/NAME-seeds-A-B) x 200,000 steps,
 # 30 evaluation episodes every 10,000 steps, two runs at a time, in the background and at the
 # lowest priority. At the authors' Lipschitz 30 the penalty binds on every sample of Pendulum's
 # reward critic; the baselines (BC, VAE-BC, BCQ, BEAR) have no such penalty, and their runs in
