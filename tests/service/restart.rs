@@ -268,11 +268,14 @@ async fn a_sigterm_checkpoints_the_step_a_continuous_job_is_at() {
     let dir = tempfile::tempdir().unwrap();
     let db = crate::postgres::fresh_database().await;
     let body = jsonl(&pendulum_rows(300, 5, 2));
-    // No periodic checkpoint: the only one is the shutdown's.
+    // No periodic checkpoint: the only one is the shutdown's. Long enough (a few seconds) that
+    // the poll below sees it running past step 700 on a fast idle machine: at 6,000 steps the
+    // whole job fit inside one progress interval there, and the poll saw it only finished.
+    let steps = 40_000;
     let params = json!({
-        "steps": 6000, "batch_size": 16, "hidden": 16, "kl_hidden": 16, "heads": 2, "centres": 3,
+        "steps": steps, "batch_size": 16, "hidden": 16, "kl_hidden": 16, "heads": 2, "centres": 3,
         "h_f": 100, "hypergradient_warmup": 500, "hypergradient_actions": 3, "hypergradient_trajectories": 1,
-        "checkpoint_interval": 0, "eval_interval": 3000, "eval_episodes": 1, "environment": "pendulum-v1",
+        "checkpoint_interval": 0, "eval_interval": 20_000, "eval_episodes": 1, "environment": "pendulum-v1",
     });
     let mut a = start(dir.path(), db.as_deref()).await;
     let job = submit_pendulum_job(&a.client, &body, &params, 4).await;
@@ -306,7 +309,7 @@ async fn a_sigterm_checkpoints_the_step_a_continuous_job_is_at() {
         .as_u64()
         .expect("resumed from the shutdown's checkpoint");
     assert!(
-        resumed >= at && resumed < 6000,
+        resumed >= at && resumed < steps,
         "resumed at {resumed}, the job was at {at} when stopped"
     );
     let policy = result["policy_id"].as_str().unwrap();
