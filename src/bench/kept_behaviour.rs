@@ -41,13 +41,16 @@ pub struct Behaviour {
     pub kept: bool,
 }
 
+/// `dir/behaviour.json`.
+fn read_record(dir: &Path) -> Result<Record> {
+    let path = dir.join(RECORD_FILE);
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_slice(&bytes).with_context(|| format!("reading {}", path.display()))
+}
+
 /// The sha256 of the behaviour data that `dir/behaviour.json` records.
 pub fn recorded_sha256(dir: &Path) -> Result<String> {
-    let path = dir.join(RECORD_FILE);
-    let record: Record =
-        serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?)
-            .with_context(|| format!("reading {}", path.display()))?;
-    Ok(record.sha256)
+    Ok(read_record(dir)?.sha256)
 }
 
 /// The settings string a kept behaviour is matched on.
@@ -58,7 +61,7 @@ pub fn behaviour_settings(task: &str, behaviour_steps: usize, episodes: usize) -
 /// The behaviour kept in `dir` under `settings`, if its record matches and its data file has
 /// the recorded sha256.
 fn kept(dir: &Path, settings: &str) -> Option<Behaviour> {
-    let record: Record = serde_json::from_str(&std::fs::read_to_string(dir.join(RECORD_FILE)).ok()?).ok()?;
+    let record = read_record(dir).ok()?;
     if record.settings != settings || sha256_of(&dir.join(DATA_FILE)).ok()? != record.sha256 {
         return None;
     }
