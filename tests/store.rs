@@ -130,6 +130,52 @@ async fn an_expired_lease_goes_back_to_the_queue_and_fences_its_old_holder() {
     );
 }
 
+/// A holder stopped inside its finishing transaction (SIGSTOP between the UPDATE of its job
+/// and the COMMIT) keeps the job's row locked. The server ends that idle session after
+/// `IDLE_TRANSACTION_TIMEOUT`, so the lease recovery goes on instead of waiting for the holder
+/// forever, and the holder's late commit lands nothing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_holder_stopped_inside_its_transaction_does_not_block_the_recovery() {
+    use bopah::store::jobs::{get, recover_interrupted};
+    use bopah::store::IDLE_TRANSACTION_TIMEOUT;
+    let dir = tempfile::tempdir().unwrap();
+    let store = test_store(dir.path()).await;
+    if store.backend != bopah::store::Backend::Postgres {
+        return; // The embedded store has one process: nothing can stop half-way beside it.
+    }
+    queued_jobs(&store, 1).await;
+    let (_, token) = claim(&store, Duration::ZERO).await.unwrap();
+    let mut stalled = store.pool.begin().await.unwrap();
+    let locked = sqlx::query("UPDATE jobs SET progress_message = 'finishing' WHERE id = 'j0' AND lease_token = $1")
+        .bind(&token)
+        .execute(&mut *stalled)
+        .await
+        .unwrap()
+        .rows_affected();
+    assert_eq!(locked, 1, "the holder has the row");
+    tokio::time::sleep(Duration::from_millis(5)).await; // past the lease's expiry
+
+    let start = Instant::now();
+    let recovered = tokio::time::timeout(
+        IDLE_TRANSACTION_TIMEOUT * 3,
+        recover_interrupted(&store.pool, 3, Some(&bopah::store::now())),
+    )
+    .await
+    .expect("the recovery waited on the stopped holder past three idle timeouts")
+    .unwrap();
+    assert_eq!(recovered.requeued, ["j0"]);
+    assert!(
+        start.elapsed() >= IDLE_TRANSACTION_TIMEOUT / 2,
+        "the row was locked: the recovery could only go on once the server ended the idle session"
+    );
+    assert!(stalled.commit().await.is_err(), "the holder's session was ended");
+    let row = get(&store.pool, "j0").await.unwrap().unwrap();
+    assert_eq!(
+        (row.status, row.lease_token, row.progress_message.as_str()),
+        (JobStatus::Queued, None, "requeued after an interrupted attempt")
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_job_past_its_attempts_fails_when_its_lease_expires() {
     use bopah::store::jobs::{get, recover_interrupted};

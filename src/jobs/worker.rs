@@ -297,7 +297,13 @@ async fn store_success(
         action_dim: shape.dims.map(|d| d.1),
         tenant: job.tenant.clone(),
     };
-    match store::policies::finish_succeeded(&queue.store.pool, &row, &result_json, lease_token).await? {
+    let finished = store::policies::finish_succeeded(&queue.store.pool, &row, &result_json, lease_token).await;
+    if finished.is_err() {
+        // Nothing was committed (the store is out of reach, or the server ended a session left
+        // idle in its transaction): no row will ever name the file.
+        let _ = std::fs::remove_file(&path);
+    }
+    match finished? {
         Finished::Succeeded => tracing::info!(seconds, kind = %shape.kind, "job succeeded"),
         Finished::Canceled => {
             tracing::info!("job canceled as it finished; its result is discarded");

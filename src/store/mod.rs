@@ -274,6 +274,13 @@ async fn connect_sqlite(data_dir: &Path) -> Result<AnyPool, StoreError> {
     Ok(pool)
 }
 
+/// How long a PostgreSQL session may sit idle inside a transaction before the server ends it
+/// (`idle_in_transaction_session_timeout`). Every transaction here runs its statements back to
+/// back, so an idle one belongs to a process that was stopped or cut off in the middle of it
+/// (a worker paused between storing its result and committing). Its row locks would otherwise
+/// hold every other process's lease recovery, and the job, until it came back.
+pub const IDLE_TRANSACTION_TIMEOUT: Duration = Duration::from_secs(10);
+
 /// A pool on the PostgreSQL server at `url`, migrated (sqlx serialises concurrent migrators
 /// with an advisory lock, so many processes may start at once).
 async fn connect_postgres(url: &str) -> Result<AnyPool, StoreError> {
@@ -281,6 +288,14 @@ async fn connect_postgres(url: &str) -> Result<AnyPool, StoreError> {
     let pool = AnyPoolOptions::new()
         .max_connections(8)
         .acquire_timeout(Duration::from_secs(30))
+        .after_connect(|conn, _| {
+            Box::pin(async move {
+                let ms = IDLE_TRANSACTION_TIMEOUT.as_millis();
+                conn.execute(format!("SET idle_in_transaction_session_timeout = {ms}").as_str())
+                    .await?;
+                Ok(())
+            })
+        })
         .connect(url)
         .await?;
     sqlx::migrate!("./migrations/postgres").run(&pool).await?;
