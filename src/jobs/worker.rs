@@ -298,21 +298,18 @@ async fn store_success(
         tenant: job.tenant.clone(),
     };
     let finished = store::policies::finish_succeeded(&queue.store.pool, &row, &result_json, lease_token).await;
-    if finished.is_err() {
-        // Nothing was committed (the store is out of reach, or the server ended a session left
-        // idle in its transaction): no row will ever name the file.
+    if !matches!(finished, Ok(Finished::Succeeded)) {
+        // No committed row names the file: the job was canceled or lost its lease, or the
+        // commit failed (the store out of reach, or the server ended a session left idle in its
+        // transaction).
         let _ = std::fs::remove_file(&path);
     }
     match finished? {
         Finished::Succeeded => tracing::info!(seconds, kind = %shape.kind, "job succeeded"),
-        Finished::Canceled => {
-            tracing::info!("job canceled as it finished; its result is discarded");
-            let _ = std::fs::remove_file(&path);
-        }
+        Finished::Canceled => tracing::info!("job canceled as it finished; its result is discarded"),
         // The lease expired while the result was being stored: the job's next attempt ends it.
         Finished::NotRunning => {
-            tracing::warn!("the job's lease was lost before its result was committed; the result is discarded");
-            let _ = std::fs::remove_file(&path);
+            tracing::warn!("the job's lease was lost before its result was committed; the result is discarded")
         }
     }
     Ok(())
