@@ -247,6 +247,7 @@ mod tests {
             final_hypergradient: Some(vec![-1.0, 6.0]),
             final_validation_probe: None,
             final_gradient_penalty: None,
+            matmul_kernels: Vec::new(),
         };
         // 2 x -1 + 0.5 x 6 = 1.
         assert_eq!(level_gradient(&r), Some(1.0));

@@ -122,6 +122,11 @@ pub struct RunSummary {
     /// runs kept before it existed have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_gradient_penalty: Option<CriticPenaltyBinding>,
+    /// The matrix-product kernels its sittings ran on ([`crate::rl::continuous::matmul::kernel`]),
+    /// in the order they first ran. Runs kept before it was recorded have none: they all ran on
+    /// `fma`, the only kernel of the builds before the `avx512` feature.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub matmul_kernels: Vec<String>,
 }
 
 /// What the alpha(s) heat map of an AC-BOPAH run needs: xi, the RBF features and the
@@ -488,6 +493,8 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         "runs": summaries,
         "missing_runs": missing,
         "seconds": t.elapsed().as_secs_f64(),
+        // The kernel of the sitting that wrote this file; each run names its own.
+        "matmul_kernel": crate::rl::continuous::matmul::kernel(),
     });
     std::fs::write(cfg.out.join("results.json"), serde_json::to_string_pretty(&result)?)?;
     Ok(result)
@@ -699,6 +706,25 @@ struct CheckpointNote {
     data_sha256: Option<String>,
     step: u64,
     seconds: f64,
+    /// The kernels of the sittings so far (`RunSummary::matmul_kernels`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    matmul_kernels: Vec<String>,
+}
+
+/// The kernels of a run's sittings: those of the sittings before this one (none for a run
+/// that starts now; `fma` for a checkpoint written before they were recorded), then this
+/// sitting's if it is another.
+fn sittings_kernels(before: Option<&[String]>) -> Vec<String> {
+    let mut kernels = match before {
+        Some([]) => vec!["fma".to_string()],
+        Some(k) => k.to_vec(),
+        None => Vec::new(),
+    };
+    let now = crate::rl::continuous::matmul::kernel();
+    if !kernels.iter().any(|k| k == now) {
+        kernels.push(now.to_string());
+    }
+    kernels
 }
 
 /// An unfinished run's latest evaluation, for the `--kept-only` log line.
@@ -784,8 +810,9 @@ fn run_or_load(
     if stop_signal::requested() {
         return Err(Stopped::NotStarted(format!("{algorithm} seed {seed}")).into());
     }
-    let earlier = note.and_then(|n| Some((std::fs::read(&checkpoint).ok()?, n.seconds)));
-    let seconds_before = earlier.as_ref().map_or(0.0, |(_, s)| *s);
+    let earlier = note.and_then(|n| Some((std::fs::read(&checkpoint).ok()?, n.seconds, n.matmul_kernels)));
+    let seconds_before = earlier.as_ref().map_or(0.0, |(_, s, _)| *s);
+    let matmul_kernels = sittings_kernels(earlier.as_ref().map(|(_, _, k)| k.as_slice()));
     eprintln!("{algorithm} seed {seed}: started");
     let started = Instant::now();
     let mut failed_write = None;
@@ -797,6 +824,7 @@ fn run_or_load(
             data_sha256: Some(data_sha256.to_string()),
             step,
             seconds: seconds_before + started.elapsed().as_secs_f64(),
+            matmul_kernels: matmul_kernels.clone(),
         };
         let written =
             write_whole(&checkpoint, &bytes).and_then(|()| write_whole(&note_path, &serde_json::to_vec_pretty(&note)?));
@@ -826,7 +854,7 @@ fn run_or_load(
             ControlFlow::Continue(())
         },
         Checkpointing {
-            resume: earlier.map(|(bytes, _)| bytes),
+            resume: earlier.map(|(bytes, _, _)| bytes),
             sink: Some(&mut sink),
             problems: Some(&mut |p| eprintln!("{algorithm} seed {seed}: {p:?}")),
             stop: Some(&stop_signal::requested),
@@ -869,6 +897,7 @@ fn run_or_load(
                 .map(<[f64]>::to_vec),
             final_validation_probe: report.validation_probe.clone(),
             final_gradient_penalty: report.validation_curve.last().and_then(|c| c.gradient_penalty),
+            matmul_kernels,
         },
         alpha_map: AlphaMap::of(&report),
     };
@@ -886,8 +915,8 @@ fn run_or_load(
 #[cfg(test)]
 mod tests {
     use super::{
-        in_order, job_spec, moving_average_curve, same_run, stop_report, wall_time, ContinuousBench, EvaluationPoint,
-        RunSummary, Stopped,
+        in_order, job_spec, moving_average_curve, same_run, sittings_kernels, stop_report, wall_time, ContinuousBench,
+        EvaluationPoint, RunSummary, Stopped,
     };
     use crate::bench::continuous_task::ContinuousTask;
     use crate::data::continuous_params::{continuous_job_spec, DEFAULT_LIPSCHITZ};
@@ -964,6 +993,21 @@ mod tests {
     }
 
     #[test]
+    fn a_runs_kernels_are_its_earlier_sittings_then_this_ones() {
+        let now = crate::rl::continuous::matmul::kernel().to_string();
+        assert_eq!(sittings_kernels(None), vec![now.clone()]);
+        // A checkpoint noted before kernels were recorded ran on `fma`.
+        let mut old = vec!["fma".to_string()];
+        if now != "fma" {
+            old.push(now.clone());
+        }
+        assert_eq!(sittings_kernels(Some(&[])), old);
+        let other = vec!["some-other-kernel".to_string()];
+        assert_eq!(sittings_kernels(Some(&other)), vec![other[0].clone(), now.clone()]);
+        assert_eq!(sittings_kernels(Some(std::slice::from_ref(&now))), vec![now]);
+    }
+
+    #[test]
     fn the_moving_average_curve_averages_each_runs_last_evaluations_then_the_runs() {
         let run = |seed, returns: &[f64]| RunSummary {
             algorithm: "bc".into(),
@@ -995,6 +1039,7 @@ mod tests {
             final_hypergradient: None,
             final_validation_probe: None,
             final_gradient_penalty: None,
+            matmul_kernels: Vec::new(),
         };
         let (a, b) = (run(0, &[1.0, 2.0, 3.0, 4.0]), run(1, &[3.0, 6.0, 9.0, 12.0]));
         let curve = moving_average_curve(&[&a, &b], &[10, 20, 30, 40], 2);

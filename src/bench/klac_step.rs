@@ -19,7 +19,7 @@ use crate::rl::continuous::alpha::AlphaParameters;
 use crate::rl::continuous::bcq::{Bcq, BcqConfig};
 use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::features::RbfFeatures;
-use crate::rl::continuous::matmul::{flops, matmul};
+use crate::rl::continuous::matmul::{flops, kernel, matmul};
 use crate::rl::continuous::q_critics::ConstrainedBaselineConfig;
 use crate::rl::continuous::sac::pendulum_observation;
 use crate::rl::continuous::subnormals::flush_subnormals;
@@ -28,6 +28,9 @@ use crate::rl::envs::pendulum::{Pendulum, PendulumVersion, MAX_TORQUE};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct KlacStepReport {
+    /// The matrix-product kernel every figure below ran on (`fma`, or `fma+avx512f` with the
+    /// `avx512` feature on a CPU that has it).
+    pub matmul_kernel: String,
     pub steps: usize,
     pub hidden: usize,
     pub heads: usize,
@@ -383,6 +386,7 @@ pub fn run(steps: usize, repeats: usize, seed: u64, vae_warm_steps: usize, threa
         bear.step(&data, &mut rng);
     });
     KlacStepReport {
+        matmul_kernel: kernel().to_string(),
         steps,
         hidden: config.hidden,
         heads: config.heads,
