@@ -5,8 +5,9 @@
 # It runs for days on 2 cores. It resumes: finished runs are kept in docs/results/figure2/runs
 # (commit them as they appear) and unfinished ones restart from their last checkpoint, so just
 # run this script again after a restart. The checkpoints of the runs in flight are committed
-# too, at the end of a session (git add docs/results/figure2/runs): a later session may start on
-# a new machine, where an uncommitted checkpoint is lost. Stop it with
+# too, once, at the end of a session (git add docs/results/figure2/runs): a later session may
+# start on a new machine, where an uncommitted checkpoint is lost. Only once: every version of a
+# 14 MB checkpoint counts against the session's submission limit (scripts/submission_size.sh). Stop it with
 # `pkill -f target/figure2/bopah` (SIGTERM): the run in flight checkpoints the step
 # it is at, then the process exits (within a minute), so nothing is lost; commit after it has exited.
 # With --kept-only it writes the tables and plots from the finished runs and trains nothing.
