@@ -392,22 +392,16 @@ mod bench_commands {
 
     /// `--klac-alphas 3`: a KLAC run labelled `klac-alpha-3` that trains at alpha 3 (its
     /// reported xi), beside the plain `klac` at its default alpha of 100.
-    #[test]
-    fn pendulum_klac_alphas_add_labelled_fixed_alpha_runs() {
-        let dir = std::env::temp_dir().join(format!("bopah-klac-alphas-{}", std::process::id()));
-        let (code, stdout, stderr) = bopah(&[
+    /// A toy `bench pendulum` protocol in `dir` (10 episodes of a 300-step SAC, runs of 20
+    /// steps, one evaluation episode) with `extra` flags (`--algorithms`, `--seeds`, ...).
+    fn tiny_pendulum(dir: &std::path::Path, extra: &[&str]) -> (i32, String, String) {
+        let mut args = vec![
             "bench",
             "pendulum",
             "--episodes",
             "10",
             "--behaviour-steps",
             "300",
-            "--algorithms",
-            "klac",
-            "--klac-alphas",
-            "3",
-            "--seeds",
-            "1",
             "--steps",
             "20",
             "--eval-interval",
@@ -416,7 +410,69 @@ mod bench_commands {
             "1",
             "--out",
             dir.to_str().unwrap(),
-        ]);
+        ];
+        args.extend_from_slice(extra);
+        bopah(&args)
+    }
+
+    /// A sitting that runs a share of a protocol (a later seed, one more algorithm) summarises
+    /// the whole protocol recorded in its folder: the earlier sitting's kept run, its own runs,
+    /// and the run nobody made yet listed as missing.
+    #[test]
+    fn a_share_of_a_protocol_summarises_the_whole_protocol() {
+        let dir = std::env::temp_dir().join(format!("bopah-share-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (code, _, stderr) = tiny_pendulum(&dir, &["--algorithms", "bc", "--seeds", "1"]);
+        assert_eq!(code, 0, "{stderr}");
+        let (code, stdout, stderr) = tiny_pendulum(&dir, &["--algorithms", "bc,klac", "--seeds", "1..2"]);
+        assert_eq!(code, 0, "{stderr}");
+        let report: Value = serde_json::from_str(&stdout).unwrap();
+        let mut runs: Vec<(String, u64)> = report["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                (
+                    r["algorithm"].as_str().unwrap().to_string(),
+                    r["seed"].as_u64().unwrap(),
+                )
+            })
+            .collect();
+        runs.sort();
+        let want: Vec<(String, u64)> = vec![("bc".into(), 0), ("bc".into(), 1), ("klac".into(), 1)];
+        assert_eq!(runs, want);
+        assert_eq!(report["missing_runs"], serde_json::json!(["klac-seed0"]));
+        assert_eq!(
+            (report["first_seed"].as_u64(), report["seeds"].as_u64()),
+            (Some(0), Some(2))
+        );
+        let bc = report["summary"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["algorithm"] == "bc")
+            .unwrap();
+        assert_eq!(bc["seeds"], 2);
+        let protocol: Value = serde_json::from_slice(&std::fs::read(dir.join("protocol.json")).unwrap()).unwrap();
+        assert_eq!(
+            (protocol["first_seed"].as_u64(), protocol["end_seed"].as_u64()),
+            (Some(0), Some(2))
+        );
+        let labels: Vec<&str> = protocol["labels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|l| l["label"].as_str().unwrap())
+            .collect();
+        assert_eq!(labels, ["bc", "klac"]);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn pendulum_klac_alphas_add_labelled_fixed_alpha_runs() {
+        let dir = std::env::temp_dir().join(format!("bopah-klac-alphas-{}", std::process::id()));
+        let (code, stdout, stderr) =
+            tiny_pendulum(&dir, &["--algorithms", "klac", "--klac-alphas", "3", "--seeds", "1"]);
         assert_eq!(code, 0, "{stderr}");
         let report: Value = serde_json::from_str(&stdout).unwrap();
         let xi = |label: &str| {

@@ -10,7 +10,8 @@
 //! stopped part way loses at most that many steps of each run in flight. Writes
 //! `behaviour.npz` (the data, D4RL's keys; its sha256 in the results) and `behaviour.json`,
 //! which a later sitting reads instead of training SAC again ([`super::kept_behaviour`]),
-//! `results.json`,
+//! `protocol.json` (the whole protocol's labels and seeds, [`super::protocol_record`]: a
+//! sitting that runs a share of it summarises all of it), `results.json`,
 //! `curves.csv`, `summary.md` (final and evaluation-averaged returns over
 //! seeds), the learning-curve plot (mean ± standard error of the true return over seeds) and,
 //! on Pendulum, the alpha(s) heat map over (theta, theta-dot) with the RBF centres marked.
@@ -27,6 +28,7 @@ use super::alpha_density::{alpha_against_density, AlphaDensity};
 use super::continuous_task::ContinuousTask;
 use super::kept_behaviour::{behaviour_settings, kept_or_trained, Behaviour};
 use super::plot::{heat_map, line_panels, Panel, Series};
+use super::protocol_record::{LabelSettings, ProtocolRecord};
 use super::stop_signal;
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{continuous_job_spec, takes_parameter, ContinuousJobSpec};
@@ -307,7 +309,23 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     let (behaviour_mean, behaviour_std) = (behaviour.return_mean, behaviour.return_std);
     let dataset = ContinuousDataset::from_collected(&behaviour.episodes);
     let data_seconds = t.elapsed().as_secs_f64();
-    let seed_count = cfg.seeds.end.saturating_sub(cfg.seeds.start);
+    // The whole protocol this folder holds: this sitting's share merged into the record.
+    let mut own_labels = Vec::new();
+    for a in &cfg.algorithms {
+        let spec = job_spec(cfg, a, dataset.episodes.len())?;
+        own_labels.push(LabelSettings {
+            label: a.clone(),
+            settings: run_settings(cfg, &spec),
+        });
+    }
+    let protocol = ProtocolRecord::merged(
+        ProtocolRecord::read(&cfg.out)?,
+        ProtocolRecord::new(cfg.seeds.clone(), own_labels),
+    );
+    protocol.write(&cfg.out)?;
+    let seeds = protocol.seeds();
+    let algorithms: Vec<String> = protocol.labels.iter().map(|l| l.label.clone()).collect();
+    let seed_count = seeds.end.saturating_sub(seeds.start);
     let mut runs: Vec<(String, u64)> = Vec::new();
     for a in &cfg.algorithms {
         for s in cfg.seeds.clone() {
@@ -324,22 +342,31 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         let (algorithm, seed) = (&runs[i].0, &runs[i].1);
         run_or_load(cfg, (&dataset, &data_sha256), &runs_dir, algorithm, *seed)
     });
+    let mut outcomes: std::collections::HashMap<(String, u64), Result<Option<RunRecord>>> =
+        runs.into_iter().zip(outcomes).collect();
     let mut summaries = Vec::new();
     let mut records = Vec::new();
     let mut missing = Vec::new();
     let mut stopped = Vec::new();
-    for (o, (algorithm, seed)) in outcomes.into_iter().zip(&runs) {
-        match o.map_err(|e| e.downcast::<Stopped>()) {
-            Ok(Some(r)) => {
-                summaries.push(r.summary.clone());
-                records.push(r);
+    for l in &protocol.labels {
+        for seed in seeds.clone() {
+            let (algorithm, seed) = (&l.label, &seed);
+            // The rest of the protocol: the kept runs with the recorded settings.
+            let o = outcomes
+                .remove(&(algorithm.clone(), *seed))
+                .unwrap_or_else(|| Ok(kept_record(&runs_dir, algorithm, *seed, (&l.settings, &data_sha256))));
+            match o.map_err(|e| e.downcast::<Stopped>()) {
+                Ok(Some(r)) => {
+                    summaries.push(r.summary.clone());
+                    records.push(r);
+                }
+                Ok(None) => missing.push(format!("{algorithm}-seed{seed}")),
+                Err(Ok(stop)) => {
+                    missing.push(format!("{algorithm}-seed{seed}"));
+                    stopped.push(stop);
+                }
+                Err(Err(e)) => return Err(e),
             }
-            Ok(None) => missing.push(format!("{algorithm}-seed{seed}")),
-            Err(Ok(stop)) => {
-                missing.push(format!("{algorithm}-seed{seed}"));
-                stopped.push(stop);
-            }
-            Err(Err(e)) => return Err(e),
         }
     }
     if !stopped.is_empty() {
@@ -354,7 +381,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     let mut series = Vec::new();
     let mut table = Vec::new();
     let window = cfg.task.curve_window();
-    for a in &cfg.algorithms {
+    for a in &algorithms {
         let runs: Vec<&RunSummary> = summaries.iter().filter(|s| &s.algorithm == a).collect();
         let Some(first) = runs.first() else { continue };
         let steps: Vec<u64> = first.evaluations.iter().map(|e| e.step).collect();
@@ -415,7 +442,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     let alpha_density = alpha_density_by_seed(&records, &dataset);
     std::fs::write(cfg.out.join("alpha_density.md"), alpha_density_markdown(&alpha_density))?;
     // Both yardsticks, with AC-BOPAH minus each algorithm paired by seed.
-    let yardsticks = super::yardsticks::tables(&summaries, &cfg.algorithms, "ac-bopah");
+    let yardsticks = super::yardsticks::tables(&summaries, &algorithms, "ac-bopah");
     std::fs::write(cfg.out.join("yardsticks.md"), super::yardsticks::markdown(&yardsticks))?;
     let run_seconds: f64 = summaries.iter().map(|s| s.seconds).sum();
     let mut summary = summary_table(
@@ -442,9 +469,9 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
                     w => format!(", moving average of {w} evaluations"),
                 },
                 if missing.is_empty() {
-                    seeds_named(&cfg.seeds, "")
+                    seeds_named(&seeds, "")
                 } else {
-                    seeds_named(&cfg.seeds, "the kept seeds of ")
+                    seeds_named(&seeds, "the kept seeds of ")
                 },
             ),
             x_label: "training steps".into(),
@@ -484,7 +511,7 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         "behaviour_training_returns": behaviour.training_returns,
         "steps": cfg.steps,
         "seeds": seed_count,
-        "first_seed": cfg.seeds.start,
+        "first_seed": seeds.start,
         "params": cfg.params,
         "summary": table,
         "yardsticks": yardsticks,
@@ -765,6 +792,15 @@ fn same_run(kept: (&str, Option<&str>), run: (&str, &str)) -> bool {
     kept.0 == run.0 && kept.1.is_none_or(|sha| sha == run.1)
 }
 
+/// The kept record of `algorithm`'s `seed` in `runs_dir`, if it has these `(settings, data
+/// checksum)`.
+fn kept_record(runs_dir: &Path, algorithm: &str, seed: u64, run: (&str, &str)) -> Option<RunRecord> {
+    std::fs::read(runs_dir.join(format!("{algorithm}-seed{seed}.json")))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
+        .filter(|r| same_run((&r.settings, r.data_sha256.as_deref()), run))
+}
+
 /// One run: loaded from `runs_dir` when a record with the same settings is there, or
 /// `None` with `kept_only`; trained (and recorded) otherwise, from its last checkpoint
 /// when an interrupted sitting left one with the same settings.
@@ -778,11 +814,7 @@ fn run_or_load(
     let spec = job_spec(cfg, algorithm, dataset.episodes.len())?;
     let settings = run_settings(cfg, &spec);
     let path = runs_dir.join(format!("{algorithm}-seed{seed}.json"));
-    if let Some(kept) = std::fs::read(&path)
-        .ok()
-        .and_then(|b| serde_json::from_slice::<RunRecord>(&b).ok())
-        .filter(|r| same_run((&r.settings, r.data_sha256.as_deref()), (&settings, data_sha256)))
-    {
+    if let Some(kept) = kept_record(runs_dir, algorithm, seed, (&settings, data_sha256)) {
         eprintln!("{algorithm} seed {seed}: kept from {}", path.display());
         return Ok(Some(kept));
     }

@@ -17,6 +17,7 @@ pub mod load;
 pub mod mujoco_data;
 pub mod pendulum_data;
 pub mod plot;
+pub mod protocol_record;
 pub mod queue;
 pub mod random_mdp;
 pub mod speed;
