@@ -59,9 +59,12 @@ impl ProtocolRecord {
         }
     }
 
+    /// Written whole (a killed sitting leaves the old record or the new one, not a torn file).
     pub fn write(&self, dir: &Path) -> Result<()> {
         let path = dir.join(FILE);
-        std::fs::write(&path, serde_json::to_vec_pretty(self)?).with_context(|| format!("writing {}", path.display()))
+        crate::store::files::write_atomically(&path, &serde_json::to_vec_pretty(self)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(())
     }
 
     /// `recorded` with `sitting` merged in: the union of the seeds, the recorded labels in their
@@ -78,14 +81,6 @@ impl ProtocolRecord {
             }
         }
         merged
-    }
-
-    /// The recorded settings of `label`.
-    pub fn settings_of(&self, label: &str) -> Option<&str> {
-        self.labels
-            .iter()
-            .find(|l| l.label == label)
-            .map(|l| l.settings.as_str())
     }
 }
 
@@ -114,8 +109,9 @@ mod tests {
             merged.labels,
             vec![label("ac-bopah", "A2"), label("bcq", "B"), label("bear", "E")]
         );
-        assert_eq!(merged.settings_of("bcq"), Some("B"));
-        assert_eq!(merged.settings_of("bc"), None);
+        // bcq keeps its recorded settings; no label that no sitting ran appears.
+        assert_eq!(merged.labels[1], label("bcq", "B"));
+        assert!(!merged.labels.iter().any(|l| l.label == "bc"));
         // Nothing recorded: the sitting is the protocol.
         assert_eq!(ProtocolRecord::merged(None, next.clone()), next);
     }
