@@ -8,6 +8,13 @@
 #
 #   scripts/background.sh [--data-from DIR] NAME BOPAH_ARGS...
 #
+# PROTOCOL_FEATURES=avx512 (the environment): build with that feature too (gemm's AVX-512
+# kernels, about 1.5x the default build's steps on a CPU with AVX-512F; the same arithmetic,
+# other rounding). Each run records the kernels of its sittings (`matmul_kernels`). The
+# behaviour data must come from the default build, so that every run of the protocol trains on
+# the same file: with the feature this refuses where `--out` has no behaviour.npz yet (run the
+# protocol once without it, `--kept-only` is enough, to write them).
+#
 # --data-from DIR: another protocol's folder whose behaviour data (behaviour.npz, behaviour.json)
 # this one's `--out` folder takes where it has none: the same file either way (the data are
 # seed 0's), and without them SAC trains again.
@@ -59,7 +66,21 @@ if pid=$(pgrep -f "^([^ ]*/)?$bin " | head -1) && [ -n "$pid" ]; then
   echo "$name is already running as pid $pid (log: target/$name.log)" >&2
   exit 1
 fi
-scripts/mujoco.sh cargo build --release --features bench,mujoco --bin bopah
+features=bench,mujoco
+if [ -n "${PROTOCOL_FEATURES:-}" ]; then
+  features="$features,$PROTOCOL_FEATURES"
+  out=
+  prev=
+  for a in "$@"; do
+    [ "$prev" = --out ] && out=$a
+    prev=$a
+  done
+  if [ -z "$out" ] || [ ! -f "$out/behaviour.npz" ]; then
+    echo "PROTOCOL_FEATURES=$PROTOCOL_FEATURES: ${out:-the --out folder} has no behaviour.npz; write it with the default build first (the same command without PROTOCOL_FEATURES, with --kept-only)" >&2
+    exit 2
+  fi
+fi
+scripts/mujoco.sh cargo build --release --features "$features" --bin bopah
 mkdir -p "target/$name"
 cp target/release/bopah "$bin"
 if $kept_only; then

@@ -15,6 +15,7 @@
 #   scripts/figure4.sh [TASK]              start (or resume); log in target/figure4-TASK.log
 #   scripts/figure4.sh [TASK] --kept-only  tables and plots from the kept runs, in the foreground
 #   FIGURE4_JOBS=2 scripts/figure4.sh      runs in parallel (default 1, beside Figure 2)
+#   PROTOCOL_FEATURES=avx512 scripts/figure4.sh   on gemm's AVX-512 kernels (scripts/background.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 task=${1:-hopper-v4}
