@@ -2,7 +2,10 @@
 //! norms against central finite differences of the network in f64, the pooled fraction above
 //! the threshold and the median ratio against a direct count, and a job's curve reading it for
 //! every critic (none above a threshold no gradient reaches, all above one every gradient
-//! passes; KLAC has no valid critic), and the job's cautions from it.
+//! passes; KLAC has no valid critic), and the job's cautions from it. Beside it the reward
+//! critic's values against the returns its rewards allow (`rl::continuous::critic_values`): the
+//! bounds of a job's reading against the data's own rewards, and its caution where every
+//! reward is 0 (so every nonzero value is outside).
 
 use std::ops::ControlFlow;
 
@@ -12,7 +15,7 @@ use bopah::rl::continuous::behaviour_data::behaviour_episodes;
 use bopah::rl::continuous::mlp::{Mlp, MlpTape};
 use bopah::rl::continuous::penalty_binding::{input_gradient_norms, penalty_binding};
 use bopah::rl::envs::pendulum::PendulumVersion;
-use bopah::training::cautions::{penalty_cautions, CautionCode};
+use bopah::training::cautions::{cautions, penalty_cautions, CautionCode};
 use bopah::training::continuous::{run_continuous_job, Checkpointing, ContinuousReport};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -66,8 +69,15 @@ fn norms_match_finite_differences_and_the_binding_matches_a_direct_count() {
     assert!(penalty_binding(&[], &x, rows, threshold).is_none());
 }
 
+fn pendulum_data() -> ContinuousDataset {
+    ContinuousDataset::from_collected(&behaviour_episodes(PendulumVersion::V1, 200, 5, 3).episodes)
+}
+
 fn run(algorithm: &str, lipschitz: f64) -> ContinuousReport {
-    let data = ContinuousDataset::from_collected(&behaviour_episodes(PendulumVersion::V1, 200, 5, 3).episodes);
+    run_on(&pendulum_data(), algorithm, lipschitz)
+}
+
+fn run_on(data: &ContinuousDataset, algorithm: &str, lipschitz: f64) -> ContinuousReport {
     let params: Value = json!({"steps": 40, "batch_size": 16, "hidden": 12, "heads": 2, "kl_hidden": 16,
         "h_f": 10, "hypergradient_warmup": 20, "hypergradient_actions": 3, "hypergradient_trajectories": 1,
         "centres": 3, "checkpoint_interval": 0, "eval_interval": 20, "lipschitz": lipschitz});
@@ -81,7 +91,7 @@ fn run(algorithm: &str, lipschitz: f64) -> ContinuousReport {
         .collect();
     let spec = continuous_job_spec(algorithm, &Value::Object(params), data.episodes.len()).unwrap();
     run_continuous_job(
-        &data,
+        data,
         &spec,
         2,
         &mut |_| ControlFlow::Continue(()),
@@ -119,4 +129,64 @@ fn a_job_reads_the_binding_of_every_critic_at_each_evaluation() {
     assert!(reading.valid.is_none(), "KLAC has no valid critic");
     let bc = run("bc", 30.0);
     assert!(bc.validation_curve.iter().all(|p| p.gradient_penalty.is_none()));
+}
+
+#[test]
+fn a_job_reads_its_reward_critics_values_against_the_returns_its_rewards_allow() {
+    let data = pendulum_data();
+    let rewards: Vec<f64> = data
+        .episodes
+        .iter()
+        .flat_map(|e| e.steps.iter().map(|s| s.reward))
+        .collect();
+    // Pendulum's rewards are all at most 0: the returns lie in [min r / (1 - gamma), 0].
+    let low = rewards.iter().copied().fold(f64::INFINITY, f64::min) / (1.0 - 0.99);
+    for algorithm in ["klac", "ac-bopah", "bcq", "bear"] {
+        let report = run_on(&data, algorithm, 30.0);
+        assert_eq!(
+            report.validation_curve.len(),
+            2,
+            "{algorithm}: a reading at steps 20 and 40"
+        );
+        for point in &report.validation_curve {
+            let v = point
+                .critic_values
+                .unwrap_or_else(|| panic!("{algorithm} read at {}", point.step));
+            // KLAC and AC-BOPAH train on the 80% split, whose extremes may differ slightly.
+            assert!(
+                v.high_bound == 0.0 && v.low_bound >= low - 1e-6 && v.low_bound < 0.8 * low,
+                "{algorithm}: {v:?}"
+            );
+            assert!(
+                v.mean.is_finite() && (0.0..=1.0).contains(&v.out_of_bounds()),
+                "{algorithm}: {v:?}"
+            );
+        }
+    }
+    assert!(
+        run_on(&data, "bc", 30.0).validation_curve.is_empty(),
+        "BC has no critic"
+    );
+    // With every reward 0 the only return is 0: every value a critic gives is outside.
+    let mut zero = data.clone();
+    for s in zero.episodes.iter_mut().flat_map(|e| e.steps.iter_mut()) {
+        s.reward = 0.0;
+    }
+    for algorithm in ["klac", "bear"] {
+        let report = run_on(&zero, algorithm, 30.0);
+        let v = report
+            .validation_curve
+            .last()
+            .and_then(|p| p.critic_values)
+            .expect("read");
+        assert_eq!((v.low_bound, v.high_bound), (0.0, 0.0));
+        assert_eq!(v.out_of_bounds(), 1.0, "{algorithm}: {v:?}");
+        let dim = report.policy.observation_dim() + report.policy.action_dim();
+        let c = cautions(&report, 30.0, dim);
+        assert!(
+            c.iter()
+                .any(|c| c.code == CautionCode::CriticValuesOutOfRange && c.message.contains("100%")),
+            "{algorithm}: {c:?}"
+        );
+    }
 }

@@ -247,6 +247,7 @@ mod tests {
             final_hypergradient: Some(vec![-1.0, 6.0]),
             final_validation_probe: None,
             final_gradient_penalty: None,
+            final_critic_values: None,
             matmul_kernels: Vec::new(),
         };
         // 2 x -1 + 0.5 x 6 = 1.

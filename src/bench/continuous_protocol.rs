@@ -35,6 +35,7 @@ use crate::data::continuous_params::{continuous_job_spec, takes_parameter, Conti
 use crate::rl::continuous::ac_bopah::CriticPenaltyBinding;
 use crate::rl::continuous::alpha::alpha_at;
 use crate::rl::continuous::behaviour_data::MEAN_ACTION_EPISODES;
+use crate::rl::continuous::critic_values::CriticValues;
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::policy::Standardiser;
 use crate::rl::continuous::validation_probe::ValidationProbe;
@@ -124,6 +125,10 @@ pub struct RunSummary {
     /// runs kept before it existed have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_gradient_penalty: Option<CriticPenaltyBinding>,
+    /// The reward critic's values at the data against the returns its rewards allow, at the
+    /// last evaluation (KLAC, AC-BOPAH, BCQ, BEAR; runs kept before it existed have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_critic_values: Option<CriticValues>,
     /// The matrix-product kernels its sittings ran on ([`crate::rl::continuous::matmul::kernel`]),
     /// in the order they first ran. Runs kept before it was recorded have none: they all ran on
     /// `fma`, the only kernel of the builds before the `avx512` feature.
@@ -929,6 +934,7 @@ fn run_or_load(
                 .map(<[f64]>::to_vec),
             final_validation_probe: report.validation_probe.clone(),
             final_gradient_penalty: report.validation_curve.last().and_then(|c| c.gradient_penalty),
+            final_critic_values: report.validation_curve.last().and_then(|c| c.critic_values),
             matmul_kernels,
         },
         alpha_map: AlphaMap::of(&report),
@@ -1071,6 +1077,7 @@ mod tests {
             final_hypergradient: None,
             final_validation_probe: None,
             final_gradient_penalty: None,
+            final_critic_values: None,
             matmul_kernels: Vec::new(),
         };
         let (a, b) = (run(0, &[1.0, 2.0, 3.0, 4.0]), run(1, &[3.0, 6.0, 9.0, 12.0]));

@@ -211,6 +211,7 @@ mod tests {
             final_hypergradient: None,
             final_validation_probe: None,
             final_gradient_penalty: None,
+            final_critic_values: None,
             matmul_kernels: Vec::new(),
         }
     }

@@ -1,7 +1,7 @@
 //! What a finished continuous job cautions its user about: readings of the run which say that
 //! its policy deserves less trust than its curves suggest, each with what to change.
 //!
-//! Two so far. The critics' gradient penalty (§6.2's critics with the authors'
+//! Three so far. The critics' gradient penalty (§6.2's critics with the authors'
 //! `c mean max(||dQ/d[s, a]|| - L sqrt(dim), 0)^2`) binding on most samples of a critic at the
 //! last evaluation ([`ContinuousCurvePoint::gradient_penalty`]). Held at the threshold, a critic
 //! whose own slope is steeper no longer follows its targets' shape: on Pendulum at the authors'
@@ -11,18 +11,27 @@
 //! the clip, with the final hypergradient (eq. 18) still pointing further out
 //! ([`LearnedAlpha::pressed_bound`]): the tuning stopped at the range, not where the
 //! validation signal levelled off (on Pendulum single-alpha AC-BOPAH ended so at the floor after
-//! losing what it had learned; on Hopper it ended so with a good policy).
+//! losing what it had learned; on Hopper it ended so with a good policy). And a reward critic
+//! whose values at the data's own state-action pairs mostly lie outside the returns the rewards
+//! allow at the last reading ([`ContinuousCurvePoint::critic_values`]): its targets fed on
+//! their own extrapolation, so its ranking of actions and the actor trained on it rest on values
+//! no policy has (BEAR-QL on Pendulum, whose return then fell far below the behaviour's).
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::continuous::{ContinuousCurvePoint, ContinuousReport, LearnedAlpha};
 use crate::rl::continuous::alpha::AlphaBound;
+use crate::rl::continuous::critic_values::CriticValues;
 use crate::rl::continuous::penalty_binding::PenaltyBinding;
 
 /// A critic is cautioned about where more than this fraction of its samples has an input
 /// gradient above the penalty's threshold.
 pub const BINDING_FRACTION: f64 = 0.5;
+
+/// A reward critic is cautioned about where more than this fraction of its values lies outside
+/// the returns its rewards allow.
+pub const OUT_OF_RANGE_FRACTION: f64 = 0.5;
 
 /// What a caution is about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -33,6 +42,8 @@ pub enum CautionCode {
     /// The learned alpha ends at the floor or ceiling of its range, the hypergradient still
     /// pointing past it.
     AlphaAtBound,
+    /// The reward critic's values at the data mostly lie outside the returns the rewards allow.
+    CriticValuesOutOfRange,
 }
 
 /// One caution: a code for scripts, a sentence for people.
@@ -45,11 +56,40 @@ pub struct Caution {
 
 /// The cautions of a finished run trained with the penalty's `lipschitz` over inputs of
 /// `input_dim` coordinates (observation and action): [`penalty_cautions`], then
-/// [`alpha_bound_caution`].
+/// [`alpha_bound_caution`], then [`critic_values_caution`].
 pub fn cautions(report: &ContinuousReport, lipschitz: f64, input_dim: usize) -> Vec<Caution> {
     let mut all = penalty_cautions(&report.validation_curve, lipschitz, input_dim);
     all.extend(report.alpha.as_ref().and_then(alpha_bound_caution));
+    all.extend(critic_values_caution(&report.validation_curve));
     all
+}
+
+/// A reward critic whose values at the last point of `curve` that read them lie outside the
+/// returns its rewards allow on more than [`OUT_OF_RANGE_FRACTION`] of the data's state-action
+/// pairs.
+pub fn critic_values_caution(curve: &[ContinuousCurvePoint]) -> Option<Caution> {
+    let (step, v): (u64, CriticValues) = curve.iter().rev().find_map(|p| Some((p.step, p.critic_values?)))?;
+    if v.out_of_bounds() <= OUT_OF_RANGE_FRACTION {
+        return None;
+    }
+    Some(Caution {
+        code: CautionCode::CriticValuesOutOfRange,
+        message: format!(
+            "at step {step} {:.0}% of the reward critic's values at the data's own state-action pairs lie \
+             outside the discounted returns the rewards allow, [{:.1}, {:.1}] ({:.0}% above, {:.0}% below; \
+             mean {:.1}): its targets fed on their own extrapolation, so its ranking of actions and the policy \
+             trained on it rest on values no policy has. Expect another true return than the critic says; \
+             compare with the run's earlier evaluations or a more conservative setting (on Pendulum BEAR-QL's \
+             critic diverged so, to a mean above 2,800 against a bound of 0, and its return fell far below \
+             the behaviour's)",
+            100.0 * v.out_of_bounds(),
+            v.low_bound,
+            v.high_bound,
+            100.0 * v.above_bound,
+            100.0 * v.below_bound,
+            v.mean,
+        ),
+    })
 }
 
 /// A learned alpha that the clip holds at an end of its range with the final hypergradient
@@ -133,7 +173,53 @@ mod tests {
                 kl: Some(b(kl)),
                 valid: valid.map(b),
             }),
+            critic_values: None,
         }
+    }
+
+    fn values(step: u64, above: f64, below: f64) -> ContinuousCurvePoint {
+        ContinuousCurvePoint {
+            step,
+            critic_estimate: None,
+            is_estimate: None,
+            xi_mean: None,
+            gradient_penalty: None,
+            critic_values: Some(CriticValues {
+                mean: 2861.0,
+                above_bound: above,
+                below_bound: below,
+                high_bound: 0.0,
+                low_bound: -1600.0,
+            }),
+        }
+    }
+
+    #[test]
+    fn a_reward_critic_mostly_outside_the_returns_its_rewards_allow_is_cautioned_at_the_last_reading() {
+        // Earlier readings do not count; a last point without one defers to the one before it.
+        let mut curve = vec![values(10, 0.0, 0.0), values(20, 0.96, 0.0)];
+        curve.push(point(30, 0.0, 0.0, None));
+        let c = critic_values_caution(&curve).expect("96% above the bound");
+        assert_eq!(c.code, CautionCode::CriticValuesOutOfRange);
+        for part in [
+            "step 20",
+            "96% of the reward critic's",
+            "[-1600.0, 0.0]",
+            "96% above, 0% below",
+            "mean 2861.0",
+        ] {
+            assert!(c.message.contains(part), "{part}: {}", c.message);
+        }
+        let c = critic_values_caution(&[values(10, 0.2, 0.4)]).expect("60% outside");
+        assert!(
+            c.message.contains("60% of") && c.message.contains("20% above, 40% below"),
+            "{}",
+            c.message
+        );
+        // Exactly at the fraction is not more than it, and an earlier reading is not the last.
+        assert!(critic_values_caution(&[values(10, 0.3, 0.2)]).is_none());
+        assert!(critic_values_caution(&[values(10, 0.9, 0.0), values(20, 0.1, 0.0)]).is_none());
+        assert!(critic_values_caution(&[point(10, 0.0, 0.0, None)]).is_none());
     }
 
     #[test]

@@ -30,6 +30,7 @@ use crate::rl::continuous::bcq::{Bcq, BcqConfig};
 use crate::rl::continuous::bear::{Bear, BearConfig};
 use crate::rl::continuous::behaviour_model::BehaviourModel;
 use crate::rl::continuous::checkpoint::{self, CheckpointError, Checkpointed, StateViews};
+use crate::rl::continuous::critic_values::{critic_values, spread_rows, CriticValues, ReturnBounds};
 use crate::rl::continuous::ensemble::Bootstrap;
 use crate::rl::continuous::features::RbfFeatures;
 use crate::rl::continuous::matmul::flops;
@@ -54,7 +55,8 @@ pub const COVER_TREE_POINTS: usize = 10_000;
 /// Longest wall time between two progress reports of a continuous run, in seconds.
 pub const REPORT_SECONDS: f64 = 0.25;
 
-/// A point of the validation-return curve.
+/// A point of the validation-return curve, read at each evaluation step (BCQ's and BEAR's
+/// points hold their critic's values only; BC and VAE-BC have none).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct ContinuousCurvePoint {
     pub step: u64,
@@ -69,10 +71,19 @@ pub struct ContinuousCurvePoint {
     /// samples of each critic's data (KLAC, AC-BOPAH; absent from records made before it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gradient_penalty: Option<CriticPenaltyBinding>,
+    /// The reward critic's Q heads (BCQ's and BEAR's Q heads) at [`CRITIC_VALUE_ROWS`]
+    /// state-action pairs spread over its training data, against the range of returns its
+    /// rewards allow ([`critic_values`]); absent for BC and VAE-BC, and from records made
+    /// before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub critic_values: Option<CriticValues>,
 }
 
 /// Samples at which [`ContinuousCurvePoint::gradient_penalty`] is read.
 pub const PENALTY_BINDING_ROWS: usize = 1000;
+
+/// State-action pairs at which [`ContinuousCurvePoint::critic_values`] is read.
+pub const CRITIC_VALUE_ROWS: usize = 1000;
 
 /// A true evaluation in the environment, under both yardsticks from the same start states.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
@@ -411,6 +422,17 @@ impl Trainee {
         }
     }
 
+    /// The Q heads of the critic that estimates the reward's return: the reward critic's of
+    /// KLAC and AC-BOPAH, BCQ's and BEAR's own; none for BC and VAE-BC.
+    fn reward_q_heads(&self) -> Option<&[Mlp]> {
+        match self {
+            Trainee::Agent(a) => Some(&a.reward.q.heads),
+            Trainee::Bcq(b) => Some(&b.critics.q.heads),
+            Trainee::Bear(b) => Some(&b.critics.q.heads),
+            Trainee::Bc(_) | Trainee::Vae(_) => None,
+        }
+    }
+
     /// The served network, what it computes, and how candidates are ranked (BCQ, BEAR).
     fn policy_parts(&self) -> (&Mlp, PolicyHead, Option<CandidateRanking>) {
         let decoder = |v: &VaeBc| PolicyHead::VaeDecoder {
@@ -703,6 +725,22 @@ pub fn run_continuous_job_in(
             ranking,
         }
     };
+    // The rows at which the critic's values are read, and the returns the rewards allow.
+    let value_rows = {
+        let t = &prepared.train;
+        let (od, ad) = (t.observation_dim, t.action_dim);
+        let picked = spread_rows(t.rewards.len(), CRITIC_VALUE_ROWS);
+        let mut sa = Vec::with_capacity(picked.len() * (od + ad));
+        for &i in &picked {
+            sa.extend_from_slice(&t.observations[i * od..(i + 1) * od]);
+            sa.extend_from_slice(&t.actions[i * ad..(i + 1) * ad]);
+        }
+        ReturnBounds::of_rewards(&t.rewards, spec.gamma).map(|bounds| (sa, picked.len(), bounds))
+    };
+    let read_critic_values = |t: &Trainee| {
+        let (sa, rows, bounds) = value_rows.as_ref()?;
+        critic_values(t.reward_q_heads()?, sa, *rows, *bounds)
+    };
     let mut batch = Transitions::default();
     let mut grad = Vec::new();
     // Progress (and the caller's chance to stop the run) every `report_every` steps, and at
@@ -795,6 +833,17 @@ pub fn run_continuous_job_in(
                     is_estimate: Some(is),
                     xi_mean: Some(xi.iter().sum::<f64>() / xi.len() as f64),
                     gradient_penalty: Some(a.penalty_binding(&prepared.train, &prepared.valid, PENALTY_BINDING_ROWS)),
+                    critic_values: read_critic_values(&trainee),
+                });
+            } else if let Some(values) = read_critic_values(&trainee) {
+                // BCQ and BEAR: no validation estimates, the critic's values only.
+                state.curve.push(ContinuousCurvePoint {
+                    step,
+                    critic_estimate: None,
+                    is_estimate: None,
+                    xi_mean: None,
+                    gradient_penalty: None,
+                    critic_values: Some(values),
                 });
             }
             if let Some(env) = evaluation.as_deref_mut() {

@@ -17,6 +17,7 @@ pub mod behaviour_data;
 pub mod behaviour_model;
 pub mod checkpoint;
 pub mod collect;
+pub mod critic_values;
 pub mod ensemble;
 pub mod features;
 pub mod hypergradient;
