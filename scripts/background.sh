@@ -33,13 +33,14 @@ if [ "${1:-}" = --data-from ]; then
 fi
 name=$1
 shift
+# The protocol's output folder (its `--out`).
+out=
+prev=
+for a in "$@"; do
+  [ "$prev" = --out ] && out=$a
+  prev=$a
+done
 if [ -n "$data_from" ]; then
-  out=
-  prev=
-  for a in "$@"; do
-    [ "$prev" = --out ] && out=$a
-    prev=$a
-  done
   [ -n "$out" ] || { echo "--data-from needs the protocol's --out" >&2; exit 2; }
   mkdir -p "$out"
   for f in behaviour.npz behaviour.json; do
@@ -69,12 +70,6 @@ fi
 features=bench,mujoco
 if [ -n "${PROTOCOL_FEATURES:-}" ]; then
   features="$features,$PROTOCOL_FEATURES"
-  out=
-  prev=
-  for a in "$@"; do
-    [ "$prev" = --out ] && out=$a
-    prev=$a
-  done
   if [ -z "$out" ] || [ ! -f "$out/behaviour.npz" ]; then
     echo "PROTOCOL_FEATURES=$PROTOCOL_FEATURES: ${out:-the --out folder} has no behaviour.npz; write it with the default build first (the same command without PROTOCOL_FEATURES, with --kept-only)" >&2
     exit 2
