@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::continuous::ContinuousDataset;
 use crate::data::continuous_params::{default_centres, ContinuousAlgorithm, ContinuousJobSpec, Profile};
 use crate::rl::continuous::ac_bopah::{
-    rows_with, AcBopah, AcBopahConfig, AlphaFeatures, CriticPenaltyBinding, HypergradientConfig, HypergradientProgress,
+    AcBopah, AcBopahConfig, AlphaFeatures, CriticPenaltyBinding, HypergradientConfig, HypergradientProgress,
     Transitions, ValidationTrajectory,
 };
 use crate::rl::continuous::alpha::{AlphaBound, AlphaParameters};
@@ -728,19 +728,8 @@ pub fn run_continuous_job_in(
     // The rows at which the critic's values are read, and the returns the rewards allow.
     let value_rows = {
         let t = &prepared.train;
-        let (od, ad) = (t.observation_dim, t.action_dim);
         let picked = spread_rows(t.rewards.len(), CRITIC_VALUE_ROWS);
-        let obs: Vec<f32> = picked
-            .iter()
-            .flat_map(|&i| &t.observations[i * od..(i + 1) * od])
-            .copied()
-            .collect();
-        let act: Vec<f32> = picked
-            .iter()
-            .flat_map(|&i| &t.actions[i * ad..(i + 1) * ad])
-            .copied()
-            .collect();
-        let sa = rows_with(&obs, od, &act, ad);
+        let sa = t.state_action_rows(&picked);
         ReturnBounds::of_rewards(&t.rewards, spec.gamma).map(|bounds| (sa, picked.len(), bounds))
     };
     let read_critic_values = |t: &Trainee| {

@@ -76,6 +76,18 @@ impl Transitions {
         self
     }
 
+    /// The `[s, a]` rows (observation then action, row-major) of the transitions at `rows`: the
+    /// input of a critic at those state-action pairs.
+    pub fn state_action_rows(&self, rows: &[usize]) -> Vec<f32> {
+        let (od, ad) = (self.observation_dim, self.action_dim);
+        let mut sa = Vec::with_capacity(rows.len() * (od + ad));
+        for &i in rows {
+            sa.extend_from_slice(&self.observations[i * od..(i + 1) * od]);
+            sa.extend_from_slice(&self.actions[i * ad..(i + 1) * ad]);
+        }
+        sa
+    }
+
     /// Replace `batch`'s contents by `size` rows drawn uniformly with replacement (with their
     /// bootstrap weights, if the dataset has them).
     pub fn sample_into(&self, size: usize, rng: &mut impl Rng, batch: &mut Transitions) {
@@ -111,5 +123,24 @@ impl Transitions {
                     .extend_from_slice(&self.bootstrap[i * heads..(i + 1) * heads]);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn state_action_rows_put_each_picked_rows_observation_before_its_action() {
+        let mut t = Transitions::new(2, 1);
+        for i in 0..4 {
+            let x = i as f32;
+            t.push(&[10.0 * x, 10.0 * x + 1.0], &[-x], x, &[0.0, 0.0], false);
+        }
+        assert_eq!(
+            t.state_action_rows(&[3, 0, 3]),
+            vec![30.0, 31.0, -3.0, 0.0, 1.0, -0.0, 30.0, 31.0, -3.0]
+        );
+        assert!(t.state_action_rows(&[]).is_empty());
     }
 }
