@@ -463,32 +463,44 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
         run_seconds / 3600.0
     ));
     std::fs::write(cfg.out.join("summary.md"), summary)?;
-    line_panels(
-        &cfg.out.join("learning_curves.svg"),
-        &[Panel {
-            title: format!(
-                "{}: true return{} (mean ± s.e. over {})",
-                cfg.task.name(),
-                match window {
-                    1 => String::new(),
-                    w => format!(", moving average of {w} evaluations"),
-                },
-                if missing.is_empty() {
-                    seeds_named(&seeds, "")
-                } else {
-                    seeds_named(&seeds, "the kept seeds of ")
-                },
-            ),
-            x_label: "training steps".into(),
-            y_label: "undiscounted return".into(),
-            log_x: false,
-            y_floor: None,
-            legend_below: true,
-            series,
-        }],
-        1,
-        (720, 480),
-    )?;
+    let title = format!(
+        "{}: true return{} (mean ± s.e. over {})",
+        cfg.task.name(),
+        match window {
+            1 => String::new(),
+            w => format!(", moving average of {w} evaluations"),
+        },
+        if missing.is_empty() {
+            seeds_named(&seeds, "")
+        } else {
+            seeds_named(&seeds, "the kept seeds of ")
+        },
+    );
+    let panel = |title: String, series: Vec<Series>| Panel {
+        title,
+        x_label: "training steps".into(),
+        y_label: "undiscounted return".into(),
+        log_x: false,
+        y_floor: None,
+        legend_below: true,
+        series,
+    };
+    let mut panels = vec![panel(title, series.clone())];
+    if window > 1 {
+        // The warm-up's low early returns stretch the first panel's y axis; the second fits it
+        // to the last two thirds of training, where the algorithms are compared.
+        let from = cfg.steps as f64 / 3.0;
+        let later = series
+            .into_iter()
+            .map(|s| Series {
+                points: points_from(&s.points, from),
+                ..s
+            })
+            .collect();
+        panels.push(panel(format!("the same from step {from:.0}, y axis fitted"), later));
+    }
+    let cols = panels.len();
+    line_panels(&cfg.out.join("learning_curves.svg"), &panels, cols, (720, 480))?;
     if let Some((r, map)) = records
         .iter()
         .filter(|_| cfg.task.is_pendulum())
@@ -530,6 +542,21 @@ pub fn run(cfg: &ContinuousBench) -> Result<Value> {
     });
     std::fs::write(cfg.out.join("results.json"), serde_json::to_string_pretty(&result)?)?;
     Ok(result)
+}
+
+/// The part of a polyline from `x = from` on: the points there and after, led by the line's
+/// value at `from` (interpolated between its neighbours) where it has no point there.
+fn points_from(points: &[(f64, f64, f64)], from: f64) -> Vec<(f64, f64, f64)> {
+    let first = points.partition_point(|p| p.0 < from);
+    let mut kept = Vec::with_capacity(points.len() - first + 1);
+    if let (Some(a), Some(b)) = (first.checked_sub(1).map(|i| points[i]), points.get(first)) {
+        if b.0 > from {
+            let t = (from - a.0) / (b.0 - a.0);
+            kept.push((from, a.1 + t * (b.1 - a.1), a.2 + t * (b.2 - a.2)));
+        }
+    }
+    kept.extend_from_slice(&points[first..]);
+    kept
 }
 
 /// The learning curve as the paper's Figure 4 draws it: each run's returns averaged over its
@@ -953,8 +980,8 @@ fn run_or_load(
 #[cfg(test)]
 mod tests {
     use super::{
-        in_order, job_spec, moving_average_curve, same_run, sittings_kernels, stop_report, wall_time, ContinuousBench,
-        EvaluationPoint, RunSummary, Stopped,
+        in_order, job_spec, moving_average_curve, points_from, same_run, sittings_kernels, stop_report, wall_time,
+        ContinuousBench, EvaluationPoint, RunSummary, Stopped,
     };
     use crate::bench::continuous_task::ContinuousTask;
     use crate::data::continuous_params::{continuous_job_spec, DEFAULT_LIPSCHITZ};
@@ -1091,6 +1118,25 @@ mod tests {
                 "{got:?} against {want:?}"
             );
         }
+    }
+
+    #[test]
+    fn the_later_panel_starts_each_line_at_its_value_there() {
+        // A flat line from 10,000 to 300,000 keeps its level from 100,000 on.
+        let flat = [(10_000.0, 415.0, 1.0), (300_000.0, 415.0, 1.0)];
+        assert_eq!(
+            points_from(&flat, 100_000.0),
+            vec![(100_000.0, 415.0, 1.0), (300_000.0, 415.0, 1.0)]
+        );
+        // A curve with a point there is cut at it, nothing added.
+        let curve = [(50.0, 1.0, 0.5), (100.0, 3.0, 1.5), (150.0, 2.0, 1.0)];
+        assert_eq!(points_from(&curve, 100.0), curve[1..].to_vec());
+        // Between two points: the chord's value, 1 + (75 - 50) / 50 * (3 - 1) = 2.
+        assert_eq!(points_from(&curve, 75.0)[0], (75.0, 2.0, 1.0));
+        assert_eq!(points_from(&curve, 75.0).len(), 3);
+        // Before the first point nothing is added; after the last nothing is left.
+        assert_eq!(points_from(&curve, 10.0), curve.to_vec());
+        assert!(points_from(&curve, 200.0).is_empty());
     }
 
     #[test]

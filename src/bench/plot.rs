@@ -110,7 +110,7 @@ pub fn line_panels(path: &Path, panels: &[Panel], cols: usize, panel_size: (u32,
                 .x_desc(&panel.x_label)
                 .y_desc(&panel.y_label)
                 .x_label_formatter(&|x| if log_x { tick(10f64.powf(*x)) } else { tick(*x) })
-                .y_label_formatter(&|y| format!("{y:.2}"))
+                .y_label_formatter(&|y| tick(*y))
                 .draw()?;
             for (i, s) in panel.series.iter().enumerate() {
                 let c = COLOURS[i % COLOURS.len()];
