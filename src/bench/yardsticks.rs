@@ -65,6 +65,8 @@ pub struct Row {
     pub algorithm: String,
     pub final_return: Estimate,
     pub average_return: Estimate,
+    /// Each seed's final return: the numbers behind the paired differences.
+    pub final_by_seed: BTreeMap<u64, f64>,
 }
 
 /// The reference minus one algorithm, over the seeds both have.
@@ -98,11 +100,13 @@ pub fn tables(runs: &[RunSummary], algorithms: &[String], reference: &str) -> Ve
             let rows = algorithms
                 .iter()
                 .filter_map(|a| {
-                    let v: Vec<(f64, f64)> = by_seed(a).into_values().collect();
+                    let seeds = by_seed(a);
+                    let v: Vec<(f64, f64)> = seeds.values().copied().collect();
                     (!v.is_empty()).then(|| Row {
                         algorithm: a.clone(),
                         final_return: estimate(&v.iter().map(|x| x.0).collect::<Vec<_>>()),
                         average_return: estimate(&v.iter().map(|x| x.1).collect::<Vec<_>>()),
+                        final_by_seed: seeds.into_iter().map(|(s, v)| (s, v.0)).collect(),
                     })
                 })
                 .collect();
@@ -154,6 +158,23 @@ pub fn markdown(tables: &[YardstickTable]) -> String {
                 pm(&r.final_return),
                 pm(&r.average_return)
             ));
+        }
+        let seeds: std::collections::BTreeSet<u64> =
+            t.rows.iter().flat_map(|r| r.final_by_seed.keys().copied()).collect();
+        out.push_str("\nFinal return by seed:\n\n| algorithm |");
+        for s in &seeds {
+            out.push_str(&format!(" seed {s} |"));
+        }
+        out.push_str(&format!("\n| --- |{}\n", " --- |".repeat(seeds.len())));
+        for r in &t.rows {
+            out.push_str(&format!("| {} |", r.algorithm));
+            for s in &seeds {
+                match r.final_by_seed.get(s) {
+                    Some(v) => out.push_str(&format!(" {v:.1} |")),
+                    None => out.push_str(" |"),
+                }
+            }
+            out.push('\n');
         }
         if let Some(reference) = &t.reference {
             out.push_str(&format!(
@@ -243,6 +264,10 @@ mod tests {
         assert!(md.contains("a minus each, paired by seed"));
         // a's three seeds (finals 3, 5, 9: sd 3.06, s.e. 1.76); one seed shows no s.e.
         assert!(md.contains("| a | 5.7 ± 1.8 (3 seeds) |"), "{md}");
+        // The finals by seed, b blank where it has no run.
+        assert!(md.contains("| algorithm | seed 0 | seed 1 | seed 2 |"), "{md}");
+        assert!(md.contains("| a | 3.0 | 5.0 | 9.0 |"), "{md}");
+        assert!(md.contains("| b | 1.0 | 1.0 | |"), "{md}");
         let one = tables(&runs[..1], &algorithms[..1], "a");
         assert!(markdown(&one).contains("| a | 3.0 (1 seed) |"), "{}", markdown(&one));
     }
