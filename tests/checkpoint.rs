@@ -1,7 +1,9 @@
 //! Checkpoints of continuous jobs: resuming from one gives bit for bit the result of the
 //! uninterrupted run, for AC-BOPAH (networks, Adam moments, targets, alpha and its ascent, both
-//! RNGs, the curves), for BC, VAE-BC, BCQ and BEAR (across the end of its warm start); a
-//! checkpoint of another job is ignored; a damaged one is refused without touching the trainer.
+//! RNGs, the curves), for BC, VAE-BC, BCQ and BEAR (across the end of its warm start); a stop
+//! (a process shutting down) hands over the checkpoint of the step it came at, or inside a
+//! hypergradient of the step before; a checkpoint of another job is ignored; a damaged one is
+//! refused without touching the trainer.
 
 use std::ops::ControlFlow;
 
@@ -238,4 +240,73 @@ fn a_stop_inside_a_hypergradient_keeps_no_half_taken_step_and_the_resume_is_unin
     assert_eq!(resumed.resumed_from, Some(30));
     assert!(whole.alpha.as_ref().unwrap().hypergradient_steps > 0);
     same(&whole, &resumed);
+}
+
+/// A service's progress callback breaks on shutdown too, so the stop may be first seen there,
+/// after the step's own check for it: at a progress report, the run hands over the checkpoint
+/// of that step; inside a hypergradient, the one of the step before it (taken before the step
+/// began). Either resumes to the uninterrupted result.
+#[test]
+fn a_stop_first_seen_by_progress_hands_over_the_last_whole_step() {
+    // 100 episodes: 20 validation trajectories, two pieces of a hypergradient.
+    let episodes = behaviour_episodes(PendulumVersion::V1, 200, 100, 3).episodes;
+    let data = ContinuousDataset::from_collected(&episodes);
+    let mut p = params("ac-bopah");
+    p["hypergradient_trajectories"] = json!("all");
+    p["checkpoint_interval"] = json!(0);
+    let spec = continuous_job_spec("ac-bopah".parse().unwrap(), &p, data.episodes.len()).unwrap();
+    let run_with = |resume: Option<Vec<u8>>| {
+        run_continuous_job(
+            &data,
+            &spec,
+            4,
+            &mut |_| ControlFlow::Continue(()),
+            Checkpointing {
+                resume,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let whole = run_with(None);
+    assert!(whole.alpha.as_ref().unwrap().hypergradient_steps > 1);
+    // (where progress breaks, the step whose checkpoint is handed over): a report at step 73
+    // (every step reports here, 200 steps), and the first piece of the hypergradient due at
+    // step 60 (warm-up 40, every 20 steps).
+    type At = fn(u64, &str) -> bool;
+    let cases: [(At, u64); 2] = [
+        (|step, message| step == 73 && !message.contains("hypergradient"), 73),
+        (|step, message| step == 60 && message.contains("hypergradient"), 59),
+    ];
+    for (breaks_at, handed) in cases {
+        let asked = std::cell::Cell::new(false);
+        let stop = || asked.get();
+        let mut kept = Vec::new();
+        let mut sink = |step: u64, bytes: Vec<u8>| kept.push((step, bytes));
+        let stopped = run_continuous_job(
+            &data,
+            &spec,
+            4,
+            &mut |p| {
+                if breaks_at(p.step, &p.message) {
+                    asked.set(true);
+                }
+                if asked.get() {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            },
+            Checkpointing {
+                sink: Some(&mut sink),
+                stop: Some(&stop),
+                ..Default::default()
+            },
+        );
+        assert!(stopped.is_err(), "the run stopped");
+        assert_eq!(kept.iter().map(|k| k.0).collect::<Vec<_>>(), vec![handed]);
+        let resumed = run_with(Some(kept[0].1.clone()));
+        assert_eq!(resumed.resumed_from, Some(handed));
+        same(&whole, &resumed);
+    }
 }

@@ -22,17 +22,37 @@ fn free_port() -> u16 {
 struct Server {
     child: Child,
     client: Client,
+    /// The server's log (warnings and errors), for a failing assertion to show.
+    log: tempfile::NamedTempFile,
+}
+
+impl Server {
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.log.path()).unwrap_or_default()
+    }
 }
 
 /// A server on `dir`; on PostgreSQL (`database_url`), `dir` is its payload directory and its
 /// claims are leases of 3 s, so that a killed process's job is back in the queue soon.
 async fn start(dir: &std::path::Path, database_url: Option<&str>) -> Server {
+    start_with_lease(dir, database_url, 3).await
+}
+
+/// [`start`] with claims of `lease_seconds` on PostgreSQL.
+async fn start_with_lease(dir: &std::path::Path, database_url: Option<&str>, lease_seconds: u64) -> Server {
     let port = free_port();
+    let log = tempfile::NamedTempFile::new().unwrap();
     let mut command = Command::new(env!("CARGO_BIN_EXE_bopah"));
     command.arg("serve");
     if let Some(url) = database_url {
         command
-            .args(["--database-url", url, "--lease-seconds", "3", "--payload-dir"])
+            .args([
+                "--database-url",
+                url,
+                "--lease-seconds",
+                &lease_seconds.to_string(),
+                "--payload-dir",
+            ])
             .arg(dir);
     } else {
         command.arg("--data-dir").arg(dir);
@@ -47,7 +67,7 @@ async fn start(dir: &std::path::Path, database_url: Option<&str>) -> Server {
             "warn",
         ])
         .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
+        .stderr(log.reopen().unwrap())
         .spawn()
         .unwrap();
     let client = Client::new(&format!("http://127.0.0.1:{port}"));
@@ -56,7 +76,7 @@ async fn start(dir: &std::path::Path, database_url: Option<&str>) -> Server {
         assert!(start.elapsed() < Duration::from_secs(30), "the server did not start");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    Server { child, client }
+    Server { child, client, log }
 }
 
 async fn wait_running_with_progress(client: &Client, job: &str) {
@@ -277,7 +297,9 @@ async fn a_sigterm_checkpoints_the_step_a_continuous_job_is_at() {
         "h_f": 100, "hypergradient_warmup": 500, "hypergradient_actions": 3, "hypergradient_trajectories": 1,
         "checkpoint_interval": 0, "eval_interval": 20_000, "eval_episodes": 1, "environment": "pendulum-v1",
     });
-    let mut a = start(dir.path(), db.as_deref()).await;
+    // Leases of 60 s on PostgreSQL: this test is about the shutdown's checkpoint, and on a
+    // loaded machine a 3 s lease may lapse mid-run (the job then restarts without one).
+    let mut a = start_with_lease(dir.path(), db.as_deref(), 60).await;
     let job = submit_pendulum_job(&a.client, &body, &params, 4).await;
     let start_wait = Instant::now();
     let at = loop {
@@ -296,11 +318,19 @@ async fn a_sigterm_checkpoints_the_step_a_continuous_job_is_at() {
         .unwrap();
     assert!(term.success());
     let status = a.child.wait().unwrap();
-    assert!(status.success(), "graceful shutdown exits 0, got {status:?}");
+    assert!(
+        status.success(),
+        "graceful shutdown exits 0, got {status:?}\n{}",
+        a.log()
+    );
     let checkpoint = dir.path().join("checkpoints").join(format!("{job}.safetensors"));
-    assert!(checkpoint.exists(), "the shutdown wrote a checkpoint");
+    assert!(
+        checkpoint.exists(),
+        "the shutdown wrote a checkpoint (the job was at step {at}); the server's log:\n{}",
+        a.log()
+    );
 
-    let mut b = start(dir.path(), db.as_deref()).await;
+    let mut b = start_with_lease(dir.path(), db.as_deref(), 60).await;
     let done = wait_finished(&b.client, &job).await;
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 1, "the SIGTERM-interrupted attempt is not counted");

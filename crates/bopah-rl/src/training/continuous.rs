@@ -522,6 +522,23 @@ fn save_checkpoint(
     checkpoint::save(trainee, m)
 }
 
+/// Hand `checkpoints.sink` the checkpoint of `step`, or tell `checkpoints.problems` why there
+/// is none.
+fn hand_checkpoint(checkpoints: &mut Checkpointing, step: u64, bytes: Result<Vec<u8>, CheckpointError>) {
+    match bytes {
+        Ok(bytes) => {
+            if let Some(sink) = checkpoints.sink.as_mut() {
+                sink(step, bytes);
+            }
+        }
+        Err(error) => {
+            if let Some(tell) = checkpoints.problems.as_mut() {
+                tell(CheckpointProblem::NotWritten { step, error });
+            }
+        }
+    }
+}
+
 /// Restore a job from its checkpoint; the trainee is left as built if it does not fit.
 fn restore_checkpoint(
     trainee: &mut Trainee,
@@ -582,8 +599,10 @@ pub struct Checkpointing<'a> {
     pub problems: Option<&'a mut dyn FnMut(CheckpointProblem)>,
     /// Asked after every step but the last: when it answers true, the run hands `sink` a
     /// checkpoint of that step (unless it just did) and ends as [`Canceled`], so that a
-    /// process asked to stop (a benchmark at the end of a session) loses no step. A
-    /// hypergradient under way finishes first: no checkpoint holds a half-taken step.
+    /// process asked to stop (a benchmark at the end of a session) loses no step. Where
+    /// `progress` breaks and `stop` answers true, the run hands over the checkpoint of the step
+    /// it is at, or, inside a hypergradient, of the step before it: no checkpoint holds a
+    /// half-taken step.
     pub stop: Option<&'a dyn Fn() -> bool>,
 }
 
@@ -762,7 +781,18 @@ pub fn run_continuous_job_in(
             .map_or(0, |h| h.due_by(spec.steps) - h.due_by(step) + 1)
     };
     let mut eta_seconds = None;
+    // Whether a stop is asked for now (a process shutting down), and whether the step after
+    // `step` takes a hypergradient.
+    let stop = checkpoints.stop;
+    let stop_asked = || stop.is_some_and(|stop| stop());
+    let takes_hypergradient = |step: u64| schedule.as_ref().is_some_and(|h| h.due_by(step) > h.due_by(step - 1));
     while state.step < spec.steps {
+        // A stop asked for during a hypergradient (tens of seconds; it reports between its
+        // pieces) drops the half-taken step: the checkpoint handed over then is the one of the
+        // step before, taken here.
+        let before_hypergradient =
+            (stop.is_some() && checkpoints.sink.is_some() && state.step > 0 && takes_hypergradient(state.step + 1))
+                .then(|| save_checkpoint(&mut trainee, &state, (&rng, &eval_rng), &fingerprint));
         state.step += 1;
         let step = state.step;
         let (started, flops_before) = (std::time::Instant::now(), flops());
@@ -798,6 +828,9 @@ pub fn run_continuous_job_in(
                     &mut between,
                 );
                 let ControlFlow::Continue((_, hyper)) = stepped else {
+                    if let Some(bytes) = before_hypergradient.filter(|_| stop_asked()) {
+                        hand_checkpoint(&mut checkpoints, step - 1, bytes);
+                    }
                     return Err(Canceled);
                 };
                 took_hypergradient = hyper.is_some();
@@ -857,19 +890,11 @@ pub fn run_continuous_job_in(
                 state.last_return = Some(primary.mean);
             }
         }
-        let stopping = step < spec.steps && checkpoints.stop.is_some_and(|stop| stop());
-        if let Some(sink) = checkpoints.sink.as_mut() {
-            let due = spec.checkpoint_interval > 0 && step % spec.checkpoint_interval == 0;
-            if (due || stopping) && step < spec.steps {
-                match save_checkpoint(&mut trainee, &state, (&rng, &eval_rng), &fingerprint) {
-                    Ok(bytes) => sink(step, bytes),
-                    Err(error) => {
-                        if let Some(tell) = checkpoints.problems.as_mut() {
-                            tell(CheckpointProblem::NotWritten { step, error });
-                        }
-                    }
-                }
-            }
+        let stopping = step < spec.steps && stop_asked();
+        let due = spec.checkpoint_interval > 0 && step % spec.checkpoint_interval == 0;
+        if (due || stopping) && step < spec.steps && checkpoints.sink.is_some() {
+            let bytes = save_checkpoint(&mut trainee, &state, (&rng, &eval_rng), &fingerprint);
+            hand_checkpoint(&mut checkpoints, step, bytes);
         }
         if stopping {
             return Err(Canceled);
@@ -902,6 +927,12 @@ pub fn run_continuous_job_in(
             })
             .is_break()
             {
+                // The stop may have been asked for after the check above (a service's progress
+                // callback breaks on shutdown too): this step's checkpoint, unless just written.
+                if step < spec.steps && !due && stop_asked() && checkpoints.sink.is_some() {
+                    let bytes = save_checkpoint(&mut trainee, &state, (&rng, &eval_rng), &fingerprint);
+                    hand_checkpoint(&mut checkpoints, step, bytes);
+                }
                 return Err(Canceled);
             }
         }
