@@ -598,6 +598,22 @@ mod bench_commands {
             summary(&whole),
             "the resumed run is the uninterrupted one"
         );
+        // The record keeps the validation curve of every evaluation (the part before the stop
+        // came back from the checkpoint), the last point's critic values being the final ones.
+        let kept = summary(&stopped);
+        let curve = kept["validation_curve"].as_array().unwrap();
+        let steps = |points: &Value| -> Vec<u64> {
+            points
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| p["step"].as_u64().unwrap())
+                .collect()
+        };
+        assert_eq!(steps(&kept["validation_curve"]), vec![2000, 4000]);
+        assert_eq!(steps(&kept["evaluations"]), vec![2000, 4000]);
+        assert_eq!(curve[1]["critic_values"], kept["final_critic_values"]);
+        assert!(curve[0]["critic_values"]["mean"].is_number(), "{kept}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

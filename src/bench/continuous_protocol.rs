@@ -43,7 +43,8 @@ use crate::rl::envs::environment::Environment;
 use crate::rl::fold_map::Sequential;
 use crate::rl::metrics::summarise;
 use crate::training::continuous::{
-    checkpoint_evaluations, run_continuous_job_in, Checkpointing, ContinuousReport, EvaluationPoint,
+    checkpoint_evaluations, run_continuous_job_in, Checkpointing, ContinuousCurvePoint, ContinuousReport,
+    EvaluationPoint,
 };
 use crate::vocabulary::Algorithm;
 
@@ -129,6 +130,11 @@ pub struct RunSummary {
     /// last evaluation (KLAC, AC-BOPAH, BCQ, BEAR; runs kept before it existed have none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub final_critic_values: Option<CriticValues>,
+    /// The validation curve read at every evaluation (critic and importance-sampling
+    /// estimates, mean xi, the gradient penalty's binding, the critic's values against their
+    /// bounds), so that a divergence can be dated; runs kept before it was recorded have none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub validation_curve: Vec<ContinuousCurvePoint>,
     /// The matrix-product kernels its sittings ran on ([`crate::rl::continuous::matmul::kernel`]),
     /// in the order they first ran. Runs kept before it was recorded have none: they all ran on
     /// `fma`, the only kernel of the builds before the `avx512` feature.
@@ -962,6 +968,7 @@ fn run_or_load(
             final_validation_probe: report.validation_probe.clone(),
             final_gradient_penalty: report.validation_curve.last().and_then(|c| c.gradient_penalty),
             final_critic_values: report.validation_curve.last().and_then(|c| c.critic_values),
+            validation_curve: report.validation_curve.clone(),
             matmul_kernels,
         },
         alpha_map: AlphaMap::of(&report),
@@ -1105,6 +1112,7 @@ mod tests {
             final_validation_probe: None,
             final_gradient_penalty: None,
             final_critic_values: None,
+            validation_curve: Vec::new(),
             matmul_kernels: Vec::new(),
         };
         let (a, b) = (run(0, &[1.0, 2.0, 3.0, 4.0]), run(1, &[3.0, 6.0, 9.0, 12.0]));

@@ -233,6 +233,7 @@ mod tests {
             final_validation_probe: None,
             final_gradient_penalty: None,
             final_critic_values: None,
+            validation_curve: Vec::new(),
             matmul_kernels: Vec::new(),
         }
     }
