@@ -8,7 +8,7 @@
 use std::ops::ControlFlow;
 
 use bopah::data::continuous::ContinuousDataset;
-use bopah::data::continuous_params::continuous_job_spec;
+use bopah::data::continuous_params::{continuous_job_spec, ContinuousJobSpec};
 use bopah::rl::continuous::behaviour_data::behaviour_episodes;
 use bopah::rl::continuous::checkpoint::{restore, save, CheckpointError};
 use bopah::rl::continuous::mlp::Mlp;
@@ -179,19 +179,40 @@ fn a_damaged_or_mismatched_checkpoint_is_refused_and_changes_nothing() {
     assert_eq!(other, net);
 }
 
+/// An AC-BOPAH job on 100 episodes (20 validation trajectories: two pieces of a
+/// hypergradient) with checkpoints every `checkpoint_interval` steps.
+fn two_piece_hypergradients(checkpoint_interval: u64) -> (ContinuousDataset, ContinuousJobSpec) {
+    let episodes = behaviour_episodes(PendulumVersion::V1, 200, 100, 3).episodes;
+    let data = ContinuousDataset::from_collected(&episodes);
+    let mut p = params("ac-bopah");
+    p["hypergradient_trajectories"] = json!("all");
+    p["checkpoint_interval"] = json!(checkpoint_interval);
+    let spec = continuous_job_spec("ac-bopah".parse().unwrap(), &p, data.episodes.len()).unwrap();
+    (data, spec)
+}
+
+/// The run of `spec` with seed 4, never stopped, from `resume` if given.
+fn straight(data: &ContinuousDataset, spec: &ContinuousJobSpec, resume: Option<Vec<u8>>) -> ContinuousReport {
+    run_continuous_job(
+        data,
+        spec,
+        4,
+        &mut |_| ControlFlow::Continue(()),
+        Checkpointing {
+            resume,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+}
+
 /// A stop asked for inside a hypergradient (AC-BOPAH's longest piece of work) ends the run
 /// there, after the first piece of validation trajectories, with no checkpoint of the
 /// half-taken step; resuming from the checkpoint before it gives the uninterrupted result.
 #[test]
 fn a_stop_inside_a_hypergradient_keeps_no_half_taken_step_and_the_resume_is_uninterrupted() {
     use bopah::rl::continuous::ac_bopah::HYPERGRADIENT_CHUNK;
-    // 100 episodes: 20 validation trajectories, two pieces of a hypergradient.
-    let episodes = behaviour_episodes(PendulumVersion::V1, 200, 100, 3).episodes;
-    let data = ContinuousDataset::from_collected(&episodes);
-    let mut p = params("ac-bopah");
-    p["hypergradient_trajectories"] = json!("all");
-    p["checkpoint_interval"] = json!(30);
-    let spec = continuous_job_spec("ac-bopah".parse().unwrap(), &p, data.episodes.len()).unwrap();
+    let (data, spec) = two_piece_hypergradients(30);
     let mut kept = Vec::new();
     let mut sink = |step: u64, bytes: Vec<u8>| kept.push((step, bytes));
     let mut messages = Vec::new();
@@ -223,19 +244,7 @@ fn a_stop_inside_a_hypergradient_keeps_no_half_taken_step_and_the_resume_is_unin
         )
     );
     assert_eq!(kept.iter().map(|k| k.0).collect::<Vec<_>>(), vec![30]);
-    let run_with = |resume: Option<Vec<u8>>| {
-        run_continuous_job(
-            &data,
-            &spec,
-            4,
-            &mut |_| ControlFlow::Continue(()),
-            Checkpointing {
-                resume,
-                ..Default::default()
-            },
-        )
-        .unwrap()
-    };
+    let run_with = |resume| straight(&data, &spec, resume);
     let (whole, resumed) = (run_with(None), run_with(Some(kept[0].1.clone())));
     assert_eq!(resumed.resumed_from, Some(30));
     assert!(whole.alpha.as_ref().unwrap().hypergradient_steps > 0);
@@ -248,26 +257,8 @@ fn a_stop_inside_a_hypergradient_keeps_no_half_taken_step_and_the_resume_is_unin
 /// began). Either resumes to the uninterrupted result.
 #[test]
 fn a_stop_first_seen_by_progress_hands_over_the_last_whole_step() {
-    // 100 episodes: 20 validation trajectories, two pieces of a hypergradient.
-    let episodes = behaviour_episodes(PendulumVersion::V1, 200, 100, 3).episodes;
-    let data = ContinuousDataset::from_collected(&episodes);
-    let mut p = params("ac-bopah");
-    p["hypergradient_trajectories"] = json!("all");
-    p["checkpoint_interval"] = json!(0);
-    let spec = continuous_job_spec("ac-bopah".parse().unwrap(), &p, data.episodes.len()).unwrap();
-    let run_with = |resume: Option<Vec<u8>>| {
-        run_continuous_job(
-            &data,
-            &spec,
-            4,
-            &mut |_| ControlFlow::Continue(()),
-            Checkpointing {
-                resume,
-                ..Default::default()
-            },
-        )
-        .unwrap()
-    };
+    let (data, spec) = two_piece_hypergradients(0);
+    let run_with = |resume| straight(&data, &spec, resume);
     let whole = run_with(None);
     assert!(whole.alpha.as_ref().unwrap().hypergradient_steps > 1);
     // (where progress breaks, the step whose checkpoint is handed over): a report at step 73
